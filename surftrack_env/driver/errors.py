@@ -1,0 +1,124 @@
+"""Typed exceptions of the real-robot driver.
+
+Every exception derives from :class:`DriverError` (a ``RuntimeError``) *and*, where one fits, from
+the builtin it refines, so callers can catch either the driver family or the builtin::
+
+    DriverError(RuntimeError)
+    ├── DriverConfigError(DriverError, ValueError)     bad argument given to the driver
+    ├── ProtocolError(DriverError, ValueError)         malformed bytes on the wire
+    │   └── FramingError(ProtocolError)                a TCP stream cannot be split into messages
+    ├── SensorTimeout(DriverError, TimeoutError)       no RDT record within the timeout
+    ├── SensorUnreachable(DriverError, ConnectionError) ICMP "port unreachable" from the sensor
+    ├── SensorStatusError(DriverError)                 record with a nonzero status word
+    ├── RobotConnectionLost(DriverError, ConnectionError) a robot socket closed or failed
+    ├── RobotTimeout(DriverError, TimeoutError)        no reply / no fresh state within the timeout
+    ├── RobotReplyError(DriverError)                   the controller answered FAILURE
+    └── SafetyStop(DriverError)                        the controller reports e-stop / error
+
+Messages say what was wrong and what to do about it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = [
+    "DriverConfigError",
+    "DriverError",
+    "FramingError",
+    "ProtocolError",
+    "RobotConnectionLost",
+    "RobotReplyError",
+    "RobotTimeout",
+    "SafetyStop",
+    "SensorStatusError",
+    "SensorTimeout",
+    "SensorUnreachable",
+]
+
+
+class DriverError(RuntimeError):
+    """Base class of every error raised by :mod:`surftrack_env.driver`."""
+
+
+class DriverConfigError(DriverError, ValueError):
+    """An argument given to a driver class is invalid (out of range, wrong shape, not finite)."""
+
+
+class ProtocolError(DriverError, ValueError):
+    """Bytes received (or about to be sent) do not follow the wire format."""
+
+
+class FramingError(ProtocolError):
+    """A simple_message byte stream contained a frame that could not be decoded.
+
+    Attributes:
+        messages: the messages decoded *before* the bad frame in the same ``feed`` call (so no
+            valid message is lost).
+        desynchronized: ``True`` when the LENGTH prefix itself was invalid: the frame boundary is
+            lost and the TCP connection must be closed and re-opened (the framer refuses further
+            input until :meth:`MessageFramer.reset`). ``False`` when only the frame content was
+            bad: the frame was skipped and the stream can go on.
+    """
+
+    def __init__(self, message: str, *, messages: tuple[Any, ...] = (), desynchronized: bool):
+        super().__init__(message)
+        self.messages = messages
+        self.desynchronized = desynchronized
+
+
+class SensorTimeout(DriverError, TimeoutError):  # noqa: N818 (names fixed by the driver API)
+    """No valid RDT record arrived from the force sensor within the timeout."""
+
+
+class SensorUnreachable(DriverError, ConnectionError):  # noqa: N818 (names fixed by the driver API)
+    """The force sensor's address answered 'port unreachable' (nothing listens there)."""
+
+
+class SensorStatusError(DriverError):
+    """A record carried a nonzero status word (the sensor flags a warning or an error).
+
+    Attributes:
+        record: the :class:`~surftrack_env.driver.rdt.RdtRecord` that carried it.
+        status: its status word.
+    """
+
+    def __init__(self, message: str, *, record: Any, status: int):
+        super().__init__(message)
+        self.record = record
+        self.status = status
+
+
+class RobotConnectionLost(DriverError, ConnectionError):  # noqa: N818 (names fixed by the driver API)
+    """A robot socket (motion or state) closed or failed; the controller stops the arm."""
+
+
+class RobotTimeout(DriverError, TimeoutError):  # noqa: N818 (names fixed by the driver API)
+    """The robot controller did not reply, or its state stream went stale, within the timeout."""
+
+
+class RobotReplyError(DriverError):
+    """The controller answered a service request with FAILURE (or an invalid reply code).
+
+    Attributes:
+        reply_code: the reply code received (2 = FAILURE, 0 = invalid).
+        sequence: the trajectory-point sequence number the request carried.
+    """
+
+    def __init__(self, message: str, *, reply_code: int, sequence: int):
+        super().__init__(message)
+        self.reply_code = reply_code
+        self.sequence = sequence
+
+
+class SafetyStop(DriverError):  # noqa: N818 (names fixed by the driver API)
+    """The controller reports a state in which motion must not be commanded (e-stop, error,
+    drives off or motion not possible).
+
+    Attributes:
+        status: the :class:`~surftrack_env.driver.simple_message.RobotStatus` that triggered it.
+    """
+
+    def __init__(self, message: str, *, status: Any):
+        super().__init__(message)
+        self.status = status

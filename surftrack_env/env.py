@@ -1,0 +1,470 @@
+"""``SurfTrack-v0``: learn to tune ε and the PID gains of the paper's force controller.
+
+## Description
+The simulated TX90 drags a Ø14 mm ball along a PLA profile under the paper's prior-velocity force
+controller (10 ms cycle). Every ``decision_interval`` control cycles the agent sets ε (and, in mode
+``"eps_gains"``, multipliers of K_p, K_i, K_d) within declared limits
+(:class:`~surftrack_env.tuning.TuningLimits`). The goal is the paper's: a constant normal force —
+the smallest normal-force variance — on surfaces the agent has never seen.
+
+## Action Space
+``Box(-1, 1, (n,), float32)``, n = 1 (``"eps"``) or 4 (``"eps_gains"``), rescaled inside the env by
+:class:`~surftrack_env.tuning.TuningSpace` (ε ∈ [0, 0.6], K_p × [0.4, 1.2], K_i × [0, 2],
+K_d × [0, 2] by default). NaN or out-of-bounds actions raise :class:`EnvError`.
+
+## Observation Space
+``Box(-inf, inf, (21,), float32)`` — only what the real cell has:
+
+| idx | observation |
+|---|---|
+| 0–4 | measured normal force over the last interval, normalised by F_d: (mean − F_d), std, (max − F_d), (min − F_d), (last − F_d) |
+| 5 | path progress (x_c − contact start)/(contact end − contact start), x_c from FK of the measured joints |
+| 6 | tool height above the CAD contact height [mm] (FK of measured joints vs CAD) |
+| 7, 8 | CAD prior now: sin φ, κ·r (curvature × ball radius) |
+| 9–14 | CAD preview at +2, +5, +10 mm ahead: sin φ (9–11), κ·r (12–14) |
+| 15–18 | current action as applied (ε and the three multipliers, in [−1, 1]; 0 in mode "eps") |
+| 19, 20 | F_d / 15 N, Δx / 0.012 mm (the set-points, randomised in training) |
+
+## Rewards
+Per decision: ``force = −mean(((F_n − F_d)/(0.02 F_d))²)`` over the interval's control cycles
+(measured normal force; a 2 % error costs 1), ``smooth = −smooth_weight · ‖a − a_prev‖²``
+(gain chatter is hard on a real robot), and ``−termination_penalty`` on a safety termination.
+Each term is in ``info["reward_terms"]``.
+
+## Episode End
+Reset runs the approach (touchdown and settling, no agent action). **Termination**: measured force
+above ``force_limit_factor × F_d``, or the true contact lost for ``contact_loss_s``. **Truncation**:
+x_d reaches the profile's contact end (the env then runs the lift-off and the log is complete).
+
+## Arguments
+See :class:`SurfTrackEnv` (every keyword has a default, units in its name; unknown keywords and
+out-of-range values raise :class:`EnvError` naming the parameter).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import replace
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .controller import ControllerGains
+from .profiles import Profile, ProfileError, ProfileGenerator, get_profile
+from .sensor import SensorConfig
+from .sim.cell import CellConfig, PolishingCell
+from .sim.robot import RobotConfig
+from .tuning import ACTION_MODES, TuningLimits, TuningSpace
+
+log = logging.getLogger(__name__)
+
+OBS_DIM = 21
+PREVIEW_MM = (2.0, 5.0, 10.0)
+
+#: Domain-randomisation ranges (used when ``randomize=True``), each (low, high).
+DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
+    "stiffness_n_mm": (14.0, 20.0),  # around the calibrated 19 N/mm; > 20 is unstable at Kp
+    "damping_n_s_mm": (0.02, 0.1),
+    "friction": (0.2, 0.4),  # polished steel ball on PLA
+    "cmd_latency_cycles": (1, 2),  # CS8 Ethernet link: 10–20 ms
+    "sensor_noise_scale": (0.5, 2.0),  # × the sensor model's noise
+    "force_d_n": (6.0, 15.0),  # the paper's two set-points span this
+    "dx_mm": (0.008, 0.016),  # 0.8–1.6 mm/s feed
+}
+
+
+class EnvError(ValueError):
+    """Invalid environment argument or action."""
+
+
+def paper_settings(name: str) -> tuple[float, ControllerGains]:
+    """(F_d [N], base gains) of the paper's experiment `name` ('exp1' or 'exp2')."""
+    if name == "exp2":
+        return 6.0, ControllerGains.paper_exp2()
+    if name == "exp1":
+        return 15.0, ControllerGains.paper_exp1()
+    raise EnvError(f"paper settings must be 'exp1' or 'exp2', got {name!r}")
+
+
+class SurfTrackEnv(gym.Env):
+    """Gymnasium environment over the simulated cell (see the module docstring for the manual).
+
+    Args:
+        profile: ``"exp1"``, ``"exp2"``, ``"heldout:<i>"``, ``"validation:<i>"``, a CSV path, a
+            :class:`Profile`, or ``"generator"`` (a new training profile per reset, never a
+            held-out or validation one).
+        settings: the paper's settings for F_d and the base gains: ``"auto"`` (exp2's for the
+            profile "exp2", exp1's otherwise), ``"exp1"`` or ``"exp2"``.
+        force_d_n: F_d [N]; overrides the settings' value when given.
+        dx_mm: feed per cycle Δx [mm] (paper 0.012).
+        action_mode: ``"eps"`` or ``"eps_gains"``.
+        decision_interval: control cycles per agent decision (default 25 = 0.25 s: two to three
+            periods of the force loop's ~10 Hz oscillation, enough to see it, and 0.3 mm of travel).
+        tuning_limits: declared limits (default :class:`TuningLimits`).
+        cell: overrides of the cell, e.g. ``{"stiffness_n_mm": 18, "cmd_latency_cycles": 2,
+            "friction": 0.3, "sensor_latency_cycles": 1}``.
+        randomize: draw cell parameters and set-points per episode from `randomization`.
+        randomization: ranges overriding :data:`DEFAULT_RANDOMIZATION` (keys must be known).
+        force_limit_factor: safety termination when the measured force exceeds this × F_d.
+        contact_loss_s: safety termination when the true contact is lost this long.
+        smooth_weight: weight of the action-change penalty.
+        termination_penalty: reward subtracted on a safety termination.
+        initial_eps: ε before the first action (the paper's ε for its experiments is 0.12/0.15).
+        render_mode: ``"human"`` (PyBullet GUI) or ``"rgb_array"``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        profile: str | Profile = "exp1",
+        settings: str = "auto",
+        force_d_n: float | None = None,
+        dx_mm: float = 0.012,
+        action_mode: str = "eps_gains",
+        decision_interval: int = 25,
+        tuning_limits: TuningLimits | dict | None = None,
+        cell: dict[str, Any] | None = None,
+        randomize: bool = False,
+        randomization: dict[str, tuple[float, float]] | None = None,
+        force_limit_factor: float = 2.5,
+        contact_loss_s: float = 0.3,
+        smooth_weight: float = 0.05,
+        termination_penalty: float = 200.0,
+        initial_eps: float = 0.0,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__()
+        if action_mode not in ACTION_MODES:
+            raise EnvError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if not (isinstance(decision_interval, int | np.integer) and 1 <= decision_interval <= 1000):
+            raise EnvError(
+                f"decision_interval must be an integer in [1, 1000], got {decision_interval!r}"
+            )
+        if settings not in ("auto", "exp1", "exp2"):
+            raise EnvError(f"settings must be 'auto', 'exp1' or 'exp2', got {settings!r}")
+        if force_d_n is not None and not (0.5 <= force_d_n <= 100.0):
+            raise EnvError(f"force_d_n must be in [0.5, 100] N, got {force_d_n}")
+        if not (0.0 <= dx_mm <= 0.2):
+            raise EnvError(f"dx_mm must be in [0, 0.2] mm per cycle, got {dx_mm}")
+        if not (1.2 <= force_limit_factor <= 10.0):
+            raise EnvError(f"force_limit_factor must be in [1.2, 10], got {force_limit_factor}")
+        if not (0.01 <= contact_loss_s <= 10.0):
+            raise EnvError(f"contact_loss_s must be in [0.01, 10] s, got {contact_loss_s}")
+        if not (0.0 <= smooth_weight <= 100.0) or not (0.0 <= termination_penalty <= 1e6):
+            raise EnvError("smooth_weight must be in [0, 100] and termination_penalty in [0, 1e6]")
+        if not (0.0 <= initial_eps <= 1.0):
+            raise EnvError(f"initial_eps must be in [0, 1], got {initial_eps}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise EnvError(f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}")
+        self.profile_spec = profile
+        self.settings = settings
+        self.force_d_override = force_d_n
+        self.dx_mm = float(dx_mm)
+        self.action_mode = action_mode
+        self.decision_interval = int(decision_interval)
+        if isinstance(tuning_limits, dict):
+            tuning_limits = TuningLimits(**{k: tuple(v) for k, v in tuning_limits.items()})
+        self.tuning_limits = tuning_limits or TuningLimits()
+        self.cell_overrides = self._check_cell_overrides(cell or {})
+        self.randomize = bool(randomize)
+        self.randomization = dict(DEFAULT_RANDOMIZATION)
+        for k, v in (randomization or {}).items():
+            if k not in DEFAULT_RANDOMIZATION:
+                raise EnvError(
+                    f"unknown randomization key {k!r}; valid: {sorted(DEFAULT_RANDOMIZATION)}"
+                )
+            lo, hi = v
+            if not lo <= hi:
+                raise EnvError(f"randomization {k!r} needs low <= high, got {v}")
+            self.randomization[k] = (lo, hi)
+        self.force_limit_factor = force_limit_factor
+        self.contact_loss_s = contact_loss_s
+        self.smooth_weight = smooth_weight
+        self.termination_penalty = termination_penalty
+        self.initial_eps = initial_eps
+        self.render_mode = render_mode
+
+        n_act = 1 if action_mode == "eps" else 4
+        self.action_space = spaces.Box(-1.0, 1.0, (n_act,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), dtype=np.float32)
+        self._generator: ProfileGenerator | None = None
+        self._fixed_profile: Profile | None = None
+        if isinstance(profile, Profile):
+            self._fixed_profile = profile
+        elif profile == "generator":
+            self._generator = ProfileGenerator()
+        else:
+            try:
+                self._fixed_profile = get_profile(str(profile))
+            except ProfileError as exc:
+                raise EnvError(f"profile {profile!r}: {exc}") from exc
+        self.cell: PolishingCell | None = None
+        self._cell_key: tuple | None = None
+        self._last_log: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ configuration
+    _CELL_KEYS: ClassVar[frozenset[str]] = frozenset(
+        {
+            "stiffness_n_mm",
+            "damping_n_s_mm",
+            "friction",
+            "cmd_latency_cycles",
+            "state_latency_cycles",
+            "sensor_latency_cycles",
+            "position_gain",
+            "sensor_noise_scale",
+            "physics_hz",
+            "solver_iterations",
+            "state_feedback",
+            "contact_point",
+            "approach_gap_mm",
+            "settle_s",
+            "p_B_workpiece_m",
+            "filter_cutoff_hz",
+        }
+    )
+
+    def _check_cell_overrides(self, cell: dict[str, Any]) -> dict[str, Any]:
+        unknown = set(cell) - self._CELL_KEYS
+        if unknown:
+            raise EnvError(
+                f"unknown cell option(s) {sorted(unknown)}; valid: {sorted(self._CELL_KEYS)}"
+            )
+        try:  # validate now, not at the first reset
+            self._cell_config(dict(cell), 15.0)
+        except ValueError as exc:
+            raise EnvError(f"cell option out of range: {exc}") from exc
+        return dict(cell)
+
+    @staticmethod
+    def _cell_config(o: dict[str, Any], force_d_n: float) -> tuple[CellConfig, dict[str, Any]]:
+        base = CellConfig()
+        contact = replace(
+            base.contact,
+            stiffness_n_mm=float(o.get("stiffness_n_mm", base.contact.stiffness_n_mm)),
+            damping_n_s_mm=float(o.get("damping_n_s_mm", base.contact.damping_n_s_mm)),
+            friction=float(o.get("friction", base.contact.friction)),
+        )
+        robot = RobotConfig(
+            position_gain=float(o.get("position_gain", base.robot.position_gain)),
+            cmd_latency_cycles=int(o.get("cmd_latency_cycles", base.robot.cmd_latency_cycles)),
+            state_latency_cycles=int(
+                o.get("state_latency_cycles", base.robot.state_latency_cycles)
+            ),
+        )
+        s = base.sensor
+        ns = float(o.get("sensor_noise_scale", 1.0))
+        if not (0.0 <= ns <= 20.0):
+            raise EnvError(f"sensor_noise_scale must be in [0, 20], got {ns}")
+        sensor = SensorConfig(
+            rate_hz=s.rate_hz,
+            filter_cutoff_hz=o.get("filter_cutoff_hz", s.filter_cutoff_hz),
+            noise_force_n=s.noise_force_n * ns,
+            noise_torque_nm=s.noise_torque_nm * ns,
+        )
+        world = replace(
+            base.world,
+            physics_hz=float(o.get("physics_hz", base.world.physics_hz)),
+            solver_iterations=int(o.get("solver_iterations", base.world.solver_iterations)),
+        )
+        cfg = replace(
+            base,
+            world=world,
+            robot=robot,
+            contact=contact,
+            sensor=sensor,
+            sensor_latency_cycles=int(o.get("sensor_latency_cycles", base.sensor_latency_cycles)),
+            approach_gap_mm=float(o.get("approach_gap_mm", base.approach_gap_mm)),
+            settle_s=float(o.get("settle_s", base.settle_s)),
+            p_B_workpiece_m=tuple(o.get("p_B_workpiece_m", base.p_B_workpiece_m)),
+        )
+        ctrl = {"force_d_n": force_d_n}
+        for k in ("state_feedback", "contact_point"):
+            if k in o:
+                ctrl[k] = o[k]
+        return cfg, ctrl
+
+    def _draw_randomized(self, rng: np.random.Generator) -> tuple[dict[str, Any], float, float]:
+        r = self.randomization
+        o = dict(self.cell_overrides)
+        for k in ("stiffness_n_mm", "damping_n_s_mm", "friction", "sensor_noise_scale"):
+            o[k] = float(rng.uniform(*r[k]))
+        lo, hi = r["cmd_latency_cycles"]
+        o["cmd_latency_cycles"] = int(rng.integers(int(lo), int(hi) + 1))
+        return o, float(rng.uniform(*r["force_d_n"])), float(rng.uniform(*r["dx_mm"]))
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        profile = self._fixed_profile
+        if self._generator is not None:
+            profile = self._generator.sample_training(rng)
+        assert profile is not None
+        settings = self.settings
+        if settings == "auto":
+            settings = "exp2" if profile.name == "exp2" else "exp1"
+        force_d, base_gains = paper_settings(settings)
+        if self.force_d_override is not None:
+            force_d = self.force_d_override
+        dx = self.dx_mm
+        overrides = self.cell_overrides
+        if self.randomize:
+            overrides, force_d, dx = self._draw_randomized(rng)
+        cfg, ctrl = self._cell_config(overrides, force_d)
+        ctrl["dx_mm"] = dx
+        self.tuning = TuningSpace(self.action_mode, base_gains, self.tuning_limits)
+        a0 = self.tuning.action_for(replace(base_gains, eps=self.initial_eps))
+        self._action = np.asarray(a0, dtype=float)
+        key = (profile.sha256, repr(cfg), repr(sorted(ctrl.items())))
+        if self.cell is None or key != self._cell_key:
+            if self.cell is not None:
+                self.cell.close()
+            self.cell = PolishingCell(
+                profile,
+                cfg,
+                self.tuning.gains(a0),
+                controller=ctrl,
+                gui=self.render_mode == "human",
+            )
+            self._cell_key = key
+        self.profile = profile
+        self.force_d_n = force_d
+        cell_seed = int(rng.integers(0, 2**31 - 1))
+        self.cell.reset(seed=cell_seed, gains=self.tuning.gains(a0))
+        while self.cell.phase == "approach":
+            self.cell.step_cycle()
+        self._no_contact_cycles = 0
+        self._forces = np.zeros(self.decision_interval)
+        self._forces[:] = self.cell.log.as_dict()["force_meas_n"][-1]
+        self._last_log = None
+        obs = self._observation()
+        return obs, {
+            "profile": profile.name,
+            "force_d_n": force_d,
+            "dx_mm": dx,
+            "cell": dict(overrides),
+        }
+
+    def step(self, action):
+        if self.cell is None:
+            raise EnvError("call reset() before step()")
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.shape != self.action_space.shape:
+            raise EnvError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise EnvError(f"action contains NaN/inf: {a.tolist()}")
+        if np.any(np.abs(a) > 1.0 + 1e-6):
+            raise EnvError(f"action must lie in [-1, 1] (the env rescales it), got {a.tolist()}")
+        gains = self.tuning.gains(np.clip(a, -1, 1))
+        self.cell.set_gains(gains)
+        cell = self.cell
+        fd = self.force_d_n
+        limit = self.force_limit_factor * fd
+        loss_cycles = max(1, round(self.contact_loss_s / cell.config.dt_s))
+        n = 0
+        terminated = False
+        reason = ""
+        forces = self._forces
+        for _ in range(self.decision_interval):
+            rec = cell.step_cycle()
+            f = rec["force_meas_n"]
+            if cell.phase == "track":
+                forces[n] = f
+                n += 1
+            if f > limit:
+                terminated, reason = True, f"force {f:.1f} N above the limit {limit:.1f} N"
+                break
+            self._no_contact_cycles = self._no_contact_cycles + 1 if rec["n_contacts"] == 0 else 0
+            if self._no_contact_cycles >= loss_cycles:
+                terminated, reason = True, f"contact lost for {self.contact_loss_s} s"
+                break
+            if cell.phase != "track":
+                break
+        truncated = False
+        if not terminated and cell.phase != "track":
+            while not cell.done:  # lift-off, so the log holds the whole run
+                cell.step_cycle()
+            truncated = True
+        fw = forces[:n] if n else forces[:1]
+        r_force = -float(np.mean(((fw - fd) / (0.02 * fd)) ** 2)) if n else 0.0
+        da = a - self._action
+        r_smooth = -self.smooth_weight * float(da @ da)
+        r_term = -self.termination_penalty if terminated else 0.0
+        self._action = a.copy()
+        reward = r_force + r_smooth + r_term
+        obs = self._observation(fw)
+        info = {
+            "reward_terms": {"force": r_force, "smooth": r_smooth, "termination": r_term},
+            "x_mm": cell.controller.x_d_mm,
+            "eps": gains.eps,
+            "kp": gains.kp,
+            "ki": gains.ki,
+            "kd": gains.kd,
+            "force_mean_n": float(np.mean(fw)),
+            "force_var_n2": float(np.var(fw)),
+        }
+        if terminated:
+            info["termination_reason"] = reason
+            log.info("episode terminated on %s: %s", self.profile.name, reason)
+        if terminated or truncated:
+            self._last_log = cell.log.as_dict()
+        return obs, float(reward), terminated, truncated, info
+
+    def _observation(self, forces: np.ndarray | None = None) -> np.ndarray:
+        cell = self.cell
+        assert cell is not None
+        fd = self.force_d_n
+        fw = self._forces if forces is None else forces
+        prof = self.profile
+        r = cell.controller_config.ball_radius_mm
+        q = cell.robot.read_q()
+        p_B, _ = cell.kin.tool_pose(q)
+        o = cell.config.p_B_workpiece_m
+        x_c = (p_B[0] - o[0]) * 1e3
+        z_c = (p_B[2] - o[2]) * 1e3
+        m_x = float(prof.contact_x_for_centre(x_c, r))
+        span = max(prof.contact_end_mm - prof.contact_start_mm, 1e-6)
+        obs = np.empty(OBS_DIM, dtype=np.float32)
+        obs[0] = (fw.mean() - fd) / fd
+        obs[1] = fw.std() / fd
+        obs[2] = (fw.max() - fd) / fd
+        obs[3] = (fw.min() - fd) / fd
+        obs[4] = (fw[-1] - fd) / fd
+        obs[5] = (x_c - prof.contact_start_mm) / span
+        obs[6] = np.clip(z_c - float(prof.centre_height_at(x_c, r)), -10.0, 10.0)
+        obs[7] = math.sin(float(prof.phi_at(m_x)))
+        obs[8] = float(prof.curvature_at(m_x)) * r
+        for i, d in enumerate(PREVIEW_MM):
+            obs[9 + i] = math.sin(float(prof.phi_at(m_x + d)))
+            obs[12 + i] = float(prof.curvature_at(m_x + d)) * r
+        obs[15:19] = 0.0
+        obs[15 : 15 + len(self._action)] = self._action
+        obs[19] = fd / 15.0
+        obs[20] = cell.controller.dx_mm / 0.012 if cell.phase == "track" else self.dx_mm / 0.012
+        return obs
+
+    # ------------------------------------------------------------------ extras
+    def episode_log(self) -> dict[str, np.ndarray]:
+        """Per-cycle log of the last finished episode (or the running one): x, measured and true
+        F_n, ε, gains and the controller internals; see :data:`surftrack_env.sim.cell.LOG_FIELDS`."""
+        if self._last_log is not None:
+            return self._last_log
+        if self.cell is None:
+            raise EnvError("no episode has run yet")
+        return self.cell.log.as_dict()
+
+    def render(self):
+        if self.render_mode == "rgb_array" and self.cell is not None:
+            p_B, _ = self.cell.kin.tool_pose(self.cell.robot.read_q())
+            return self.cell.world.render_rgb(p_B)
+        return None
+
+    def close(self) -> None:
+        if self.cell is not None:
+            self.cell.close()
+            self.cell = None

@@ -1,0 +1,182 @@
+"""Model of the OptoForce HEX-70 6-axis force/torque sensor as the paper used it.
+
+The model turns the *true* wrench that the environment applies to the tool (expressed in the sensor
+frame {S}, N and N·m) into what the DAQ reports, one sample per call at the sensor's output rate:
+
+1. **Noise** — white Gaussian noise per axis on the raw signal (std `noise_force_n`, `noise_torque_nm`).
+2. **Bias** — a constant offset per axis (drawn per episode, up to `bias_force_n`) plus a slow random
+   walk (`drift_force_n_per_sqrt_s`); `tare()` stores the current reading as zero, as the DAQ's bias
+   command (0x0042) does.
+3. **Filter** — the DAQ's digital low-pass at `filter_cutoff_hz` (15 Hz in the paper: filter code 4).
+   The filter type is undocumented; we model a Butterworth of order `filter_order` (default 2),
+   discretised with the bilinear transform at the output rate (scipy.signal.butter + lfilter state).
+4. **Saturation** — ±`range_force_n` (200 N) and ±`range_torque_nm`; a saturated sample sets
+   `status` bit `STATUS_SATURATED`, like the RDT status word.
+5. **Resolution** — output quantised to `resolution_force_n` (0.1 N) and `resolution_torque_nm`.
+
+Values and sources (datasheet figures are from the public HEX-70-XE-200N sheet; rounded):
+  rate 100 Hz and 15 Hz filter: the paper's settings (DAQ speed 10 ms, filter code 4);
+  resolution 0.1 N and range ±200 N: the paper; torque range ±4 N·m (HEX-70 200 N version, approx.);
+  noise 0.03 N / 0.0015 N·m std: of the order of the sheet's "noise-free resolution" (assumption);
+  bias up to ±2 N and drift 0.005 N/√s: optical-sensor warm-up drift, order of magnitude (assumption).
+
+The simulator samples the contact force once per control cycle (100 Hz), so the filter runs at the
+output rate; the DAQ's internal 1 kHz sampling and decimation are not modelled (content above 50 Hz
+would alias — the cell's contact dynamics put nothing significant there).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from scipy.signal import butter, lfilter_zi
+
+STATUS_OK = 0
+STATUS_SATURATED = 0x0001
+
+
+class SensorConfigError(ValueError):
+    """A sensor parameter is out of its allowed range."""
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Parameters of the force-sensor model (units in the names)."""
+
+    rate_hz: float = 100.0
+    filter_cutoff_hz: float | None = 15.0  # None: no filter
+    filter_order: int = 2
+    noise_force_n: float = 0.03
+    noise_torque_nm: float = 0.0015
+    bias_force_n: float = 2.0
+    bias_torque_nm: float = 0.05
+    drift_force_n_per_sqrt_s: float = 0.005
+    range_force_n: float = 200.0
+    range_torque_nm: float = 4.0
+    resolution_force_n: float = 0.1
+    resolution_torque_nm: float = 0.001
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
+            raise SensorConfigError(f"rate_hz must be > 0, got {self.rate_hz}")
+        if self.filter_cutoff_hz is not None and not (0 < self.filter_cutoff_hz < self.rate_hz / 2):
+            raise SensorConfigError(
+                f"filter_cutoff_hz must be in (0, rate_hz/2 = {self.rate_hz / 2}) or None, "
+                f"got {self.filter_cutoff_hz}"
+            )
+        if self.filter_order not in (1, 2, 3, 4):
+            raise SensorConfigError(f"filter_order must be 1..4, got {self.filter_order}")
+        for f in fields(self):
+            if f.name in ("rate_hz", "filter_cutoff_hz", "filter_order"):
+                continue
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v >= 0):
+                raise SensorConfigError(f"{f.name} must be finite and >= 0, got {v}")
+        if self.range_force_n <= 0 or self.range_torque_nm <= 0:
+            raise SensorConfigError("range_force_n and range_torque_nm must be > 0")
+
+
+class ForceSensorModel:
+    """Stateful sensor: call :meth:`sample` once per output period with the true wrench.
+
+    Args:
+        config: sensor parameters.
+        rng: random generator for noise, bias and drift (seeded by the caller for determinism).
+    """
+
+    def __init__(self, config: SensorConfig | None = None, rng: np.random.Generator | None = None):
+        self.config = config or SensorConfig()
+        self._rng = rng if rng is not None else np.random.default_rng()
+        c = self.config
+        if c.filter_cutoff_hz is not None:
+            b, a = butter(c.filter_order, c.filter_cutoff_hz, fs=c.rate_hz)
+            self._b, self._a = b, a
+            self._zi_unit = lfilter_zi(b, a)  # steady-state for a unit step
+        else:
+            self._b = self._a = self._zi_unit = None
+        self._scale_noise = np.array([c.noise_force_n] * 3 + [c.noise_torque_nm] * 3)
+        self._range = np.array([c.range_force_n] * 3 + [c.range_torque_nm] * 3)
+        self._res = np.array([c.resolution_force_n] * 3 + [c.resolution_torque_nm] * 3)
+        self._drift_step = c.drift_force_n_per_sqrt_s * math.sqrt(1.0 / c.rate_hz)
+        self.reset()
+
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """New episode: draw a new bias, clear the filter (settled at the first sample) and tare."""
+        if rng is not None:
+            self._rng = rng
+        c = self.config
+        self._bias = np.concatenate(
+            [
+                self._rng.uniform(-c.bias_force_n, c.bias_force_n, 3),
+                self._rng.uniform(-c.bias_torque_nm, c.bias_torque_nm, 3),
+            ]
+        )
+        self._zi: np.ndarray | None = None
+        self._k = self._BLOCK  # force a fresh noise block from the (possibly new) generator
+        self._tare = np.zeros(6)
+        self.status = STATUS_OK
+        self.last = np.zeros(6)
+
+    _BLOCK = 1024  # random numbers are drawn in blocks: per-call draws cost more than the model
+
+    def _raw(self, wrench_true_S: np.ndarray) -> np.ndarray:
+        if self._k >= self._BLOCK:
+            self._noise = self._rng.standard_normal((self._BLOCK, 9))
+            self._noise[:, :6] *= self._scale_noise
+            self._noise[:, 6:] *= self._drift_step
+            self._k = 0
+        row = self._noise[self._k]
+        self._k += 1
+        self._bias[:3] += row[6:]
+        return wrench_true_S + self._bias + row[:6]
+
+    def sample(self, wrench_true_S: np.ndarray) -> np.ndarray:
+        """One DAQ output sample.
+
+        Args:
+            wrench_true_S: (6,) [Fx, Fy, Fz (N), Tx, Ty, Tz (N·m)] applied by the environment to
+                the tool, in the sensor frame {S}.
+
+        Returns:
+            (6,) measured wrench in {S} after noise, bias, filter, tare, saturation and resolution.
+            `self.status` holds the RDT-style status word of this sample.
+        """
+        raw = self._raw(np.asarray(wrench_true_S, dtype=float))
+        if self._b is not None:
+            if self._zi is None:  # start settled on the first value (the DAQ has been running)
+                self._zi = self._zi_unit[:, None] * raw[None, :]
+            # Direct form II transposed, one step for the 6 channels (scipy designs, we step:
+            # lfilter's per-call overhead is ~20 µs, this is ~3 µs).
+            b, a, z = self._b, self._a, self._zi
+            filt = b[0] * raw + z[0]
+            n = len(b) - 1
+            for i in range(n - 1):
+                z[i] = b[i + 1] * raw - a[i + 1] * filt + z[i + 1]
+            z[n - 1] = b[n] * raw - a[n] * filt
+        else:
+            filt = raw
+        out = filt - self._tare
+        rng_ = self._range
+        if (out > rng_).any() or (out < -rng_).any():
+            self.status = STATUS_SATURATED
+            out = np.clip(out, -rng_, rng_)
+        else:
+            self.status = STATUS_OK
+        out = np.round(out / self._res) * self._res
+        self.last = out
+        return out
+
+    def tare(self, wrench_true_S: np.ndarray, n_samples: int = 20) -> None:
+        """Bias the sensor: average `n_samples` filtered readings of the current load and zero them.
+
+        Call with the tool free (no contact) so that the tool's weight and the sensor's offset are
+        removed, as the real DAQ's bias command does.
+        """
+        self._tare = np.zeros(6)
+        acc = np.zeros(6)
+        for _ in range(n_samples):
+            acc += self.sample(wrench_true_S) + 0.0
+        # `sample` already subtracted a zero tare and quantised; the mean is a good zero.
+        self._tare = acc / n_samples

@@ -1,0 +1,443 @@
+"""The simulated polishing cell: TX90 + workpiece + HEX-70 sensor + the paper's controller at 10 ms.
+
+One control cycle (:meth:`PolishingCell.step_cycle`), in the order a real PC-side loop runs:
+
+1. read the joint angles (``state_latency_cycles`` old) and the newest force sample that has
+   arrived (``sensor_latency_cycles`` old);
+2. run the controller (the same :class:`~surftrack_env.controller.PriorVelocityController` the real
+   driver uses) → θ_d; send it through the robot link (``cmd_latency_cycles``);
+3. re-pose the contact planes at the ball's true position and run ``physics_hz / control_hz``
+   physics steps;
+4. sample the joints and the true tool wrench (contact + tool weight, in the sensor frame); the
+   sensor model turns it into the DAQ's reading.
+
+Episode phases: ``approach`` (Δx = 0, the force loop brings the ball from a small gap onto the part at
+the profile's contact start and settles there for ``settle_s``) → ``track`` (Δx per cycle until x_d
+reaches the contact end) → ``retract`` (straight up at ``retract_speed_mm_s`` for ``retract_s``).
+Only ``track`` samples outside the profile's trim windows enter the statistics.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..controller import ControllerConfig, ControllerGains, PriorVelocityController
+from ..kinematics import KinematicsError, TX90Kinematics
+from ..profiles import Profile
+from ..sensor import ForceSensorModel, SensorConfig
+from .contact import ContactConfig
+from .robot import RobotConfig, SimRobot, tool_mass_below_sensor
+from .workpiece import Workpiece
+from .world import SimConfigError, World, WorldConfig
+
+log = logging.getLogger(__name__)
+
+PHASES = ("approach", "track", "retract", "done")
+_R_DOWN = np.diag([1.0, -1.0, -1.0])  # Rx(π): tool z down, tool x = base x
+# Nominal elbow-up, wrist-flipped-down seed for IK at the working height (see docs/physics.md).
+_Q_SEED = np.array([0.0, 0.4, 1.8, 0.0, 1.0, math.pi])
+
+
+class ReachError(SimConfigError):
+    """The TX90 cannot reach the whole profile with the tool held vertical."""
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """Everything that defines the simulated cell (units in the names; defaults = calibrated preset).
+
+    Attributes:
+        world, robot, contact, sensor: sub-configurations (see their modules).
+        control_hz: controller rate (the paper: 100 Hz, Δt = 10 ms).
+        sensor_latency_cycles: age of the force sample a cycle reads (UDP, DAQ buffering).
+        p_B_workpiece_m: origin of the workpiece frame {P} in the base frame.
+        approach_gap_mm: initial gap between the ball and the part at the contact start.
+        settle_s: the feed starts once the measured force has stayed within ±5 % of F_d for this
+            long after touchdown (the loop holds x meanwhile) …
+        settle_timeout_s: … or, at the latest, this long after touchdown.
+        approach_timeout_s: no contact within this time → SimConfigError.
+        retract_speed_mm_s, retract_s: lift-off at the end.
+    """
+
+    world: WorldConfig = field(default_factory=WorldConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    control_hz: float = 100.0
+    sensor_latency_cycles: int = 1
+    p_B_workpiece_m: tuple[float, float, float] = (0.46, 0.05, 0.30)
+    approach_gap_mm: float = 0.1
+    settle_s: float = 0.5
+    settle_timeout_s: float = 5.0
+    approach_timeout_s: float = 3.0
+    retract_speed_mm_s: float = 10.0
+    retract_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        ratio = self.world.physics_hz / self.control_hz
+        if not (1.0 <= self.control_hz <= 1000.0):
+            raise SimConfigError(f"control_hz must be in [1, 1000], got {self.control_hz}")
+        if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+            raise SimConfigError(
+                f"physics_hz ({self.world.physics_hz}) must be an integer multiple of control_hz "
+                f"({self.control_hz})"
+            )
+        if not (
+            isinstance(self.sensor_latency_cycles, int) and 0 <= self.sensor_latency_cycles <= 20
+        ):
+            raise SimConfigError(
+                f"sensor_latency_cycles must be an integer in [0, 20], got "
+                f"{self.sensor_latency_cycles!r}"
+            )
+        if abs(self.sensor.rate_hz - self.control_hz) > 1e-9:
+            raise SimConfigError(
+                f"sensor.rate_hz ({self.sensor.rate_hz}) must equal control_hz ({self.control_hz}):"
+                " the cell samples the sensor once per control cycle"
+            )
+        for name, lo, hi in (
+            ("approach_gap_mm", 0.0, 20.0),
+            ("settle_s", 0.0, 30.0),
+            ("settle_timeout_s", 0.0, 60.0),
+            ("approach_timeout_s", 0.1, 60.0),
+            ("retract_speed_mm_s", 0.1, 200.0),
+            ("retract_s", 0.0, 10.0),
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise SimConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
+
+    @property
+    def substeps(self) -> int:
+        """Physics steps per control cycle."""
+        return round(self.world.physics_hz / self.control_hz)
+
+    @property
+    def dt_s(self) -> float:
+        """Control period [s]."""
+        return 1.0 / self.control_hz
+
+
+LOG_FIELDS = (
+    "t_s",
+    "phase",
+    "x_c_mm",
+    "x_d_mm",
+    "m_x_mm",
+    "phi_rad",
+    "dphi_rad",
+    "force_meas_n",
+    "force_true_n",
+    "eps",
+    "kp",
+    "ki",
+    "kd",
+    "dforce_n",
+    "v_pid",
+    "v_pri",
+    "v_feed",
+    "v_control",
+    "v_x",
+    "v_z",
+    "n_contacts",
+)
+
+
+class CycleLog:
+    """Per-cycle record of an episode, kept in preallocated numpy arrays (grown by doubling)."""
+
+    def __init__(self, capacity: int = 16384) -> None:
+        self._data = np.zeros((capacity, len(LOG_FIELDS)))
+        self.n = 0
+
+    def append(self, row: tuple[float, ...]) -> None:
+        if self.n >= len(self._data):
+            self._data = np.concatenate([self._data, np.zeros_like(self._data)])
+        self._data[self.n] = row
+        self.n += 1
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        """Column name → array (copies). `phase` holds indices into :data:`PHASES`."""
+        d = self._data[: self.n]
+        return {name: d[:, i].copy() for i, name in enumerate(LOG_FIELDS)}
+
+
+class PolishingCell:
+    """The simulated cell running the paper's controller on one profile.
+
+    Args:
+        profile: the workpiece's CAD profile.
+        config: cell configuration.
+        gains: initial controller gains (ε, K_p, K_i, K_d).
+        controller: ControllerConfig fields to override (F_d, Δx, state_feedback, …); Δt,
+            the workpiece placement and R_d are the cell's (Δt = 1/control_hz, tool vertical).
+        gui: open the PyBullet GUI.
+    """
+
+    def __init__(
+        self,
+        profile: Profile,
+        config: CellConfig | None = None,
+        gains: ControllerGains | None = None,
+        controller: dict[str, Any] | None = None,
+        gui: bool = False,
+        kinematics: TX90Kinematics | None = None,
+    ) -> None:
+        self.config = config or CellConfig()
+        self.profile = profile
+        self.kin = kinematics or TX90Kinematics()
+        overrides = dict(controller or {})
+        for owned in ("dt_s", "p_B_workpiece_m", "R_B_tool_desired"):
+            if owned in overrides:
+                raise SimConfigError(
+                    f"controller option {owned!r} is set by the cell (control_hz, "
+                    "p_B_workpiece_m, tool held vertical); set it on CellConfig instead"
+                )
+        self.controller_config = ControllerConfig(
+            p_B_workpiece_m=np.array(self.config.p_B_workpiece_m),
+            dt_s=self.config.dt_s,
+            R_B_tool_desired=_R_DOWN,
+            **overrides,
+        )
+        self._gains0 = gains or ControllerGains.paper_exp1()
+        self.world = World(self.config.world, gui=gui)
+        self._tool_mass_kg, self._tool_com_S_m = tool_mass_below_sensor(self._urdf_path())
+        self._R_tool_sensor = self.kin.sensor_rotation_in_tool()
+        self._built = False
+        self.log = CycleLog()
+        self.q_start = self._solve_start_pose()
+
+    @staticmethod
+    def _urdf_path():
+        from assets import asset_path
+
+        from .robot import URDF_NAME
+
+        return asset_path("urdf", URDF_NAME)
+
+    # ------------------------------------------------------------------ geometry / placement
+    def profile_point_B_m(self, x_mm: float, height_above_mm: float) -> np.ndarray:
+        """Ball-centre position in {B} [m] at profile x with the ball `height_above_mm` over the
+        CAD surface (0 = touching)."""
+        r = self.controller_config.ball_radius_mm
+        xc = x_mm  # the ball centre's x; its height is the CAD offset curve's at that x
+        zc = float(self.profile.centre_height_at(xc, r)) + height_above_mm
+        o = self.config.p_B_workpiece_m
+        return np.array([o[0] + xc * 1e-3, o[1], o[2] + zc * 1e-3])
+
+    def _solve_start_pose(self) -> np.ndarray:
+        """IK at the contact start; also checks the whole path is reachable (ReachError)."""
+        prof = self.profile
+        q = _Q_SEED.copy()
+        xs = np.linspace(prof.contact_start_mm, prof.contact_end_mm, 9)
+        q_start = None
+        for x in xs:
+            target = self.profile_point_B_m(float(x), self.config.approach_gap_mm)
+            try:
+                q = self.kin.inverse_kinematics(target, _R_DOWN, q)
+            except KinematicsError as exc:
+                raise ReachError(
+                    f"profile {prof.name!r}: the TX90 cannot reach x = {x:.1f} mm with the tool "
+                    f"vertical (ball centre at {np.round(target, 4).tolist()} m in the base frame):"
+                    f" {exc}. Move the workpiece (CellConfig.p_B_workpiece_m) or shorten/flatten "
+                    "the profile."
+                ) from exc
+            if not self.kin.within_limits(q, margin_rad=0.05):
+                raise ReachError(
+                    f"profile {prof.name!r}: reaching x = {x:.1f} mm needs joints within 0.05 rad "
+                    f"of their limits (q = {np.round(np.degrees(q), 1).tolist()} deg)"
+                )
+            sv = self.kin.min_singular_value(q)
+            if sv < 0.08:
+                raise ReachError(
+                    f"profile {prof.name!r}: x = {x:.1f} mm is near a singularity (σ_min = {sv:.3f})"
+                )
+            if q_start is None:
+                q_start = q.copy()
+        assert q_start is not None
+        return q_start
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int | None = None, gains: ControllerGains | None = None) -> None:
+        """Rebuild the world deterministically and start a new run at the contact start."""
+        cfg = self.config
+        rng = np.random.default_rng(seed)
+        self.world.reset()
+        self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
+        self.workpiece = Workpiece(
+            self.world, self.profile, np.array(cfg.p_B_workpiece_m), cfg.contact
+        )
+        self.sensor = ForceSensorModel(cfg.sensor, rng=rng)
+        self.robot.reset(self.q_start)
+        self._q_true = self.q_start.copy()
+        # tare with the tool free, as the real DAQ bias command before the approach
+        w0 = self._true_wrench_S()[0]
+        self.sensor.tare(w0)
+        self._sensor_q = [self.sensor.sample(w0)] * (cfg.sensor_latency_cycles + 1)
+        self.controller = PriorVelocityController(
+            self.kin, self.profile, gains or self._gains0, self.controller_config
+        )
+        self._dx_nominal = self.controller_config.dx_mm
+        self.controller.reset(self.q_start, x_start_mm=self.profile.contact_start_mm)
+        self.controller.dx_mm = 0.0
+        self.phase = "approach"
+        self.t_s = 0.0
+        self._t_contact: float | None = None
+        self._t_in_band: float | None = None
+        self._t_retract = 0.0
+        self.log = CycleLog()
+        self.last_result = None
+        self.force_true_n = 0.0
+        self.n_contacts = 0
+
+    @property
+    def done(self) -> bool:
+        """The episode has finished (retract completed)."""
+        return self.phase == "done"
+
+    def set_gains(self, gains: ControllerGains) -> None:
+        """Change ε, K_p, K_i, K_d from the next cycle on."""
+        self.controller.set_gains(gains)
+
+    def _true_wrench_S(self) -> tuple[np.ndarray, float, int]:
+        """(wrench on the tool in {S} [N, N·m], true normal force [N], contact count) now.
+
+        Contact forces from the engine's contact points (normal + both friction directions) plus
+        the weight of the tool below the sensor; the tool's inertia is neglected (accelerations of
+        a 1.2 mm/s feed are ~1e-3 m/s², 1e-3 N on 1.2 kg).
+        """
+        get = self.world.client.getContactPoints
+        body = self.robot.body
+        p_S, R_S = self.kin.frame_pose(self._q_true, "ft_sensor")
+        sx, sy, sz = float(p_S[0]), float(p_S[1]), float(p_S[2])
+        fx = fy = fz = tx = ty = tz = 0.0
+        fn_sum = 0.0
+        n = 0
+        for box in self.workpiece.boxes:
+            for pt in get(bodyA=body, bodyB=box):
+                fn = pt[9]
+                if fn == 0.0:
+                    continue
+                n += 1
+                fn_sum += fn
+                # on A (robot): +fn·normalOnB, friction −(f1·d1 + f2·d2) (tests/test_sim_cell.py)
+                nb, f1, d1, f2, d2 = pt[7], pt[10], pt[11], pt[12], pt[13]
+                ax = fn * nb[0] - f1 * d1[0] - f2 * d2[0]
+                ay = fn * nb[1] - f1 * d1[1] - f2 * d2[1]
+                az = fn * nb[2] - f1 * d1[2] - f2 * d2[2]
+                rx, ry, rz = pt[5][0] - sx, pt[5][1] - sy, pt[5][2] - sz
+                fx += ax
+                fy += ay
+                fz += az
+                tx += ry * az - rz * ay
+                ty += rz * ax - rx * az
+                tz += rx * ay - ry * ax
+        # tool weight at its centre of mass
+        wz = -self._tool_mass_kg * self.config.world.gravity_m_s2
+        c = R_S @ self._tool_com_S_m
+        fz += wz
+        tx += c[1] * wz
+        ty -= c[0] * wz
+        f_S = R_S.T @ np.array([fx, fy, fz])
+        t_S = R_S.T @ np.array([tx, ty, tz])
+        return np.concatenate([f_S, t_S]), fn_sum, n
+
+    def step_cycle(self) -> dict[str, Any]:
+        """Run one control cycle; returns the cycle's record (also appended to :attr:`log`)."""
+        if self.phase == "done":
+            raise RuntimeError("episode finished: call reset()")
+        cfg = self.config
+        q_meas = self.robot.read_q()
+        f_meas_S = self._sensor_q[0]
+        if self.phase == "retract":
+            twist = np.array([0.0, 0.0, cfg.retract_speed_mm_s * 1e-3, 0.0, 0.0, 0.0])
+            q_prev = self.controller.q_cmd_rad if self.last_result is None else self._q_cmd
+            q_cmd = q_prev + self.kin.joint_increment(q_prev, twist, cfg.dt_s)
+            res = self.last_result
+        else:
+            res = self.controller.step(q_meas, f_meas_S[:3])
+            q_cmd = res.q_cmd_rad
+            self.last_result = res
+        self._q_cmd = q_cmd
+        self.robot.send(q_cmd)
+        p_ball, _ = self.kin.tool_pose(self._q_true)
+        self.workpiece.update_contacts(p_ball, self.controller_config.ball_radius_mm)
+        self.world.step(cfg.substeps)
+        self.robot.sample_state()
+        self._q_true = self.robot._state_q[-1]
+        wrench, fn_true, n_c = self._true_wrench_S()
+        self.force_true_n, self.n_contacts = fn_true, n_c
+        sample = self.sensor.sample(wrench)
+        self._sensor_q.append(sample)
+        self._sensor_q.pop(0)
+        self.t_s += cfg.dt_s
+        self._advance_phase(res)
+        g = self.controller.gains
+        row = (
+            self.t_s,
+            PHASES.index(self.phase),
+            res.x_c_mm,
+            res.x_d_mm,
+            res.m_x_mm,
+            res.phi_rad,
+            res.dphi_rad,
+            res.force_n_n,
+            fn_true,
+            g.eps,
+            g.kp,
+            g.ki,
+            g.kd,
+            res.dforce_n,
+            res.v_pid,
+            res.v_pri,
+            res.v_feed,
+            res.v_control,
+            res.v_x,
+            res.v_z,
+            n_c,
+        )
+        self.log.append(row)
+        return dict(zip(LOG_FIELDS, row, strict=True))
+
+    def _advance_phase(self, res) -> None:
+        cfg = self.config
+        if self.phase == "approach":
+            fd = self.controller.force_d_n
+            if self._t_contact is None and res.force_n_n > 0.5 * fd:
+                self._t_contact = self.t_s
+            if abs(res.force_n_n - fd) > 0.05 * fd:
+                self._t_in_band = None
+            elif self._t_in_band is None:
+                self._t_in_band = self.t_s
+            settled = self._t_in_band is not None and self.t_s - self._t_in_band >= cfg.settle_s
+            if self._t_contact is not None and (
+                settled or self.t_s - self._t_contact >= cfg.settle_timeout_s
+            ):
+                self.phase = "track"
+                self.controller.dx_mm = self._dx_nominal
+            elif self._t_contact is None and self.t_s > cfg.approach_timeout_s:
+                raise SimConfigError(
+                    f"no contact within approach_timeout_s = {cfg.approach_timeout_s} s at the "
+                    f"contact start of {self.profile.name!r}; check approach_gap_mm"
+                )
+        elif self.phase == "track":
+            if self.controller.x_d_mm >= self.profile.contact_end_mm:
+                self.phase = "retract"
+                self._t_retract = self.t_s
+        elif self.phase == "retract" and self.t_s - self._t_retract >= cfg.retract_s:
+            self.phase = "done"
+
+    def run(self, max_cycles: int | None = None) -> dict[str, np.ndarray]:
+        """Run the episode to the end (or `max_cycles`); returns the log columns."""
+        n = 0
+        while not self.done and (max_cycles is None or n < max_cycles):
+            self.step_cycle()
+            n += 1
+        return self.log.as_dict()
+
+    def close(self) -> None:
+        self.world.close()

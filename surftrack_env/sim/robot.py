@@ -1,0 +1,182 @@
+"""The simulated TX90: URDF in PyBullet, joint position servo, and the robot link's latency.
+
+Servo model (documented values, docs/physics.md):
+- Joints under PyBullet POSITION_CONTROL, torque limited to the TX90's joint efforts (tx90.md).
+  `position_gain` sets how much of the remaining error the servo removes per physics step:
+  gain 0.2 at 1 kHz is a first-order lag of τ ≈ dt/gain = 5 ms — the CS8's joint interpolation and
+  servo seen from a 10 ms command stream (an industrial position loop of ~30 Hz bandwidth).
+  The arm is stiff: under the ≤ 30 N contact loads its joints deviate by < 1 µrad.
+- Link latency (the paper's PC ↔ CS8 Ethernet link): a joint target sent at control cycle n reaches
+  the servo at cycle n + `cmd_latency_cycles`; the joint angles a cycle reads are those measured
+  `state_latency_cycles` cycles earlier (SOAP read).
+
+The URDF is loaded with URDF_MERGE_FIXED_LINKS: a collision shape on a fixed-joint link produced no
+contact force in PyBullet 3.2.7 (pybullet_notes.md); merged, the ball sphere belongs to link_6.
+"""
+
+from __future__ import annotations
+
+import collections
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from assets import asset_path
+
+from .world import SimConfigError, World, quiet_c_stdout
+
+URDF_NAME = "tx90_polish.urdf"
+TOOL_LINKS_BELOW_SENSOR = ("tool_clamp", "spindle", "tool_ball")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Servo and link settings.
+
+    Attributes:
+        position_gain: PyBullet motor position gain in (0, 1] (fraction of error per physics step).
+        velocity_gain: PyBullet motor velocity gain in [0, 1].
+        effort_scale: motor torque limit as a multiple of the URDF effort.
+        cmd_latency_cycles: control cycles between sending a target and the servo acting on it.
+        state_latency_cycles: age, in control cycles, of the joint angles a cycle reads.
+    """
+
+    position_gain: float = 0.2
+    velocity_gain: float = 1.0
+    effort_scale: float = 1.0
+    cmd_latency_cycles: int = 1
+    state_latency_cycles: int = 1
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.position_gain <= 1.0):
+            raise SimConfigError(f"position_gain must be in (0, 1], got {self.position_gain}")
+        if not (0.0 <= self.velocity_gain <= 1.0):
+            raise SimConfigError(f"velocity_gain must be in [0, 1], got {self.velocity_gain}")
+        if not (0.1 <= self.effort_scale <= 100.0):
+            raise SimConfigError(f"effort_scale must be in [0.1, 100], got {self.effort_scale}")
+        for name in ("cmd_latency_cycles", "state_latency_cycles"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | np.integer) and 0 <= v <= 20):
+                raise SimConfigError(f"{name} must be an integer in [0, 20], got {v!r}")
+
+
+def tool_mass_below_sensor(urdf_path: Path) -> tuple[float, np.ndarray]:
+    """Mass [kg] and centre of mass [m, sensor frame] of the links the sensor carries.
+
+    Reads the fixed-joint chain below `ft_sensor` from the URDF (identity rotations are assumed for
+    these joints, which the URDF documents).
+    """
+    root = ET.parse(urdf_path).getroot()
+    links = {ln.get("name"): ln for ln in root.findall("link")}
+    joints = {j.find("child").get("link"): j for j in root.findall("joint")}
+
+    def offset_from_sensor(link: str) -> np.ndarray:
+        off = np.zeros(3)
+        while link != "ft_sensor":
+            j = joints[link]
+            off += np.array([float(v) for v in j.find("origin").get("xyz").split()])
+            link = j.find("parent").get("link")
+        return off
+
+    m_total, mc = 0.0, np.zeros(3)
+    for name in TOOL_LINKS_BELOW_SENSOR:
+        inert = links[name].find("inertial")
+        m = float(inert.find("mass").get("value"))
+        com = np.array([float(v) for v in inert.find("origin").get("xyz").split()])
+        m_total += m
+        mc += m * (offset_from_sensor(name) + com)
+    return m_total, mc / m_total
+
+
+class SimRobot:
+    """The TX90 in a :class:`World`, with a latency-delayed command and state path.
+
+    Args:
+        world: the physics world.
+        config: servo and link settings.
+        urdf_path: URDF to load (default: the shipped `tx90_polish.urdf`).
+    """
+
+    def __init__(
+        self, world: World, config: RobotConfig | None = None, urdf_path: Path | None = None
+    ) -> None:
+        self.world = world
+        self.config = config or RobotConfig()
+        self.urdf_path = Path(urdf_path) if urdf_path else asset_path("urdf", URDF_NAME)
+        c = world.client
+        with quiet_c_stdout():
+            self.body = c.loadURDF(
+                str(self.urdf_path),
+                basePosition=[0, 0, 0],
+                useFixedBase=True,
+                flags=p.URDF_MERGE_FIXED_LINKS,
+            )
+        self.joints = [
+            j
+            for j in range(c.getNumJoints(self.body))
+            if c.getJointInfo(self.body, j)[2] == p.JOINT_REVOLUTE
+        ]
+        if len(self.joints) != 6:
+            raise SimConfigError(
+                f"expected 6 revolute joints in {self.urdf_path}, found {len(self.joints)}"
+            )
+        self.ball_link = self.joints[-1]  # merged: the ball sphere lives on link_6
+        self.efforts = np.array([c.getJointInfo(self.body, j)[10] for j in self.joints])
+        # Friction coefficients multiply in Bullet: the ball carries 1, the part carries μ.
+        c.changeDynamics(
+            self.body,
+            self.ball_link,
+            lateralFriction=1.0,
+            spinningFriction=0.0,
+            rollingFriction=0.0,
+        )
+        for j in range(-1, c.getNumJoints(self.body)):
+            c.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0)
+        self._forces = list(self.efforts * self.config.effort_scale)
+        self._pg = [self.config.position_gain] * 6
+        self._vg = [self.config.velocity_gain] * 6
+        self._cmd_q: collections.deque[np.ndarray] = collections.deque()
+        self._state_q: collections.deque[np.ndarray] = collections.deque()
+
+    def reset(self, q_rad: np.ndarray) -> None:
+        """Put the arm at `q_rad` at rest, servo holding it, latency queues filled with it."""
+        q = np.asarray(q_rad, dtype=float)
+        c = self.world.client
+        for j, qj in zip(self.joints, q, strict=True):
+            c.resetJointState(self.body, j, float(qj), 0.0)
+        self._apply_target(q)
+        self._cmd_q = collections.deque([q.copy()] * self.config.cmd_latency_cycles)
+        self._state_q = collections.deque([q.copy()] * (self.config.state_latency_cycles + 1))
+
+    def _apply_target(self, q: np.ndarray) -> None:
+        self.world.client.setJointMotorControlArray(
+            self.body,
+            self.joints,
+            p.POSITION_CONTROL,
+            targetPositions=list(q),
+            forces=self._forces,
+            positionGains=self._pg,
+            velocityGains=self._vg,
+        )
+
+    def send(self, q_target_rad: np.ndarray) -> None:
+        """Queue a joint target; the one that has travelled through the link reaches the servo."""
+        self._cmd_q.append(np.array(q_target_rad, dtype=float))
+        self._apply_target(self._cmd_q.popleft())
+
+    def true_q(self) -> np.ndarray:
+        """Joint angles now [rad] (simulator truth, not what the controller sees)."""
+        states = self.world.client.getJointStates(self.body, self.joints)
+        return np.array([s[0] for s in states])
+
+    def sample_state(self) -> None:
+        """Record the joint angles at the end of a control cycle (enter the state link)."""
+        self._state_q.append(self.true_q())
+        self._state_q.popleft()
+
+    def read_q(self) -> np.ndarray:
+        """Joint angles as the controller reads them: `state_latency_cycles` old [rad]."""
+        return self._state_q[0].copy()

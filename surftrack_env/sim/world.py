@@ -1,0 +1,130 @@
+"""The PyBullet world: one bullet client per cell, explicit physics rate, small verbs.
+
+Owning the client here (not in the env) keeps every PyBullet call of the project in `sim/`, one
+client per environment instance (so several envs live in one process or in SubprocVecEnv workers).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+from pybullet_utils import bullet_client
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def quiet_c_stdout() -> Iterator[None]:
+    """Silence what the engine's C code prints on file descriptor 1 (URDF merge chatter)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stdout (captured): nothing to hide
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
+class SimConfigError(ValueError):
+    """A simulation parameter is out of range or inconsistent."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Engine settings.
+
+    Attributes:
+        physics_hz: physics rate (default 1 kHz); must be an integer multiple of the control rate.
+        solver_iterations: constraint solver iterations per step (Bullet default 50; 20 gives the
+            same force statistics to 4 decimals on exp1 at 35 % less physics time).
+        gravity_m_s2: gravity along −z of {B}.
+    """
+
+    physics_hz: float = 1000.0
+    solver_iterations: int = 20
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        if not (100.0 <= self.physics_hz <= 20000.0):
+            raise SimConfigError(f"physics_hz must be in [100, 20000], got {self.physics_hz}")
+        if not (1 <= self.solver_iterations <= 1000):
+            raise SimConfigError(
+                f"solver_iterations must be in [1, 1000], got {self.solver_iterations}"
+            )
+        if not (0.0 <= self.gravity_m_s2 <= 20.0):
+            raise SimConfigError(f"gravity_m_s2 must be in [0, 20], got {self.gravity_m_s2}")
+
+
+class World:
+    """A PyBullet physics client with the project's settings.
+
+    Args:
+        config: engine settings.
+        gui: open the PyBullet GUI instead of DIRECT.
+    """
+
+    def __init__(self, config: WorldConfig | None = None, gui: bool = False) -> None:
+        self.config = config or WorldConfig()
+        self.gui = gui
+        mode = p.GUI if gui else p.DIRECT
+        with quiet_c_stdout():
+            self.client = bullet_client.BulletClient(connection_mode=mode)
+        self.dt_s = 1.0 / self.config.physics_hz
+        self.reset()
+
+    def reset(self) -> None:
+        """Empty the world and apply the engine settings (deterministic rebuild)."""
+        c = self.client
+        c.resetSimulation()
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt_s,
+            numSolverIterations=self.config.solver_iterations,
+            deterministicOverlappingPairs=1,
+            numSubSteps=0,
+        )
+        c.setGravity(0.0, 0.0, -self.config.gravity_m_s2)
+        if self.gui:
+            c.configureDebugVisualizer(c.COV_ENABLE_GUI, 0)
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics by `n` steps of `dt_s`."""
+        cid = self.client._client  # raw call: bullet_client's per-call wrapper costs ~1 µs
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=cid)
+
+    def render_rgb(
+        self, target_m: np.ndarray, width: int = 480, height: int = 360, distance_m: float = 0.6
+    ) -> np.ndarray:
+        """An RGB image (H, W, 3) uint8 looking at `target_m` (TinyRenderer, works in DIRECT)."""
+        c = self.client
+        view = c.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=list(map(float, target_m)),
+            distance=distance_m,
+            yaw=20.0,
+            pitch=-20.0,
+            roll=0.0,
+            upAxisIndex=2,
+        )
+        proj = c.computeProjectionMatrixFOV(fov=50, aspect=width / height, nearVal=0.02, farVal=5)
+        img = c.getCameraImage(width, height, view, proj, renderer=p.ER_TINY_RENDERER)
+        rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
+        return rgba[:, :, :3].copy()
+
+    def close(self) -> None:
+        """Disconnect the client (idempotent)."""
+        with contextlib.suppress(p.error):  # already disconnected
+            self.client.disconnect()
