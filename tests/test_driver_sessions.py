@@ -8,6 +8,8 @@ from __future__ import annotations
 import itertools
 import socket
 import struct
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -272,7 +274,7 @@ def robot():
 @pytest.fixture
 def rserver(robot):
     with SimpleMessageServer(
-        robot, joint_rate_hz=200, status_rate_hz=50, lifetime_s=LIFETIME_S
+        robot=robot, joint_rate_hz=200, status_rate_hz=50, lifetime_s=LIFETIME_S
     ) as s:
         yield s
 
@@ -560,3 +562,14 @@ def test_joint_position_frames_are_little_endian_on_the_wire(rserver):
         length, msg_type, comm, code = struct.unpack("<iiii", head)
         assert (msg_type, comm, code) in {(10, 1, 0), (13, 1, 0)}
         assert length == 12 + sm.BODY_SIZE[sm.MsgType(msg_type)]
+
+
+def test_driver_imports_no_simulator():
+    """The real-robot side must run without PyBullet."""
+    code = (
+        "import sys; import surftrack_env.driver as d; "
+        "import surftrack_env.driver.servers, surftrack_env.driver.robot_client, "
+        "surftrack_env.driver.sensor_client; "
+        "assert 'pybullet' not in sys.modules, 'pybullet imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

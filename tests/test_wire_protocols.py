@@ -419,11 +419,12 @@ def test_framer_skips_a_frame_with_bad_content():
 @FAST
 @given(st.binary(max_size=300), st.integers(1, 50))
 def test_framer_garbage_only_raises_protocol_error(garbage, chunk):
-    framer = sm.MessageFramer(allow_unknown=True)
-    for i in range(0, len(garbage), chunk):
-        try:
-            framer.feed_skip_bad(garbage[i : i + chunk])
-        except ProtocolError:
-            break
+    for allow_unknown in (False, True):
+        framer = sm.MessageFramer(allow_unknown=allow_unknown)
+        for i in range(0, len(garbage), chunk):
+            try:
+                framer.feed_skip_bad(garbage[i : i + chunk])
+            except ProtocolError:
+                break
     with contextlib.suppress(ProtocolError):
         sm.decode_message(garbage)

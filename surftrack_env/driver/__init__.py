@@ -1,0 +1,57 @@
+"""The real-robot side of surftrack: force-sensor and robot drivers (no simulator imported).
+
+Layout (wire format separate from session):
+
+* :mod:`.errors` — typed exceptions (``DriverError`` family, each also a builtin where one fits).
+* :mod:`.rdt` — ATI Net F/T RDT wire format (OptoForce / OnRobot HEX Ethernet DAQ), no sockets.
+* :mod:`.simple_message` — ROS-Industrial simple_message wire format (Stäubli VAL3, little-endian),
+  no sockets; :class:`~.simple_message.MessageFramer` splits a TCP stream into messages.
+* :mod:`.sensor_client` — :class:`~.sensor_client.NetFTClient`, the UDP RDT session.
+* :mod:`.robot_client` — :class:`~.robot_client.RobotLink` (the interface a transport implements)
+  and :class:`~.robot_client.SimpleMessageRobotLink` (two TCP sockets to the VAL3 server).
+* :mod:`.servers` — the device side, reusable by tests and the virtual cell:
+  :class:`~.servers.NetFTServer` and :class:`~.servers.SimpleMessageServer`, with fault injection.
+
+Units: forces N, torques N·m, joints rad, durations s (the SI side of the conventions).
+"""
+
+from __future__ import annotations
+
+from .errors import (
+    DriverConfigError,
+    DriverError,
+    FramingError,
+    ProtocolError,
+    RobotConnectionLost,
+    RobotReplyError,
+    RobotTimeout,
+    SafetyStop,
+    SensorStatusError,
+    SensorTimeout,
+    SensorUnreachable,
+)
+from .rdt import RdtRecord
+from .robot_client import JointState, RobotLink, SimpleMessageRobotLink
+from .sensor_client import NetFTClient, SensorStats
+from .simple_message import RobotStatus
+
+__all__ = [
+    "DriverConfigError",
+    "DriverError",
+    "FramingError",
+    "JointState",
+    "NetFTClient",
+    "ProtocolError",
+    "RdtRecord",
+    "RobotConnectionLost",
+    "RobotLink",
+    "RobotReplyError",
+    "RobotStatus",
+    "RobotTimeout",
+    "SafetyStop",
+    "SensorStats",
+    "SensorStatusError",
+    "SensorTimeout",
+    "SensorUnreachable",
+    "SimpleMessageRobotLink",
+]

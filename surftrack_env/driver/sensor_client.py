@@ -158,6 +158,8 @@ class NetFTClient:
             raise SensorUnreachable(
                 f"cannot resolve force sensor host {self.host!r}: {exc}; check the address"
             ) from exc
+        # Prefer IPv4 (the DAQ and NetFTServer are IPv4); "localhost" may list ::1 first.
+        infos.sort(key=lambda info: info[0] != socket.AF_INET)
         family, _, _, _, address = infos[0]
         sock = socket.socket(family, socket.SOCK_DGRAM)
         try:

@@ -556,10 +556,10 @@ class SimpleMessageServer:
       VAL3 behaviour); the server then accepts a new pair.
 
     Args:
-        robot: the :class:`SimulatedRobot` to drive (default a :class:`KinematicRobot`).
         host: address to bind (loopback by default).
         motion_port, state_port: ports to bind, 0 = a free one (see :attr:`motion_address`,
-            :attr:`state_address`).
+            :attr:`state_address`); a real VAL3 server uses 11000 and 11002.
+        robot: the :class:`SimulatedRobot` to drive (default a :class:`KinematicRobot`).
         n_joints: joints used of the 10 slots.
         joint_limits_rad: (low, high) per joint [rad]; default :data:`TX90_JOINT_LIMITS_RAD`.
         joint_rate_hz, status_rate_hz: state streaming rates [Hz].
@@ -571,10 +571,10 @@ class SimpleMessageServer:
 
     def __init__(
         self,
-        robot: SimulatedRobot | None = None,
         host: str = "127.0.0.1",
         motion_port: int = 0,
         state_port: int = 0,
+        robot: SimulatedRobot | None = None,
         *,
         n_joints: int = 6,
         joint_limits_rad: Sequence[tuple[float, float]] | None = None,

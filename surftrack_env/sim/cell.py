@@ -324,11 +324,14 @@ class PolishingCell:
                     continue
                 n += 1
                 fn_sum += fn
-                # on A (robot): +fn·normalOnB, friction −(f1·d1 + f2·d2) (tests/test_sim_cell.py)
+                # Force on A (robot) = fn·normalOnB + f1·d1 + f2·d2. PyBullet flips the normal to
+                # the query order but not the friction directions, whose sign follows the internal
+                # pair order (robot created before the contact boxes). Checked physically in
+                # tests/test_sim.py (friction opposes sliding; joint-torque balance).
                 nb, f1, d1, f2, d2 = pt[7], pt[10], pt[11], pt[12], pt[13]
-                ax = fn * nb[0] - f1 * d1[0] - f2 * d2[0]
-                ay = fn * nb[1] - f1 * d1[1] - f2 * d2[1]
-                az = fn * nb[2] - f1 * d1[2] - f2 * d2[2]
+                ax = fn * nb[0] + f1 * d1[0] + f2 * d2[0]
+                ay = fn * nb[1] + f1 * d1[1] + f2 * d2[1]
+                az = fn * nb[2] + f1 * d1[2] + f2 * d2[2]
                 rx, ry, rz = pt[5][0] - sx, pt[5][1] - sy, pt[5][2] - sz
                 fx += ax
                 fy += ay

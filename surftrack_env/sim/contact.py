@@ -123,10 +123,13 @@ class PolylineSurface:
         qx = ax + t * dx
         qz = az + t * dz
         d = np.hypot(cx_mm - qx, cz_mm - qz)
-        # local minima of the distance along the chain (plateaus count once)
+        # Local minima of the distance over the curve: every segment whose closest point is
+        # interior (0 < t < 1) is one; a vertex is one when the chain's distance has a minimum
+        # there (plateaus count once).
         n = len(d)
+        interior = (t > 0.0) & (t < 1.0)
         if n == 1:
-            idx = np.array([0])
+            chain_min = np.ones(1, dtype=bool)
         else:
             left = np.empty(n, dtype=bool)
             right = np.empty(n, dtype=bool)
@@ -134,7 +137,8 @@ class PolylineSurface:
             left[1:] = d[1:] <= d[:-1]
             right[-1] = True
             right[:-1] = d[:-1] < d[1:]
-            idx = np.flatnonzero(left & right)
+            chain_min = left & right
+        idx = np.flatnonzero(interior | chain_min)
         idx = idx[d[idx] < reach]
         if idx.size == 0:
             return []

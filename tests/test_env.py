@@ -1,0 +1,179 @@
+"""SurfTrack-v0: Gymnasium contract, determinism, observations, termination and bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
+from surftrack_env.env import OBS_DIM, EnvError, SurfTrackEnv
+from surftrack_env.profiles import SegmentBuilder
+from surftrack_env.sim.cell import LOG_FIELDS
+
+
+def _short(length_mm: float = 16.0):
+    """A short bumpy profile: flat, a gentle crest, flat — episodes of ~8 s of travel."""
+    turn = np.radians(4.0)
+    b = SegmentBuilder().flat(4.0).convex_arc(-turn, radius_mm=30.0)
+    b = b.concave_arc(0.0, radius_mm=30.0).flat(length_mm - 8.2)
+    return b.build(
+        "short", contact_start_mm=2.5, contact_end_mm=length_mm - 1.5, trim_windows_mm=((2.5, 2.8),)
+    )
+
+
+@pytest.fixture(scope="module")
+def short_profile():
+    return _short()
+
+
+def test_registered_by_string_entry_point_without_importing_pybullet():
+    code = (
+        "import sys, gymnasium as gym, surftrack_env; "
+        "spec = gym.spec('SurfTrack-v0'); "
+        "assert spec.entry_point == 'surftrack_env.env:SurfTrackEnv', spec.entry_point; "
+        "assert 'pybullet' not in sys.modules, 'importing surftrack_env started pybullet'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_check_env_passes(short_profile):
+    env = SurfTrackEnv(profile=short_profile)
+    # the GUI render mode needs a display; rgb_array is checked below
+    check_env(env, skip_render_check=True)
+    env.close()
+
+
+def test_same_seed_gives_identical_trajectories(short_profile):
+    def rollout(seed):
+        env = gym.make("SurfTrack-v0", profile=short_profile, action_mode="eps_gains")
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        rng = np.random.default_rng(0)
+        for _ in range(12):
+            obs, r, term, trunc, _ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+            out.append(np.append(obs, r))
+            if term or trunc:
+                break
+        env.close()
+        return np.concatenate(out)
+
+    a, b, c = rollout(5), rollout(5), rollout(6)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_episode_runs_to_truncation_with_a_complete_log(short_profile):
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (OBS_DIM,) and env.observation_space.contains(obs)
+    assert info["force_d_n"] == 15.0
+    a = env.tuning.action_for(env.tuning.base.__class__(eps=0.12, kp=1.88, ki=0.06, kd=0.0022))
+    steps, terms = 0, []
+    while True:
+        obs, _, term, trunc, info = env.step(a.astype(np.float32))
+        steps += 1
+        terms.append(info["reward_terms"])
+        assert set(info["reward_terms"]) == {"force", "smooth", "termination"}
+        if term or trunc:
+            break
+    assert trunc and not term
+    assert info["eps"] == pytest.approx(0.12)
+    log = env.episode_log()
+    assert set(LOG_FIELDS) <= set(log)
+    track = log["phase"] == 1
+    assert log["force_meas_n"][track].mean() == pytest.approx(15.0, abs=0.15)
+    assert log["phase"][-1] == 3  # lifted off: the log holds the whole run
+    # progress observation went from ~0 to ~1
+    assert 0.9 < obs[5] < 1.1
+    env.close()
+
+
+def test_actions_map_to_declared_gain_limits(short_profile):
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps_gains")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([1.0, -1.0, 1.0, -1.0], dtype=np.float32))
+    lim = env.tuning_limits
+    assert info["eps"] == pytest.approx(lim.eps[1])
+    assert info["kp"] == pytest.approx(1.88 * lim.kp_scale[0])
+    assert info["ki"] == pytest.approx(0.06 * lim.ki_scale[1])
+    assert info["kd"] == pytest.approx(0.0022 * lim.kd_scale[0])
+    env.close()
+
+
+def test_unstable_cell_terminates_on_the_force_limit(short_profile):
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps", cell={"stiffness_n_mm": 45.0})
+    env.reset(seed=0)
+    term = False
+    for _ in range(60):
+        _, _, term, trunc, info = env.step(np.array([-1.0], dtype=np.float32))
+        if term or trunc:
+            break
+    assert term
+    assert info["reward_terms"]["termination"] < 0
+    assert "limit" in info["termination_reason"] or "contact" in info["termination_reason"]
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"bogus": 1}, "bogus"),
+        ({"action_mode": "gains"}, "action_mode"),
+        ({"decision_interval": 0}, "decision_interval"),
+        ({"force_d_n": -3.0}, "force_d_n"),
+        ({"cell": {"stiffnes_n_mm": 10}}, "stiffnes_n_mm"),
+        ({"cell": {"stiffness_n_mm": -10}}, "stiffness_n_mm"),
+        ({"randomization": {"latency": (0, 1)}}, "latency"),
+        ({"profile": "exp9"}, "exp9"),
+        ({"render_mode": "video"}, "render_mode"),
+    ],
+)
+def test_bad_arguments_name_the_parameter(kwargs, match):
+    with pytest.raises((EnvError, TypeError), match=match):
+        SurfTrackEnv(**kwargs)
+
+
+def test_bad_actions_are_refused(short_profile):
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps_gains")
+    env.reset(seed=0)
+    with pytest.raises(EnvError, match="NaN"):
+        env.step(np.array([0.0, np.nan, 0.0, 0.0], dtype=np.float32))
+    with pytest.raises(EnvError, match=r"\[-1, 1\]"):
+        env.step(np.array([0.0, 3.0, 0.0, 0.0], dtype=np.float32))
+    with pytest.raises(EnvError, match="shape"):
+        env.step(np.array([0.0], dtype=np.float32))
+    env.close()
+
+
+def test_unreachable_profile_fails_at_reset_with_a_reason(short_profile):
+    env = SurfTrackEnv(profile=short_profile, cell={"p_B_workpiece_m": (1.3, 0.05, 0.3)})
+    with pytest.raises(ValueError, match="cannot reach"):
+        env.reset(seed=0)
+
+
+def test_rgb_array_render(short_profile):
+    env = SurfTrackEnv(profile=short_profile, render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+    assert img.std() > 1.0  # not a blank frame
+    env.close()
+
+
+def test_generator_profiles_and_randomization_never_use_reserved_sets():
+    env = SurfTrackEnv(profile="generator", randomize=True)
+    reserved = env._generator.reserved_sha256()
+    seen = set()
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        assert env.profile.sha256 not in reserved
+        seen.add(env.profile.sha256)
+        assert 6.0 <= info["force_d_n"] <= 15.0
+        assert 14.0 <= info["cell"]["stiffness_n_mm"] <= 20.0
+    assert len(seen) == 3
+    env.close()
