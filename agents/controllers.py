@@ -45,9 +45,14 @@ SPEC_FORMS = (
 )
 
 _LEARNED = {
-    # kind: (module, class, CLI option, file the other engineer writes)
-    "schedule": ("agents.schedule", "GainSchedule", "--schedule", "agents/schedule.py"),
-    "onnx": ("agents.onnx_policy", "OnnxPolicyTuner", "--onnx", "agents/onnx_policy.py"),
+    # kind: (module, classes whose .load(path) gives a Tuner (first found), option, file)
+    "schedule": (
+        "agents.schedule",
+        ("ScheduleTuner", "GainSchedule"),
+        "--schedule",
+        "agents/schedule.py",
+    ),
+    "onnx": ("agents.onnx_policy", ("OnnxPolicyTuner",), "--onnx", "agents/onnx_policy.py"),
 }
 
 
@@ -67,6 +72,8 @@ class ControllerSpec:
         label: report name; filled from the tuner by :func:`preflight` for learned kinds.
         prefer_best: SB3 run folders: load ``best_model.zip``.
         action_mode, env_kwargs: what the tuner requires (filled by :func:`preflight`).
+        profile_sha256, profile_name: a tuner made for one profile (a gain schedule) runs only
+            on the profile with this checksum.
     """
 
     kind: str
@@ -77,6 +84,8 @@ class ControllerSpec:
     prefer_best: bool = False
     action_mode: str = ""
     env_kwargs: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
+    profile_sha256: str | None = None
+    profile_name: str | None = None
 
     @property
     def key(self) -> tuple:
@@ -128,7 +137,9 @@ def parse_controller(text: str) -> ControllerSpec:
             except ValueError:
                 raise ControllerSpecError(f"controller {text!r}: {v!r} is not a number") from None
         try:
-            point = GainPoint(vals["eps"], vals.get("kp", 1.0), vals.get("ki", 1.0), vals.get("kd", 1.0))
+            point = GainPoint(
+                vals["eps"], vals.get("kp", 1.0), vals.get("ki", 1.0), vals.get("kd", 1.0)
+            )
         except GridError as exc:
             raise ControllerSpecError(f"controller {text!r}: {exc}") from None
         return ControllerSpec.fixed(point)
@@ -149,20 +160,25 @@ def env_spaces() -> tuple[Any, dict[str, Any]]:
 
 
 def _load_learned(kind: str, path: str) -> Any:
-    module, cls_name, option, file = _LEARNED[kind]
+    module, cls_names, option, file = _LEARNED[kind]
     try:
         mod = importlib.import_module(module)
     except ModuleNotFoundError as exc:
         if exc.name in (module, module.rpartition(".")[0]):
             raise ControllerSpecError(
-                f"{option} needs {file} ({module}.{cls_name}), which is not in this checkout yet"
+                f"{option} needs {file} ({module}.{cls_names[0]}), which is not in this "
+                "checkout yet"
             ) from exc
         raise ControllerSpecError(
             f"{option}: {file} needs the package {exc.name!r}, which is not installed"
         ) from exc
-    klass = getattr(mod, cls_name, None)
-    if klass is None or not hasattr(klass, "load"):
-        raise ControllerSpecError(f"{option}: {module} has no {cls_name}.load(path)")
+    klass = next(
+        (getattr(mod, n) for n in cls_names if hasattr(getattr(mod, n, None), "load")), None
+    )
+    if klass is None:
+        raise ControllerSpecError(
+            f"{option}: {module} has none of {', '.join(n + '.load(path)' for n in cls_names)}"
+        )
     try:
         return klass.load(path)
     except (ControllerSpecError, ModelLoadError):
@@ -170,7 +186,9 @@ def _load_learned(kind: str, path: str) -> Any:
     except FileNotFoundError as exc:
         raise ModelLoadError(f"{option} {path}: no such file ({exc})") from exc
     except Exception as exc:
-        raise ModelLoadError(f"{option} {path}: cannot be loaded ({type(exc).__name__}: {exc})") from exc
+        raise ModelLoadError(
+            f"{option} {path}: cannot be loaded ({type(exc).__name__}: {exc})"
+        ) from exc
 
 
 def _check_tuner(tuner: Any, spec: ControllerSpec, obs_space: Any, act_spaces: dict) -> None:
@@ -247,14 +265,19 @@ def preflight(specs: list[ControllerSpec]) -> list[ControllerSpec]:
         except (ModelLoadError, ControllerSpecError) as exc:
             errors.append(str(exc))
             continue
+        sched = getattr(tuner, "schedule", None)
         out.append(
             replace(
                 spec,
                 label=spec.label or str(tuner.name),
                 action_mode=str(tuner.action_mode),
                 env_kwargs=dict(tuner.env_kwargs or {}),
+                profile_sha256=getattr(sched, "profile_sha256", None),
+                profile_name=getattr(sched, "profile_name", None),
             )
         )
     if errors:
-        raise ModelLoadError("; ".join(errors) if len(errors) == 1 else "\n  " + "\n  ".join(errors))
+        raise ModelLoadError(
+            "; ".join(errors) if len(errors) == 1 else "\n  " + "\n  ".join(errors)
+        )
     return out

@@ -129,7 +129,16 @@ def episode_metrics(
             rms_err_n=float(np.sqrt(np.mean((fm - fd) ** 2))),
         )
     else:
-        for k in ("mean_n", "min_n", "max_n", "var_n2", "std_n", "band_n", "fluct_pct", "rms_err_n"):
+        for k in (
+            "mean_n",
+            "min_n",
+            "max_n",
+            "var_n2",
+            "std_n",
+            "band_n",
+            "fluct_pct",
+            "rms_err_n",
+        ):
             out[k] = None
     m_x = np.asarray(log["m_x_mm"], dtype=float)[mask]
     out["var_convex_n2"] = _var(fm[_region_mask(m_x, profile, "convex")])
@@ -141,7 +150,7 @@ def episode_metrics(
     for key in ("eps", "kp", "ki", "kd"):
         g = np.asarray(log[key], dtype=float)[mask]
         out[f"{key}_mean"] = float(g.mean()) if g.size else None
-    x_track = np.asarray(log["x_d_mm"], dtype=float)[np.asarray(log["phase"]) == _TRACK]
+    x_track = np.asarray(log["x_d_mm"], dtype=float)[np.asarray(log["phase"]) >= _TRACK]
     span = profile.contact_end_mm - profile.contact_start_mm
     reached = float(x_track.max()) if x_track.size else profile.contact_start_mm
     out["coverage"] = float(np.clip((reached - profile.contact_start_mm) / span, 0.0, 1.0))

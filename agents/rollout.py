@@ -57,9 +57,7 @@ class EpisodeResult:
     reset_info: dict[str, Any] = field(default_factory=dict)
 
 
-def make_env_kwargs(
-    base: Mapping[str, Any], tuner: Tuner, profile: Any
-) -> dict[str, Any]:
+def make_env_kwargs(base: Mapping[str, Any], tuner: Tuner, profile: Any) -> dict[str, Any]:
     """gym.make kwargs for `tuner` on `profile`: `base` (the user's), then what the tuner requires
     (it wins, with a warning on a conflict), its action mode, and the profile."""
     kw = dict(base)

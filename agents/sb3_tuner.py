@@ -297,7 +297,9 @@ def load_sb3_tuner(
             with stats_path.open("rb") as fh:
                 vecnorm = pickle.load(fh)
         except Exception as exc:
-            raise ModelLoadError(f"{stats_path}: cannot read VecNormalize statistics ({exc})") from exc
+            raise ModelLoadError(
+                f"{stats_path}: cannot read VecNormalize statistics ({exc})"
+            ) from exc
         rms = getattr(vecnorm, "obs_rms", None)
         if not hasattr(vecnorm, "normalize_obs") or rms is None:
             raise ModelLoadError(f"{stats_path}: not a VecNormalize pickle")

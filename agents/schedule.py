@@ -46,8 +46,9 @@ from typing import Any
 import numpy as np
 
 from surftrack_env.controller import ControllerGains
-from surftrack_env.profiles import Profile, _atomic_write_text, get_profile
+from surftrack_env.profiles import Profile, get_profile
 from surftrack_env.tuning import ACTION_MODES, TuningLimits
+from surftrack_env.util import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -422,9 +423,9 @@ class GainSchedule:
         if path.suffix.lower() != ".json":
             raise ScheduleError("path", f"a schedule file ends in .json, got {path.name!r}")
         csv_path = path.with_suffix(".csv")
-        _atomic_write_text(csv_path, self.to_csv_text())
+        atomic_write_text(csv_path, self.to_csv_text())
         doc = self.to_dict(table_csv=csv_path.name)
-        _atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+        atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
         log.info("wrote gain schedule %s (%d points) and %s", path, len(self), csv_path.name)
         return path, csv_path
 
@@ -693,9 +694,6 @@ def smooth(
 # the Tuner for evaluate.py
 # ---------------------------------------------------------------------------------------------
 
-#: env kwargs a tuner must not impose (evaluate.py chooses them, or they are the tuner's mode).
-_NOT_TUNER_KWARGS = ("profile", "randomize", "randomization", "render_mode", "action_mode")
-
 
 class ScheduleTuner:
     """Runs a :class:`GainSchedule` in ``SurfTrack-v0`` (the Tuner protocol of docs/interfaces.md).
@@ -724,18 +722,19 @@ class ScheduleTuner:
         self.schedule = schedule
         self.name = name or f"schedule:{schedule.profile_name}"
         self.action_mode = schedule.action_mode
-        kw = {
-            k: v
-            for k, v in schedule.source.get("env_kwargs", {}).items()
-            if k not in _NOT_TUNER_KWARGS
+        self.action_dim = 1 if schedule.action_mode == "eps" else 4
+        # what defines the scheduled gains' meaning in the env: set-points, limits, interval, and
+        # the settings that give the base gains (checked again at reset)
+        kw: dict[str, Any] = {
+            "force_d_n": schedule.force_d_n,
+            "dx_mm": schedule.dx_mm,
+            "tuning_limits": {k: list(v) for k, v in asdict(schedule.limits).items()},
         }
-        kw.update(
-            force_d_n=schedule.force_d_n,
-            dx_mm=schedule.dx_mm,
-            tuning_limits={k: list(v) for k, v in asdict(schedule.limits).items()},
-        )
         if schedule.decision_interval is not None:
             kw["decision_interval"] = schedule.decision_interval
+        settings = schedule.source.get("env_kwargs", {}).get("settings")
+        if settings is not None:
+            kw["settings"] = settings
         self.env_kwargs: dict[str, Any] = kw
         self.lead_mm = lead_mm
         self.check_profile = check_profile

@@ -44,7 +44,6 @@ out-of-range values raise :class:`EnvError` naming the parameter).
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -53,6 +52,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .controller import ControllerGains
+from .observation import OBS_DIM, build_observation
 from .profiles import Profile, ProfileError, ProfileGenerator, get_profile
 from .sensor import SensorConfig
 from .sim.cell import CellConfig, PolishingCell
@@ -61,8 +61,6 @@ from .tuning import ACTION_MODES, TuningLimits, TuningSpace
 
 log = logging.getLogger(__name__)
 
-OBS_DIM = 21
-PREVIEW_MM = (2.0, 5.0, 10.0)
 
 #: Domain-randomisation ranges (used when ``randomize=True``), each (low, high).
 DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
@@ -418,35 +416,19 @@ class SurfTrackEnv(gym.Env):
     def _observation(self, forces: np.ndarray | None = None) -> np.ndarray:
         cell = self.cell
         assert cell is not None
-        fd = self.force_d_n
-        fw = self._forces if forces is None else forces
-        prof = self.profile
-        r = cell.controller_config.ball_radius_mm
-        q = cell.robot.read_q()
-        p_B, _ = cell.kin.tool_pose(q)
+        p_B, _ = cell.kin.tool_pose(cell.robot.read_q())
         o = cell.config.p_B_workpiece_m
-        x_c = (p_B[0] - o[0]) * 1e3
-        z_c = (p_B[2] - o[2]) * 1e3
-        m_x = float(prof.contact_x_for_centre(x_c, r))
-        span = max(prof.contact_end_mm - prof.contact_start_mm, 1e-6)
-        obs = np.empty(OBS_DIM, dtype=np.float32)
-        obs[0] = (fw.mean() - fd) / fd
-        obs[1] = fw.std() / fd
-        obs[2] = (fw.max() - fd) / fd
-        obs[3] = (fw.min() - fd) / fd
-        obs[4] = (fw[-1] - fd) / fd
-        obs[5] = (x_c - prof.contact_start_mm) / span
-        obs[6] = np.clip(z_c - float(prof.centre_height_at(x_c, r)), -10.0, 10.0)
-        obs[7] = math.sin(float(prof.phi_at(m_x)))
-        obs[8] = float(prof.curvature_at(m_x)) * r
-        for i, d in enumerate(PREVIEW_MM):
-            obs[9 + i] = math.sin(float(prof.phi_at(m_x + d)))
-            obs[12 + i] = float(prof.curvature_at(m_x + d)) * r
-        obs[15:19] = 0.0
-        obs[15 : 15 + len(self._action)] = self._action
-        obs[19] = fd / 15.0
-        obs[20] = cell.controller.dx_mm / 0.012 if cell.phase == "track" else self.dx_mm / 0.012
-        return obs
+        dx = cell.controller.dx_mm if cell.phase == "track" else self.dx_mm
+        return build_observation(
+            self._forces if forces is None else forces,
+            (p_B[0] - o[0]) * 1e3,
+            (p_B[2] - o[2]) * 1e3,
+            self.profile,
+            self._action,
+            self.force_d_n,
+            dx,
+            cell.controller_config.ball_radius_mm,
+        )
 
     # ------------------------------------------------------------------ extras
     def episode_log(self) -> dict[str, np.ndarray]:

@@ -1,0 +1,525 @@
+"""Turn a trained tuner into what a real cell can run: a gain schedule and an ONNX policy.
+
+**Gain schedule** (:func:`export_schedule`): the target profile's CAD is known ahead, so the
+deterministic policy is rolled out once in the simulator on it — ``gym.make("SurfTrack-v0",
+**training env_kwargs, profile=target, randomize=False)`` (plus the caller's overrides, e.g. the
+cell's F_d and Δx) — the gains it applied are read from ``env.unwrapped.episode_log()`` (track
+phase less its first row, which is the approach's last cycle: x_d_mm, eps, kp, ki, kd), reduced to a table on a regular x grid, optionally smoothed,
+bounded to the declared limits and written with :meth:`GainSchedule.save`. A roll-out that ends in
+a safety termination is refused: its schedule would stop mid-part.
+
+**ONNX policy** (:func:`export_onnx`): the deterministic actor only —
+
+- PPO/A2C (``ActorCriticPolicy``): ``action_net(mlp_extractor.forward_actor(features(obs)))``,
+  the Gaussian mean (tanh of it with gSDE ``squash_output``);
+- SAC: ``tanh(mu(latent_pi(features(obs))))``;
+- TD3/DDPG: ``mu(features(obs))`` (ends in tanh);
+
+input ``"obs"`` float32 (batch, obs_dim), output ``"action"`` float32 (batch, act_dim), opset ≥ 17,
+plus the JSON sidecar of :mod:`agents.onnx_policy` (normalisation, clipping, gain mapping, shapes,
+env kwargs, checksums). After writing, the graph is run with onnxruntime on random observations
+and compared with the torch actor (:class:`ExportError` above 1e-5).
+
+The model is loaded with :func:`agents.sb3_tuner.load_sb3_tuner` (run folder or ``.zip``,
+VecNormalize statistics and config.yml found as evaluation finds them).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import io
+import json
+import logging
+import math
+import pickle
+import re
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import surftrack_env  # registers SurfTrack-v0
+from surftrack_env.util import atomic_write_bytes, atomic_write_text
+
+from .controllers import env_spaces
+from .onnx_policy import INPUT_NAME, MIN_OPSET, OUTPUT_NAME, SIDECAR_SCHEMA, OnnxPolicy, sha256_file
+from .rollout import run_episode
+from .sb3_tuner import REQUIRED_ENV_KEYS, ModelLoadError, SB3Tuner, _read_config, load_sb3_tuner
+from .schedule import SMOOTHING_METHODS, GainSchedule
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ExportError",
+    "LoadedModel",
+    "export_onnx",
+    "export_schedule",
+    "load_model",
+    "rollout_env_kwargs",
+]
+
+#: ONNX vs torch agreement demanded by the post-export check (float32 actor).
+CHECK_ATOL = 1e-5
+
+
+class ExportError(ValueError):
+    """The model cannot be exported (unsupported policy, failed roll-out, graph mismatch)."""
+
+
+@dataclass
+class LoadedModel:
+    """A model ready for export.
+
+    Attributes:
+        tuner: the SB3 model with its normalisation (:class:`SB3Tuner`).
+        env_kwargs: the training env kwargs (config.yml, plus ``action_mode``), or the caller's
+            for a bare ``.zip``.
+        model_path: the ``.zip``; model_sha256: its SHA-256.
+        vecnormalize_path, vecnormalize_sha256: the statistics file and its SHA-256 (or None).
+        config_path: config.yml (or None).
+    """
+
+    tuner: SB3Tuner
+    env_kwargs: dict[str, Any]
+    model_path: Path
+    model_sha256: str
+    vecnormalize_path: Path | None
+    vecnormalize_sha256: str | None
+    config_path: Path | None
+
+    @property
+    def algo(self) -> str:
+        """The SB3 algorithm class name ("PPO", "SAC", …)."""
+        return type(self.tuner.model).__name__
+
+
+def _jsonable(obj: Any) -> Any:
+    """A JSON-safe copy (tuples → lists, numpy scalars → floats, anything else → str)."""
+    return json.loads(
+        json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+    )
+
+
+def load_model(
+    path: str | Path,
+    prefer_best: bool = False,
+    vecnormalize: str | Path | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> LoadedModel:
+    """Load a run folder or model ``.zip`` for export (checks spaces against SurfTrack-v0).
+
+    Args:
+        path: run folder or ``.zip`` (see :mod:`agents.sb3_tuner`).
+        prefer_best: in a run folder, export ``best_model.zip``.
+        vecnormalize: an explicit VecNormalize pickle (overrides the one found beside the model).
+        env_kwargs: env kwargs for a model without config.yml; merged over config.yml's otherwise.
+
+    Raises:
+        ModelLoadError: unreadable model, spaces that differ from the env's, missing statistics.
+    """
+    obs_space, act_spaces = env_spaces()
+    tuner = load_sb3_tuner(path, obs_space, act_spaces, prefer_best=prefer_best)
+    if vecnormalize is not None:
+        vp = Path(vecnormalize)
+        try:
+            with vp.open("rb") as fh:
+                vn = pickle.load(fh)
+        except Exception as exc:
+            raise ModelLoadError(f"{vp}: cannot read VecNormalize statistics ({exc})") from exc
+        mean = getattr(getattr(vn, "obs_rms", None), "mean", None)
+        if not hasattr(vn, "normalize_obs") or np.shape(mean) != obs_space.shape:
+            raise ModelLoadError(
+                f"{vp}: not VecNormalize statistics for observations of shape {obs_space.shape}"
+            )
+        vn.training, vn.norm_reward = False, False
+        tuner.vecnormalize = vn
+        tuner.files["vecnormalize"] = str(vp)
+    cfg_path = Path(tuner.files["config"]) if tuner.files.get("config") else None
+    cfg = _read_config(cfg_path)
+    kw = dict(cfg.get("env_kwargs") or {})
+    kw.update(env_kwargs or {})
+    if kw.get("action_mode", tuner.action_mode) != tuner.action_mode:
+        raise ModelLoadError(
+            f"env_kwargs action_mode {kw['action_mode']!r} differs from the model's "
+            f"{tuner.action_mode!r}"
+        )
+    kw["action_mode"] = tuner.action_mode
+    mp = Path(tuner.files["model"])
+    vpath = Path(tuner.files["vecnormalize"]) if tuner.files.get("vecnormalize") else None
+    return LoadedModel(
+        tuner=tuner,
+        env_kwargs=kw,
+        model_path=mp,
+        model_sha256=sha256_file(mp),
+        vecnormalize_path=vpath,
+        vecnormalize_sha256=sha256_file(vpath) if vpath else None,
+        config_path=cfg_path,
+    )
+
+
+def rollout_env_kwargs(
+    train_env_kwargs: dict[str, Any], profile: str, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The training env kwargs with ``profile`` = target, ``randomize=False``, then ``overrides``."""
+    kw = {k: v for k, v in train_env_kwargs.items() if k != "render_mode"}
+    kw.update(profile=str(profile), randomize=False)
+    kw.update(overrides or {})
+    return kw
+
+
+def _versions() -> dict[str, str]:
+    import onnx
+    import onnxruntime
+    import stable_baselines3
+    import torch
+
+    return {
+        "surftrack": surftrack_env.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "onnx": onnx.__version__,
+        "onnxruntime": onnxruntime.__version__,
+        "gymnasium": gym.__version__,
+    }
+
+
+def _source(m: LoadedModel, command: str) -> dict[str, Any]:
+    return {
+        "algo": m.algo,
+        "model_path": str(m.model_path),
+        "model_sha256": m.model_sha256,
+        "vecnormalize_path": str(m.vecnormalize_path) if m.vecnormalize_path else None,
+        "vecnormalize_sha256": m.vecnormalize_sha256,
+        "config_path": str(m.config_path) if m.config_path else None,
+        "export_command": command,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "versions": _versions(),
+    }
+
+
+def _make_env(m: LoadedModel, kw: dict[str, Any]) -> gym.Env:
+    env = gym.make("SurfTrack-v0", **kw)
+    obs_m = m.tuner.model.observation_space
+    act_m = m.tuner.model.action_space
+    if obs_m.shape != env.observation_space.shape or act_m.shape != env.action_space.shape:
+        env.close()
+        raise ModelLoadError(
+            f"model {m.model_path}: spaces obs {obs_m.shape} / action {act_m.shape} differ from "
+            f"the export env's {env.observation_space.shape} / {env.action_space.shape}"
+        )
+    return env
+
+
+# ---------------------------------------------------------------------------------------------
+# gain schedule
+# ---------------------------------------------------------------------------------------------
+
+
+def slug(name: str) -> str:
+    """A file-name-safe form of a profile name ("heldout_03", "gen_42")."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "profile"
+
+
+def export_schedule(
+    m: LoadedModel,
+    profile: str,
+    out_path: str | Path | None = None,
+    *,
+    grid_mm: float = 0.5,
+    smoothing: str = "none",
+    window_mm: float = 0.0,
+    polyorder: int = 2,
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+    command: str = "",
+) -> GainSchedule:
+    """Roll the deterministic policy out on ``profile`` and tabulate its gains against x_d.
+
+    Args:
+        m: the loaded model (:func:`load_model`).
+        profile: the target profile spec (``"exp1"``, ``"heldout:3"``, a CSV path).
+        out_path: where to write the schedule ``.json`` (the ``.csv`` goes beside it); ``None``
+            writes nothing.
+        grid_mm: table spacing [mm].
+        smoothing, window_mm, polyorder: see :func:`agents.schedule.smooth`.
+        seed: roll-out seed (sensor noise).
+        overrides: env kwargs applied after the training's (``force_d_n``, ``dx_mm``, ``cell``…).
+        command: the command line, stored as provenance.
+
+    Raises:
+        ExportError: the roll-out ended in a safety termination, or never tracked.
+    """
+    if smoothing not in SMOOTHING_METHODS:
+        raise ExportError(f"smoothing must be one of {SMOOTHING_METHODS}, got {smoothing!r}")
+    kw = rollout_env_kwargs(m.env_kwargs, profile, overrides)
+    env = _make_env(m, kw)
+    try:
+        res = run_episode(env, m.tuner, seed=seed)
+        base = env.unwrapped
+        if res.terminated:
+            raise ExportError(
+                f"the policy's roll-out on {profile!r} ended in a safety termination "
+                f"({res.reason}) at x_d = {base.cell.controller.x_d_mm:.2f} mm; a schedule of it "
+                "would stop mid-part — check the model and the cell settings on this profile"
+            )
+        lg = res.log
+        track = lg["phase"] == 1
+        # the first track row is the last cycle of the approach (the cell labels a cycle after
+        # running it): it ran with the reset gains and Δx = 0, before the policy's first decision
+        track[np.argmax(track)] = False
+        if np.count_nonzero(track) < 2:
+            raise ExportError(f"the roll-out on {profile!r} has no tracking phase to tabulate")
+        prof = base.profile
+        tun = base.tuning
+        sched = GainSchedule.from_samples(
+            lg["x_d_mm"][track],
+            {c: lg[c][track] for c in ("eps", "kp", "ki", "kd")},
+            grid_mm=grid_mm,
+            smoothing=smoothing,
+            window_mm=window_mm,
+            polyorder=polyorder,
+            action_mode=tun.mode,
+            base_gains=tun.base,
+            limits=tun.limits,
+            profile_name=prof.name,
+            profile_sha256=prof.sha256,
+            force_d_n=float(base.force_d_n),
+            dx_mm=float(base.cell.controller.dx_mm),
+            dt_s=float(base.cell.config.dt_s),
+            decision_interval=int(base.decision_interval),
+            contact_mm=(prof.contact_start_mm, prof.contact_end_mm),
+            source_model_sha256=m.model_sha256,
+            export_command=command,
+            processing={"rollout_seed": int(seed), "rollout_decisions": res.n_decisions},
+            source={
+                k: v
+                for k, v in _source(m, command).items()
+                if k not in ("model_sha256", "export_command")
+            }
+            | {"env_kwargs": _jsonable(kw)},
+        )
+    finally:
+        env.close()
+    if out_path is not None:
+        sched.save(out_path)
+    return sched
+
+
+# ---------------------------------------------------------------------------------------------
+# ONNX
+# ---------------------------------------------------------------------------------------------
+
+
+def _actor_module(model: Any) -> tuple[Any, str]:
+    """(torch module obs → raw action, description of the raw output) for an SB3 model."""
+    import torch
+    from stable_baselines3.common.distributions import (
+        DiagGaussianDistribution,
+        StateDependentNoiseDistribution,
+    )
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.sac.policies import SACPolicy
+    from stable_baselines3.td3.policies import TD3Policy
+
+    policy = model.policy
+
+    class ActorCritic(torch.nn.Module):
+        def __init__(self, p: ActorCriticPolicy) -> None:
+            super().__init__()
+            self.p = p
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            p = self.p
+            features = p.extract_features(obs, p.pi_features_extractor)
+            mean = p.action_net(p.mlp_extractor.forward_actor(features))
+            return torch.tanh(mean) if p.squash_output else mean
+
+    class SACActor(torch.nn.Module):
+        def __init__(self, p: SACPolicy) -> None:
+            super().__init__()
+            self.a = p.actor
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            a = self.a
+            features = a.extract_features(obs, a.features_extractor)
+            return torch.tanh(a.mu(a.latent_pi(features)))
+
+    class TD3Actor(torch.nn.Module):
+        def __init__(self, p: TD3Policy) -> None:
+            super().__init__()
+            self.a = p.actor
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            a = self.a
+            return a.mu(a.extract_features(obs, a.features_extractor))
+
+    if isinstance(policy, ActorCriticPolicy):
+        if not isinstance(
+            policy.action_dist, DiagGaussianDistribution | StateDependentNoiseDistribution
+        ):
+            raise ExportError(
+                f"{type(policy.action_dist).__name__} actions are not supported (continuous Box only)"
+            )
+        kind = "tanh-squashed mean" if policy.squash_output else "gaussian mean (unbounded)"
+        return ActorCritic(policy), kind
+    if isinstance(policy, SACPolicy):
+        return SACActor(policy), "tanh-squashed mean"
+    if isinstance(policy, TD3Policy):
+        return TD3Actor(policy), "tanh output"
+    raise ExportError(
+        f"cannot export a {type(model).__name__} policy ({type(policy).__name__}); supported: "
+        "PPO/A2C, SAC, TD3/DDPG with MLP policies"
+    )
+
+
+def _normalization_doc(vn: Any) -> dict[str, Any]:
+    if vn is None or not getattr(vn, "norm_obs", False):
+        return {"enabled": False}
+    rms = vn.obs_rms
+    return {
+        "enabled": True,
+        "formula": "clip((obs - mean) / sqrt(var + epsilon), -clip_obs, clip_obs)",
+        "mean": np.asarray(rms.mean, dtype=np.float64).tolist(),
+        "var": np.asarray(rms.var, dtype=np.float64).tolist(),
+        "epsilon": float(vn.epsilon),
+        "clip_obs": float(vn.clip_obs),
+        "count": float(rms.count),
+    }
+
+
+def export_onnx(
+    m: LoadedModel,
+    out_path: str | Path,
+    profile: str,
+    *,
+    opset: int = MIN_OPSET,
+    overrides: dict[str, Any] | None = None,
+    command: str = "",
+    n_check: int = 64,
+) -> OnnxPolicy:
+    """Write ``out_path`` (.onnx) and its sidecar (same stem, .json); return them loaded.
+
+    Args:
+        m: the loaded model.
+        out_path: the ``.onnx`` file.
+        profile: the target profile spec (the env is reset on it once, for the gain mapping in
+            use there — the base gains depend on the profile with ``settings="auto"``).
+        opset: ONNX opset (≥ 17).
+        overrides: env kwargs applied after the training's.
+        command: the command line, stored as provenance.
+        n_check: random observations for the ONNX-vs-torch check.
+
+    Raises:
+        ExportError: unsupported policy, or the graph disagrees with the torch actor.
+    """
+    import torch
+
+    out_path = Path(out_path)
+    if out_path.suffix.lower() != ".onnx":
+        raise ExportError(f"the ONNX file must end in .onnx, got {out_path.name!r}")
+    if not (isinstance(opset, int) and opset >= MIN_OPSET):
+        raise ExportError(f"opset must be an integer ≥ {MIN_OPSET}, got {opset!r}")
+    kw = rollout_env_kwargs(m.env_kwargs, profile, overrides)
+    env = _make_env(m, kw)
+    try:
+        env.reset(seed=0)
+        base = env.unwrapped
+        tun = base.tuning
+        prof = base.profile
+        obs_dim = int(env.observation_space.shape[0])
+        act_dim = int(env.action_space.shape[0])
+    finally:
+        env.close()
+    model = m.tuner.model
+    module, raw_kind = _actor_module(model)
+    module = module.to("cpu").eval()
+    dummy = torch.zeros((1, obs_dim), dtype=torch.float32)
+    buf = io.BytesIO()
+    with torch.no_grad(), warnings.catch_warnings():
+        # the TorchScript exporter (dynamo=False) needs no onnxscript; it warns that it is legacy
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            module,
+            (dummy,),
+            buf,
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            opset_version=opset,
+            dynamo=False,
+        )
+    data = buf.getvalue()
+    import onnx
+
+    try:
+        onnx.checker.check_model(onnx.load_from_string(data))
+    except onnx.checker.ValidationError as exc:
+        raise ExportError(f"the exported graph is not valid ONNX: {exc}") from exc
+    atomic_write_bytes(out_path, data)
+    sidecar = {
+        "schema": SIDECAR_SCHEMA,
+        "onnx": {
+            "file": out_path.name,
+            "sha256": sha256_file(out_path),
+            "opset": opset,
+            "input": INPUT_NAME,
+            "output": OUTPUT_NAME,
+        },
+        "algo": m.algo,
+        "observation": {"shape": [obs_dim], "dtype": "float32"},
+        "action": {
+            "shape": [act_dim],
+            "low": [-1.0] * act_dim,
+            "high": [1.0] * act_dim,
+            "raw_output": raw_kind,
+        },
+        "normalization": _normalization_doc(m.tuner.vecnormalize),
+        "postprocess": {
+            "clip": [-1.0, 1.0],
+            "formula": "action = clip(raw, -1, 1); gains = TuningSpace(mode, base, limits).gains(action)",
+        },
+        "tuning": {
+            "mode": tun.mode,
+            "limits": {k: list(v) for k, v in asdict(tun.limits).items()},
+            "base_gains": {"kp": tun.base.kp, "ki": tun.base.ki, "kd": tun.base.kd},
+        },
+        "env_kwargs": _jsonable(m.env_kwargs),
+        # what any env running the policy must use: the training's interval and initial ε, and
+        # the limits its actions are scaled to
+        "tuner_env_kwargs": _jsonable(
+            {k: m.env_kwargs[k] for k in REQUIRED_ENV_KEYS if k in m.env_kwargs}
+            | {"tuning_limits": asdict(tun.limits)}
+        ),
+        "profile": {"name": prof.name, "sha256": prof.sha256},
+        "source": {k: v for k, v in _source(m, command).items() if k != "algo"},
+    }
+    side = out_path.with_suffix(".json")
+    atomic_write_text(side, json.dumps(sidecar, indent=2, allow_nan=False) + "\n")
+    policy = OnnxPolicy.load(out_path, side)
+    _check_against_torch(module, policy, m, obs_dim, n_check)
+    log.info("wrote ONNX policy %s (+ %s), opset %d, %s", out_path, side.name, opset, m.algo)
+    return policy
+
+
+def _check_against_torch(module: Any, policy: OnnxPolicy, m: LoadedModel, obs_dim: int, n: int):
+    import torch
+
+    rng = np.random.default_rng(0)
+    obs = rng.normal(0.0, 1.0, (max(n, 1), obs_dim)).astype(np.float32)
+    vn = m.tuner.vecnormalize
+    if vn is not None and getattr(vn, "norm_obs", False):  # raw obs around the training's
+        obs = (vn.obs_rms.mean + obs * np.sqrt(vn.obs_rms.var)).astype(np.float32)
+    x = policy.normalize(obs)
+    with torch.no_grad():
+        want = module(torch.as_tensor(x)).numpy()
+    got = policy.raw_action(obs)
+    err = float(np.max(np.abs(got - want)))
+    if not math.isfinite(err) or err > CHECK_ATOL:
+        raise ExportError(
+            f"the ONNX graph differs from the torch actor by {err:.3g} (> {CHECK_ATOL}); "
+            "do not deploy it — report the model and versions"
+        )
+    log.debug("ONNX vs torch max |Δaction| = %.3g on %d observations", err, len(obs))

@@ -1,0 +1,709 @@
+"""Final evaluation outputs: report.md, results.json, results.csv and plots (all atomic).
+
+``report.md`` is written last: its presence means the run completed. Tables:
+
+- per paper profile (exp1 → the paper's Table 2, exp2 → Table 5): one row per fixed ε (then the best
+  fixed settings and the learned controllers) with mean/min/max/variance and the change against
+  ε = 0, the paper's numbers beside ours;
+- Table 3: the fluctuation rate (±(max − min)/2 / F_d) of ours next to the paper's and its
+  literature rows;
+- the comparison of all controllers per profile (or a profile × controller matrix for many
+  profiles) and, for several profiles, a summary across them;
+- the grid search (variance vs ε × gains) and the validation selection when run.
+
+Numbers in the tables are means over seeds (per-seed values are in results.json/csv); "± s" is the
+sample standard deviation over seeds and "[±h]" the half-width of the Student-t 95 % CI.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+import os
+import platform
+import subprocess
+import tempfile
+from collections.abc import Mapping, Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .evaluation import ROW_KEYS, EvalConfig, EvalResult, jsonable
+from .metrics import aggregate, pct_change
+
+log = logging.getLogger(__name__)
+
+__all__ = ["FINAL_FILES", "PAPER", "build_meta", "summarise", "write_outputs"]
+
+FINAL_FILES = ("report.md", "results.json", "results.csv")
+
+#: The paper's published results (ZENG et al. 2022): Tables 2 and 5 (F_d, ε rows: mean, min, max,
+#: variance, variance change % as printed) and Table 3 (method, F_d, band ±N, rate ±%).
+PAPER: dict[str, Any] = {
+    "exp1": {
+        "table": "Table 2",
+        "title": "experiment I, continuous smooth surface",
+        "force_d_n": 15.0,
+        "eps_paper": 0.12,
+        "rows": [
+            (0.0, 15.0, 14.2, 15.9, 0.0637, None),
+            (0.12, 15.0, 14.4, 15.5, 0.0255, -60.03),
+        ],
+    },
+    "exp2": {
+        "table": "Table 5",
+        "title": "experiment II, layered (rough) surface",
+        "force_d_n": 6.0,
+        "eps_paper": 0.15,
+        "rows": [
+            (0.0, 6.0, 1.9, 10.8, 1.2098, None),
+            (0.15, 6.0, 3.6, 9.6, 0.5184, -57.15),
+            (0.5, 6.0, 3.0, 9.5, 1.0213, None),
+        ],
+    },
+    "table3": [
+        ("fuzzy PI (Tian 2016)", 10.0, 1.0, 10.0),
+        ("impedance (Yang 2015)", 3.0, 0.5, 16.7),
+        ("adaptive impedance (Xu 2019)", 17.0, 1.5, 8.8),
+        ("this paper (exp. I, ε = 0.12)", 15.0, 0.5, 3.3),
+    ],
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _git(*args: str) -> str | None:
+    try:
+        r = subprocess.run(
+            ["git", *args],
+            cwd=Path(__file__).resolve().parents[1],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return r.stdout.strip() if r.returncode == 0 else None
+
+
+def _version(mod: str) -> str | None:
+    try:
+        from importlib.metadata import version
+
+        return version(mod)
+    except Exception:
+        return None
+
+
+def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = None) -> dict:
+    """Provenance: command, versions, git commit, env kwargs, profiles, controllers, timings."""
+    commit = _git("rev-parse", "HEAD")
+    status = _git("status", "--porcelain") if commit else None
+    meta: dict[str, Any] = {
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": " ".join(argv),
+        "git": {"commit": commit, "dirty": bool(status) if status is not None else None},
+        "versions": {
+            "python": platform.python_version(),
+            "surftrack": _version("surftrack"),
+            "numpy": _version("numpy"),
+            "gymnasium": _version("gymnasium"),
+            "pybullet": _version("pybullet"),
+            "stable_baselines3": _version("stable-baselines3"),
+            "torch": _version("torch"),
+        },
+        "platform": platform.platform(),
+        "env_id": "SurfTrack-v0",
+        "env_kwargs": cfg.env_kwargs,
+        "seeds": list(cfg.seeds),
+        "jobs": cfg.jobs,
+        "select": sorted(cfg.select),
+        "grid": [jsonable(p) for p in cfg.grid],
+        "val_profiles": [p.name for p in cfg.val_profiles],
+        "val_seeds": list(cfg.val_seeds),
+        "profiles": [
+            {
+                "name": p.name,
+                "sha256": p.sha256,
+                "contact_mm": [p.contact_start_mm, p.contact_end_mm],
+                "trim_windows_mm": [list(w) for w in p.trim_windows_mm],
+                "regions": [[r.kind, r.x0_mm, r.x1_mm] for r in p.regions],
+                "layer_height_mm": p.layer_height_mm,
+            }
+            for p in cfg.profiles
+        ],
+        "statistics": (
+            "measured normal force, track phase, samples with x_d outside the trim windows; "
+            "var = population variance per episode; region variances by contact point m_x"
+        ),
+    }
+    if res is not None:
+        meta["controllers"] = [
+            {
+                "label": c.label,
+                "kind": c.kind,
+                "role": c.role,
+                "point": jsonable(c.point) if c.point is not None else None,
+                "path": c.path,
+                "action_mode": c.action_mode,
+                "required_env_kwargs": c.env_kwargs,
+            }
+            for c in res.controllers
+        ]
+        meta["selections"] = jsonable(res.selections)
+        meta["wall_s"] = res.wall_s
+        meta["n_episodes"] = res.n_episodes
+        meta["n_errors"] = sum(1 for r in res.rows if r.get("error"))
+    return meta
+
+
+def summarise(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
+    """(profile, controller) → :func:`~agents.metrics.aggregate` of its rows (errors left out),
+    plus ``role``, ``kind``, ``eps`` and ``force_d_n``."""
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["profile"], r["controller"]), []).append(r)
+    out = {}
+    for k, rs in groups.items():
+        ok = [r for r in rs if not r.get("error")]
+        agg = aggregate(ok)
+        agg["errors"] = len(rs) - len(ok)
+        first = rs[0]
+        agg.update(
+            role=first.get("role"),
+            kind=first.get("kind"),
+            eps=first.get("eps"),
+            force_d_n=next((r["force_d_n"] for r in ok if r.get("force_d_n")), None),
+            selected_from=first.get("selected_from"),
+        )
+        out[k] = agg
+    return out
+
+
+def _m(agg: Mapping[str, Any] | None, key: str) -> float | None:
+    if not agg or not agg.get(key):
+        return None
+    return agg[key]["mean"]
+
+
+def _f(v: float | None, nd: int = 2) -> str:
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def _g(v: float | None, sig: int = 3) -> str:
+    if v is None or not math.isfinite(v):
+        return "—"
+    if v == 0:
+        return "0"
+    if abs(v) >= 1e-3:
+        nd = max(0, sig - 1 - math.floor(math.log10(abs(v))))
+        return f"{v:.{nd}f}"
+    return f"{v:.{sig - 1}e}"
+
+
+def _pct(v: float | None) -> str:
+    return "—" if v is None else f"{v:+.1f} %"
+
+
+def _var_cell(agg: Mapping[str, Any] | None) -> str:
+    v = agg.get("var_n2") if agg else None
+    if not v:
+        return "—"
+    s = _g(v["mean"])
+    if v.get("std") is not None:
+        s += f" ± {_g(v['std'], 2)} [±{_g(v['ci95'], 2)}]"
+    return s
+
+
+def _eps_cell(agg: Mapping[str, Any], label: str) -> str:
+    if agg.get("kind") == "fixed" and agg.get("eps") is not None:
+        e = f"{agg['eps']:g}"
+        if agg.get("role") in ("best_eps", "best_gains"):
+            return f"{label} → {agg.get('selected_from') or e}"
+        return e
+    em = _m(agg, "eps_mean")
+    return f"{label} (ε̄ {em:.3f})" if em is not None else label
+
+
+def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------------------------
+# report sections
+# ----------------------------------------------------------------------------------------------
+
+
+def _ordered_controllers(res: EvalResult) -> list[str]:
+    return [c.label for c in res.controllers]
+
+
+def _paper_table(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequence[str]) -> str:
+    info = PAPER[prof]
+    paper_rows = {r[0]: r for r in info["rows"]}
+    ref = summ.get((prof, "eps=0"))
+    ref_var = _m(ref, "var_n2")
+    head = [
+        "ε",
+        "mean N",
+        "min N",
+        "max N",
+        "variance N² (Δ vs ε=0)",
+        "± std [95 % CI]",
+        "paper mean",
+        "paper min",
+        "paper max",
+        "paper variance (Δ)",
+    ]
+    body = []
+    shown_paper: set[float] = set()
+    for lab in labels:
+        agg = summ.get((prof, lab))
+        if agg is None or agg.get("role") == "grid":
+            continue
+        v = _m(agg, "var_n2")
+        var = agg.get("var_n2")
+        spread = (
+            f"± {_g(var['std'], 2)} [±{_g(var['ci95'], 2)}]"
+            if var and var.get("std") is not None
+            else "—"
+        )
+        d = pct_change(v, ref_var)
+        cell = f"{_g(v)}" + (f" ({d:+.2f} %)" if d is not None and lab != "eps=0" else "")
+        if agg.get("terminated"):
+            cell += f" ⚠ {agg['terminated']}/{agg['n']} terminated"
+        pr = None
+        if agg.get("kind") == "fixed" and agg.get("role") in ("baseline", "reference"):
+            pr = paper_rows.get(agg.get("eps"))
+        if pr is not None:
+            shown_paper.add(pr[0])
+            pd = pr[5] if pr[5] is not None else pct_change(pr[4], paper_rows[0.0][4])
+            pv = f"{pr[4]:.4f}" + (f" ({pd:+.2f} %)" if pr[0] != 0.0 else "")
+            if pr[5] is None and pr[0] != 0.0:
+                pv = pv[:-1] + ", computed)"
+            paper_cells = [f"{pr[1]:.1f}", f"{pr[2]:.1f}", f"{pr[3]:.1f}", pv]
+        else:
+            paper_cells = ["—"] * 4
+        body.append(
+            [
+                _eps_cell(agg, lab),
+                _f(_m(agg, "mean_n")),
+                _f(_m(agg, "min_n")),
+                _f(_m(agg, "max_n")),
+                cell,
+                spread,
+                *paper_cells,
+            ]
+        )
+    for e, pr in paper_rows.items():  # paper rows we did not run
+        if e not in shown_paper:
+            body.append(
+                [
+                    f"{e:g} (paper only)",
+                    "—",
+                    "—",
+                    "—",
+                    "—",
+                    "—",
+                    f"{pr[1]:.1f}",
+                    f"{pr[2]:.1f}",
+                    f"{pr[3]:.1f}",
+                    f"{pr[4]:.4f}",
+                ]
+            )
+    return (
+        f"### {prof} — paper's {info['table']} ({info['title']}, F_d = {info['force_d_n']:g} N)\n\n"
+        + _table(head, body)
+    )
+
+
+def _table3(
+    summ: Mapping[tuple[str, str], dict], profiles: Sequence[str], labels: Sequence[str]
+) -> str:
+    head = ["method", "F_d N", "band N", "rate"]
+    body = [[f"{m} — paper", f"{fd:g}", f"±{b:g}", f"±{r:g} %"] for m, fd, b, r in PAPER["table3"]]
+    for p in profiles:
+        for lab in labels:
+            agg = summ.get((p, lab))
+            if agg is None or agg.get("role") == "grid":
+                continue
+            band, rate = _m(agg, "band_n"), _m(agg, "fluct_pct")
+            fd = agg.get("force_d_n")
+            body.append(
+                [
+                    f"ours: {p}, {_eps_cell(agg, lab) if agg.get('kind') != 'fixed' or agg.get('role') in ('best_eps', 'best_gains') else 'ε = ' + _eps_cell(agg, lab)}",
+                    _f(fd, 1) if fd else "—",
+                    f"±{_f(band)}" if band is not None else "—",
+                    f"±{_f(rate, 1)} %" if rate is not None else "—",
+                ]
+            )
+    return (
+        "### Fluctuation rate — paper's Table 3 (force band / F_d)\n\n"
+        "Band = ±(max − min)/2 of the counted samples, seed mean; rate = band / F_d.\n\n"
+        + _table(head, body)
+    )
+
+
+def _comparison(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequence[str]) -> str:
+    head = [
+        "controller",
+        "ε",
+        "mean N",
+        "min N",
+        "max N",
+        "variance N² ± std [95 % CI]",
+        "Δvar vs ε=0",
+        "Δvar vs best ε",
+        "fluct.",
+        "RMS err N",
+        "var convex N²",
+        "var concave N²",
+        "no contact s",
+        "peak N",
+        "terminated",
+    ]
+    ref = _m(summ.get((prof, "eps=0")), "var_n2")
+    best = _m(summ.get((prof, "best-eps[oracle]")), "var_n2")
+    if best is None:
+        best = _m(summ.get((prof, "best-eps[validation]")), "var_n2")
+    body = []
+    for lab in labels:
+        agg = summ.get((prof, lab))
+        if agg is None:
+            continue
+        v = _m(agg, "var_n2")
+        fl = _m(agg, "fluct_pct")
+        if agg.get("kind") == "fixed":
+            eps_txt = f"{agg['eps']:g}" if agg.get("eps") is not None else "—"
+            if agg.get("selected_from") and agg.get("selected_from") != lab:
+                eps_txt += f" ({agg['selected_from']})"
+        else:
+            em = _m(agg, "eps_mean")
+            eps_txt = f"ε̄ {em:.3f}" if em is not None else "—"
+        body.append(
+            [
+                lab,
+                eps_txt,
+                _f(_m(agg, "mean_n")),
+                _f(_m(agg, "min_n")),
+                _f(_m(agg, "max_n")),
+                _var_cell(agg),
+                _pct(pct_change(v, ref)),
+                _pct(pct_change(v, best)),
+                f"±{fl:.1f} %" if fl is not None else "—",
+                _g(_m(agg, "rms_err_n")),
+                _g(_m(agg, "var_convex_n2")),
+                _g(_m(agg, "var_concave_n2")),
+                _f(_m(agg, "contact_loss_s")),
+                _f(_m(agg, "peak_force_n")),
+                f"{agg['terminated']}/{agg['n']}"
+                + (f" ({agg['errors']} errors)" if agg["errors"] else ""),
+            ]
+        )
+    return f"### {prof}\n\n" + _table(head, body)
+
+
+def _matrix(
+    profiles: Sequence[str], summ: Mapping[tuple[str, str], dict], labels: Sequence[str]
+) -> str:
+    head = ["profile", *labels]
+    body = []
+    for p in profiles:
+        cells = [p]
+        for lab in labels:
+            agg = summ.get((p, lab))
+            cell = _g(_m(agg, "var_n2"))
+            if agg and agg.get("terminated"):
+                cell += f" ⚠{agg['terminated']}"
+            cells.append(cell)
+        body.append(cells)
+    return "### Variance N² per profile (seed mean; ⚠k = k safety terminations)\n\n" + _table(
+        head, body
+    )
+
+
+def _across(
+    profiles: Sequence[str], summ: Mapping[tuple[str, str], dict], labels: Sequence[str]
+) -> str:
+    head = [
+        "controller",
+        "profiles",
+        "mean var/F_d² ×1e4",
+        "geo-mean var ratio vs ε=0",
+        "better than ε=0",
+        "better than best ε",
+        "terminated",
+        "no contact s (total)",
+    ]
+    body = []
+    for lab in labels:
+        norm, ratios, wins0, winsb, term, n, loss = [], [], 0, 0, 0, 0, 0.0
+        for p in profiles:
+            agg = summ.get((p, lab))
+            if agg is None:
+                continue
+            n += 1
+            v = _m(agg, "var_n2")
+            term += agg.get("terminated", 0)
+            loss += _m(agg, "contact_loss_s") or 0.0
+            fd = agg.get("force_d_n")
+            if v is not None and fd:
+                norm.append(v / fd**2)
+            r0 = _m(summ.get((p, "eps=0")), "var_n2")
+            rb = _m(summ.get((p, "best-eps[oracle]")), "var_n2") or _m(
+                summ.get((p, "best-eps[validation]")), "var_n2"
+            )
+            if v is not None and r0:
+                ratios.append(v / r0)
+                wins0 += v < r0
+            if v is not None and rb:
+                winsb += v < rb
+        if not n:
+            continue
+        geo = float(np.exp(np.mean(np.log(ratios)))) if ratios and min(ratios) > 0 else None
+        body.append(
+            [
+                lab,
+                str(n),
+                _g(float(np.mean(norm)) * 1e4) if norm else "—",
+                _g(geo),
+                f"{wins0}/{n}",
+                f"{winsb}/{n}",
+                str(term),
+                _f(loss),
+            ]
+        )
+    return f"### Across the {len(profiles)} profiles\n\n" + _table(head, body)
+
+
+def _grid_section(
+    res: EvalResult, summ: Mapping[tuple[str, str], dict], profiles: Sequence[str]
+) -> str:
+    grid_rows = [
+        r
+        for r in res.rows
+        if r.get("kind") == "fixed" and r.get("role") in ("grid", "baseline", "reference")
+    ]
+    if not any(r.get("role") == "grid" for r in res.rows):
+        return ""
+    out = ["## Fixed-gain grid search (variance N², seed mean)"]
+    for p in profiles:
+        pts: dict[tuple[float, str], float] = {}
+        for r in grid_rows:
+            if r["profile"] != p:
+                continue
+            g = _gains_label(r)
+            agg = summ.get((p, r["controller"]))
+            pts[(r["eps"], g)] = _m(agg, "var_n2")
+        gains = sorted({k[1] for k in pts})
+        epss = sorted({k[0] for k in pts})
+        body = [[f"{e:g}", *(_g(pts.get((e, g))) for g in gains)] for e in epss]
+        out.append(f"### {p}\n\n" + _table(["ε", *gains], body))
+    return "\n\n".join(out)
+
+
+def _gains_label(r: Mapping[str, Any]) -> str:
+    return f"Kp×{r['kp_scale']:g} Ki×{r['ki_scale']:g} Kd×{r['kd_scale']:g}"
+
+
+def _render(
+    res: EvalResult, cfg: EvalConfig, meta: Mapping[str, Any], plots: Sequence[Path], out: Path
+) -> str:
+    summ = summarise(res.rows)
+    labels = _ordered_controllers(res)
+    profiles = [p.name for p in cfg.profiles]
+    lines: list[str] = ["# SurfTrack evaluation report", ""]
+    git = meta.get("git", {})
+    lines += [
+        f"- command: `{meta.get('command', '')}`",
+        f"- created {meta.get('created')} · git {str(git.get('commit') or 'n/a')[:10]}"
+        + (" (uncommitted changes)" if git.get("dirty") else "")
+        + f" · surftrack {meta['versions'].get('surftrack')} · wall {res.wall_s:.0f} s for "
+        f"{res.n_episodes} episodes ({cfg.jobs} process{'es' if cfg.jobs > 1 else ''})",
+        f"- seeds: {', '.join(map(str, cfg.seeds))}; env kwargs: "
+        f"`{json.dumps(jsonable(cfg.env_kwargs)) if cfg.env_kwargs else 'defaults'}` (paper settings: "
+        "exp2's F_d and gains for exp2, exp1's for every other profile)",
+        "- statistics: measured normal force, track phase only, samples whose x_d lies outside the "
+        "profile's trim windows (the paper's excluded approach and separation data); variance = "
+        "population variance of one episode; table values are seed means (± sample std over seeds "
+        "[± 95 % CI half-width]); Δvar = change of the seed-mean variance, the paper's sign "
+        "(−60 % = 60 % lower). Convex/concave variances: samples whose contact point is on the region.",
+    ]
+    best_src = (
+        "the ε grid and the --eps baselines" if cfg.grid else "the --eps baselines only (no --grid)"
+    )
+    if "oracle" in cfg.select:
+        lines.append(
+            f"- **best-eps[oracle]**: per profile, the fixed ε (paper gains) with the lowest seed-mean "
+            f"variance among {best_src}, chosen on the same episodes it is scored on — an oracle "
+            "upper bound for any fixed ε, not a fair held-out baseline."
+            + (
+                " **best-eps+gains[oracle]** also searches the gain multipliers."
+                if any(c.label == "best-eps+gains[oracle]" for c in res.controllers)
+                else ""
+            )
+        )
+    if "validation" in cfg.select:
+        picks = ", ".join(
+            f"{k} = {v['point'].label} (var/F_d² {v['score_var_over_fd2']:.3g})"
+            for k, v in res.selections.items()
+            if k.endswith("[validation]")
+        )
+        lines.append(
+            f"- **validation selection**: one fixed setting for all profiles, chosen on "
+            f"{len(cfg.val_profiles)} validation profiles × seeds {cfg.val_seeds} by the lowest mean "
+            f"variance/F_d²: {picks or 'none (no candidates ran)'}."
+        )
+    errors = [r for r in res.rows if r.get("error")]
+    lines.append("")
+    paper_profs = [p for p in profiles if p in ("exp1", "exp2")]
+    if paper_profs:
+        lines += ["## The paper's tables, ours beside the paper's", ""]
+        for p in paper_profs:
+            lines += [_paper_table(p, summ, labels), ""]
+    t3_profs = profiles if len(profiles) <= 4 else paper_profs
+    if t3_profs:
+        lines += [_table3(summ, t3_profs, labels), ""]
+    lines += ["## All controllers", ""]
+    if len(profiles) <= 4:
+        for p in profiles:
+            lines += [_comparison(p, summ, labels), ""]
+    else:
+        for p in paper_profs:
+            lines += [_comparison(p, summ, labels), ""]
+        lines += [_matrix(profiles, summ, labels), ""]
+    if len(profiles) > 1:
+        lines += [_across(profiles, summ, labels), ""]
+    g = _grid_section(res, summ, profiles)
+    if g:
+        lines += [g, ""]
+    if errors:
+        lines += ["## Failed episodes", ""]
+        lines += [
+            f"- {r['profile']} · {r['controller']} · seed {r['seed']}: {r['error']}"
+            for r in errors[:50]
+        ]
+        lines.append("")
+    lines += ["## Files", ""]
+    lines += ["- `results.json`, `results.csv`: one row per controller × profile × seed"]
+    lines += [f"- `{p.relative_to(out)}`" for p in plots]
+    return "\n".join(lines) + "\n"
+
+
+# ----------------------------------------------------------------------------------------------
+# files
+# ----------------------------------------------------------------------------------------------
+
+
+def _csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
+    extra = sorted({k for r in rows for k in r} - set(ROW_KEYS))
+    cols = list(ROW_KEYS) + extra
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
+    return buf.getvalue()
+
+
+def _plots(res: EvalResult, cfg: EvalConfig, out: Path) -> list[Path]:
+    from .evaluation import _safe
+    from .plots import plot_eps_grid, plot_force_vs_x, plot_gains_vs_x, plot_variance_bars
+
+    summ = summarise(res.rows)
+    labels = _ordered_controllers(res)
+    pdir = out / "plots"
+    paths: list[Path] = []
+    var_summary: dict[str, dict[str, tuple[float, float | None]]] = {}
+    for prof in cfg.profiles:
+        p = prof.name
+        traces = {lab: res.traces[(p, lab)] for lab in labels if (p, lab) in res.traces}
+        stats = {lab: {"var_n2": _m(summ.get((p, lab)), "var_n2")} for lab in traces}
+        fd = next((summ[(p, lab)]["force_d_n"] for lab in labels if (p, lab) in summ), None)
+        r = plot_force_vs_x(traces, prof, fd, pdir / f"force_vs_x_{_safe(p)}.png", stats)
+        if r:
+            paths.append(r)
+        tuned = {
+            lab: tr for lab, tr in traces.items() if summ.get((p, lab), {}).get("kind") != "fixed"
+        }
+        r = plot_gains_vs_x(tuned, prof, pdir / f"gains_vs_x_{_safe(p)}.png")
+        if r:
+            paths.append(r)
+        var_summary[p] = {}
+        for lab in labels:
+            agg = summ.get((p, lab))
+            if agg and agg.get("var_n2"):
+                var_summary[p][lab] = (agg["var_n2"]["mean"], agg["var_n2"]["std"])
+        grid_pts = []
+        for r_ in res.rows:
+            if (
+                r_["profile"] == p
+                and r_.get("kind") == "fixed"
+                and r_.get("role") in ("grid", "baseline", "reference")
+            ):
+                agg = summ.get((p, r_["controller"]))
+                if agg and agg.get("var_n2") and r_["seed"] == cfg.seeds[0]:
+                    grid_pts.append(
+                        (r_["eps"], _gains_label(r_), agg["var_n2"]["mean"], agg["var_n2"]["std"])
+                    )
+        if any(r_.get("role") == "grid" for r_ in res.rows) and grid_pts:
+            r = plot_eps_grid(grid_pts, p, pdir / f"eps_grid_{_safe(p)}.png")
+            if r:
+                paths.append(r)
+    r = plot_variance_bars(var_summary, labels, pdir / "variance.png")
+    if r:
+        paths.append(r)
+    return paths
+
+
+def clear_outputs(out: Path) -> None:
+    """Remove the final files of a previous run in `out` (so an interrupted run cannot leave a
+    stale report that looks complete)."""
+    for name in FINAL_FILES:
+        p = out / name
+        if p.exists():
+            log.warning("removing the previous %s", p)
+            p.unlink()
+
+
+def write_outputs(
+    res: EvalResult, cfg: EvalConfig, meta: dict[str, Any], out: Path
+) -> dict[str, Path]:
+    """Write plots, results.csv, results.json and (last) report.md into `out`; return the paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        plots = _plots(res, cfg, out)
+    except Exception:  # a plotting problem must not lose the numbers
+        log.exception("plotting failed; writing the results without plots")
+        plots = []
+    rows = [jsonable(r) for r in res.rows]
+    paths = {"csv": out / "results.csv", "json": out / "results.json", "report": out / "report.md"}
+    _atomic_write(paths["csv"], _csv_text(rows))
+    doc = {"meta": jsonable(meta), "rows": rows, "validation_rows": jsonable(res.val_rows)}
+    _atomic_write(paths["json"], json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    _atomic_write(paths["report"], _render(res, cfg, meta, plots, out))
+    for i, p in enumerate(plots):
+        paths[f"plot{i}"] = p
+    return paths

@@ -1,0 +1,932 @@
+"""Stable-Baselines3 building blocks for training tuners on ``SurfTrack-v0`` (rl-zoo style).
+
+What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
+
+- :data:`ALGOS`, the algorithm registry (``ppo``, ``sac``, ``td3``);
+- hyperparameter files ``train/hyperparams/<algo>.yml`` in rl-baselines3-zoo's format (a top-level
+  ``SurfTrack-v0:`` entry holding ``n_timesteps``, ``policy``, ``n_envs``, ``normalize``,
+  ``env_kwargs``, ``policy_kwargs`` and the algorithm's keyword arguments), their command-line
+  overrides (``key:value``, values parsed as YAML scalars) and their validation against the
+  algorithm's ``__init__`` signature, so that a typo or a wrong type fails *before* any process
+  or simulation starts (:class:`HyperparameterError`);
+- the environment factory: ``SubprocVecEnv`` (one env per process, ``n_envs > 1``) or
+  ``DummyVecEnv`` of :class:`~stable_baselines3.common.monitor.Monitor`-wrapped envs, optionally
+  inside :class:`~stable_baselines3.common.vec_env.VecNormalize`; evaluation envs over a few
+  *validation* profiles (never the held-out set, :func:`check_profile_use`);
+- callbacks: evaluation with logging, saving the VecNormalize statistics of the best model, and
+  per-episode SurfTrack statistics for TensorBoard.
+
+Hyperparameter values in files and on the command line
+------------------------------------------------------
+YAML 1.1 (PyYAML) reads ``1e-4`` as a *string*; the loader here reads any number in exponent
+notation as a float (``!!float 1e-4``, ``0.0001`` and ``1.0e-4`` work everywhere, rl-zoo included).
+``policy_kwargs`` and ``normalize`` may be mappings or rl-zoo strings such as
+``"dict(net_arch=[64, 64], activation_fn=nn.ReLU)"``: the strings are parsed by a restricted
+literal parser (literals, ``dict(...)``, ``torch.nn`` activations), never ``eval``.
+``learning_rate`` and ``clip_range`` accept rl-zoo's ``"lin_<value>"`` (linear decay to 0).
+"""
+
+from __future__ import annotations
+
+import ast
+import collections.abc
+import contextlib
+import inspect
+import logging
+import multiprocessing
+import os
+import re
+import signal
+import tempfile
+import time
+import types
+import typing
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from importlib.resources import files
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+from stable_baselines3 import PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+from stable_baselines3.common.utils import LinearSchedule
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ALGOS",
+    "DEFAULT_EVAL_PROFILES",
+    "ENV_ID",
+    "AlgorithmError",
+    "EpisodeStatsCallback",
+    "HyperparameterError",
+    "LoggingEvalCallback",
+    "SaveVecNormalizeCallback",
+    "TrainConfigError",
+    "TrainSpec",
+    "atomic_write_text",
+    "build_model",
+    "check_profile_use",
+    "default_hyperparams_path",
+    "dump_yaml",
+    "get_algo",
+    "load_hyperparams",
+    "load_yaml",
+    "make_eval_env",
+    "make_train_env",
+    "parse_key_values",
+    "parse_literal",
+    "parse_scalar",
+    "resolve_env_kwargs",
+    "resolve_spec",
+]
+
+#: The Gymnasium id every tuner trains on (registered by importing :mod:`surftrack_env`).
+ENV_ID = "SurfTrack-v0"
+
+#: Algorithm registry: name on the command line → SB3 class.
+ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+
+#: Validation profiles the evaluation callback cycles through (one episode each by default):
+#: two smooth and two layered parts (0.2 / 0.25 mm), convex and concave regions, the four
+#: shortest-but-one of the set (88–105 mm of contact, ≈ 1 300 decisions in all).
+DEFAULT_EVAL_PROFILES: tuple[str, ...] = (
+    "validation:0",
+    "validation:2",
+    "validation:8",
+    "validation:11",
+)
+
+#: Keys of a hyperparameter block that are not algorithm arguments (rl-zoo's meaning).
+SPECIAL_KEYS: dict[str, str] = {
+    "n_timesteps": "total env steps of training (int)",
+    "n_envs": "number of parallel envs (int ≥ 1; SubprocVecEnv when > 1)",
+    "normalize": "VecNormalize: true/false or a mapping/string of its kwargs",
+    "env_kwargs": "keyword arguments of gym.make('SurfTrack-v0', ...) (mapping)",
+    "noise_type": "off-policy exploration noise: 'normal' or 'ornstein-uhlenbeck'",
+    "noise_std": "standard deviation of that noise (float ≥ 0, actions are in [-1, 1])",
+}
+#: ``__init__`` parameters set by the trainer itself, never from a hyperparameter file.
+_RESERVED_ARGS = frozenset(
+    {"self", "env", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model"}
+)
+#: ``__init__`` parameters that cannot come from YAML (objects); use the listed key instead.
+_OBJECT_ARGS = {
+    "action_noise": "noise_type/noise_std",
+    "replay_buffer_class": None,
+    "rollout_buffer_class": None,
+}
+_NORMALIZE_KEYS = frozenset(
+    {"training", "norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon"}
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# errors
+# ---------------------------------------------------------------------------------------------
+
+
+class TrainConfigError(ValueError):
+    """A training configuration that cannot be run (raised before any simulation starts)."""
+
+
+class AlgorithmError(TrainConfigError):
+    """Unknown algorithm name."""
+
+
+class HyperparameterError(TrainConfigError):
+    """Unknown hyperparameter key, value of the wrong type or out of range, bad file."""
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML and literal parsing
+# ---------------------------------------------------------------------------------------------
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-4`` / ``3E5`` (no dot) as floats."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str, where: str = "<string>") -> Any:
+    """Parse YAML text with :class:`_Loader` (safe; exponent floats)."""
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+    except yaml.YAMLError as exc:
+        raise HyperparameterError(f"{where}: invalid YAML ({exc})") from exc
+
+
+def _plain(obj: Any) -> Any:
+    """``obj`` with tuples as lists and numpy scalars/arrays as Python values (YAML-safe)."""
+    if isinstance(obj, Mapping):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def dump_yaml(obj: Any) -> str:
+    """YAML text of ``obj`` (plain types; keys in insertion order)."""
+    return yaml.safe_dump(_plain(obj), sort_keys=False, default_flow_style=None, width=100)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temp file in the same folder, then os.replace)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def parse_scalar(text: str) -> Any:
+    """A command-line value as a YAML scalar: ``0.99`` → float, ``1e-4`` → float, ``True`` →
+    bool, ``'exp1'`` or ``exp1`` → str, ``[64, 64]`` → list, ``{a: 1}`` → dict, ``null`` → None.
+    """
+    return load_yaml(text, where=f"value {text!r}")
+
+
+def parse_key_values(items: Iterable[str] | None, what: str = "--hyperparams") -> dict[str, Any]:
+    """``["key:value", ...]`` → ``{key: parse_scalar(value)}`` (rl-zoo's syntax).
+
+    Raises:
+        HyperparameterError: an item without ``:`` or with an empty key.
+    """
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = str(item).partition(":")
+        key = key.strip()
+        if not sep or not key:
+            raise HyperparameterError(
+                f"{what}: {item!r} is not key:value (e.g. learning_rate:0.0003 or "
+                "profile:validation:0)"
+            )
+        out[key] = parse_scalar(value)
+    return out
+
+
+_ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid", "Softplus")
+
+
+def _activation(name: str) -> type:
+    import torch.nn as nn
+
+    short = name.split(".")[-1]
+    prefix = name[: -len(short)].rstrip(".")
+    if short not in _ACTIVATIONS or prefix not in ("", "nn", "th.nn", "torch.nn"):
+        raise HyperparameterError(
+            f"unknown activation {name!r}; valid: {', '.join('nn.' + a for a in _ACTIVATIONS)}"
+        )
+    return getattr(nn, short)
+
+
+def _dotted(node: ast.AST) -> str | None:
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Attribute):
+        base = _dotted(node.value)
+        return None if base is None else f"{base}.{node.attr}"
+    return None
+
+
+def _literal(node: ast.AST, text: str) -> Any:
+    if isinstance(node, ast.Constant):
+        return node.value
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
+        v = _literal(node.operand, text)
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            return -v if isinstance(node.op, ast.USub) else v
+    if isinstance(node, ast.List):
+        return [_literal(e, text) for e in node.elts]
+    if isinstance(node, ast.Tuple):
+        return tuple(_literal(e, text) for e in node.elts)
+    if isinstance(node, ast.Dict):
+        if any(k is None for k in node.keys):
+            raise HyperparameterError(f"{text!r}: '**' is not supported")
+        return {_literal(k, text): _literal(v, text) for k, v in zip(node.keys, node.values)}
+    if isinstance(node, ast.Call) and _dotted(node.func) == "dict" and not node.args:
+        if any(kw.arg is None for kw in node.keywords):
+            raise HyperparameterError(f"{text!r}: '**' is not supported")
+        return {kw.arg: _literal(kw.value, text) for kw in node.keywords}
+    name = _dotted(node)
+    if name is not None:
+        return _activation(name)
+    raise HyperparameterError(
+        f"{text!r}: only literals, lists, dict(...) / {{...}} and torch.nn activations "
+        f"(e.g. nn.ReLU) are allowed, found {ast.unparse(node)!r}"
+    )
+
+
+def parse_literal(text: str) -> Any:
+    """Parse an rl-zoo Python-literal string such as ``"dict(net_arch=[64, 64])"`` safely."""
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise HyperparameterError(f"{text!r}: not a Python literal ({exc.msg})") from exc
+    return _literal(tree.body, text)
+
+
+# ---------------------------------------------------------------------------------------------
+# hyperparameters
+# ---------------------------------------------------------------------------------------------
+
+
+def get_algo(name: str) -> type[BaseAlgorithm]:
+    """The SB3 class of algorithm ``name`` (case-insensitive).
+
+    Raises:
+        AlgorithmError: unknown name (the message lists the valid choices).
+    """
+    key = str(name).lower()
+    if key not in ALGOS:
+        raise AlgorithmError(f"unknown algorithm {name!r}; valid choices: {', '.join(ALGOS)}")
+    return ALGOS[key]
+
+
+def default_hyperparams_path(algo: str) -> Path:
+    """``train/hyperparams/<algo>.yml`` of the installed package."""
+    return Path(str(files("train").joinpath("hyperparams", f"{algo.lower()}.yml")))
+
+
+def load_hyperparams(
+    algo: str, path: str | os.PathLike[str] | None = None, env_id: str = ENV_ID
+) -> dict[str, Any]:
+    """The hyperparameter block of ``env_id`` in a zoo-style YAML file (a copy).
+
+    A file whose top level has no ``env_id`` key but looks like a block itself (it has
+    ``policy`` or ``n_timesteps``) is accepted as the block.
+
+    Raises:
+        HyperparameterError: missing/unreadable file, or no block for ``env_id``.
+    """
+    get_algo(algo)
+    p = Path(path) if path is not None else default_hyperparams_path(algo)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise HyperparameterError(f"hyperparameter file {p}: cannot read it ({exc})") from exc
+    data = load_yaml(text, where=str(p))
+    if not isinstance(data, dict):
+        raise HyperparameterError(f"{p}: expected a mapping with a top-level {env_id!r} key")
+    if env_id in data:
+        block = data[env_id]
+    elif "policy" in data or "n_timesteps" in data:
+        block = data
+    else:
+        raise HyperparameterError(
+            f"{p}: no hyperparameters for {env_id!r} (top-level keys: {sorted(data)})"
+        )
+    if not isinstance(block, dict):
+        raise HyperparameterError(f"{p}: the {env_id!r} entry must be a mapping")
+    return dict(block)
+
+
+def _type_ok(value: Any, tp: Any) -> bool | None:
+    """Does ``value`` match annotation ``tp``? None where the annotation cannot be checked."""
+    if tp is inspect.Parameter.empty or tp is Any:
+        return None
+    if tp is type(None) or tp is None:
+        return value is None
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        results = [_type_ok(value, a) for a in typing.get_args(tp)]
+        if any(r is True for r in results):
+            return True
+        return None if any(r is None for r in results) else False
+    if tp is bool:
+        return isinstance(value, bool | np.bool_)
+    if tp is int:
+        return isinstance(value, int | np.integer) and not isinstance(value, bool)
+    if tp is float:
+        return isinstance(value, int | float | np.number) and not isinstance(value, bool)
+    if tp is str:
+        return isinstance(value, str)
+    if origin is dict or tp is dict:
+        return isinstance(value, dict)
+    if origin is tuple or tp is tuple:
+        return isinstance(value, tuple)
+    if origin is list or tp is list:
+        return isinstance(value, list)
+    if origin is type:
+        return isinstance(value, type)
+    if origin is collections.abc.Callable or tp is collections.abc.Callable:
+        return callable(value)
+    if isinstance(tp, type):
+        return isinstance(value, tp)
+    return None
+
+
+def _type_name(tp: Any) -> str:
+    s = str(tp).replace("typing.", "").replace("collections.abc.", "")
+    s = re.sub(r"<class '([\w.]+)'>", lambda m: m.group(1).split(".")[-1], s)
+    return s.replace("Callable[[float], float]", "schedule ('lin_<value>')")
+
+
+#: (check, description) applied to processed values of these keys (when they are numbers).
+_RANGES: dict[str, tuple[Callable[[float], bool], str]] = {
+    "learning_rate": (lambda v: v > 0, "> 0"),
+    "gamma": (lambda v: 0 < v <= 1, "in (0, 1]"),
+    "gae_lambda": (lambda v: 0 < v <= 1, "in (0, 1]"),
+    "tau": (lambda v: 0 < v <= 1, "in (0, 1]"),
+    "n_steps": (lambda v: v >= 1, ">= 1"),
+    "batch_size": (lambda v: v >= 2, ">= 2"),
+    "n_epochs": (lambda v: v >= 1, ">= 1"),
+    "buffer_size": (lambda v: v >= 1, ">= 1"),
+    "learning_starts": (lambda v: v >= 0, ">= 0"),
+    "clip_range": (lambda v: v > 0, "> 0"),
+    "ent_coef": (lambda v: v >= 0, ">= 0"),
+    "vf_coef": (lambda v: v >= 0, ">= 0"),
+    "max_grad_norm": (lambda v: v > 0, "> 0"),
+    "gradient_steps": (lambda v: v >= 1 or v == -1, ">= 1 or -1 (as many as env steps)"),
+    "policy_delay": (lambda v: v >= 1, ">= 1"),
+}
+
+
+@dataclass
+class TrainSpec:
+    """A validated, resolved training configuration (everything but the run folder).
+
+    Attributes:
+        algo: registry name (``"ppo"`` …).
+        hyperparams: the hyperparameter block as used (YAML-able; ``env_kwargs`` removed, see
+            ``env_kwargs``), i.e. what ``config.yml`` records under ``hyperparams``.
+        env_kwargs: gym.make kwargs with the defaults that define the model's actions and
+            observations filled in (``action_mode``, ``decision_interval``, ``tuning_limits``,
+            ``initial_eps``).
+        n_timesteps: total env steps of the run.
+        n_envs: parallel training envs.
+        normalize: whether VecNormalize wraps the envs; ``normalize_kwargs`` its arguments.
+        algo_kwargs: constructor kwargs of the SB3 class (processed: schedules, policy kwargs
+            as objects); not YAML-able.
+        action_noise: (noise type, std) of off-policy exploration noise, or None.
+    """
+
+    algo: str
+    hyperparams: dict[str, Any]
+    env_kwargs: dict[str, Any]
+    n_timesteps: int
+    n_envs: int
+    normalize: bool
+    normalize_kwargs: dict[str, Any]
+    algo_kwargs: dict[str, Any] = field(repr=False)
+    action_noise: tuple[str, float] | None = None
+
+    def normalize_record(self) -> dict[str, Any]:
+        """``config.yml``'s ``normalize``: ``{enabled: bool, <VecNormalize kwargs>}``."""
+        return {"enabled": self.normalize, **(self.normalize_kwargs if self.normalize else {})}
+
+
+def _as_int(key: str, v: Any, minimum: int) -> int:
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if not (isinstance(v, int) and not isinstance(v, bool)) or v < minimum:
+        raise HyperparameterError(
+            f"hyperparameter {key}={v!r} ({type(v).__name__}) must be an integer >= {minimum}"
+        )
+    return int(v)
+
+
+def _schedule(key: str, v: Any) -> Any:
+    if isinstance(v, str):
+        m = re.fullmatch(r"lin_([-+0-9.eE]+)", v.strip())
+        if m is None:
+            raise HyperparameterError(
+                f"hyperparameter {key}={v!r}: a string must be a linear schedule 'lin_<value>' "
+                "(e.g. lin_0.0003); give a number for a constant"
+            )
+        try:
+            start = float(m.group(1))
+        except ValueError:
+            raise HyperparameterError(f"hyperparameter {key}={v!r}: bad number") from None
+        if not start > 0:
+            raise HyperparameterError(f"hyperparameter {key}={v!r}: start must be > 0")
+        return LinearSchedule(start, 0.0, 1.0)
+    return v
+
+
+def _normalize(value: Any, gamma: float | None) -> tuple[bool, dict[str, Any]]:
+    if isinstance(value, str):
+        value = parse_literal(value)
+    if value is None or value is False:
+        return False, {}
+    if value is True:
+        kw: dict[str, Any] = {}
+    elif isinstance(value, dict):
+        kw = dict(value)
+        if kw.pop("enabled", True) is False:
+            return False, {}
+    else:
+        raise HyperparameterError(
+            f"hyperparameter normalize={value!r}: must be true/false or a mapping of VecNormalize "
+            f"kwargs ({', '.join(sorted(_NORMALIZE_KEYS))})"
+        )
+    unknown = set(kw) - _NORMALIZE_KEYS
+    if unknown:
+        raise HyperparameterError(
+            f"normalize: unknown VecNormalize key(s) {sorted(unknown)}; valid: "
+            f"{', '.join(sorted(_NORMALIZE_KEYS))}"
+        )
+    for k in ("training", "norm_obs", "norm_reward"):
+        if k in kw and not isinstance(kw[k], bool):
+            raise HyperparameterError(f"normalize.{k}={kw[k]!r} must be true or false")
+    for k in ("clip_obs", "clip_reward", "gamma", "epsilon"):
+        if k in kw and (
+            not isinstance(kw[k], int | float) or isinstance(kw[k], bool) or not kw[k] > 0
+        ):
+            raise HyperparameterError(f"normalize.{k}={kw[k]!r} must be a number > 0")
+    full = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "clip_reward": 10.0}
+    full.update({k: v for k, v in kw.items() if k != "training"})
+    if "gamma" not in full and gamma is not None:  # as rl-zoo: the algorithm's discount
+        full["gamma"] = float(gamma)
+    return True, full
+
+
+def _policy_kwargs(value: Any) -> dict[str, Any] | None:
+    if value is None:
+        return None
+    if isinstance(value, str):
+        value = parse_literal(value)
+    if not isinstance(value, dict):
+        raise HyperparameterError(
+            f"hyperparameter policy_kwargs={value!r} must be a mapping or a string like "
+            "\"dict(net_arch=[64, 64])\""
+        )
+    out = dict(value)
+    if isinstance(out.get("activation_fn"), str):
+        out["activation_fn"] = _activation(out["activation_fn"])
+    return out
+
+
+def resolve_spec(
+    algo: str,
+    hyperparams: Mapping[str, Any],
+    overrides: Mapping[str, Any] | None = None,
+    env_overrides: Mapping[str, Any] | None = None,
+    n_timesteps: int | None = None,
+    n_envs: int | None = None,
+) -> TrainSpec:
+    """Merge, validate and process a hyperparameter block (no env is created).
+
+    Args:
+        algo: algorithm name (see :data:`ALGOS`).
+        hyperparams: the block of the YAML file.
+        overrides: ``--hyperparams`` values (replace keys of the block).
+        env_overrides: ``--env-kwargs`` values (update the block's ``env_kwargs``).
+        n_timesteps, n_envs: ``--timesteps`` / ``--n-envs`` (override the block).
+
+    Raises:
+        AlgorithmError, HyperparameterError: with the valid choices / the expected type.
+    """
+    cls = get_algo(algo)
+    algo = algo.lower()
+    hp: dict[str, Any] = dict(hyperparams)
+    hp.update(overrides or {})
+    if n_timesteps is not None:
+        hp["n_timesteps"] = n_timesteps
+    if n_envs is not None:
+        hp["n_envs"] = n_envs
+    params = inspect.signature(cls.__init__).parameters
+    valid = sorted((set(params) - _RESERVED_ARGS - set(_OBJECT_ARGS)) | set(SPECIAL_KEYS))
+    for key in hp:
+        if key in _OBJECT_ARGS:
+            alt = _OBJECT_ARGS[key]
+            raise HyperparameterError(
+                f"hyperparameter {key!r} of {cls.__name__} takes an object and cannot be set "
+                "from YAML" + (f"; use {alt}" if alt else "")
+            )
+        if key not in valid:
+            close = [k for k in valid if k.startswith(key[:3])][:5]
+            raise HyperparameterError(
+                f"unknown hyperparameter {key!r} for {cls.__name__}"
+                + (f" (did you mean {', '.join(close)}?)" if close else "")
+                + f"; valid keys: {', '.join(valid)}"
+            )
+    if "policy" not in hp:
+        raise HyperparameterError(
+            f"hyperparameter 'policy' is required; valid: {', '.join(cls.policy_aliases)}"
+        )
+    if "n_timesteps" not in hp:
+        raise HyperparameterError("hyperparameter 'n_timesteps' is required (or pass --timesteps)")
+    steps = _as_int("n_timesteps", hp["n_timesteps"], 1)
+    envs = _as_int("n_envs", hp.get("n_envs", 1), 1)
+    hp["n_timesteps"], hp["n_envs"] = steps, envs
+    env_kwargs = hp.pop("env_kwargs", None) or {}
+    if not isinstance(env_kwargs, dict):
+        raise HyperparameterError(f"hyperparameter env_kwargs={env_kwargs!r} must be a mapping")
+    env_kwargs = {**env_kwargs, **(env_overrides or {})}
+
+    kwargs: dict[str, Any] = {
+        k: v for k, v in hp.items() if k not in SPECIAL_KEYS and k != "policy_kwargs"
+    }
+    policy = kwargs.get("policy")
+    if not isinstance(policy, str) or policy not in cls.policy_aliases:
+        raise HyperparameterError(
+            f"hyperparameter policy={policy!r}: valid choices for {cls.__name__}: "
+            f"{', '.join(cls.policy_aliases)}"
+        )
+    for key in ("learning_rate", "clip_range", "clip_range_vf"):
+        if key in kwargs:
+            kwargs[key] = _schedule(key, kwargs[key])
+    if isinstance(kwargs.get("train_freq"), list):
+        kwargs["train_freq"] = tuple(kwargs["train_freq"])
+    for key, value in kwargs.items():
+        if key == "policy":
+            continue
+        ok = _type_ok(value, params[key].annotation)
+        if ok is False:
+            raise HyperparameterError(
+                f"hyperparameter {key}={hp[key]!r} ({type(hp[key]).__name__}) has the wrong type "
+                f"for {cls.__name__}: expected {_type_name(params[key].annotation)}"
+            )
+        if key in _RANGES and isinstance(value, int | float) and not isinstance(value, bool):
+            check, desc = _RANGES[key]
+            if not check(value):
+                raise HyperparameterError(f"hyperparameter {key}={value!r} must be {desc}")
+    if "ent_coef" in kwargs and isinstance(kwargs["ent_coef"], str):
+        if not re.fullmatch(r"auto(_[0-9.eE+-]+)?", kwargs["ent_coef"]):
+            raise HyperparameterError(
+                f"hyperparameter ent_coef={kwargs['ent_coef']!r}: a number, 'auto' or "
+                "'auto_<init>'"
+            )
+    if "train_freq" in kwargs and isinstance(kwargs["train_freq"], tuple):
+        tf = kwargs["train_freq"]
+        if not (
+            len(tf) == 2 and isinstance(tf[0], int) and tf[0] >= 1 and tf[1] in ("step", "episode")
+        ):
+            raise HyperparameterError(
+                f"hyperparameter train_freq={list(tf)!r}: an int >= 1 or [n, 'step'|'episode']"
+            )
+    kwargs["policy_kwargs"] = _policy_kwargs(hp.get("policy_kwargs"))
+    if kwargs["policy_kwargs"] is None:
+        del kwargs["policy_kwargs"]
+
+    noise_type = hp.get("noise_type")
+    if noise_type is not None or "noise_std" in hp:
+        if "action_noise" not in params:
+            raise HyperparameterError(
+                f"noise_type/noise_std are for off-policy algorithms (sac, td3), not {algo}"
+            )
+        std = hp.get("noise_std", 0.1)
+        if not isinstance(std, int | float) or isinstance(std, bool) or std < 0:
+            raise HyperparameterError(f"hyperparameter noise_std={std!r} must be a number >= 0")
+        if noise_type not in ("normal", "ornstein-uhlenbeck"):
+            raise HyperparameterError(
+                f"hyperparameter noise_type={noise_type!r}: valid: normal, ornstein-uhlenbeck"
+            )
+        noise = (str(noise_type), float(std))
+    else:
+        noise = None
+
+    gamma = kwargs.get("gamma", params["gamma"].default if "gamma" in params else None)
+    norm, norm_kw = _normalize(hp.get("normalize", False), gamma)
+    return TrainSpec(
+        algo=algo,
+        hyperparams=hp,
+        env_kwargs=env_kwargs,
+        n_timesteps=steps,
+        n_envs=envs,
+        normalize=norm,
+        normalize_kwargs=norm_kw,
+        algo_kwargs=kwargs,
+        action_noise=noise,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# environments
+# ---------------------------------------------------------------------------------------------
+
+
+def _env_class() -> type:
+    from surftrack_env.env import SurfTrackEnv
+
+    return SurfTrackEnv
+
+
+def resolve_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``env_kwargs`` checked by constructing the env once (no simulation), with the defaults
+    that define a model's actions and observations written out explicitly.
+
+    Raises:
+        HyperparameterError: unknown keyword (listing the valid ones) or a value the env refuses.
+    """
+    from surftrack_env.tuning import TuningLimits
+
+    cls = _env_class()
+    params = inspect.signature(cls.__init__).parameters
+    valid = sorted(set(params) - {"self", "render_mode"})
+    unknown = set(env_kwargs) - set(valid)
+    if unknown:
+        raise HyperparameterError(
+            f"unknown env kwarg(s) {sorted(unknown)} for {ENV_ID}; valid: {', '.join(valid)}"
+        )
+    out = dict(env_kwargs)
+    for key in ("action_mode", "decision_interval", "initial_eps"):
+        out.setdefault(key, params[key].default)
+    limits = out.get("tuning_limits")
+    if limits is None:
+        out["tuning_limits"] = _plain(asdict(TuningLimits()))
+    elif isinstance(limits, dict):
+        out["tuning_limits"] = _plain(limits)
+    env = _make_raw_env(out)
+    env.close()
+    return out
+
+
+def _make_raw_env(env_kwargs: Mapping[str, Any]) -> gym.Env:
+    import surftrack_env  # noqa: F401 - registers SurfTrack-v0
+
+    try:
+        return gym.make(ENV_ID, **env_kwargs)
+    except (TypeError, ValueError) as exc:
+        raise HyperparameterError(f"env_kwargs {dict(env_kwargs)!r}: {exc}") from exc
+
+
+def _reserved_shas(set_name: str) -> frozenset[str]:
+    from surftrack_env.profiles import load_profile_set
+
+    return frozenset(p.sha256 for p in load_profile_set(set_name))  # type: ignore[arg-type]
+
+
+def check_profile_use(spec: Any, purpose: str) -> None:
+    """Refuse a profile spec that would leak a reserved set into ``purpose``.
+
+    ``purpose="train"``: neither held-out nor validation profiles; ``purpose="eval"`` (model
+    selection): no held-out profile. CSV copies of reserved profiles are caught by checksum.
+
+    Raises:
+        HyperparameterError: the spec names or copies a reserved profile.
+    """
+    from surftrack_env.profiles import Profile, ProfileError, get_profile
+
+    forbidden = ("heldout",) if purpose == "eval" else ("heldout", "validation")
+    if isinstance(spec, str):
+        if spec == "generator":
+            return
+        kind = spec.partition(":")[0]
+        if kind in forbidden:
+            raise HyperparameterError(
+                f"profile {spec!r} is in the {kind} set, which {purpose} must never use "
+                + (
+                    "(the held-out set is for the final evaluation only)"
+                    if kind == "heldout"
+                    else "(validation profiles select the best model; train on 'generator')"
+                )
+            )
+        try:
+            prof = get_profile(spec)
+        except ProfileError as exc:
+            raise HyperparameterError(f"profile {spec!r}: {exc}") from exc
+    elif isinstance(spec, Profile):
+        prof = spec
+    else:
+        return
+    for kind in forbidden:
+        if prof.sha256 in _reserved_shas(kind):
+            raise HyperparameterError(
+                f"profile {spec!r} is a copy of a {kind} profile (same sha256); {purpose} must "
+                "never use it"
+            )
+
+
+def _env_factory(env_kwargs: dict[str, Any], in_subprocess: bool) -> Callable[[], gym.Env]:
+    def _init() -> gym.Env:
+        if in_subprocess and multiprocessing.parent_process() is not None:
+            # Ctrl-C reaches the whole process group: the main process saves and closes the
+            # workers cleanly, so the workers themselves ignore SIGINT.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            logging.getLogger("surftrack_env").setLevel(logging.WARNING)
+        return Monitor(_make_raw_env(env_kwargs))
+
+    return _init
+
+
+def make_train_env(
+    env_kwargs: Mapping[str, Any],
+    n_envs: int,
+    seed: int,
+    normalize_kwargs: Mapping[str, Any] | None = None,
+    vecnormalize_path: str | os.PathLike[str] | None = None,
+) -> VecEnv:
+    """Training envs: ``SubprocVecEnv`` when ``n_envs > 1`` (one env per process), else
+    ``DummyVecEnv``; each env Monitor-wrapped and seeded ``seed + rank`` at its first reset.
+
+    Args:
+        normalize_kwargs: VecNormalize kwargs, or None for no normalisation.
+        vecnormalize_path: statistics to continue from (resume); requires ``normalize_kwargs``.
+    """
+    kw = dict(env_kwargs)
+    if n_envs > 1:
+        venv: VecEnv = SubprocVecEnv([_env_factory(kw, True) for _ in range(n_envs)])
+    else:
+        venv = DummyVecEnv([_env_factory(kw, False)])
+    venv.seed(seed)
+    if vecnormalize_path is not None:
+        venv = VecNormalize.load(str(vecnormalize_path), venv)
+        venv.training = True
+    elif normalize_kwargs is not None:
+        venv = VecNormalize(venv, **normalize_kwargs)
+    return venv
+
+
+def make_eval_env(
+    env_kwargs: Mapping[str, Any],
+    profiles: Sequence[Any],
+    seed: int,
+    normalize_kwargs: Mapping[str, Any] | None = None,
+) -> VecEnv:
+    """Evaluation envs (in this process): one per profile, without domain randomisation, so that
+    ``n_eval_episodes = len(profiles)`` runs each profile once. Wrapped in a non-updating
+    VecNormalize (raw rewards) when training normalises; EvalCallback syncs its statistics.
+    """
+    envs = []
+    for prof in profiles:
+        check_profile_use(prof, "eval")
+        kw = {**env_kwargs, "profile": prof, "randomize": False}
+        envs.append(_env_factory(kw, False))
+    venv: VecEnv = DummyVecEnv(envs)
+    venv.seed(seed)
+    if normalize_kwargs is not None:
+        kw = {k: v for k, v in normalize_kwargs.items() if k != "training"}
+        venv = VecNormalize(venv, training=False, **{**kw, "norm_reward": False})
+    return venv
+
+
+# ---------------------------------------------------------------------------------------------
+# model
+# ---------------------------------------------------------------------------------------------
+
+
+def build_model(
+    spec: TrainSpec,
+    env: VecEnv,
+    seed: int | None,
+    device: str = "cpu",
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+) -> BaseAlgorithm:
+    """Construct the SB3 model of ``spec`` on ``env``.
+
+    Raises:
+        HyperparameterError: SB3 refuses the combination (e.g. ``batch_size`` > rollout size).
+    """
+    cls = get_algo(spec.algo)
+    kwargs = dict(spec.algo_kwargs)
+    noise = spec.action_noise
+    if noise is not None:
+        n_act = int(np.prod(env.action_space.shape))
+        noise_cls = NormalActionNoise if noise[0] == "normal" else OrnsteinUhlenbeckActionNoise
+        kwargs["action_noise"] = noise_cls(mean=np.zeros(n_act), sigma=noise[1] * np.ones(n_act))
+    try:
+        return cls(
+            env=env,
+            seed=seed,
+            device=device,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            **kwargs,
+        )
+    except (AssertionError, ValueError, TypeError) as exc:
+        raise HyperparameterError(
+            f"{cls.__name__} refused the hyperparameters {spec.hyperparams}: {exc}"
+        ) from exc
+
+
+# ---------------------------------------------------------------------------------------------
+# callbacks
+# ---------------------------------------------------------------------------------------------
+
+
+class SaveVecNormalizeCallback(BaseCallback):
+    """Save the training VecNormalize statistics to ``path`` (used on a new best model, so that
+    ``best_model.zip`` has the statistics it was evaluated with: ``best_vecnormalize.pkl``)."""
+
+    def __init__(self, path: str | os.PathLike[str], verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.path = Path(path)
+
+    def _on_step(self) -> bool:
+        vn = self.model.get_vec_normalize_env()
+        if vn is not None:
+            tmp = self.path.with_name(f".{self.path.name}.tmp")
+            vn.save(str(tmp))
+            os.replace(tmp, self.path)
+        return True
+
+
+class LoggingEvalCallback(EvalCallback):
+    """EvalCallback that reports each evaluation through :mod:`logging` (mean and per-profile
+    episode return on the validation profiles) instead of print."""
+
+    def __init__(self, *args: Any, profile_names: Sequence[str] = (), **kwargs: Any) -> None:
+        kwargs.setdefault("verbose", 0)
+        super().__init__(*args, **kwargs)
+        self.profile_names = list(profile_names)
+        self.n_evals = 0
+        self.eval_wall_s = 0.0
+
+    def _on_step(self) -> bool:
+        evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
+        before = len(self.evaluations_results)
+        best_before = self.best_mean_reward
+        t0 = time.perf_counter()
+        cont = super()._on_step()
+        if evaluating:
+            self.eval_wall_s += time.perf_counter() - t0
+            self.n_evals += 1
+            per = ""
+            if len(self.evaluations_results) > before:
+                per = " [" + ", ".join(f"{r:.1f}" for r in self.evaluations_results[-1]) + "]"
+            log.info(
+                "eval %d at %d steps: mean return %.1f over %d episodes%s%s",
+                self.n_evals,
+                self.num_timesteps,
+                self.last_mean_reward,
+                self.n_eval_episodes,
+                per,
+                " — new best" if self.best_mean_reward > best_before else "",
+            )
+        return cont
+
+
+class EpisodeStatsCallback(BaseCallback):
+    """TensorBoard ``surftrack/*``: mean per-decision force and smoothness reward terms and the
+    fraction of episodes ending in a safety termination (force limit or contact loss)."""
+
+    def _on_step(self) -> bool:
+        infos = self.locals.get("infos") or []
+        dones = self.locals.get("dones")
+        for i, info in enumerate(infos):
+            terms = info.get("reward_terms")
+            if terms:
+                self.logger.record_mean("surftrack/reward_force", terms["force"])
+                self.logger.record_mean("surftrack/reward_smooth", terms["smooth"])
+            if dones is not None and bool(dones[i]):
+                self.logger.record_mean(
+                    "surftrack/terminated", float("termination_reason" in info)
+                )
+        return True

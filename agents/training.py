@@ -1,0 +1,651 @@
+"""One training run of an SB3 tuner: the run folder of ``docs/interfaces.md``, Ctrl-C and resume.
+
+A run writes ``<log-folder>/<algo>_<id>/``::
+
+    model.zip, vecnormalize.pkl          final model and its VecNormalize statistics
+    best_model.zip, best_vecnormalize.pkl  best on the validation profiles, with the statistics
+                                         it was evaluated with; evaluations.npz (EvalCallback)
+    checkpoints/<algo>_<steps>_steps.zip (+ <algo>_vecnormalize_<steps>_steps.pkl)
+    config.yml, args.yml, command.txt, train.log, tb/ (TensorBoard)
+    replay_buffer.pkl                    off-policy algorithms only
+
+Ctrl-C (KeyboardInterrupt, also SIGTERM via ``train/train.py``) stops training at the current
+step and saves a checkpoint (model, statistics and, off-policy, the replay buffer) and
+``model.zip``; ``--resume <run folder or checkpoint>`` continues from it in a *new* run folder
+(runs are never modified once finished) with ``reset_num_timesteps=False``, so the step count,
+checkpoint names and TensorBoard axes carry on, for the remaining ``n_timesteps − done`` steps.
+The best model so far and the evaluation history are carried over.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import re
+import shutil
+import time
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    CheckpointCallback,
+    ProgressBarCallback,
+)
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
+
+from .sb3_factory import (
+    DEFAULT_EVAL_PROFILES,
+    ENV_ID,
+    EpisodeStatsCallback,
+    LoggingEvalCallback,
+    SaveVecNormalizeCallback,
+    TrainConfigError,
+    TrainSpec,
+    atomic_write_text,
+    build_model,
+    check_profile_use,
+    dump_yaml,
+    get_algo,
+    load_hyperparams,
+    load_yaml,
+    make_eval_env,
+    make_train_env,
+    resolve_env_kwargs,
+    resolve_spec,
+)
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "Checkpoint",
+    "CheckpointNotFoundError",
+    "CorruptCheckpointError",
+    "ResumeError",
+    "TrainRequest",
+    "TrainResult",
+    "find_checkpoint",
+    "new_run_dir",
+    "train",
+    "versions",
+]
+
+
+class ResumeError(TrainConfigError):
+    """``--resume`` cannot continue from the given path."""
+
+
+class CheckpointNotFoundError(ResumeError, FileNotFoundError):
+    """No run folder / checkpoint at the path, or a folder without any checkpoint."""
+
+
+class CorruptCheckpointError(ResumeError):
+    """A file that is not a readable SB3 checkpoint (or its statistics are unreadable)."""
+
+
+@dataclass
+class TrainRequest:
+    """What ``train/train.py`` asks for (command-line values; None = the default/the run's).
+
+    Attributes:
+        algo: algorithm (default ``"ppo"``; on resume, the run's).
+        hyperparams_file: zoo-style YAML (default ``train/hyperparams/<algo>.yml``).
+        hyperparams, env_kwargs: overrides (``--hyperparams``, ``--env-kwargs``).
+        n_timesteps: total env steps (on resume: the new total, default the run's).
+        n_envs: parallel training envs.
+        seed: base seed (default 0; on resume, the run's). Env ``rank`` is seeded
+            ``seed + done steps + rank``.
+        log_folder: parent of the run folders.
+        resume: run folder or checkpoint ``.zip`` to continue from.
+        eval_freq: evaluate every this many env steps (≤ 0: no evaluation, no best model).
+        n_eval_episodes: episodes per evaluation (default: one per evaluation profile).
+        eval_profiles: profile specs of the evaluation envs (default
+            :data:`~agents.sb3_factory.DEFAULT_EVAL_PROFILES`; never held-out ones).
+        save_freq: checkpoint every this many env steps (≤ 0: only on Ctrl-C).
+        device: torch device.
+        progress_bar: show SB3's tqdm/rich progress bar.
+        verbose: SB3 verbosity (1 prints its rollout tables).
+        command, args: the command line and the parsed arguments (written to the run folder).
+        callbacks: extra SB3 callbacks (tests use one that raises KeyboardInterrupt).
+    """
+
+    algo: str | None = None
+    hyperparams_file: str | os.PathLike[str] | None = None
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    n_timesteps: int | None = None
+    n_envs: int | None = None
+    seed: int | None = None
+    log_folder: str | os.PathLike[str] = "runs"
+    resume: str | os.PathLike[str] | None = None
+    eval_freq: int = 20_000
+    n_eval_episodes: int | None = None
+    eval_profiles: Sequence[str] | None = None
+    save_freq: int = 20_000
+    device: str = "cpu"
+    progress_bar: bool = True
+    verbose: int = 0
+    command: str = ""
+    args: dict[str, Any] = field(default_factory=dict)
+    callbacks: list[BaseCallback] = field(default_factory=list)
+
+
+@dataclass
+class TrainResult:
+    """Outcome of :func:`train`: the run folder, steps reached, whether Ctrl-C stopped it, and
+    the wall time / throughput of ``learn`` (evaluations included; ``eval_wall_s`` of them)."""
+
+    run_dir: Path
+    num_timesteps: int
+    interrupted: bool
+    wall_s: float
+    env_steps_per_s: float
+    eval_wall_s: float
+
+
+@dataclass
+class Checkpoint:
+    """A model to resume from, with the files that belong to it."""
+
+    run_dir: Path
+    model_path: Path
+    vecnormalize_path: Path | None
+    replay_buffer_path: Path | None
+    num_timesteps: int
+    config: dict[str, Any]
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def versions() -> dict[str, str]:
+    """Versions that a run depends on (recorded in ``config.yml``)."""
+    import gymnasium
+    import pybullet  # noqa: F401 - the version comes from the package metadata
+    import stable_baselines3
+    import torch
+
+    import surftrack_env
+
+    out = {
+        "surftrack": surftrack_env.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+    try:
+        from importlib.metadata import version
+
+        out["pybullet"] = version("pybullet")
+    except Exception:  # metadata missing: not worth failing a run
+        pass
+    return out
+
+
+def new_run_dir(log_folder: str | os.PathLike[str], algo: str) -> Path:
+    """Create ``<log_folder>/<algo>_<id>`` with the next free id (safe against concurrent runs)."""
+    root = Path(log_folder)
+    root.mkdir(parents=True, exist_ok=True)
+    pat = re.compile(rf"{re.escape(algo)}_(\d+)")
+    ids = [int(m.group(1)) for p in root.iterdir() if (m := pat.fullmatch(p.name))]
+    i = max(ids, default=0) + 1
+    while True:
+        path = root / f"{algo}_{i}"
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            i += 1
+
+
+def _zip_timesteps(path: Path) -> int:
+    """``num_timesteps`` stored in an SB3 zip, reading only its JSON ``data`` entry."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data").decode("utf-8"))
+    except (OSError, zipfile.BadZipFile, KeyError, ValueError) as exc:
+        raise CorruptCheckpointError(
+            f"{path}: not a readable Stable-Baselines3 checkpoint ({type(exc).__name__}: {exc}); "
+            "pick another checkpoint from the run's checkpoints/ folder"
+        ) from exc
+    n = data.get("num_timesteps") if isinstance(data, dict) else None
+    if not isinstance(n, int) or n < 0:
+        raise CorruptCheckpointError(f"{path}: its data has no valid num_timesteps ({n!r})")
+    return n
+
+
+def _read_config(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "config.yml"
+    if not path.is_file():
+        raise CheckpointNotFoundError(
+            f"{path} not found: --resume needs the run folder written by train/train.py "
+            "(its config.yml says how the model was trained)"
+        )
+    try:
+        cfg = load_yaml(path.read_text(encoding="utf-8"), where=str(path))
+    except (OSError, ValueError) as exc:
+        raise ResumeError(f"{path}: cannot read it ({exc})") from exc
+    missing = [
+        k
+        for k in ("algo", "hyperparams", "env_kwargs", "seed", "n_timesteps")
+        if not isinstance(cfg, dict) or k not in cfg
+    ]
+    if missing:
+        raise ResumeError(f"{path}: not a train/train.py config (missing {', '.join(missing)})")
+    return cfg
+
+
+def _companions(model: Path) -> tuple[Path | None, Path | None]:
+    """(VecNormalize pickle, replay buffer pickle) belonging to a model zip, if present."""
+    m = re.fullmatch(r"(.+)_(\d+)_steps\.zip", model.name)
+    if m and model.parent.name == "checkpoints":
+        prefix, steps = m.group(1), m.group(2)
+        vn = model.with_name(f"{prefix}_vecnormalize_{steps}_steps.pkl")
+        rb = model.with_name(f"{prefix}_replay_buffer_{steps}_steps.pkl")
+    elif model.name == "best_model.zip":
+        vn, rb = model.with_name("best_vecnormalize.pkl"), None
+    else:
+        vn, rb = model.with_name("vecnormalize.pkl"), model.with_name("replay_buffer.pkl")
+    return (vn if vn.is_file() else None), (rb if rb is not None and rb.is_file() else None)
+
+
+def find_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
+    """The checkpoint ``--resume PATH`` continues from.
+
+    A run folder resumes from whichever of ``checkpoints/*_steps.zip`` and ``model.zip`` has the
+    most steps; a ``.zip`` from itself (its run folder is its folder, or the one above
+    ``checkpoints/``). Only files are read; no env is created.
+
+    Raises:
+        CheckpointNotFoundError: nothing at ``path``, no checkpoint, or no ``config.yml``.
+        CorruptCheckpointError: the checkpoint is not a readable SB3 zip.
+        ResumeError: an unreadable config.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise CheckpointNotFoundError(f"--resume {p}: no such run folder or checkpoint file")
+    if p.is_dir():
+        run_dir = p
+        cands = sorted((p / "checkpoints").glob("*_steps.zip")) + [
+            q for q in (p / "model.zip",) if q.is_file()
+        ]
+        if not cands:
+            raise CheckpointNotFoundError(
+                f"--resume {p}: the folder holds no checkpoint (checkpoints/*_steps.zip or "
+                "model.zip)"
+            )
+        best: tuple[int, Path] | None = None
+        errors = []
+        for c in cands:
+            try:
+                n = _zip_timesteps(c)
+            except CorruptCheckpointError as exc:
+                errors.append(str(exc))
+                log.warning("skipping %s", exc)
+                continue
+            if best is None or n > best[0]:
+                best = (n, c)
+        if best is None:
+            raise CorruptCheckpointError(
+                f"--resume {p}: no readable checkpoint: " + "; ".join(errors)
+            )
+        steps, model = best
+    else:
+        model = p
+        if model.suffix != ".zip":
+            raise CorruptCheckpointError(
+                f"--resume {p}: expected a run folder or an SB3 checkpoint .zip"
+            )
+        steps = _zip_timesteps(model)
+        run_dir = model.parent.parent if model.parent.name == "checkpoints" else model.parent
+    cfg = _read_config(run_dir)
+    vn, rb = _companions(model)
+    return Checkpoint(run_dir, model, vn, rb, steps, cfg)
+
+
+def _space_record(space: Any) -> dict[str, Any]:
+    rec: dict[str, Any] = {"shape": list(space.shape), "dtype": str(space.dtype)}
+    if hasattr(space, "low"):
+        rec["low"] = np.asarray(space.low).tolist()
+        rec["high"] = np.asarray(space.high).tolist()
+    return rec
+
+
+def _atomic_save(saver: Any, path: Path) -> None:
+    """``saver(tmp)`` then rename to ``path`` (SB3 save functions write where they are told)."""
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    saver(str(tmp))
+    os.replace(tmp, path)
+
+
+def _check_vecnormalize(path: Path) -> None:
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    try:
+        with path.open("rb") as fh:
+            obj = pickle.load(fh)
+    except Exception as exc:  # unpickling can raise almost anything on a damaged file
+        raise CorruptCheckpointError(
+            f"{path}: cannot read the VecNormalize statistics ({type(exc).__name__}: {exc})"
+        ) from exc
+    if not isinstance(obj, VecNormalize):
+        raise CorruptCheckpointError(f"{path}: not a VecNormalize pickle ({type(obj).__name__})")
+
+
+# ---------------------------------------------------------------------------------------------
+# the run
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Plan:
+    algo: str
+    spec: TrainSpec
+    seed: int
+    eval_profiles: list[str]
+    source: Checkpoint | None
+
+
+def _plan(req: TrainRequest) -> _Plan:
+    """Resolve and validate everything a run needs, creating no process and no file."""
+    src = find_checkpoint(req.resume) if req.resume is not None else None
+    if src is not None:
+        cfg = src.config
+        algo = str(cfg["algo"]).lower()
+        get_algo(algo)
+        if req.algo is not None and req.algo.lower() != algo:
+            raise ResumeError(
+                f"--resume {req.resume}: the run was trained with {algo}, not {req.algo}"
+            )
+        if req.hyperparams or req.env_kwargs or req.hyperparams_file is not None:
+            raise ResumeError(
+                "a resumed run keeps the hyperparameters and env kwargs of its config.yml; drop "
+                "--hyperparams/--env-kwargs/--conf-file, or start a new run to change them"
+            )
+        total = req.n_timesteps if req.n_timesteps is not None else int(cfg["n_timesteps"])
+        if total <= src.num_timesteps:
+            raise ResumeError(
+                f"--resume {src.model_path}: it already has {src.num_timesteps} steps and the "
+                f"budget is {total}; pass --timesteps T with T > {src.num_timesteps} (the new "
+                "total) to train further"
+            )
+        block = {**dict(cfg["hyperparams"]), "env_kwargs": dict(cfg["env_kwargs"])}
+        spec = resolve_spec(algo, block, n_timesteps=total, n_envs=req.n_envs)
+        seed = int(req.seed if req.seed is not None else cfg["seed"])
+        prev_eval = (cfg.get("eval") or {}).get("profiles")
+        profiles = list(req.eval_profiles or prev_eval or DEFAULT_EVAL_PROFILES)
+        if spec.normalize:
+            if src.vecnormalize_path is None:
+                raise CheckpointNotFoundError(
+                    f"--resume {src.model_path}: the run normalises observations but the "
+                    "VecNormalize statistics beside it are missing "
+                    "(<algo>_vecnormalize_<steps>_steps.pkl or vecnormalize.pkl)"
+                )
+            _check_vecnormalize(src.vecnormalize_path)
+    else:
+        algo = (req.algo or "ppo").lower()
+        get_algo(algo)
+        block = load_hyperparams(algo, req.hyperparams_file)
+        spec = resolve_spec(
+            algo, block, req.hyperparams, req.env_kwargs, req.n_timesteps, req.n_envs
+        )
+        seed = int(req.seed if req.seed is not None else 0)
+        profiles = list(req.eval_profiles or DEFAULT_EVAL_PROFILES)
+    check_profile_use(spec.env_kwargs.get("profile", "exp1"), "train")
+    spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
+    if req.eval_freq > 0:
+        for prof in profiles:
+            check_profile_use(prof, "eval")
+    return _Plan(algo, spec, seed, profiles, src)
+
+
+def _load_for_resume(src: Checkpoint, algo: str, env: VecEnv, device: str) -> BaseAlgorithm:
+    cls = get_algo(algo)
+    try:
+        model = cls.load(str(src.model_path), env=env, device=device)
+    except Exception as exc:  # SB3 raises ValueError/KeyError/RuntimeError/... on bad archives
+        raise CorruptCheckpointError(
+            f"{src.model_path}: cannot be loaded as {cls.__name__} ({type(exc).__name__}: {exc})"
+        ) from exc
+    if isinstance(model, OffPolicyAlgorithm):
+        if src.replay_buffer_path is not None:
+            model.load_replay_buffer(str(src.replay_buffer_path))
+            log.info("replay buffer restored from %s", src.replay_buffer_path)
+        else:
+            log.warning("no replay buffer beside %s: continuing with an empty one", src.model_path)
+    return model
+
+
+def _carry_over_best(src: Checkpoint, run_dir: Path, cb: LoggingEvalCallback) -> None:
+    """Start the new run's evaluation history and best model from the source run's."""
+    npz = src.run_dir / "evaluations.npz"
+    best = src.run_dir / "best_model.zip"
+    if npz.is_file():
+        try:
+            with np.load(npz) as d:
+                ts = [int(t) for t in d["timesteps"] if t <= src.num_timesteps]
+                k = len(ts)
+                cb.evaluations_timesteps = ts
+                cb.evaluations_results = [list(map(float, r)) for r in d["results"][:k]]
+                cb.evaluations_length = [list(map(int, r)) for r in d["ep_lengths"][:k]]
+        except (OSError, KeyError, ValueError) as exc:
+            log.warning("cannot read %s (%s): evaluation history starts afresh", npz, exc)
+            return
+        if best.is_file() and cb.evaluations_results:
+            cb.best_mean_reward = max(float(np.mean(r)) for r in cb.evaluations_results)
+            shutil.copy2(best, run_dir / "best_model.zip")
+            bvn = src.run_dir / "best_vecnormalize.pkl"
+            if bvn.is_file():
+                shutil.copy2(bvn, run_dir / "best_vecnormalize.pkl")
+            log.info("best model so far carried over (mean return %.1f)", cb.best_mean_reward)
+
+
+def train(req: TrainRequest) -> TrainResult:
+    """Run (or resume) one training and write its run folder.
+
+    Raises:
+        TrainConfigError (AlgorithmError, HyperparameterError, ResumeError...): bad input,
+            raised before any simulation.
+    """
+    plan = _plan(req)
+    spec, algo, src = plan.spec, plan.algo, plan.source
+    done = src.num_timesteps if src is not None else 0
+    env_seed = plan.seed + done
+    norm_kw = spec.normalize_kwargs if spec.normalize else None
+    do_eval = req.eval_freq > 0
+    n_eval = req.n_eval_episodes or len(plan.eval_profiles)
+    if do_eval and n_eval % len(plan.eval_profiles):
+        log.warning(
+            "n_eval_episodes=%d is not a multiple of the %d evaluation profiles: some profiles "
+            "get more episodes than others",
+            n_eval,
+            len(plan.eval_profiles),
+        )
+
+    venv = make_train_env(
+        spec.env_kwargs,
+        spec.n_envs,
+        env_seed,
+        normalize_kwargs=norm_kw,
+        vecnormalize_path=src.vecnormalize_path if (src is not None and spec.normalize) else None,
+    )
+    eval_env: VecEnv | None = None
+    file_handler: logging.Handler | None = None
+    try:
+        if src is not None:
+            model = _load_for_resume(src, algo, venv, req.device)
+            model.set_random_seed(env_seed)
+            model.verbose = req.verbose
+        else:
+            model = build_model(spec, venv, plan.seed, req.device, verbose=req.verbose)
+        run_dir = new_run_dir(req.log_folder, algo)
+        file_handler = logging.FileHandler(run_dir / "train.log", encoding="utf-8")
+        file_handler.setFormatter(
+            logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+        )
+        logging.getLogger().addHandler(file_handler)
+        log.info("run folder %s", run_dir)
+        model.tensorboard_log = str(run_dir / "tb")
+
+        cfg: dict[str, Any] = {
+            "algo": algo,
+            "env_id": ENV_ID,
+            "hyperparams": spec.hyperparams,
+            "env_kwargs": spec.env_kwargs,
+            "seed": plan.seed,
+            "n_timesteps": spec.n_timesteps,
+            "n_envs": spec.n_envs,
+            "vec_env": "subproc" if isinstance(venv.unwrapped, SubprocVecEnv) else "dummy",
+            "device": req.device,
+            "observation_space": _space_record(venv.observation_space),
+            "action_space": _space_record(venv.action_space),
+            "normalize": spec.normalize_record(),
+            "eval": {
+                "profiles": plan.eval_profiles if do_eval else [],
+                "freq": req.eval_freq if do_eval else 0,
+                "n_episodes": n_eval if do_eval else 0,
+                "deterministic": True,
+            },
+            "checkpoints": {"freq": req.save_freq},
+            "versions": versions(),
+            "resumed_from": (
+                {"path": str(src.model_path), "run": str(src.run_dir), "num_timesteps": done}
+                if src is not None
+                else None
+            ),
+            "training": {"status": "running", "num_timesteps": done},
+        }
+        atomic_write_text(run_dir / "config.yml", dump_yaml(cfg))
+        atomic_write_text(run_dir / "args.yml", dump_yaml(req.args))
+        atomic_write_text(run_dir / "command.txt", req.command.rstrip("\n") + "\n")
+
+        pbar = ProgressBarCallback() if req.progress_bar else None
+        callbacks: list[BaseCallback] = [EpisodeStatsCallback()]
+        if req.save_freq > 0:
+            callbacks.append(
+                CheckpointCallback(
+                    save_freq=max(req.save_freq // spec.n_envs, 1),
+                    save_path=str(run_dir / "checkpoints"),
+                    name_prefix=algo,
+                    save_vecnormalize=True,
+                )
+            )
+        eval_cb: LoggingEvalCallback | None = None
+        if do_eval:
+            eval_env = make_eval_env(
+                spec.env_kwargs, plan.eval_profiles, plan.seed + 10_000 + done, norm_kw
+            )
+            eval_cb = LoggingEvalCallback(
+                eval_env,
+                n_eval_episodes=n_eval,
+                eval_freq=max(req.eval_freq // spec.n_envs, 1),
+                log_path=str(run_dir),
+                best_model_save_path=str(run_dir),
+                deterministic=True,
+                callback_on_new_best=(
+                    SaveVecNormalizeCallback(run_dir / "best_vecnormalize.pkl")
+                    if spec.normalize
+                    else None
+                ),
+                profile_names=plan.eval_profiles,
+            )
+            if src is not None:
+                _carry_over_best(src, run_dir, eval_cb)
+            callbacks.append(eval_cb)
+        callbacks.extend(req.callbacks)
+        if pbar is not None:
+            callbacks.append(pbar)
+
+        remaining = spec.n_timesteps - done
+        log.info(
+            "training %s on %s for %d steps (%s, %d env%s)%s",
+            algo.upper(),
+            ENV_ID,
+            remaining,
+            cfg["vec_env"],
+            spec.n_envs,
+            "s" if spec.n_envs > 1 else "",
+            f", resuming at {done} steps" if src is not None else "",
+        )
+        t0 = time.perf_counter()
+        interrupted = False
+        try:
+            model.learn(
+                total_timesteps=remaining,
+                callback=CallbackList(callbacks),
+                reset_num_timesteps=src is None,
+                tb_log_name=algo.upper(),
+            )
+        except KeyboardInterrupt:
+            interrupted = True
+            if pbar is not None:
+                pbar.on_training_end()
+            log.warning("interrupted at %d steps: saving a checkpoint", model.num_timesteps)
+        wall = time.perf_counter() - t0
+        n = int(model.num_timesteps)
+        eval_wall = eval_cb.eval_wall_s if eval_cb is not None else 0.0
+        _save_final(model, run_dir, algo, interrupted)
+        rate = (n - done) / wall if wall > 0 else 0.0
+        cfg["training"] = {
+            "status": "interrupted" if interrupted else "finished",
+            "num_timesteps": n,
+            "wall_s": round(wall, 1),
+            "eval_wall_s": round(eval_wall, 1),
+            "env_steps_per_s": round(rate, 1),
+        }
+        atomic_write_text(run_dir / "config.yml", dump_yaml(cfg))
+        log.info(
+            "%s at %d steps in %.0f s (%.1f env steps/s incl. %.0f s of evaluation); run folder %s",
+            "interrupted" if interrupted else "finished",
+            n,
+            wall,
+            rate,
+            eval_wall,
+            run_dir,
+        )
+        if interrupted:
+            log.warning("continue with: python train/train.py --resume %s", run_dir)
+        return TrainResult(run_dir, n, interrupted, wall, rate, eval_wall)
+    finally:
+        venv.close()
+        if eval_env is not None:
+            eval_env.close()
+        if file_handler is not None:
+            logging.getLogger().removeHandler(file_handler)
+            file_handler.close()
+
+
+def _save_final(model: BaseAlgorithm, run_dir: Path, algo: str, interrupted: bool) -> None:
+    """model.zip (+ vecnormalize.pkl, replay_buffer.pkl); on Ctrl-C also a checkpoint."""
+    vn = model.get_vec_normalize_env()
+    off_policy = isinstance(model, OffPolicyAlgorithm)
+    _atomic_save(model.save, run_dir / "model.zip")
+    if vn is not None:
+        _atomic_save(vn.save, run_dir / "vecnormalize.pkl")
+    if off_policy:
+        _atomic_save(model.save_replay_buffer, run_dir / "replay_buffer.pkl")  # type: ignore[attr-defined]
+    if interrupted:
+        ck = run_dir / "checkpoints"
+        ck.mkdir(exist_ok=True)
+        n = model.num_timesteps
+        _atomic_save(model.save, ck / f"{algo}_{n}_steps.zip")
+        if vn is not None:
+            _atomic_save(vn.save, ck / f"{algo}_vecnormalize_{n}_steps.pkl")
+        if off_policy:
+            shutil.copy2(run_dir / "replay_buffer.pkl", ck / f"{algo}_replay_buffer_{n}_steps.pkl")
+        log.info("checkpoint %s", ck / f"{algo}_{n}_steps.zip")

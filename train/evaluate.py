@@ -1,0 +1,296 @@
+"""Evaluate controllers on the paper's terms: fixed-ε baselines, the best fixed ε, learned tuners.
+
+Examples::
+
+    # the paper's tables (Tables 2, 3, 5) from the simulator
+    python train/evaluate.py --profiles exp1,exp2 --eps 0,0.12,0.15,0.5 --seeds 5 --jobs 2 \\
+        --out runs/eval_paper
+
+    # a trained model and an exported schedule against the best fixed ε on the held-out set
+    python train/evaluate.py --profiles heldout --grid 0:0.6:0.05 --model runs/ppo_1 \\
+        --schedule runs/ppo_1/schedule.json --seeds 3 --jobs 2 --out runs/eval_heldout
+
+    # fairness: best ε × K_p multiplier, chosen on the validation set, softer contact
+    python train/evaluate.py --profiles exp1 --grid 0:0.3:0.05 --kp-grid 0.6,0.8,1.0 \\
+        --select both --env-kwargs 'cell:{stiffness_n_mm: 16}'
+
+Outputs in ``--out``: ``report.md`` (written last), ``results.json``, ``results.csv``,
+``plots/*.png``; ``results.partial.jsonl`` holds finished episodes while the run is in progress
+(it is kept, and no report is written, when the run is interrupted). See ``agents/evaluation.py``
+and ``agents/report.py`` for what is computed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger("surftrack.evaluate")
+
+DEFAULT_EPS = "0,0.12,0.15,0.5"
+
+
+def _parse_env_kwargs(items: list[str] | None) -> dict[str, Any]:
+    """``k:v`` items → dict; v is a YAML scalar or flow mapping/list; mappings given twice merge."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = item.partition(":")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise ValueError(
+                f"--env-kwargs {item!r}: expected KEY:VALUE, e.g. dx_mm:0.012 or "
+                "'cell:{stiffness_n_mm: 18}'"
+            )
+        try:
+            val = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as exc:
+            raise ValueError(f"--env-kwargs {item!r}: value is not valid YAML ({exc})") from None
+        if isinstance(val, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **val}
+        else:
+            out[key] = val
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(
+        prog="surftrack-evaluate",
+        description=(
+            "Evaluate fixed-ε baselines, the best fixed ε and learned tuners on SurfTrack-v0 "
+            "profiles over several seeds; write report.md (the paper's Tables 2, 3, 5 and a "
+            "comparison of all controllers), results.json/csv and plots."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    g = p.add_argument_group("what to run")
+    g.add_argument(
+        "--profiles",
+        action="append",
+        metavar="LIST",
+        help="comma-separated: exp1, exp2, heldout, heldout:<i>, validation, validation:<i>, "
+        "or a profile CSV path (repeatable; default exp1,exp2)",
+    )
+    g.add_argument(
+        "--eps",
+        default=DEFAULT_EPS,
+        help="fixed-ε baselines (paper gains): list or START:STOP:STEP",
+    )
+    g.add_argument("--grid", metavar="START:STOP:STEP", help="ε grid for the best fixed ε")
+    g.add_argument("--kp-grid", default="1", help="K_p multipliers crossed with the ε grid")
+    g.add_argument("--ki-grid", default="1", help="K_i multipliers crossed with the ε grid")
+    g.add_argument("--kd-grid", default="1", help="K_d multipliers crossed with the ε grid")
+    g.add_argument(
+        "--select",
+        choices=("oracle", "validation", "both"),
+        default="oracle",
+        help="how the best fixed setting is chosen: per evaluated profile (oracle) or once on "
+        "the validation profiles",
+    )
+    g.add_argument("--val-profiles", default="validation", help="profiles for --select validation")
+    g.add_argument("--val-seeds", type=int, default=1, help="seeds per validation profile")
+    g.add_argument(
+        "--model",
+        action="append",
+        metavar="PATH",
+        help="SB3 run folder or .zip (with its vecnormalize.pkl/config.yml); repeatable",
+    )
+    g.add_argument(
+        "--load-best", action="store_true", help="run folders: use best_model.zip, not model.zip"
+    )
+    g.add_argument("--schedule", action="append", metavar="PATH", help="exported gain schedule")
+    g.add_argument("--onnx", action="append", metavar="PATH", help="exported ONNX policy")
+    g.add_argument(
+        "--controller",
+        action="append",
+        metavar="SPEC",
+        help="any controller: eps=0.1[,kp=0.8,ki=1,kd=1] | model:PATH | schedule:PATH | onnx:PATH",
+    )
+    g.add_argument("--seeds", type=int, default=3, help="seeds per profile (0..N-1 + offset)")
+    g.add_argument("--seed-offset", type=int, default=0, help="first seed")
+    g.add_argument(
+        "--env-kwargs",
+        action="append",
+        metavar="K:V",
+        help="SurfTrack-v0 kwarg, value as YAML, e.g. 'cell:{stiffness_n_mm: 18}' (repeatable)",
+    )
+    r = p.add_argument_group("how")
+    r.add_argument(
+        "--jobs",
+        type=int,
+        default=max(1, min(8, (os.cpu_count() or 2) - 1)),
+        help="worker processes (1 = in this process)",
+    )
+    r.add_argument("--out", default=None, help="output folder (default runs/eval_<time>)")
+    r.add_argument("--save-logs", action="store_true", help="write every episode's log (npz)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--list", action="store_true", help="list valid profiles and controllers")
+    r.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return p
+
+
+def build_config(args: argparse.Namespace):
+    """Resolve profiles, controllers (loading and checking every learned one), grids and env
+    kwargs into an :class:`agents.evaluation.EvalConfig` — everything that can fail before
+    simulating fails here."""
+    from datetime import datetime
+
+    from agents.baselines import GainPoint, grid_points, parse_values
+    from agents.controllers import ControllerSpec, parse_controller, preflight
+    from agents.evaluation import EvalConfig, resolve_profiles, validate_env_kwargs
+
+    if args.seeds < 1 or args.val_seeds < 1:
+        raise ValueError("--seeds and --val-seeds must be ≥ 1")
+    if args.jobs < 1:
+        raise ValueError("--jobs must be ≥ 1")
+    profiles = resolve_profiles(args.profiles or ["exp1,exp2"])
+    eps_list = parse_values(args.eps, "--eps") if args.eps.strip() else []
+    specs: list[ControllerSpec] = [ControllerSpec.fixed(GainPoint(e)) for e in eps_list]
+    learned_text = (
+        [f"model:{m}" for m in args.model or []]
+        + [f"schedule:{s}" for s in args.schedule or []]
+        + [f"onnx:{o}" for o in args.onnx or []]
+    )
+    for text in (args.controller or []) + learned_text:
+        spec = parse_controller(text)
+        if spec.kind == "sb3" and args.load_best:
+            from dataclasses import replace
+
+            spec = replace(spec, prefer_best=True)
+        if spec.kind == "fixed" and any(s.point == spec.point for s in specs):
+            continue
+        specs.append(spec)
+    specs = preflight(specs)  # loads every learned controller once; raises before simulating
+    seen: dict[str, int] = {}
+    unique = []
+    for s in specs:
+        n = seen.get(s.label, 0) + 1
+        seen[s.label] = n
+        if n > 1:
+            from dataclasses import replace
+
+            s = replace(s, label=f"{s.label} #{n}")
+        unique.append(s)
+    kp, ki, kd = (
+        parse_values(args.kp_grid, "--kp-grid"),
+        parse_values(args.ki_grid, "--ki-grid"),
+        parse_values(args.kd_grid, "--kd-grid"),
+    )
+    gains_grid = (kp, ki, kd) != ([1.0], [1.0], [1.0])
+    grid: list = []
+    if args.grid or gains_grid:
+        eps_grid = parse_values(args.grid, "--grid") if args.grid else eps_list
+        if not eps_grid:
+            raise ValueError("--kp/ki/kd-grid need ε values (--grid or --eps)")
+        grid = grid_points(eps_grid, kp, ki, kd)
+    select = {"oracle", "validation"} if args.select == "both" else {args.select}
+    for s in unique:
+        if s.profile_sha256 is not None and not any(p.sha256 == s.profile_sha256 for p in profiles):
+            raise ValueError(
+                f"{s.label} was made for profile {s.profile_name!r} (sha256 "
+                f"{s.profile_sha256[:12]}…), which is not among --profiles; add that profile "
+                "(a gain schedule runs only on the profile it was exported for)"
+            )
+    val_profiles = resolve_profiles([args.val_profiles]) if "validation" in select else []
+    env_kwargs = _parse_env_kwargs(args.env_kwargs)
+    validate_env_kwargs(env_kwargs, unique, profiles[0])
+    out = Path(args.out or f"runs/eval_{datetime.now().strftime('%Y%m%d_%H%M%S')}")
+    seeds = [args.seed_offset + i for i in range(args.seeds)]
+    return EvalConfig(
+        profiles=profiles,
+        controllers=unique,
+        grid=grid,
+        select=frozenset(select),
+        val_profiles=val_profiles,
+        seeds=seeds,
+        val_seeds=[args.seed_offset + i for i in range(args.val_seeds)],
+        env_kwargs=env_kwargs,
+        jobs=args.jobs,
+        out_dir=out,
+        save_logs=args.save_logs,
+    )
+
+
+def _print_list() -> None:
+    from agents.controllers import SPEC_FORMS
+    from agents.evaluation import profile_choices
+
+    print("profiles:", profile_choices())
+    print("controllers:")
+    for f in SPEC_FORMS:
+        print("  ", f)
+    print("   (shorthands: --eps LIST, --model PATH, --schedule PATH, --onnx PATH)")
+
+
+def _summary(res, cfg) -> str:
+    from agents.report import summarise
+
+    summ = summarise(res.rows)
+    lines = [f"{'profile':<14} {'controller':<28} {'var N²':>10} {'Δ vs ε=0':>9} {'term':>5}"]
+    for prof in cfg.profiles:
+        ref = summ.get((prof.name, "eps=0"), {}).get("var_n2")
+        for c in res.controllers:
+            agg = summ.get((prof.name, c.label))
+            if not agg or not agg.get("var_n2"):
+                continue
+            v = agg["var_n2"]["mean"]
+            d = f"{100 * (v - ref['mean']) / ref['mean']:+.1f}%" if ref and ref["mean"] else "—"
+            lines.append(
+                f"{prof.name:<14} {c.label:<28} {v:>10.4g} {d:>9} "
+                f"{agg['terminated']:>2}/{agg['n']:<2}"
+            )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``surftrack-evaluate``; returns the exit status (0 ok, 1 some episodes
+    failed, 2 bad input, 130 interrupted)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if args.list:
+        _print_list()
+        return 0
+    try:
+        cfg = build_config(args)
+    except (ValueError, OSError) as exc:
+        print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    from agents.evaluation import run_evaluation
+    from agents.report import build_meta, clear_outputs, write_outputs
+
+    out = cfg.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    clear_outputs(out)
+    partial = out / "results.partial.jsonl"
+    try:
+        res = run_evaluation(cfg, progress=not args.no_progress, partial_path=partial)
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: finished episodes are in {partial}; no report was written",
+            file=sys.stderr,
+        )
+        return 130
+    meta = build_meta(cfg, ["surftrack-evaluate", *argv], res)
+    paths = write_outputs(res, cfg, meta, out)
+    partial.unlink(missing_ok=True)
+    print(_summary(res, cfg))
+    print(f"\nreport: {paths['report']}\nresults: {paths['json']}, {paths['csv']}")
+    n_err = sum(1 for r in res.rows if r.get("error"))
+    if n_err:
+        print(f"{n_err} episode(s) failed; see the report", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
