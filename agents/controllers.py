@@ -255,7 +255,7 @@ def preflight(specs: list[ControllerSpec]) -> list[ControllerSpec]:
         ControllerSpecError: a missing optional module (schedule/ONNX support).
     """
     out: list[ControllerSpec] = []
-    errors: list[str] = []
+    errors: list[ValueError] = []
     for spec in specs:
         if spec.kind == "fixed":
             out.append(spec)
@@ -263,7 +263,7 @@ def preflight(specs: list[ControllerSpec]) -> list[ControllerSpec]:
         try:
             tuner = build_tuner(spec)
         except (ModelLoadError, ControllerSpecError) as exc:
-            errors.append(str(exc))
+            errors.append(exc)
             continue
         sched = getattr(tuner, "schedule", None)
         out.append(
@@ -276,8 +276,11 @@ def preflight(specs: list[ControllerSpec]) -> list[ControllerSpec]:
                 profile_name=getattr(sched, "profile_name", None),
             )
         )
+    if len(errors) == 1:
+        raise errors[0]
     if errors:
         raise ModelLoadError(
-            "; ".join(errors) if len(errors) == 1 else "\n  " + "\n  ".join(errors)
+            f"{len(errors)} controllers cannot be evaluated:\n  "
+            + "\n  ".join(str(e) for e in errors)
         )
     return out

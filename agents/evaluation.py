@@ -262,6 +262,10 @@ _TUNERS: dict[tuple, Any] = {}
 
 
 def _worker_init() -> None:
+    import signal
+
+    # Ctrl-C is the parent's to handle: it cancels the queue and stops the workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
 
@@ -411,8 +415,20 @@ class _Runner:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=exc_type is None, cancel_futures=True)
+        if self._pool is None:
+            return
+        if exc_type is None:
+            self._pool.shutdown(wait=True)
+            return
+        # interrupted or failed: drop the queue and stop the episodes still running (the
+        # processes this pool started), so that Ctrl-C returns at once
+        procs = list(getattr(self._pool, "_processes", {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=5)
 
     def _record(self, job: Job, row: dict[str, Any]) -> None:
         self.done[job.key] = row
@@ -588,7 +604,8 @@ def run_evaluation(
     point_traces: dict[tuple[str, GainPoint], dict[str, np.ndarray]] = {}
     for j in jobs:
         raw = runner.row(j)
-        row = _row_for(j.spec, raw)
+        sel_from = j.spec.point.label if j.spec in val_specs and j.spec.point else None
+        row = _row_for(j.spec, raw, selected_from=sel_from)
         if j.spec.point is not None and j.spec.role != "best_eps" and j.spec.role != "best_gains":
             point_rows.setdefault((j.profile.name, j.spec.point), []).append(row)
             if "_trace" in raw:
@@ -617,7 +634,7 @@ def run_evaluation(
                 spec = ControllerSpec.fixed(pt, role=role, label=label)
                 if label not in [s.label for s in oracle_specs]:
                     oracle_specs.append(spec)
-                src = f"grid:{pt.label}" if pt in grid_only else pt.label
+                src = pt.label
                 for r in point_rows.get((prof.name, pt), []):
                     nr = dict(r)
                     nr.update(controller=label, role=role, selected_from=src)

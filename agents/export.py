@@ -59,6 +59,7 @@ __all__ = [
     "export_schedule",
     "load_model",
     "rollout_env_kwargs",
+    "slug",
 ]
 
 #: ONNX vs torch agreement demanded by the post-export check (float32 actor).
@@ -262,7 +263,7 @@ def export_schedule(
         if res.terminated:
             raise ExportError(
                 f"the policy's roll-out on {profile!r} ended in a safety termination "
-                f"({res.reason}) at x_d = {base.cell.controller.x_d_mm:.2f} mm; a schedule of it "
+                f"({res.reason}) at x_d = {res.log['x_d_mm'][-1]:.2f} mm; a schedule of it "
                 "would stop mid-part — check the model and the cell settings on this profile"
             )
         lg = res.log
@@ -287,7 +288,7 @@ def export_schedule(
             profile_name=prof.name,
             profile_sha256=prof.sha256,
             force_d_n=float(base.force_d_n),
-            dx_mm=float(base.cell.controller.dx_mm),
+            dx_mm=float(res.reset_info["dx_mm"]),
             dt_s=float(base.cell.config.dt_s),
             decision_interval=int(base.decision_interval),
             contact_mm=(prof.contact_start_mm, prof.contact_end_mm),
@@ -385,7 +386,7 @@ def _normalization_doc(vn: Any) -> dict[str, Any]:
         "mean": np.asarray(rms.mean, dtype=np.float64).tolist(),
         "var": np.asarray(rms.var, dtype=np.float64).tolist(),
         "epsilon": float(vn.epsilon),
-        "clip_obs": float(vn.clip_obs),
+        "clip_obs": float(vn.clip_obs) if math.isfinite(vn.clip_obs) else None,
         "count": float(rms.count),
     }
 
@@ -504,7 +505,9 @@ def export_onnx(
     return policy
 
 
-def _check_against_torch(module: Any, policy: OnnxPolicy, m: LoadedModel, obs_dim: int, n: int):
+def _check_against_torch(
+    module: Any, policy: OnnxPolicy, m: LoadedModel, obs_dim: int, n: int
+) -> None:
     import torch
 
     rng = np.random.default_rng(0)

@@ -10,7 +10,7 @@
 
   ``onnx`` {file, sha256, opset, input, output}; ``algo``; ``observation`` {shape, dtype};
   ``action`` {shape, low, high, raw_output}; ``normalization`` {enabled, mean, var, epsilon,
-  clip_obs} (VecNormalize ``obs_rms``); ``postprocess`` {clip: [−1, 1]}; ``tuning`` {mode,
+  clip_obs (null = none)} (VecNormalize ``obs_rms``); ``postprocess`` {clip: [−1, 1]}; ``tuning`` {mode,
   limits, base_gains}; ``env_kwargs`` (training's); ``tuner_env_kwargs`` (what an env running the
   policy must use); ``profile`` {name, sha256} (export target); ``source`` {model_sha256,
   export_command, …}.
@@ -174,7 +174,8 @@ def parse_sidecar(doc: Any) -> dict[str, Any]:
         if (var < 0).any():
             raise OnnxPolicyError("normalization.var", "variances must be ≥ 0")
         eps = float(_get(norm_doc, "epsilon", (int, float), "normalization"))
-        clip = float(_get(norm_doc, "clip_obs", (int, float), "normalization"))
+        clip_v = _get(norm_doc, "clip_obs", (int, float, type(None)), "normalization")
+        clip = math.inf if clip_v is None else float(clip_v)  # null: no clipping
         if not (math.isfinite(eps) and eps > 0):
             raise OnnxPolicyError("normalization.epsilon", f"must be > 0, got {eps}")
         if not (clip > 0):  # inf allowed (no clipping)
@@ -182,7 +183,7 @@ def parse_sidecar(doc: Any) -> dict[str, Any]:
         norm = ObsNormalization(mean, var, eps, clip)
     post = _get(doc, "postprocess", dict, "")
     clip_a = _get(post, "clip", list, "postprocess")
-    if clip_a != [-1.0, 1.0] and clip_a != [-1, 1]:
+    if clip_a != [-1.0, 1.0]:
         raise OnnxPolicyError("postprocess.clip", f"must be [-1.0, 1.0], got {clip_a}")
     tun = _get(doc, "tuning", dict, "")
     mode = _get(tun, "mode", str, "tuning")

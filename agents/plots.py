@@ -163,7 +163,7 @@ def plot_variance_bars(
     profs = list(summary)
     n_c = max(1, len(controllers))
     width = 0.8 / n_c
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 + 0.35 * n_c * len(profs)), 4.2))
+    fig, ax = plt.subplots(figsize=(min(20.0, max(6.0, 1.2 + 0.35 * n_c * len(profs))), 4.2))
     x = np.arange(len(profs))
     for i, c in enumerate(controllers):
         vals, errs = [], []

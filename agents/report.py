@@ -22,16 +22,16 @@ import io
 import json
 import logging
 import math
-import os
 import platform
 import subprocess
-import tempfile
 from collections.abc import Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from surftrack_env.util import atomic_write_text
 
 from .evaluation import ROW_KEYS, EvalConfig, EvalResult, jsonable
 from .metrics import aggregate, pct_change
@@ -80,18 +80,6 @@ PAPER: dict[str, Any] = {
 # ----------------------------------------------------------------------------------------------
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def _git(*args: str) -> str | None:
     try:
         r = subprocess.run(
@@ -115,6 +103,23 @@ def _version(mod: str) -> str | None:
         return None
 
 
+def _env_defaults() -> dict[str, Any]:
+    """SurfTrackEnv keyword defaults and the default cell configuration (what was not set)."""
+    import dataclasses
+    import inspect
+
+    from surftrack_env.env import SurfTrackEnv
+    from surftrack_env.sim.cell import CellConfig
+
+    sig = inspect.signature(SurfTrackEnv.__init__)
+    kw = {
+        k: p.default
+        for k, p in sig.parameters.items()
+        if k != "self" and p.default is not inspect.Parameter.empty
+    }
+    return jsonable({"kwargs": kw, "cell": dataclasses.asdict(CellConfig())})
+
+
 def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = None) -> dict:
     """Provenance: command, versions, git commit, env kwargs, profiles, controllers, timings."""
     commit = _git("rev-parse", "HEAD")
@@ -135,6 +140,7 @@ def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = No
         "platform": platform.platform(),
         "env_id": "SurfTrack-v0",
         "env_kwargs": cfg.env_kwargs,
+        "env_defaults": _env_defaults(),
         "seeds": list(cfg.seeds),
         "jobs": cfg.jobs,
         "select": sorted(cfg.select),
@@ -239,7 +245,7 @@ def _eps_cell(agg: Mapping[str, Any], label: str) -> str:
     if agg.get("kind") == "fixed" and agg.get("eps") is not None:
         e = f"{agg['eps']:g}"
         if agg.get("role") in ("best_eps", "best_gains"):
-            return f"{label} → {agg.get('selected_from') or e}"
+            return f"{label} → {agg.get('selected_from') or 'eps=' + e}"
         return e
     em = _m(agg, "eps_mean")
     return f"{label} (ε̄ {em:.3f})" if em is not None else label
@@ -397,8 +403,9 @@ def _comparison(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequenc
         fl = _m(agg, "fluct_pct")
         if agg.get("kind") == "fixed":
             eps_txt = f"{agg['eps']:g}" if agg.get("eps") is not None else "—"
-            if agg.get("selected_from") and agg.get("selected_from") != lab:
-                eps_txt += f" ({agg['selected_from']})"
+            sel = agg.get("selected_from") or ""
+            if "," in sel:  # gain multipliers too
+                eps_txt += f" ({sel.partition(',')[2]})"
         else:
             em = _m(agg, "eps_mean")
             eps_txt = f"ε̄ {em:.3f}" if em is not None else "—"
@@ -410,7 +417,7 @@ def _comparison(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequenc
                 _f(_m(agg, "min_n")),
                 _f(_m(agg, "max_n")),
                 _var_cell(agg),
-                _pct(pct_change(v, ref)),
+                "ref." if lab == "eps=0" else _pct(pct_change(v, ref)),
                 _pct(pct_change(v, best)),
                 f"±{fl:.1f} %" if fl is not None else "—",
                 _g(_m(agg, "rms_err_n")),
@@ -524,6 +531,22 @@ def _grid_section(
     return "\n\n".join(out)
 
 
+def _at_edge(res: EvalResult, cfg: EvalConfig) -> list[str]:
+    """'<profile> (ε = x)' where best-eps[oracle] is the largest or smallest searched ε > 0."""
+    eps_set = sorted(
+        {p.eps for p in cfg.grid if p.unit_gains}
+        | {c.point.eps for c in res.controllers if c.point is not None and c.point.unit_gains}
+    )
+    if len(eps_set) < 3:
+        return []
+    out = []
+    for prof, sel in (res.selections.get("best-eps[oracle]") or {}).items():
+        e = sel["point"].eps
+        if e == eps_set[-1]:
+            out.append(f"{prof} (ε = {e:g}, the largest tried)")
+    return out
+
+
 def _gains_label(r: Mapping[str, Any]) -> str:
     return f"Kp×{r['kp_scale']:g} Ki×{r['ki_scale']:g} Kd×{r['kd_scale']:g}"
 
@@ -549,7 +572,9 @@ def _render(
         "profile's trim windows (the paper's excluded approach and separation data); variance = "
         "population variance of one episode; table values are seed means (± sample std over seeds "
         "[± 95 % CI half-width]); Δvar = change of the seed-mean variance, the paper's sign "
-        "(−60 % = 60 % lower). Convex/concave variances: samples whose contact point is on the region.",
+        "(−60 % = 60 % lower). Convex/concave variances: samples whose contact point is on the region; "
+        "peak = largest measured force of the whole episode (touchdown and lift-off included); "
+        "no contact = counted samples without engine contact.",
     ]
     best_src = (
         "the ε grid and the --eps baselines" if cfg.grid else "the --eps baselines only (no --grid)"
@@ -564,6 +589,13 @@ def _render(
                 if any(c.label == "best-eps+gains[oracle]" for c in res.controllers)
                 else ""
             )
+        )
+    edge = _at_edge(res, cfg)
+    if edge:
+        lines.append(
+            "- ⚠ the best fixed setting lies on the edge of the searched set for "
+            + ", ".join(edge)
+            + ": widen --eps/--grid to find the true optimum."
         )
     if "validation" in cfg.select:
         picks = ", ".join(
@@ -700,10 +732,10 @@ def write_outputs(
         plots = []
     rows = [jsonable(r) for r in res.rows]
     paths = {"csv": out / "results.csv", "json": out / "results.json", "report": out / "report.md"}
-    _atomic_write(paths["csv"], _csv_text(rows))
+    atomic_write_text(paths["csv"], _csv_text(rows))
     doc = {"meta": jsonable(meta), "rows": rows, "validation_rows": jsonable(res.val_rows)}
-    _atomic_write(paths["json"], json.dumps(doc, indent=1, allow_nan=False) + "\n")
-    _atomic_write(paths["report"], _render(res, cfg, meta, plots, out))
+    atomic_write_text(paths["json"], json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(paths["report"], _render(res, cfg, meta, plots, out))
     for i, p in enumerate(plots):
         paths[f"plot{i}"] = p
     return paths

@@ -43,7 +43,6 @@ import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
@@ -164,7 +163,7 @@ _Loader.add_implicit_resolver(
 def load_yaml(text: str, where: str = "<string>") -> Any:
     """Parse YAML text with :class:`_Loader` (safe; exponent floats)."""
     try:
-        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+        return yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
     except yaml.YAMLError as exc:
         raise HyperparameterError(f"{where}: invalid YAML ({exc})") from exc
 
@@ -179,14 +178,28 @@ def _plain(obj: Any) -> Any:
         return _plain(obj.tolist())
     if isinstance(obj, np.generic):
         return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
+    if isinstance(obj, str | Path):
+        return str(obj)  # also str subclasses such as torch's TorchVersion
     return obj
+
+
+class _Dumper(yaml.SafeDumper):
+    """Block-style mappings, flow-style lists of scalars (``shape: [21]``)."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
+    flow = all(not isinstance(v, dict | list) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_Dumper.add_representer(list, _represent_list)
 
 
 def dump_yaml(obj: Any) -> str:
     """YAML text of ``obj`` (plain types; keys in insertion order)."""
-    return yaml.safe_dump(_plain(obj), sort_keys=False, default_flow_style=None, width=100)
+    return yaml.dump(
+        _plain(obj), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100
+    )
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
@@ -267,7 +280,10 @@ def _literal(node: ast.AST, text: str) -> Any:
     if isinstance(node, ast.Dict):
         if any(k is None for k in node.keys):
             raise HyperparameterError(f"{text!r}: '**' is not supported")
-        return {_literal(k, text): _literal(v, text) for k, v in zip(node.keys, node.values)}
+        return {
+            _literal(k, text): _literal(v, text)
+            for k, v in zip(node.keys, node.values, strict=True)
+        }
     if isinstance(node, ast.Call) and _dotted(node.func) == "dict" and not node.args:
         if any(kw.arg is None for kw in node.keywords):
             raise HyperparameterError(f"{text!r}: '**' is not supported")
@@ -308,8 +324,9 @@ def get_algo(name: str) -> type[BaseAlgorithm]:
 
 
 def default_hyperparams_path(algo: str) -> Path:
-    """``train/hyperparams/<algo>.yml`` of the installed package."""
-    return Path(str(files("train").joinpath("hyperparams", f"{algo.lower()}.yml")))
+    """``train/hyperparams/<algo>.yml`` (the ``train`` package is installed beside ``agents``;
+    found by path because ``python train/train.py`` shadows the package name ``train``)."""
+    return Path(__file__).resolve().parents[1] / "train" / "hyperparams" / f"{algo.lower()}.yml"
 
 
 def load_hyperparams(
@@ -513,7 +530,7 @@ def _policy_kwargs(value: Any) -> dict[str, Any] | None:
     if not isinstance(value, dict):
         raise HyperparameterError(
             f"hyperparameter policy_kwargs={value!r} must be a mapping or a string like "
-            "\"dict(net_arch=[64, 64])\""
+            '"dict(net_arch=[64, 64])"'
         )
     out = dict(value)
     if isinstance(out.get("activation_fn"), str):
@@ -606,12 +623,11 @@ def resolve_spec(
             check, desc = _RANGES[key]
             if not check(value):
                 raise HyperparameterError(f"hyperparameter {key}={value!r} must be {desc}")
-    if "ent_coef" in kwargs and isinstance(kwargs["ent_coef"], str):
-        if not re.fullmatch(r"auto(_[0-9.eE+-]+)?", kwargs["ent_coef"]):
-            raise HyperparameterError(
-                f"hyperparameter ent_coef={kwargs['ent_coef']!r}: a number, 'auto' or "
-                "'auto_<init>'"
-            )
+    ent = kwargs.get("ent_coef")
+    if isinstance(ent, str) and not re.fullmatch(r"auto(_[0-9.eE+-]+)?", ent):
+        raise HyperparameterError(
+            f"hyperparameter ent_coef={kwargs['ent_coef']!r}: a number, 'auto' or 'auto_<init>'"
+        )
     if "train_freq" in kwargs and isinstance(kwargs["train_freq"], tuple):
         tf = kwargs["train_freq"]
         if not (
@@ -879,35 +895,52 @@ class SaveVecNormalizeCallback(BaseCallback):
 
 
 class LoggingEvalCallback(EvalCallback):
-    """EvalCallback that reports each evaluation through :mod:`logging` (mean and per-profile
-    episode return on the validation profiles) instead of print."""
+    """EvalCallback that reports each evaluation through :mod:`logging` and TensorBoard with the
+    return per evaluation env (``eval/return/<profile>``), instead of print.
+
+    ``profile_names[i]`` names eval env ``i`` (one env per profile, see :func:`make_eval_env`);
+    SB3's own ``evaluations.npz`` lists episodes in the order they *finished*, not by env.
+    """
 
     def __init__(self, *args: Any, profile_names: Sequence[str] = (), **kwargs: Any) -> None:
         kwargs.setdefault("verbose", 0)
         super().__init__(*args, **kwargs)
-        self.profile_names = list(profile_names)
+        self.profile_names = [str(p) for p in profile_names]
         self.n_evals = 0
         self.eval_wall_s = 0.0
+        self.last_returns_by_env: dict[int, list[float]] = {}
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        info = locals_.get("info") or {}
+        if locals_.get("done") and "episode" in info:
+            self.last_returns_by_env.setdefault(int(locals_["i"]), []).append(
+                float(info["episode"]["r"])
+            )
+
+    def _name(self, i: int) -> str:
+        return self.profile_names[i] if i < len(self.profile_names) else f"env{i}"
 
     def _on_step(self) -> bool:
         evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
-        before = len(self.evaluations_results)
+        if evaluating:
+            self.last_returns_by_env = {}
         best_before = self.best_mean_reward
         t0 = time.perf_counter()
         cont = super()._on_step()
         if evaluating:
             self.eval_wall_s += time.perf_counter() - t0
             self.n_evals += 1
-            per = ""
-            if len(self.evaluations_results) > before:
-                per = " [" + ", ".join(f"{r:.1f}" for r in self.evaluations_results[-1]) + "]"
+            per = {self._name(i): float(np.mean(r)) for i, r in self.last_returns_by_env.items()}
+            for name, value in per.items():
+                self.logger.record(f"eval/return/{name}", value)
             log.info(
-                "eval %d at %d steps: mean return %.1f over %d episodes%s%s",
+                "eval %d at %d steps: mean return %.1f over %d episodes (%s)%s",
                 self.n_evals,
                 self.num_timesteps,
                 self.last_mean_reward,
                 self.n_eval_episodes,
-                per,
+                ", ".join(f"{k} {v:.1f}" for k, v in sorted(per.items())),
                 " — new best" if self.best_mean_reward > best_before else "",
             )
         return cont
@@ -926,7 +959,5 @@ class EpisodeStatsCallback(BaseCallback):
                 self.logger.record_mean("surftrack/reward_force", terms["force"])
                 self.logger.record_mean("surftrack/reward_smooth", terms["smooth"])
             if dones is not None and bool(dones[i]):
-                self.logger.record_mean(
-                    "surftrack/terminated", float("termination_reason" in info)
-                )
+                self.logger.record_mean("surftrack/terminated", float("termination_reason" in info))
         return True

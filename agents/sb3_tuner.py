@@ -4,8 +4,9 @@ Accepted paths (the run-folder contract of ``docs/interfaces.md``):
 
 - a run folder ``<log-folder>/<algo>_<id>/``: ``model.zip`` (or ``best_model.zip`` with
   ``prefer_best=True``), ``vecnormalize.pkl`` and ``config.yml`` beside it;
-- a ``.zip`` inside a run folder (``model.zip``, ``best_model.zip``): ``vecnormalize.pkl`` and
-  ``config.yml`` from the same folder;
+- a ``.zip`` inside a run folder: ``model.zip`` with ``vecnormalize.pkl``, ``best_model.zip``
+  with ``best_vecnormalize.pkl`` (as train/train.py writes them; ``vecnormalize.pkl`` with a
+  warning if that is missing), and ``config.yml`` from the same folder;
 - a checkpoint ``checkpoints/<prefix>_<steps>_steps.zip``: statistics from
   ``<prefix>_vecnormalize_<steps>_steps.pkl`` beside it, ``config.yml`` from the run folder above;
 - a bare ``.zip`` with no config and no statistics (evaluated without normalisation, with a
@@ -99,6 +100,17 @@ def resolve_model_files(
         cand = folder / f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl"
         stats = cand if cand.is_file() else None
         run = folder.parent
+    elif zp.name == "best_model.zip":
+        cand = folder / "best_vecnormalize.pkl"
+        stats = cand if cand.is_file() else None
+        if stats is None and (folder / "vecnormalize.pkl").is_file():
+            stats = folder / "vecnormalize.pkl"
+            log.warning(
+                "%s: no best_vecnormalize.pkl beside it; using vecnormalize.pkl (the final "
+                "model's statistics, which may differ from those the best model was saved with)",
+                zp,
+            )
+        run = folder
     else:
         cand = folder / "vecnormalize.pkl"
         stats = cand if cand.is_file() else None
@@ -242,7 +254,12 @@ def load_sb3_tuner(
     from stable_baselines3.common.save_util import load_from_zip_file
 
     try:
-        data, _, _ = load_from_zip_file(zp, device=device, load_data=True)
+        data, _, _ = load_from_zip_file(
+            zp,
+            device=device,
+            load_data=True,
+            custom_objects={"lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0},
+        )
     except Exception as exc:  # SB3 raises ValueError/KeyError/RuntimeError/… on bad archives
         raise ModelLoadError(
             f"model {zp}: not a readable Stable-Baselines3 model archive ({exc})"
@@ -324,8 +341,10 @@ def load_sb3_tuner(
             "observation normalisation",
             zp,
         )
+    # schedules are not needed to predict, and may not unpickle across Python versions
+    custom = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0}
     try:
-        model = algos[algo].load(zp, device=device)
+        model = algos[algo].load(zp, device=device, custom_objects=custom)
     except Exception as exc:
         raise ModelLoadError(f"model {zp}: cannot be loaded as {algo.upper()} ({exc})") from exc
     required = {k: env_kw[k] for k in REQUIRED_ENV_KEYS if k in env_kw}

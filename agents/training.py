@@ -104,7 +104,8 @@ class TrainRequest:
         n_envs: parallel training envs.
         seed: base seed (default 0; on resume, the run's). Env ``rank`` is seeded
             ``seed + done steps + rank``.
-        log_folder: parent of the run folders.
+        log_folder: parent of the run folders (default ``runs``; on resume, the parent of the
+            resumed run's folder).
         resume: run folder or checkpoint ``.zip`` to continue from.
         eval_freq: evaluate every this many env steps (≤ 0: no evaluation, no best model).
         n_eval_episodes: episodes per evaluation (default: one per evaluation profile).
@@ -125,7 +126,7 @@ class TrainRequest:
     n_timesteps: int | None = None
     n_envs: int | None = None
     seed: int | None = None
-    log_folder: str | os.PathLike[str] = "runs"
+    log_folder: str | os.PathLike[str] | None = None
     resume: str | os.PathLike[str] | None = None
     eval_freq: int = 20_000
     n_eval_episodes: int | None = None
@@ -316,9 +317,9 @@ def find_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
     return Checkpoint(run_dir, model, vn, rb, steps, cfg)
 
 
-def _space_record(space: Any) -> dict[str, Any]:
+def _space_record(space: Any, bounds: bool) -> dict[str, Any]:
     rec: dict[str, Any] = {"shape": list(space.shape), "dtype": str(space.dtype)}
-    if hasattr(space, "low"):
+    if bounds and hasattr(space, "low"):
         rec["low"] = np.asarray(space.low).tolist()
         rec["high"] = np.asarray(space.high).tolist()
     return rec
@@ -493,7 +494,10 @@ def train(req: TrainRequest) -> TrainResult:
             model.verbose = req.verbose
         else:
             model = build_model(spec, venv, plan.seed, req.device, verbose=req.verbose)
-        run_dir = new_run_dir(req.log_folder, algo)
+        log_folder = req.log_folder
+        if log_folder is None:
+            log_folder = src.run_dir.parent if src is not None else "runs"
+        run_dir = new_run_dir(log_folder, algo)
         file_handler = logging.FileHandler(run_dir / "train.log", encoding="utf-8")
         file_handler.setFormatter(
             logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -512,8 +516,8 @@ def train(req: TrainRequest) -> TrainResult:
             "n_envs": spec.n_envs,
             "vec_env": "subproc" if isinstance(venv.unwrapped, SubprocVecEnv) else "dummy",
             "device": req.device,
-            "observation_space": _space_record(venv.observation_space),
-            "action_space": _space_record(venv.action_space),
+            "observation_space": _space_record(venv.observation_space, bounds=False),
+            "action_space": _space_record(venv.action_space, bounds=True),
             "normalize": spec.normalize_record(),
             "eval": {
                 "profiles": plan.eval_profiles if do_eval else [],

@@ -80,7 +80,6 @@ the same stem holding the metadata (see :meth:`Profile.to_csv`). Sets under
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -89,7 +88,6 @@ import json
 import logging
 import math
 import os
-import tempfile
 from bisect import bisect_right
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -98,6 +96,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+
+from .util import atomic_write_text
 
 __all__ = [
     "BALL_RADIUS_MM",
@@ -158,21 +158,7 @@ def _fmt(v: float) -> str:
     return f"{round(float(v), _DECIMALS) + 0.0:.{_DECIMALS}f}"
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temp file in the same folder, then ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+_atomic_write_text = atomic_write_text
 
 
 def _readonly(a: Any) -> np.ndarray:

@@ -185,7 +185,11 @@ def _write_side(tmp_path: Path, exported: Path, edit) -> Path:
         ("schema", lambda d: d.update(schema="surftrack-onnx-policy/0")),
         ("normalization.var", lambda d: d["normalization"].update(var=[1.0] * 20)),
         ("onnx.sha256", lambda d: d["onnx"].update(sha256="0" * 64)),
-        ("observation.shape", lambda d: d["observation"].update(shape=[22])),
+        ("normalization.mean", lambda d: d["observation"].update(shape=[22])),
+        (  # the graph takes 21 values
+            "observation.shape",
+            lambda d: d.update(observation={"shape": [22]}, normalization={"enabled": False}),
+        ),
         ("action.shape", lambda d: d["action"].update(shape=[1], low=[-1.0], high=[1.0])),
         ("tuning.limits", lambda d: d["tuning"].pop("limits")),
         ("onnx.opset", lambda d: d["onnx"].update(opset=13)),
@@ -258,7 +262,8 @@ def make_schedule(**kw) -> GainSchedule:
 
 def test_schedule_at_interpolates_and_holds():
     s = make_schedule()
-    assert s.at(3.0) == ControllerGains(0.45, 1.628, 0.06, 0.0022)  # halfway 2 → 4
+    g = s.at(3.0)  # halfway between the rows at 2 and 4 mm
+    assert (g.eps, g.kp, g.ki, g.kd) == pytest.approx((0.45, 1.628, 0.06, 0.0022), rel=1e-12)
     assert s.at(-5.0) == s.at(1.0) == ControllerGains(0.0, 1.88, 0.06, 0.0022)
     assert s.at(100.0) == s.at(7.0)
     with pytest.raises(ScheduleError):
@@ -430,7 +435,9 @@ def test_schedule_tuner_applies_schedule(tmp_path, profile_csv):
         done = term or trunc
     for x, g in zip(xs, applied, strict=True):
         want = s.at(x)
-        np.testing.assert_allclose(g, (want.eps, want.kp, want.ki, want.kd), rtol=1e-9)
+        np.testing.assert_allclose(
+            g, (want.eps, want.kp, want.ki, want.kd), rtol=1e-6, atol=1e-9
+        )  # float32 actions
     other = gym.make("SurfTrack-v0", **{**kw, "profile": "exp1"})
     other.reset(seed=0)
     with pytest.raises(ScheduleError) as ei:
@@ -461,6 +468,22 @@ def test_export_cli_errors(tmp_path, ppo_run, capsys):
     assert export_main([str(tmp_path / "nope"), "--profile", "exp1"]) == 2
     assert "no such file" in capsys.readouterr().err
     assert export_main([str(ppo_run), "--profile", "heldout:999"]) == 2
+
+
+def test_export_refuses_a_terminated_rollout(ppo_run, profile_csv, tmp_path, monkeypatch, capsys):
+    import agents.export as ex
+
+    def terminated(env, tuner, seed):
+        res = run_episode(env, tuner, seed)
+        res.terminated, res.reason = True, "force 40.0 N above the limit 37.5 N"
+        return res
+
+    monkeypatch.setattr(ex, "run_episode", terminated)
+    out = tmp_path / "out"
+    rc = export_main([str(ppo_run), "--profile", str(profile_csv), "--out", str(out)])
+    assert rc == 1
+    assert "safety termination" in capsys.readouterr().err
+    assert not out.exists() or not any(out.glob("schedule_*"))
 
 
 def test_exported_tuners_replay_the_policy(exported: Path, ppo_run: Path, profile_csv: Path):

@@ -54,7 +54,7 @@ def test_press_slope_equals_configured_stiffness(flat_cell):
         target = cell.profile_point_B_m(x, -pen_mm)
         q = _hold(cell, target, q)
         cell._q_true = cell.robot.true_q()
-        _, fn, n = cell._true_wrench_S()
+        _, fn, n = cell.true_wrench_S()
         p_ball, _ = cell.kin.tool_pose(cell._q_true)
         actual_pen = (cell.profile_point_B_m(x, 0.0)[2] - p_ball[2]) * 1e3
         assert n == 1
@@ -82,7 +82,7 @@ def test_sensor_sees_contact_and_friction_opposes_motion(flat_cell):
         cell.workpiece.update_contacts(p_ball, 7.0)
         cell.world.step(cell.config.substeps)
     cell._q_true = cell.robot.true_q()
-    wrench_S, fn, _ = cell._true_wrench_S()
+    wrench_S, fn, _ = cell.true_wrench_S()
     # sensor frame = tool frame (z down, x = base x): weight and contact push along −z_S
     mu = cell.config.contact.friction
     g = cell._tool_mass_kg * 9.81

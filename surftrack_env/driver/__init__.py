@@ -11,6 +11,13 @@ Layout (wire format separate from session):
   and :class:`~.robot_client.SimpleMessageRobotLink` (two TCP sockets to the VAL3 server).
 * :mod:`.servers` — the device side, reusable by tests and the virtual cell:
   :class:`~.servers.NetFTServer` and :class:`~.servers.SimpleMessageServer`, with fault injection.
+* :mod:`.safety` — :class:`~.safety.SafetyMonitor`, its limits and the typed stop reasons
+  (:class:`~.safety.SafetyViolation`, a :class:`~.errors.SafetyStop`; :class:`~.safety.StopReason`).
+* :mod:`.gains` — where the gains come from: fixed, a gain schedule, an ONNX policy.
+* :mod:`.loop` — :class:`~.loop.Driver`, the 10 ms control loop on real links, and its log.
+* :mod:`.cli` — ``surftrack-drive``.
+* :mod:`.virtual_cell` — ``surftrack-virtual-cell``: the PyBullet cell behind both protocols (the
+  only module here that imports the simulator; nothing above imports it).
 
 Units: forces N, torques N·m, joints rad, durations s (the SI side of the conventions).
 """
@@ -32,6 +39,7 @@ from .errors import (
 )
 from .rdt import RdtRecord
 from .robot_client import JointState, RobotLink, SimpleMessageRobotLink
+from .safety import SafetyViolation, StopReason
 from .sensor_client import NetFTClient, SensorStats
 from .simple_message import RobotStatus
 
@@ -49,9 +57,11 @@ __all__ = [
     "RobotStatus",
     "RobotTimeout",
     "SafetyStop",
+    "SafetyViolation",
     "SensorStats",
     "SensorStatusError",
     "SensorTimeout",
     "SensorUnreachable",
     "SimpleMessageRobotLink",
+    "StopReason",
 ]

@@ -130,8 +130,17 @@ class NetFTServer:
     one per record generated; ``ft_sequence`` counts the device's internal 1 kHz samples (grows
     by ``period_ms`` per record). Malformed requests are counted and ignored, as a device does.
 
-    Filtering: the DAQ's filter type is not documented; this emulator applies a first-order
-    low-pass at the code's cut-off, updated once per record (a modelling choice).
+    Filtering: the DAQ's filter type is not documented; with ``filtering="server"`` (default)
+    this emulator applies a first-order low-pass at the code's cut-off, updated once per record (a
+    modelling choice). With ``filtering="source"`` the source already is the DAQ's filtered output
+    (a sensor model with its own filter, e.g. the virtual cell's): the server records the filter
+    code a client sets (:attr:`filter_code`, for the source to follow) but sends the source's
+    values unfiltered, so nothing is filtered twice.
+
+    Clock: with ``clock="internal"`` (default) the server thread sends a record every
+    ``period_ms``. With ``clock="external"`` the thread only answers requests and the owner calls
+    :meth:`publish` once per sample of its own clock (a simulation's physics tick), so records are
+    phase-locked to the simulated measurement; :attr:`period_ms` is then for the owner to honour.
 
     Args:
         bind: (host, port) to bind; port 0 picks a free one (see :attr:`address`).
@@ -144,6 +153,8 @@ class NetFTServer:
         faults: injected faults; replace them any time with :attr:`faults`.
         lifetime_s: stop by itself after this long [s] (``None`` = until :meth:`close`).
         seed: seed of the garbage generator.
+        filtering: ``"server"`` (filter here) or ``"source"`` (the source is already filtered).
+        clock: ``"internal"`` (records every ``period_ms``) or ``"external"`` (:meth:`publish`).
     """
 
     def __init__(
@@ -159,9 +170,17 @@ class NetFTServer:
         faults: SensorFaults | None = None,
         lifetime_s: float | None = None,
         seed: int = 0,
+        filtering: Literal["server", "source"] = "server",
+        clock: Literal["internal", "external"] = "internal",
     ) -> None:
         if bias_mode not in ("optoforce", "ati"):
             raise DriverConfigError(f"bias_mode must be 'optoforce' or 'ati', got {bias_mode!r}")
+        if filtering not in ("server", "source"):
+            raise DriverConfigError(f"filtering must be 'server' or 'source', got {filtering!r}")
+        if clock not in ("internal", "external"):
+            raise DriverConfigError(f"clock must be 'internal' or 'external', got {clock!r}")
+        self.filtering = filtering
+        self.clock = clock
         if not (isinstance(period_ms, int) and 1 <= period_ms <= 0xFFFF):
             raise DriverConfigError(f"period_ms must be an int 1..65535, got {period_ms!r}")
         cutoff_for_filter_code(filter_code)
@@ -285,7 +304,7 @@ class NetFTServer:
                     log.info("NetFTServer lifetime (%s s) over: stopping", self.lifetime_s)
                     break
                 with self._lock:
-                    streaming = self._client is not None
+                    streaming = self._client is not None and self.clock == "internal"
                     period_s = self._period_ms / 1000.0
                 wait = min(_POLL_S, max(0.0, next_send - now)) if streaming else _POLL_S
                 readable, _, _ = select.select([sock], [], [], wait)
@@ -293,7 +312,7 @@ class NetFTServer:
                     self._handle_requests(sock)
                 now = time.monotonic()
                 with self._lock:
-                    streaming = self._client is not None
+                    streaming = self._client is not None and self.clock == "internal"
                 if not streaming:
                     next_send = now
                     continue
@@ -304,6 +323,26 @@ class NetFTServer:
                         next_send = now + period_s
         except Exception:  # pragma: no cover - logged, a test would see the stream stop
             log.exception("NetFTServer thread failed")
+
+    def publish(self) -> bool:
+        """``clock="external"``: generate one record from the source now and send it (subject to
+        faults) if a client is streaming. Returns whether a record was generated.
+
+        Raises:
+            DriverConfigError: the server is not started or runs its own clock.
+        """
+        if self.clock != "external":
+            raise DriverConfigError("publish() is for clock='external'; this server times itself")
+        sock = self._sock
+        if sock is None or not self.running:
+            raise DriverConfigError("NetFTServer is not started; call start() or use `with`")
+        with self._lock:
+            streaming = self._client is not None
+            period_s = self._period_ms / 1000.0
+        if not streaming:
+            return False
+        self._tick(sock, period_s)
+        return True
 
     def _handle_requests(self, sock: socket.socket) -> None:
         for _ in range(1000):
@@ -342,7 +381,10 @@ class NetFTServer:
                 if self.bias_mode == "optoforce" and argument == 0:
                     self._bias = np.zeros(6)
                 else:
-                    current = self._filtered if self._filtered is not None else self._sample()
+                    if self.filtering == "source" or self._filtered is None:
+                        current = self._sample()  # the source is the DAQ's output now
+                    else:
+                        current = self._filtered
                     self._bias = np.array(current, dtype=float)
         log.debug("NetFTServer %s %d from %s", command.name, argument, addr)
 
@@ -364,7 +406,7 @@ class NetFTServer:
         if client is None:
             return
         raw = self._sample()
-        cutoff = cutoff_for_filter_code(code)
+        cutoff = None if self.filtering == "source" else cutoff_for_filter_code(code)
         if self._filtered is None or cutoff is None:
             filtered = raw
         else:
@@ -540,6 +582,7 @@ class _QueuedPoint:
     q_rad: np.ndarray
     velocity_fraction: float
     duration_s: float
+    received_s: float  # time.monotonic() when it was queued
 
 
 class SimpleMessageServer:
@@ -555,6 +598,14 @@ class SimpleMessageServer:
     * One client per port; losing either socket stops the arm and closes the other socket (the
       VAL3 behaviour); the server then accepts a new pair.
 
+    Execution timing: points run back to back on absolute deadlines, so a stream of points of
+    duration d is executed at exactly one point per d on average (no drift from thread wake-ups).
+    Point n starts at max(its arrival, start(n−1) + (1 − ``blend_fraction``)·d(n−1)): with
+    ``blend_fraction`` 0 (default) a point waits until the previous one has run its whole
+    duration; a fraction > 0 models VAL3 blending (the next move starts before the previous one
+    has finished), so a point that arrives a little early does not leave the queue lagging for
+    the rest of the stream. Every JOINT_TRAJ_PT received is kept in :attr:`points_received`.
+
     Args:
         host: address to bind (loopback by default).
         motion_port, state_port: ports to bind, 0 = a free one (see :attr:`motion_address`,
@@ -567,6 +618,9 @@ class SimpleMessageServer:
         faults: injected faults; replace them any time with :attr:`faults`.
         lifetime_s: stop by itself after this long [s] (``None`` = until :meth:`close`).
         io_timeout_s: timeout of every socket send [s].
+        blend_fraction: in [0, 1): how early (as a fraction of its duration) a point may hand
+            over to the next queued one (see "Execution timing").
+        record_limit: most JOINT_TRAJ_PT kept in :attr:`points_received` (oldest dropped).
     """
 
     def __init__(
@@ -584,7 +638,19 @@ class SimpleMessageServer:
         faults: RobotFaults | None = None,
         lifetime_s: float | None = None,
         io_timeout_s: float = 1.0,
+        blend_fraction: float = 0.0,
+        record_limit: int = 1_000_000,
     ) -> None:
+        if not (math.isfinite(blend_fraction) and 0.0 <= blend_fraction < 1.0):
+            raise DriverConfigError(f"blend_fraction must be in [0, 1), got {blend_fraction!r}")
+        if not (isinstance(record_limit, int) and record_limit >= 0):
+            raise DriverConfigError(f"record_limit must be an int ≥ 0, got {record_limit!r}")
+        self.blend_fraction = float(blend_fraction)
+        self.points_received: collections.deque[JointTrajPt] = collections.deque(
+            maxlen=record_limit
+        )
+        """Every JOINT_TRAJ_PT request received on the motion port, in order (special sequences
+        and refused points included), for tests to check what a client sent."""
         if not 1 <= n_joints <= MAX_JOINTS:
             raise DriverConfigError(f"n_joints must be 1..{MAX_JOINTS}, got {n_joints}")
         limits = TX90_JOINT_LIMITS_RAD if joint_limits_rad is None else tuple(joint_limits_rad)
@@ -614,6 +680,8 @@ class SimpleMessageServer:
         self._queue_cv = threading.Condition(self._lock)
         self._queue: collections.deque[_QueuedPoint] = collections.deque()
         self._executing = False
+        self._busy_until = -math.inf  # monotonic end of the point being executed [s]
+        self._stop_generation = 0  # bumped by every stop (the executor's pacing restarts)
         self._interrupt = threading.Event()
         self._command_lock = threading.Lock()
         self._error_code = 0
@@ -730,7 +798,7 @@ class SimpleMessageServer:
         if callable(get_status):
             base = get_status()
         with self._lock:
-            moving = self._executing or bool(self._queue)
+            moving = self._executing or bool(self._queue) or time.monotonic() < self._busy_until
             err = self._error_code
         estop = self.faults.e_stopped
         blocked = estop or err != 0
@@ -757,6 +825,8 @@ class SimpleMessageServer:
         with self._queue_cv:
             self._queue.clear()
             self._interrupt.set()
+            self._busy_until = -math.inf
+            self._stop_generation += 1
             self._queue_cv.notify_all()
         # Under the command lock: a point popped just before this either reached the robot
         # already (and is halted here) or sees the interrupt and is skipped.
@@ -871,6 +941,7 @@ class SimpleMessageServer:
             return msg.reply(ReplyCode.FAILURE) if wants_reply else None
         self.counters["requests"] += 1
         self._requests += 1
+        self.points_received.append(msg.payload)
         ok = self._handle_point(msg.payload)
         self.counters["success" if ok else "failure"] += 1
         if not wants_reply:
@@ -907,19 +978,30 @@ class SimpleMessageServer:
             if len(self._queue) >= self.queue_size:
                 log.debug("point %d refused: queue full", pt.sequence)
                 return False
-            self._queue.append(_QueuedPoint(pt.sequence, q, min(v, 1.0), d))
+            self._queue.append(_QueuedPoint(pt.sequence, q, min(v, 1.0), d, time.monotonic()))
             self._queue_cv.notify_all()
         return True
 
     def _executor_loop(self) -> None:
+        free_at = -math.inf  # earliest start of the next point [monotonic s]
+        generation = self._stop_generation
         while self._running():
             with self._queue_cv:
+                if generation != self._stop_generation:  # stopped: the arm is at rest now
+                    generation = self._stop_generation
+                    free_at = -math.inf
                 if not self._queue:
                     self._queue_cv.wait(_POLL_S)
+                    continue
+                now = time.monotonic()
+                if now < free_at:  # the previous point still runs; the next one stays queued
+                    self._queue_cv.wait(min(free_at - now, _POLL_S))
                     continue
                 point = self._queue.popleft()
                 self._executing = True
                 self._interrupt.clear()
+            # on the deadline grid when the point waited for its turn, else when it arrived
+            start = max(free_at, point.received_s)
             with self._command_lock:
                 if self._interrupt.is_set():  # stopped between pop and here: skip the point
                     with self._lock:
@@ -932,16 +1014,17 @@ class SimpleMessageServer:
                 except Exception:  # pragma: no cover - user code
                     log.exception("robot.command failed")
                     ok = False
-            if ok:
-                self.counters["executed"] += 1
-                self._interrupt.wait(point.duration_s)
-            else:
-                self.counters["robot_refusals"] += 1
-                with self._queue_cv:
+            with self._queue_cv:
+                self._executing = False
+                if ok:
+                    self.counters["executed"] += 1
+                    free_at = start + (1.0 - self.blend_fraction) * point.duration_s
+                    if not self._interrupt.is_set():
+                        self._busy_until = start + point.duration_s
+                else:
+                    self.counters["robot_refusals"] += 1
                     self._error_code = 1
                     self._queue.clear()
-            with self._lock:
-                self._executing = False
 
     def _state_loop(self) -> None:
         while self._running():

@@ -275,7 +275,7 @@ class PolishingCell:
         self.robot.reset(self.q_start)
         self._q_true = self.q_start.copy()
         # tare with the tool free, as the real DAQ bias command before the approach
-        w0 = self._true_wrench_S()[0]
+        w0 = self.true_wrench_S()[0]
         self.sensor.tare(w0)
         self._sensor_q = [self.sensor.sample(w0)] * (cfg.sensor_latency_cycles + 1)
         self.controller = PriorVelocityController(
@@ -303,7 +303,7 @@ class PolishingCell:
         """Change ε, K_p, K_i, K_d from the next cycle on."""
         self.controller.set_gains(gains)
 
-    def _true_wrench_S(self) -> tuple[np.ndarray, float, int]:
+    def true_wrench_S(self) -> tuple[np.ndarray, float, int]:
         """(wrench on the tool in {S} [N, N·m], true normal force [N], contact count) now.
 
         Contact forces from the engine's contact points (normal + both friction directions) plus
@@ -349,6 +349,29 @@ class PolishingCell:
         t_S = R_S.T @ np.array([tx, ty, tz])
         return np.concatenate([f_S, t_S]), fn_sum, n
 
+    def advance(self, q_target_rad: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """One control period of the plant: send `q_target_rad` through the robot link, re-pose
+        the contact planes at the ball's true position, run ``substeps`` physics steps, then
+        sample the joints and the true tool wrench.
+
+        Returns:
+            (wrench on the tool in {S} [N, N·m], true normal force [N], contact count).
+        """
+        self.robot.send(q_target_rad)
+        p_ball, _ = self.kin.tool_pose(self._q_true)
+        self.workpiece.update_contacts(p_ball, self.controller_config.ball_radius_mm)
+        self.world.step(self.config.substeps)
+        self.robot.sample_state()
+        self._q_true = self.robot.latest_q
+        wrench, fn_true, n_c = self.true_wrench_S()
+        self.force_true_n, self.n_contacts = fn_true, n_c
+        return wrench, fn_true, n_c
+
+    @property
+    def q_true_rad(self) -> np.ndarray:
+        """True joint angles at the end of the last cycle [rad] (simulator truth)."""
+        return self._q_true.copy()
+
     def step_cycle(self) -> dict[str, Any]:
         """Run one control cycle; returns the cycle's record (also appended to :attr:`log`)."""
         if self.phase == "done":
@@ -366,14 +389,7 @@ class PolishingCell:
             q_cmd = res.q_cmd_rad
             self.last_result = res
         self._q_cmd = q_cmd
-        self.robot.send(q_cmd)
-        p_ball, _ = self.kin.tool_pose(self._q_true)
-        self.workpiece.update_contacts(p_ball, self.controller_config.ball_radius_mm)
-        self.world.step(cfg.substeps)
-        self.robot.sample_state()
-        self._q_true = self.robot._state_q[-1]
-        wrench, fn_true, n_c = self._true_wrench_S()
-        self.force_true_n, self.n_contacts = fn_true, n_c
+        wrench, fn_true, n_c = self.advance(q_cmd)
         sample = self.sensor.sample(wrench)
         self._sensor_q.append(sample)
         self._sensor_q.pop(0)

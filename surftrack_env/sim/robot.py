@@ -177,6 +177,11 @@ class SimRobot:
         self._state_q.append(self.true_q())
         self._state_q.popleft()
 
+    @property
+    def latest_q(self) -> np.ndarray:
+        """The joint angles sampled at the end of the last cycle [rad] (truth, no latency)."""
+        return self._state_q[-1]
+
     def read_q(self) -> np.ndarray:
         """Joint angles as the controller reads them: `state_latency_cycles` old [rad]."""
         return self._state_q[0].copy()

@@ -1,0 +1,386 @@
+"""``surftrack-drive``: run a profile on the real cell (or the virtual one) with the paper's
+controller at 10 ms.
+
+Examples::
+
+    # rehearsal: read force and joints, compute and log, send no motion
+    surftrack-drive --profile exp1 --host 192.168.0.254 --dry-run
+
+    # the paper's Experiment I with fixed gains (ε 0.12), asks for confirmation
+    surftrack-drive --profile exp1 --sensor-host 192.168.1.1 --robot-host 192.168.0.254
+
+    # against the virtual cell (surftrack-virtual-cell prints its ports)
+    surftrack-drive --profile exp1 --host 127.0.0.1 --sensor-port P --motion-port M \\
+        --state-port S --schedule schedules/exp1.json --yes --log runs/drive/exp1.csv
+
+Gains: ``--schedule`` (a ``surftrack-gain-schedule/1`` JSON, looked up at x_d every cycle),
+``--onnx`` (an exported policy with its sidecar; decides every ``decision_interval`` cycles on
+the env's observation), or fixed ``--eps/--kp/--ki/--kd`` (default: the paper's gains of
+``--settings``, ε 0.12 for exp1, 0.15 for exp2).
+
+Exit status: 0 the profile was completed (or the dry run ran its time), 1 the run was stopped
+(a safety rule, a fault, Ctrl-C: the reason is printed and in the log), 2 bad arguments or files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ..controller import ControllerGains
+from ..profiles import Profile, ProfileError, get_profile
+from .errors import DriverConfigError
+from .gains import FixedGains, GainSource, PolicyGains, ScheduleGains
+from .loop import DEFAULT_P_B_WORKPIECE_M, DriveConfig, Driver
+from .rdt import RDT_PORT
+from .robot_client import SimpleMessageRobotLink
+from .safety import SafetyLimits, StopReason, WorkspaceBox
+from .sensor_client import NetFTClient
+from .simple_message import MOTION_PORT, STATE_PORT
+
+__all__ = ["main"]
+
+log = logging.getLogger(__name__)
+
+PAPER_EPS = {"exp1": 0.12, "exp2": 0.15}
+PAPER_FORCE_N = {"exp1": 15.0, "exp2": 6.0}
+
+
+class UsageError(ValueError):
+    """A command-line argument or file cannot be used (exit status 2)."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="surftrack-drive",
+        description="Track a profile at constant normal force on the TX90 + HEX-70 cell "
+        "(Net F/T RDT sensor, Staubli VAL3 simple_message robot) with the paper's 10 ms "
+        "prior-velocity controller. Every cycle is logged; safety rules stop the arm.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--profile", required=True, help="exp1 | exp2 | heldout:<i> | CSV path")
+    g = p.add_argument_group("cell addresses (the robot moves unless --dry-run)")
+    g.add_argument("--host", default=None, help="address of both the sensor and the robot")
+    g.add_argument("--sensor-host", default=None, help="force sensor DAQ address")
+    g.add_argument("--robot-host", default=None, help="robot controller (VAL3 server) address")
+    g.add_argument("--sensor-port", type=int, default=RDT_PORT, help="RDT UDP port")
+    g.add_argument("--motion-port", type=int, default=MOTION_PORT, help="motion TCP port")
+    g.add_argument("--state-port", type=int, default=STATE_PORT, help="state TCP port")
+    g.add_argument(
+        "--counts-per-n", type=float, default=10_000.0, help="sensor force scaling [counts/N]"
+    )
+    g.add_argument(
+        "--counts-per-nm", type=float, default=100_000.0, help="sensor torque scaling [counts/N·m]"
+    )
+    s = p.add_argument_group("gains (one source)")
+    src = s.add_mutually_exclusive_group()
+    src.add_argument("--schedule", type=Path, default=None, help="gain schedule JSON")
+    src.add_argument("--onnx", type=Path, default=None, help="exported ONNX policy (+ .json)")
+    s.add_argument("--eps", type=float, default=None, help="fixed ε (default: the paper's)")
+    s.add_argument("--kp", type=float, default=None, help="fixed K_p [(mm/s)/N]")
+    s.add_argument("--ki", type=float, default=None, help="fixed K_i [(mm/s)/N per cycle]")
+    s.add_argument("--kd", type=float, default=None, help="fixed K_d [(mm/s)·s/N]")
+    s.add_argument(
+        "--settings",
+        choices=("auto", "exp1", "exp2"),
+        default="auto",
+        help="the paper's F_d and base gains (auto: exp2 for the profile exp2, else exp1)",
+    )
+    s.add_argument("--decision-interval", type=int, default=None, help="ONNX: cycles per decision")
+    r = p.add_argument_group("run")
+    r.add_argument("--force-d", type=float, default=None, help="desired normal force F_d [N]")
+    r.add_argument("--dx", type=float, default=0.012, help="feed per 10 ms cycle [mm]")
+    r.add_argument("--dry-run", action="store_true", help="read and compute only, no motion")
+    r.add_argument("--yes", action="store_true", help="do not ask before moving the robot")
+    r.add_argument("--log", type=Path, default=None, help="drive log (.csv or .jsonl)")
+    r.add_argument(
+        "--max-duration", type=float, default=None, help="hard time limit [s] (default: auto)"
+    )
+    r.add_argument(
+        "--workpiece",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        default=list(DEFAULT_P_B_WORKPIECE_M),
+        help="workpiece origin {P} in the robot base frame [m]",
+    )
+    sa = p.add_argument_group("safety")
+    sa.add_argument("--max-force", type=float, default=None, help="|F| limit [N] (2.5 F_d)")
+    sa.add_argument(
+        "--workspace",
+        type=float,
+        nargs=6,
+        metavar=("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"),
+        default=None,
+        help="tool ball-centre box in the workpiece frame [mm] (default: the profile's contact "
+        "range ± 5 mm, y ± 5 mm, 3 mm below to 25 mm above the surface)",
+    )
+    sa.add_argument(
+        "--reply-timeout", type=float, default=None, help="robot reply timeout [s] (one cycle)"
+    )
+    sa.add_argument(
+        "--max-joint-speed", type=float, default=0.3, help="joint speed limit [fraction of max]"
+    )
+    sa.add_argument(
+        "--max-tracking-error", type=float, default=3.0, help="tool tracking limit [mm]"
+    )
+    r.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="run the loop under SCHED_FIFO at this priority (1..99; Linux, needs the right); "
+        "0 = the normal scheduler",
+    )
+    o = p.add_argument_group("output")
+    o.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    o.add_argument("--log-level", default="INFO", help="logging level")
+    return p
+
+
+def _settings_for(args: argparse.Namespace, profile: Profile) -> str:
+    if args.settings != "auto":
+        return args.settings
+    return "exp2" if profile.name == "exp2" else "exp1"
+
+
+def _gain_source(
+    args: argparse.Namespace, profile: Profile, settings: str
+) -> tuple[GainSource, float | None, float | None]:
+    """The gain source and the F_d [N] / Δx [mm] it was made for (``None`` = any)."""
+    fixed_given = any(v is not None for v in (args.eps, args.kp, args.ki, args.kd))
+    if (args.schedule or args.onnx) and fixed_given:
+        raise UsageError(
+            "--eps/--kp/--ki/--kd are fixed gains: do not combine with a schedule/onnx"
+        )
+    if args.schedule is not None:
+        try:
+            from agents.schedule import GainSchedule
+        except ImportError as exc:  # pragma: no cover - the package ships agents/
+            raise UsageError(f"--schedule needs agents.schedule: {exc}") from exc
+        try:
+            sched = GainSchedule.load(args.schedule, profile=profile)
+        except ValueError as exc:
+            raise UsageError(f"schedule {args.schedule}: {exc}") from exc
+        return ScheduleGains(sched, name=f"schedule:{args.schedule}"), sched.force_d_n, sched.dx_mm
+    if args.onnx is not None:
+        try:
+            from agents.onnx_policy import OnnxPolicy
+        except ImportError as exc:  # pragma: no cover
+            raise UsageError(f"--onnx needs agents.onnx_policy and onnxruntime: {exc}") from exc
+        try:
+            policy = OnnxPolicy.load(args.onnx)
+        except ValueError as exc:
+            raise UsageError(f"policy {args.onnx}: {exc}") from exc
+        from ..observation import OBS_DIM
+
+        if policy.obs_shape != (OBS_DIM,):
+            raise UsageError(
+                f"policy {args.onnx} takes observations of shape {policy.obs_shape}; the driver "
+                f"builds ({OBS_DIM},) (surftrack_env.observation)"
+            )
+        return (
+            PolicyGains(policy, decision_interval=args.decision_interval, name=f"onnx:{args.onnx}"),
+            None,
+            None,
+        )
+    base = ControllerGains.paper_exp2() if settings == "exp2" else ControllerGains.paper_exp1()
+    try:
+        gains = ControllerGains(
+            eps=PAPER_EPS[settings] if args.eps is None else args.eps,
+            kp=base.kp if args.kp is None else args.kp,
+            ki=base.ki if args.ki is None else args.ki,
+            kd=base.kd if args.kd is None else args.kd,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+    return FixedGains(gains), None, None
+
+
+def build_driver(args: argparse.Namespace) -> Driver:
+    """The :class:`Driver` of the parsed arguments (raises :class:`UsageError`)."""
+    sensor_host = args.sensor_host or args.host
+    robot_host = args.robot_host or args.host
+    if sensor_host is None or robot_host is None:
+        raise UsageError(
+            "no cell address: give --host H (sensor and robot on one address) or both "
+            "--sensor-host and --robot-host. Without --dry-run THE ROBOT MOVES; run with "
+            "--dry-run first to check the links, the bias and the timing without motion. "
+            "For a virtual cell start `surftrack-virtual-cell` and use --host 127.0.0.1 with "
+            "the ports it prints."
+        )
+    try:
+        profile = get_profile(args.profile)
+    except ProfileError as exc:
+        raise UsageError(str(exc)) from exc
+    settings = _settings_for(args, profile)
+    source, sched_fd, sched_dx = _gain_source(args, profile, settings)
+    force_d = args.force_d
+    if force_d is None:
+        force_d = sched_fd if sched_fd is not None else PAPER_FORCE_N[settings]
+    elif sched_fd is not None and not math.isclose(force_d, sched_fd):
+        raise UsageError(f"the schedule was made for F_d = {sched_fd} N, not {force_d} N")
+    dx = args.dx
+    if sched_dx is not None and not math.isclose(dx, sched_dx):
+        raise UsageError(f"the schedule was made for Δx = {sched_dx} mm, not {dx} mm")
+    try:
+        config = DriveConfig(
+            force_d_n=force_d,
+            dx_mm=dx,
+            p_B_workpiece_m=tuple(args.workpiece),
+            dry_run=args.dry_run,
+            max_duration_s=args.max_duration,
+            reply_timeout_s=args.reply_timeout,
+            velocity_fraction=args.max_joint_speed,
+        )
+        if args.workspace is not None:
+            w = args.workspace
+            box = WorkspaceBox((w[0], w[1]), (w[2], w[3]), (w[4], w[5]))
+        else:
+            box = WorkspaceBox.around_profile(profile, config.ball_radius_mm)
+        limits = SafetyLimits(
+            max_force_n=args.max_force if args.max_force is not None else 2.5 * force_d,
+            max_joint_speed_fraction=args.max_joint_speed,
+            max_tracking_error_mm=args.max_tracking_error,
+            workspace=box,
+        )
+        sensor = NetFTClient(
+            sensor_host,
+            args.sensor_port,
+            counts_per_n=args.counts_per_n,
+            counts_per_nm=args.counts_per_nm,
+            timeout_s=0.5,
+        )
+        robot = SimpleMessageRobotLink(
+            robot_host,
+            args.motion_port,
+            args.state_port,
+            timeout_s=config.connect_timeout_s,
+            state_timeout_s=0.25,
+        )
+    except DriverConfigError as exc:
+        raise UsageError(str(exc)) from exc
+    log_path = args.log or Path(
+        f"surftrack-drive-{time.strftime('%Y%m%d-%H%M%S')}-{profile.name}.csv"
+    )
+    return Driver(profile, sensor, robot, source, config, limits, log_path)
+
+
+def _plan(driver: Driver) -> str:
+    c = driver.config
+    p = driver.profile
+    lim = driver.limits
+    box = lim.workspace
+    lines = [
+        f"profile {p.name}: contact {p.contact_start_mm:g}..{p.contact_end_mm:g} mm, "
+        f"F_d {c.force_d_n:g} N, Δx {c.dx_mm:g} mm/cycle ({c.dx_mm / c.dt_s:g} mm/s)",
+        f"gains: {driver.gains.name}",
+        f"sensor {driver.sensor.host}:{driver.sensor.port}, robot {driver.robot.host}:"
+        f"{driver.robot.motion_port}/{driver.robot.state_port}",
+        f"safety: |F| ≤ {lim.max_force_n:g} N, joint speed ≤ {lim.max_joint_speed_fraction:.0%}, "
+        f"tracking ≤ {lim.max_tracking_error_mm:g} mm"
+        + (
+            ""
+            if box is None
+            else f", workspace x {box.x_mm}, y {box.y_mm}, z {tuple(round(v, 2) for v in box.z_mm)}"
+            " mm"
+        ),
+        f"log: {driver.log_path}",
+        "DRY RUN: no motion command will be sent" if c.dry_run else "THE ROBOT WILL MOVE",
+    ]
+    return "\n".join(lines)
+
+
+def _confirm(args: argparse.Namespace) -> bool:
+    if args.dry_run or args.yes:
+        return True
+    if not sys.stdin.isatty():
+        print(
+            "surftrack-drive: refusing to move the robot without confirmation: pass --yes "
+            "(non-interactive) or run from a terminal",
+            file=sys.stderr,
+        )
+        return False
+    answer = input("Type 'yes' to start (the robot moves): ")
+    return answer.strip().lower() == "yes"
+
+
+def _realtime(priority: int) -> None:
+    """Put this thread (and the threads it starts) under SCHED_FIFO, or warn why not."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, min(99, priority))))
+        log.info("running under SCHED_FIFO priority %d", priority)
+    except (AttributeError, OSError, ValueError) as exc:
+        log.warning("cannot use SCHED_FIFO priority %d (%s): normal scheduling", priority, exc)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``surftrack-drive``."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        driver = build_driver(args)
+    except UsageError as exc:
+        print(f"surftrack-drive: {exc}", file=sys.stderr)
+        return 2
+    print(_plan(driver), flush=True)
+    if not _confirm(args):
+        return 2
+    interrupted = {"n": 0}
+
+    def _on_sigint(signum: int, frame: Any) -> None:
+        interrupted["n"] += 1
+        if interrupted["n"] == 1:
+            print("\nstopping: retract, then stop (Ctrl-C again to abort now)", file=sys.stderr)
+            driver.request_stop(StopReason.INTERRUPTED)
+        else:
+            raise KeyboardInterrupt
+
+    if args.rt_priority:
+        _realtime(args.rt_priority)
+    previous = signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        result = driver.run()
+    except DriverConfigError as exc:
+        print(f"surftrack-drive: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("surftrack-drive: aborted (stop sent where the link was up)", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if args.json:
+        print(json.dumps(result.to_dict(), default=str))
+    else:
+        t = result.track
+        print(f"\nresult: {result.reason.value} — {result.detail}")
+        print(f"cycles {result.cycles}, stop sent: {result.stop_sent}, log: {result.log_path}")
+        if t.get("n"):
+            print(
+                f"track F_n: mean {t['mean_n']:.3f} N, std {t['std_n']:.3f} N, "
+                f"var {t['var_n2']:.4f} N², range [{t['min_n']:.2f}, {t['max_n']:.2f}] N "
+                f"over {t['n']} cycles"
+            )
+        print(result.timing.format())
+        s = result.sensor
+        print(
+            f"sensor: {s.get('accepted', 0)} records, {s.get('lost', 0)} lost, "
+            f"{s.get('stale', 0)} stale, {s.get('malformed', 0)} malformed"
+        )
+    return 0 if result.completed else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

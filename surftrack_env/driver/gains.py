@@ -1,0 +1,176 @@
+"""Where the driver's controller gains come from: fixed values, a gain schedule, or an ONNX policy.
+
+The driver (:mod:`.loop`) asks its :class:`GainSource` for
+
+* :meth:`~GainSource.initial` gains at the start (used during the approach),
+* :meth:`~GainSource.per_cycle` gains every cycle (a schedule looks them up at the controller's
+  x_d [mm]; ``None`` = keep the current ones),
+* and, every :attr:`~GainSource.decision_interval` track cycles, a :meth:`~GainSource.decide` on
+  the observation built by :func:`surftrack_env.observation.build_observation` — exactly as
+  ``SurfTrack-v0`` does (first decision when the approach has settled, on a force window filled
+  with the last approach force; then one per interval of track cycles).
+
+No file format is read here: :class:`ScheduleGains` takes anything with ``at(x_mm) ->
+ControllerGains`` (``agents.schedule.GainSchedule``) and :class:`PolicyGains` anything callable
+``obs -> (action, ControllerGains)`` with a ``tuning`` (``agents.onnx_policy.OnnxPolicy``), so the
+driver does not import the agents package (the CLI does, lazily).
+
+Units: gains as in :class:`~surftrack_env.controller.ControllerGains`; x in mm in {P}.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..controller import ControllerGains
+from .errors import DriverConfigError
+
+__all__ = ["FixedGains", "GainSource", "PolicyGains", "ScheduleGains"]
+
+
+class GainSource:
+    """Base class: fixed gains unless a subclass overrides a method.
+
+    Attributes:
+        name: shown in logs and reports.
+        decision_interval: track cycles per :meth:`decide` (``None`` = never).
+        action: the tuner action currently applied, in [−1, 1] (for the observation); an empty
+            array for sources without actions.
+    """
+
+    name: str = "gains"
+    decision_interval: int | None = None
+
+    def __init__(self) -> None:
+        self.action = np.zeros(0)
+
+    def initial(self, x_d_mm: float) -> ControllerGains:
+        """Gains at the start of the run (the approach), at path position ``x_d_mm`` [mm]."""
+        raise NotImplementedError
+
+    def per_cycle(self, x_d_mm: float) -> ControllerGains | None:
+        """Gains for the next cycle at ``x_d_mm`` [mm], or ``None`` to keep the current ones."""
+        return None
+
+    def decide(self, obs: np.ndarray) -> ControllerGains:
+        """A tuner decision on observation ``obs`` (only when :attr:`decision_interval` is set)."""
+        raise NotImplementedError
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able description for the log header."""
+        return {"name": self.name, "decision_interval": self.decision_interval}
+
+
+class FixedGains(GainSource):
+    """The same ε, K_p, K_i, K_d for the whole run."""
+
+    def __init__(self, gains: ControllerGains) -> None:
+        super().__init__()
+        if not isinstance(gains, ControllerGains):
+            raise DriverConfigError(f"gains must be a ControllerGains, got {type(gains).__name__}")
+        self.gains = gains
+        self.name = f"fixed(eps={gains.eps:g}, kp={gains.kp:g}, ki={gains.ki:g}, kd={gains.kd:g})"
+
+    def initial(self, x_d_mm: float) -> ControllerGains:
+        return self.gains
+
+    def describe(self) -> dict[str, Any]:
+        return {**super().describe(), "gains": dataclasses.asdict(self.gains)}
+
+
+@runtime_checkable
+class _Schedule(Protocol):
+    def at(self, x_mm: float) -> ControllerGains: ...
+
+
+class ScheduleGains(GainSource):
+    """Gains looked up every cycle at the controller's x_d [mm] (``GainSchedule.at``).
+
+    Args:
+        schedule: anything with ``at(x_mm) -> ControllerGains`` (``agents.schedule.GainSchedule``).
+        name: shown in reports.
+    """
+
+    def __init__(self, schedule: _Schedule, name: str | None = None) -> None:
+        super().__init__()
+        if not callable(getattr(schedule, "at", None)):
+            raise DriverConfigError("schedule must have at(x_mm) -> ControllerGains")
+        self.schedule = schedule
+        self.name = name or f"schedule:{getattr(schedule, 'profile_name', '?')}"
+
+    def initial(self, x_d_mm: float) -> ControllerGains:
+        return self.schedule.at(x_d_mm)
+
+    def per_cycle(self, x_d_mm: float) -> ControllerGains | None:
+        return self.schedule.at(x_d_mm)
+
+
+class PolicyGains(GainSource):
+    """An exported policy deciding every ``decision_interval`` track cycles (as in the env).
+
+    Args:
+        policy: callable ``obs -> (action, ControllerGains)`` with a ``tuning``
+            (:class:`~surftrack_env.tuning.TuningSpace`) and optionally ``env_kwargs`` (the
+            training env's): ``agents.onnx_policy.OnnxPolicy``.
+        decision_interval: cycles per decision; default the policy's (``tuner_env_kwargs`` or
+            the training env's; 25 when unknown).
+        initial_eps: ε before the first decision; default the policy's ``initial_eps`` (0 when
+            unknown). The PID gains start at the tuning's base gains.
+        name: shown in reports.
+    """
+
+    def __init__(
+        self,
+        policy: Any,
+        decision_interval: int | None = None,
+        initial_eps: float | None = None,
+        name: str | None = None,
+    ) -> None:
+        super().__init__()
+        if not callable(policy) or getattr(policy, "tuning", None) is None:
+            raise DriverConfigError(
+                "policy must be callable obs -> (action, gains) and have a .tuning (OnnxPolicy)"
+            )
+        # what an env running the policy must use (the export's tuner_env_kwargs), else the
+        # training env's kwargs
+        env_kwargs = dict(getattr(policy, "env_kwargs", None) or {})
+        env_kwargs.update(getattr(policy, "tuner_env_kwargs", None) or {})
+        di = (
+            decision_interval
+            if decision_interval is not None
+            else env_kwargs.get("decision_interval", 25)
+        )
+        if not (isinstance(di, int) and di >= 1):
+            raise DriverConfigError(f"decision_interval must be an int ≥ 1, got {di!r}")
+        eps0 = initial_eps if initial_eps is not None else env_kwargs.get("initial_eps", 0.0)
+        if not (isinstance(eps0, int | float) and math.isfinite(eps0) and 0.0 <= eps0 <= 1.0):
+            raise DriverConfigError(f"initial_eps must be in [0, 1], got {eps0!r}")
+        self.policy = policy
+        self.tuning = policy.tuning
+        self.decision_interval = di
+        self.name = name or f"onnx:{getattr(policy, 'path', '?')}"
+        base = self.tuning.base
+        self.action = np.asarray(
+            self.tuning.action_for(dataclasses.replace(base, eps=float(eps0))), dtype=float
+        )
+        self.decisions = 0
+
+    def initial(self, x_d_mm: float) -> ControllerGains:
+        return self.tuning.gains(self.action)
+
+    def decide(self, obs: np.ndarray) -> ControllerGains:
+        action, gains = self.policy(obs)
+        self.action = np.asarray(action, dtype=float).reshape(-1)
+        self.decisions += 1
+        return gains
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            **super().describe(),
+            "action_mode": self.tuning.mode,
+            "initial_action": self.action.tolist(),
+        }

@@ -1,0 +1,536 @@
+"""``surftrack-virtual-cell``: the PyBullet polishing cell behind the real wire protocols.
+
+A :class:`VirtualCell` serves, on loopback by default,
+
+* a **force sensor** — :class:`~.servers.NetFTServer` (ATI Net F/T RDT over UDP, as the OptoForce
+  / OnRobot DAQ) fed by the simulated sensor: the :class:`~surftrack_env.sensor.ForceSensorModel`
+  output (noise, offset and drift, the DAQ's 15 Hz filter, 0.1 N resolution) of the cell's true
+  tool wrench. The server runs with ``filtering="source"`` (the model filters; the server only
+  records the filter code a client sets and the cell switches the model's filter to it) and
+  ``clock="external"`` (one record per physics tick, sent when that tick's measurement is due);
+  the client's bias command zeroes the reading (the model is not tared: until then the tool's
+  weight and the sensor offset show, as on the real DAQ);
+* a **robot** — :class:`~.servers.SimpleMessageServer` (Stäubli VAL3 ROS-Industrial
+  simple_message over TCP: motion port with JOINT_TRAJ_PT service requests, state port with
+  JOINT_POSITION at 50 Hz and STATUS at 10 Hz) whose robot object, :class:`VirtualRobot`, drives
+  the simulated TX90 (:class:`~surftrack_env.sim.external.ExternallyDrivenCell`: the simulated
+  cell's physics — :class:`~surftrack_env.sim.robot.SimRobot` servo, workpiece contact planes,
+  friction — without its controller).
+
+Real time: one physics thread paced by ``time.perf_counter`` deadlines steps ``substeps`` (10)
+physics steps per 10 ms tick. The tick is computed one period ahead and *released* at its
+boundary: at boundary k the state simulated for time k is published (joint angles to the state
+stream, the sensor record to the UDP client), then the newest joint target received is taken and
+the next period is simulated. So nothing the client sees comes from its future.
+
+Latency, matched to the in-process simulator (:class:`~surftrack_env.sim.cell.PolishingCell`):
+there a cycle reads a force sample ``sensor_latency_cycles`` (1) old and its command reaches the
+servo ``cmd_latency_cycles`` (1) later — 2 periods from measurement to action. Here a command
+received during period k is applied from boundary k+1 on: that is one period of command latency
+already, so the simulated robot gets ``cmd_latency_cycles − 1`` more; the sensor record released
+at boundary k carries the sample of boundary k − ``sensor_latency_cycles``. A driver that reads
+the newest record just after boundary k and answers within the period then sees exactly the
+simulator's 2 periods, whatever the phase of its clock (the driver waits briefly for a record due
+any moment, see :mod:`.loop`). Loopback transport adds ~0.1 ms. The joint state stream is the
+true joints at the last boundary, sampled at 50 Hz (its age is the stream's, 0–20 ms).
+
+Motion queue: the VAL3 server's 10-point queue executes points back to back on absolute
+deadlines; ``blend_fraction`` (default 0.5) lets a point that arrives a little early start
+before the previous one has run its full duration (VAL3 blending), so a 10 ms stream of 10 ms
+points does not accumulate queue lag from clock jitter. :class:`VirtualRobot` takes each point as
+its position-servo target (as the simulator sends its target every cycle; the SimRobot servo's
+~5 ms lag smooths it).
+
+Not modelled: the DAQ's internal 1 kHz sampling (records are produced at the physics tick, a
+client speed other than 10 ms is served by decimation or at the tick rate); the sensor's
+saturation status bit (the record status is the fault hook's); VAL3 trajectory interpolation
+(the servo target jumps to each point); the robot's own joint-speed supervision.
+
+Fault injection: the servers' hooks (:attr:`VirtualCell.sensor_server` ``.faults``,
+:attr:`VirtualCell.robot_server` ``.faults`` and ``drop_connections()``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..profiles import Profile, get_profile
+from .errors import DriverConfigError
+from .loop import sleep_until
+from .rdt import cutoff_for_filter_code
+from .servers import NetFTServer, SimpleMessageServer
+
+__all__ = ["VirtualCell", "VirtualCellPorts", "VirtualRobot", "main"]
+
+log = logging.getLogger(__name__)
+
+
+class VirtualRobot:
+    """The :class:`~.servers.SimulatedRobot` that :class:`~.servers.SimpleMessageServer` drives:
+    it hands joint targets to the physics thread and the released joint angles back.
+
+    Thread-safe (server threads call it, the physics thread reads and writes it).
+
+    Args:
+        q0_rad: the start pose [rad] (the target and the measured joints until the first tick).
+    """
+
+    def __init__(self, q0_rad: np.ndarray) -> None:
+        self._lock = threading.Lock()
+        self.reset(q0_rad)
+
+    def reset(self, q0_rad: np.ndarray) -> None:
+        """Back to a pose at rest, no pending target."""
+        q = np.array(q0_rad, dtype=float)
+        with self._lock:
+            self._q_meas = q.copy()
+            self._target: np.ndarray | None = None
+            self.commands = 0
+            self.stops = 0
+
+    # ---- server side
+
+    def get_joint_positions(self) -> np.ndarray:
+        """Joint angles at the last released tick [rad]."""
+        with self._lock:
+            return self._q_meas.copy()
+
+    def command(self, q_rad: np.ndarray, velocity_fraction: float, duration_s: float) -> bool:
+        """Take ``q_rad`` [rad] as the servo target from the next tick on (always accepted: the
+        server has checked the limits)."""
+        with self._lock:
+            self._target = np.array(q_rad, dtype=float)
+            self.commands += 1
+        return True
+
+    def stop(self) -> None:
+        """Halt: hold the joints where they are now."""
+        with self._lock:
+            self._target = self._q_meas.copy()
+            self.stops += 1
+
+    # ---- physics side
+
+    def take_target(self) -> np.ndarray | None:
+        """The newest target since the last call (``None`` = none new: keep the old one)."""
+        with self._lock:
+            t, self._target = self._target, None
+            return t
+
+    def release(self, q_rad: np.ndarray) -> None:
+        """Publish the joint angles of the tick now due [rad]."""
+        with self._lock:
+            self._q_meas = np.array(q_rad, dtype=float)
+
+
+@dataclass(frozen=True, slots=True)
+class VirtualCellPorts:
+    """Where the virtual cell listens: one host, three ports."""
+
+    host: str
+    sensor: int
+    motion: int
+    state: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "host": self.host,
+            "sensor": self.sensor,
+            "motion": self.motion,
+            "state": self.state,
+        }
+
+
+class VirtualCell:
+    """The simulated cell served over the real protocols in real time (module docstring).
+
+    Args:
+        profile: the workpiece's CAD profile.
+        config: the :class:`~surftrack_env.sim.cell.CellConfig` (default: the calibrated cell).
+        host: address to bind (loopback by default).
+        sensor_port, motion_port, state_port: ports to bind; 0 = a free one (see :attr:`ports`).
+        seed: seed of the sensor model's noise and offset.
+        blend_fraction: the robot server's blending (see the module docstring).
+        joint_rate_hz, status_rate_hz: state streaming rates [Hz] (VAL3: ~50 and ~10).
+        reset_on_disconnect: put the arm back at the start pose when a client session ends.
+        spin_s: busy-wait before each tick [s].
+        max_catchup_ticks: a tick later than this many periods restarts the clock (counted in
+            :attr:`overruns`) instead of simulating the missed ticks in a burst.
+        lifetime_s: stop by itself after this long [s] (``None`` = until :meth:`close`).
+    """
+
+    def __init__(
+        self,
+        profile: Profile,
+        config: Any = None,
+        *,
+        host: str = "127.0.0.1",
+        sensor_port: int = 0,
+        motion_port: int = 0,
+        state_port: int = 0,
+        seed: int | None = 0,
+        blend_fraction: float = 0.5,
+        joint_rate_hz: float = 50.0,
+        status_rate_hz: float = 10.0,
+        reset_on_disconnect: bool = False,
+        spin_s: float = 0.0003,
+        max_catchup_ticks: int = 3,
+        lifetime_s: float | None = None,
+    ) -> None:
+        from ..sim.cell import CellConfig
+        from ..sim.external import ExternallyDrivenCell
+
+        cfg = config or CellConfig()
+        self.config = cfg
+        lat = cfg.robot.cmd_latency_cycles
+        if lat < 1:
+            log.warning(
+                "cmd_latency_cycles = 0 cannot be served in real time: a target received during "
+                "a tick is applied from the next one (1 cycle)"
+            )
+        # the tick boundary provides one cycle of command latency (module docstring)
+        phys_cfg = replace(
+            cfg,
+            robot=replace(cfg.robot, cmd_latency_cycles=max(0, lat - 1), state_latency_cycles=0),
+        )
+        self.profile = profile
+        self.cell = ExternallyDrivenCell(profile, phys_cfg)
+        self.seed = seed
+        self.dt_s = cfg.dt_s
+        self.sensor_latency_cycles = cfg.sensor_latency_cycles
+        self.spin_s = spin_s
+        self.max_catchup_ticks = max_catchup_ticks
+        self.reset_on_disconnect = reset_on_disconnect
+        self.lifetime_s = lifetime_s
+        self.robot = VirtualRobot(self.cell.q_start)
+        self._published = np.zeros(6)
+        self._lock = threading.Lock()
+        self.sensor_server = NetFTServer(
+            (host, sensor_port),
+            source=self._latest_wrench,
+            period_ms=round(self.dt_s * 1000),
+            filter_code=_code_for(cfg.sensor.filter_cutoff_hz),
+            filtering="source",
+            clock="external",
+            lifetime_s=lifetime_s,
+        )
+        self.robot_server = SimpleMessageServer(
+            host,
+            motion_port,
+            state_port,
+            self.robot,
+            joint_limits_rad=list(
+                zip(self.cell.kin.q_min_rad.tolist(), self.cell.kin.q_max_rad.tolist(), strict=True)
+            ),
+            joint_rate_hz=joint_rate_hz,
+            status_rate_hz=status_rate_hz,
+            blend_fraction=blend_fraction,
+            lifetime_s=lifetime_s,
+        )
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lateness_ms: collections.deque[float] = collections.deque(maxlen=200_000)
+        self.ticks = 0
+        """Physics ticks run."""
+        self.overruns = 0
+        """Times the physics fell more than ``max_catchup_ticks`` behind and restarted its clock."""
+        self.resets = 0
+        self.latest = None
+        """The newest released :class:`~surftrack_env.sim.external.PhysicsSample`."""
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> VirtualCell:
+        """Build the world at the start pose, bind the servers and start the physics thread."""
+        if self._thread is not None:
+            return self
+        self._reset_world()
+        self.sensor_server.start()
+        self.robot_server.start()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="VirtualCell-physics", daemon=True)
+        self._thread.start()
+        log.info("virtual cell on %s (profile %s)", self.ports, self.profile.name)
+        return self
+
+    def close(self) -> None:
+        """Stop the physics thread and both servers (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self.robot_server.close()
+        self.sensor_server.close()
+        self.cell.close()
+
+    def __enter__(self) -> VirtualCell:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def running(self) -> bool:
+        """Whether the physics thread is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def ports(self) -> VirtualCellPorts:
+        """The bound host and ports."""
+        host, sp = self.sensor_server.address
+        return VirtualCellPorts(
+            host, sp, self.robot_server.motion_address[1], self.robot_server.state_address[1]
+        )
+
+    @property
+    def q_start(self) -> np.ndarray:
+        """The start pose [rad]: ball over the contact start, ``approach_gap_mm`` above it."""
+        return self.cell.q_start.copy()
+
+    def timing(self) -> dict[str, float]:
+        """Physics-tick lateness after its deadline [ms] (p50, p99, max) and counters."""
+        a = np.asarray(self._lateness_ms, dtype=float)
+        if a.size == 0:
+            return {"ticks": 0}
+        return {
+            "ticks": self.ticks,
+            "lateness_p50_ms": float(np.percentile(a, 50)),
+            "lateness_p99_ms": float(np.percentile(a, 99)),
+            "lateness_max_ms": float(a.max()),
+            "overruns": self.overruns,
+        }
+
+    # ------------------------------------------------------------------ physics
+
+    def _latest_wrench(self) -> np.ndarray:
+        with self._lock:
+            return self._published.copy()
+
+    def _reset_world(self) -> None:
+        cell = self.cell
+        cell.reset(seed=self.seed)
+        self.robot.reset(cell.q_start)
+        self._filter_code = _code_for(cell.sensor.config.filter_cutoff_hz)
+        first = cell.step_physics(None)
+        self._sensor_queue = collections.deque([first.wrench_meas_S] * self.sensor_latency_cycles)
+        with self._lock:
+            self._published = first.wrench_meas_S.copy()
+        self._held = first
+        self.latest = first
+        self._drops_seen = self.robot_server.counters["session_drops"]
+
+    def _maybe_follow_sensor_settings(self) -> int:
+        """Follow the filter code a client set; return records per tick decimation."""
+        code = self.sensor_server.filter_code
+        if code != self._filter_code:
+            self._filter_code = code
+            self.cell.set_sensor_filter(cutoff_for_filter_code(code))
+            log.info("sensor filter code %d set by the client", code)
+        period_ms = self.sensor_server.period_ms
+        tick_ms = self.dt_s * 1000.0
+        every = max(1, round(period_ms / tick_ms))
+        if period_ms < tick_ms and not getattr(self, "_warned_rate", False):
+            self._warned_rate = True
+            log.warning(
+                "client asked for a %d ms record period; the virtual cell serves one record per "
+                "%.0f ms physics tick",
+                period_ms,
+                tick_ms,
+            )
+        return every
+
+    def _run(self) -> None:
+        dt = self.dt_s
+        end = math.inf if self.lifetime_s is None else time.perf_counter() + self.lifetime_s
+        t0 = time.perf_counter() + dt
+        k = 0
+        try:
+            while not self._stop.is_set():
+                deadline = t0 + k * dt
+                if deadline >= end:
+                    break
+                sleep_until(deadline, self.spin_s)
+                now = time.perf_counter()
+                late = now - deadline
+                self._lateness_ms.append(late * 1e3)
+                # 1. release the state simulated for this boundary
+                held = self._held
+                self.robot.release(held.q_rad)
+                q = self._sensor_queue
+                q.append(held.wrench_meas_S)
+                with self._lock:
+                    self._published = q.popleft()
+                self.latest = held
+                every = self._maybe_follow_sensor_settings()
+                if self.ticks % every == 0:
+                    self.sensor_server.publish()
+                # 2. a session ended: back to the start pose if asked
+                drops = self.robot_server.counters["session_drops"]
+                if (
+                    self.reset_on_disconnect
+                    and drops != self._drops_seen
+                    and not self.robot_server.connected
+                ):
+                    log.info("client session ended: resetting the cell to the start pose")
+                    self._reset_world()
+                    self.resets += 1
+                    t0, k = time.perf_counter() + dt, 0
+                    continue
+                # 3. simulate the next period with the newest target
+                self._held = self.cell.step_physics(self.robot.take_target())
+                self.ticks += 1
+                k += 1
+                if time.perf_counter() - (t0 + k * dt) > self.max_catchup_ticks * dt:
+                    self.overruns += 1
+                    log.warning("virtual cell fell %.0f ms behind: clock restarted", late * 1e3)
+                    t0, k = time.perf_counter() + dt, 0
+        except Exception:  # pragma: no cover - logged; clients see the streams stop
+            log.exception("virtual cell physics thread failed")
+        finally:
+            log.info("virtual cell physics stopped after %d ticks", self.ticks)
+
+
+def _code_for(cutoff_hz: float | None) -> int:
+    """The OptoForce filter code of a model cut-off (0 when none or not one of the DAQ's)."""
+    from .rdt import FILTER_CUTOFF_HZ
+
+    for code, hz in FILTER_CUTOFF_HZ.items():
+        if hz == cutoff_hz:
+            return code
+    return 0
+
+
+# =============================================================================================
+# CLI
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="surftrack-virtual-cell",
+        description="Serve the simulated polishing cell (PyBullet TX90 + HEX-70) in real time "
+        "behind the real protocols: Net F/T RDT (UDP) for the force sensor, ROS-Industrial "
+        "simple_message (TCP, Staubli VAL3) for the robot. Prints one JSON line with the bound "
+        "ports, then runs until Ctrl-C / SIGTERM or --duration.",
+    )
+    p.add_argument("--profile", default="exp1", help="exp1 | exp2 | heldout:<i> | CSV path")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
+    p.add_argument("--sensor-port", type=int, default=0, help="RDT UDP port (0 = free; DAQ 49152)")
+    p.add_argument("--motion-port", type=int, default=0, help="motion TCP port (0 = free; 11000)")
+    p.add_argument("--state-port", type=int, default=0, help="state TCP port (0 = free; 11002)")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise/offset seed")
+    p.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
+    p.add_argument(
+        "--reset-on-disconnect",
+        action="store_true",
+        help="put the arm back at the start pose after each client session",
+    )
+    p.add_argument("--ports-file", type=Path, default=None, help="also write the ports as JSON")
+    p.add_argument("--cmd-latency-cycles", type=int, default=None, help="robot link latency")
+    p.add_argument("--sensor-latency-cycles", type=int, default=None, help="sensor latency")
+    p.add_argument("--stiffness-n-mm", type=float, default=None, help="contact stiffness [N/mm]")
+    p.add_argument("--friction", type=float, default=None, help="Coulomb friction of the part")
+    p.add_argument(
+        "--workpiece",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        default=None,
+        help="workpiece origin {P} in the robot base frame [m] (default 0.46 0.05 0.30)",
+    )
+    p.add_argument("--log-level", default="INFO", help="logging level")
+    return p
+
+
+def build_cell_config(args: argparse.Namespace) -> Any:
+    """The CellConfig of the CLI options (defaults: the calibrated cell)."""
+    from ..sim.cell import CellConfig
+
+    cfg = CellConfig()
+    robot = cfg.robot
+    if args.cmd_latency_cycles is not None:
+        robot = replace(robot, cmd_latency_cycles=args.cmd_latency_cycles)
+    contact = cfg.contact
+    if args.stiffness_n_mm is not None:
+        contact = replace(contact, stiffness_n_mm=args.stiffness_n_mm)
+    if args.friction is not None:
+        contact = replace(contact, friction=args.friction)
+    kw: dict[str, Any] = {"robot": robot, "contact": contact}
+    if args.sensor_latency_cycles is not None:
+        kw["sensor_latency_cycles"] = args.sensor_latency_cycles
+    if args.workpiece is not None:
+        kw["p_B_workpiece_m"] = tuple(args.workpiece)
+    return replace(cfg, **kw)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``surftrack-virtual-cell``."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    sys.setswitchinterval(0.0005)  # the physics thread shares the GIL with the server threads
+    try:
+        profile = get_profile(args.profile)
+        cfg = build_cell_config(args)
+        cell = VirtualCell(
+            profile,
+            cfg,
+            host=args.host,
+            sensor_port=args.sensor_port,
+            motion_port=args.motion_port,
+            state_port=args.state_port,
+            seed=args.seed,
+            reset_on_disconnect=args.reset_on_disconnect,
+        )
+    except (ValueError, DriverConfigError) as exc:
+        print(f"surftrack-virtual-cell: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    try:
+        cell.start()
+    except OSError as exc:
+        print(f"surftrack-virtual-cell: cannot bind: {exc}", file=sys.stderr)
+        cell.close()
+        return 2
+    ports = cell.ports
+    info = {"profile": profile.name, **ports.to_dict(), "q_start_rad": cell.q_start.tolist()}
+    line = json.dumps(info)
+    if args.ports_file is not None:  # before the line on stdout: a reader of either finds both
+        tmp = args.ports_file.with_suffix(args.ports_file.suffix + ".tmp")
+        tmp.write_text(line + "\n")
+        tmp.replace(args.ports_file)
+    print(line, flush=True)
+    end = math.inf if args.duration is None else time.monotonic() + args.duration
+    try:
+        while not stop.is_set() and time.monotonic() < end and cell.running:
+            stop.wait(0.2)
+    finally:
+        timing = cell.timing()
+        cell.close()
+    print(json.dumps({"stopped": True, **timing}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,332 @@
+"""Shared helpers of the driver and virtual-cell tests (and the benchmarks): short profiles, a
+virtual cell on ephemeral loopback ports, a driver wired to it, fault injection at the right
+moment, checks on what the robot server received and on the drive log, a reference run of the
+in-process simulator, and tiny gain schedules / ONNX policies.
+
+Everything real-time is bounded: servers get ``lifetime_s``, drivers ``max_duration_s``, threads
+are joined with timeouts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import itertools
+import json
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from surftrack_env.controller import ControllerGains
+from surftrack_env.driver.gains import GainSource
+from surftrack_env.driver.loop import DriveConfig, Driver, DriveResult, read_drive_log
+from surftrack_env.driver.robot_client import SimpleMessageRobotLink
+from surftrack_env.driver.safety import CycleFlag, SafetyLimits, WorkspaceBox
+from surftrack_env.driver.sensor_client import NetFTClient
+from surftrack_env.profiles import Profile, SegmentBuilder
+
+LIFETIME_S = 60.0
+# The test box is 2 cores shared with other jobs (at times 100 % busy): the timing rules get more
+# slack than the driver's defaults (reply timeout one cycle = 10 ms, joint state ≤ 100 ms old,
+# 5 overruns in a row), so a scheduler stall of a few tens of ms does not stop a run. The fault
+# tests inject faults far beyond these.
+TEST_REPLY_TIMEOUT_S = 0.1
+TEST_MAX_STATE_AGE_S = 0.3
+TEST_MAX_MISSED_DEADLINES = 20
+GAINS = ControllerGains.paper_exp1(eps=0.12)
+
+
+def short_profile(track_mm: float = 4.0, name: str = "short") -> Profile:
+    """Flat, a gentle 3° crest and valley, flat: contact from 2 mm over ``track_mm`` mm."""
+    turn = math.radians(3.0)
+    b = SegmentBuilder().flat(3.0).convex_arc(-turn, radius_mm=30.0)
+    b = b.concave_arc(0.0, radius_mm=30.0).flat(max(track_mm - 1.0, 1.0) + 2.0)
+    return b.build(
+        name,
+        contact_start_mm=2.0,
+        contact_end_mm=2.0 + track_mm,
+        trim_windows_mm=((2.0, 2.3),),
+    )
+
+
+@contextlib.contextmanager
+def virtual_cell(profile: Profile, **kw: Any) -> Iterator[Any]:
+    """A started :class:`VirtualCell` on ephemeral loopback ports (closed on exit)."""
+    from surftrack_env.driver.virtual_cell import VirtualCell
+
+    kw.setdefault("seed", 0)
+    kw.setdefault("lifetime_s", LIFETIME_S)
+    cell = VirtualCell(profile, **kw)
+    try:
+        cell.start()
+        yield cell
+    finally:
+        cell.close()
+
+
+def make_driver(
+    profile: Profile,
+    cell: Any,
+    gains: GainSource,
+    log_path: Path | None,
+    *,
+    limits: SafetyLimits | None = None,
+    **config: Any,
+) -> Driver:
+    """A :class:`Driver` on the cell's ports (its links not opened yet)."""
+    ports = cell.ports
+    if limits is None:
+        limits = workspace_limits(profile, max_force_n=2.5 * config.get("force_d_n", 15.0))
+    config.setdefault("reply_timeout_s", TEST_REPLY_TIMEOUT_S)
+    config.setdefault("max_duration_s", 30.0)
+    cfg = DriveConfig(**config)
+    sensor = NetFTClient(ports.host, ports.sensor, timeout_s=0.5)
+    robot = SimpleMessageRobotLink(
+        ports.host, ports.motion, ports.state, timeout_s=1.0, state_timeout_s=0.25
+    )
+    return Driver(profile, sensor, robot, gains, cfg, limits, log_path, kinematics=cell.cell.kin)
+
+
+def run_driver(
+    driver: Driver,
+    inject: Callable[[], None] | None = None,
+    *,
+    when_phase: str = "track",
+    after_s: float = 0.3,
+    timeout_s: float = 40.0,
+) -> DriveResult:
+    """Run ``driver`` in a thread; call ``inject()`` once it has been in ``when_phase`` for
+    ``after_s``; return its result (the thread is joined within ``timeout_s``)."""
+    out: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            out["result"] = driver.run()
+        except BaseException as exc:  # surfaced below
+            out["error"] = exc
+
+    th = threading.Thread(target=target, name="driver", daemon=True)
+    th.start()
+    if inject is not None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and th.is_alive():
+            if driver.progress["phase"] == when_phase:
+                time.sleep(after_s)
+                if th.is_alive():
+                    inject()
+                break
+            time.sleep(0.01)
+    th.join(timeout_s)
+    if th.is_alive():
+        driver.request_stop()
+        th.join(5.0)
+        raise AssertionError("the driver did not finish in time")
+    if "error" in out:
+        raise out["error"]
+    return out["result"]
+
+
+def check_commands(cell: Any, limits: SafetyLimits, dt_s: float = 0.01) -> int:
+    """Every JOINT_TRAJ_PT the robot server received is inside the joint limits (less the
+    monitor's margin), moves each joint at most the monitor's speed from the previous one and
+    keeps the tool in the workspace; returns how many motion points there were."""
+    kin = cell.cell.kin
+    lo = kin.q_min_rad + limits.joint_limit_margin_rad
+    hi = kin.q_max_rad - limits.joint_limit_margin_rad
+    dq_max = limits.max_joint_speed_fraction * kin.v_max_rad_s * dt_s
+    prev = cell.q_start
+    pw = np.asarray(cell.config.p_B_workpiece_m)
+    n = 0
+    for pt in list(cell.robot_server.points_received):
+        if pt.sequence < 0:
+            continue
+        q = np.asarray(pt.joints_rad[:6], dtype=float)
+        assert np.all(np.isfinite(q)), pt
+        assert np.all(q >= lo - 1e-6) and np.all(q <= hi + 1e-6), f"point {pt.sequence}: {q}"
+        # float32 on the wire: allow its rounding
+        assert np.all(np.abs(q - prev) <= dq_max + 1e-5), f"point {pt.sequence} too fast"
+        assert 0 < pt.velocity_fraction <= 1 and math.isclose(pt.duration_s, dt_s, rel_tol=1e-6)
+        if limits.workspace is not None:
+            p, _ = kin.tool_pose(q)
+            p_mm = (p - pw) * 1e3
+            assert limits.workspace.violation(p_mm) is None, (pt.sequence, p_mm)
+        prev = q
+        n += 1
+    return n
+
+
+def check_log(path: Path, result: DriveResult) -> list[dict[str, Any]]:
+    """The log has a header, one row per cycle 1..N (N = the result's cycles), the last row
+    flagged STOP with the stop reason as event, and a summary; returns the rows."""
+    header, rows, summary = read_drive_log(path)
+    assert header.get("schema") == "surftrack-drive-log/1"
+    assert [r["cycle"] for r in rows] == list(range(1, result.cycles + 1))
+    last = rows[-1]
+    assert int(last["flags"]) & CycleFlag.STOP
+    assert last["event"] == result.reason.value, (last["event"], result.reason)
+    assert summary is not None and summary["reason"] == result.reason.value
+    return rows
+
+
+def sim_track_stats(
+    profile: Profile,
+    gains: ControllerGains,
+    force_d_n: float = 15.0,
+    dx_mm: float = 0.012,
+    seed: int = 0,
+) -> dict[str, float]:
+    """F_n statistics of the in-process simulator (the env's cell) with fixed gains: track
+    cycles outside the trim windows, as ``DriveResult.track``."""
+    from surftrack_env.sim.cell import PolishingCell
+
+    cell = PolishingCell(profile, gains=gains, controller={"force_d_n": force_d_n, "dx_mm": dx_mm})
+    try:
+        cell.reset(seed=seed)
+        log = cell.run()
+    finally:
+        cell.close()
+    x = log["x_d_mm"]
+    keep = log["phase"] == 1
+    for lo, hi in profile.trim_windows_mm:
+        keep &= ~((x >= lo) & (x <= hi))
+    f = log["force_meas_n"][keep]
+    return {"n": int(f.size), "mean_n": float(f.mean()), "var_n2": float(f.var())}
+
+
+def workspace_limits(profile: Profile, **kw: Any) -> SafetyLimits:
+    """Default limits (|F| ≤ 2.5 × 15 N, the profile's box) with the tests' timing slack and
+    overrides."""
+    kw.setdefault("max_force_n", 37.5)
+    kw.setdefault("workspace", WorkspaceBox.around_profile(profile))
+    kw.setdefault("max_state_age_s", TEST_MAX_STATE_AGE_S)
+    kw.setdefault("max_missed_deadlines", TEST_MAX_MISSED_DEADLINES)
+    return SafetyLimits(**kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# gain schedules and ONNX policies
+
+
+def make_schedule(profile: Profile, force_d_n: float = 15.0, dx_mm: float = 0.012) -> Any:
+    """An ``eps_gains`` schedule over the profile: ε 0.08 → 0.16, K_p 1.0 → 0.9 × base."""
+    from agents.schedule import GainSchedule
+    from surftrack_env.tuning import TuningLimits
+
+    base = ControllerGains.paper_exp1()
+    x = np.linspace(profile.contact_start_mm, profile.contact_end_mm, 9)
+    s = (x - x[0]) / (x[-1] - x[0])
+    return GainSchedule(
+        x_mm=x,
+        eps=0.08 + 0.08 * s,
+        kp=base.kp * (1.0 - 0.1 * s),
+        ki=np.full_like(x, base.ki),
+        kd=np.full_like(x, base.kd),
+        action_mode="eps_gains",
+        base_gains=base,
+        limits=TuningLimits(),
+        profile_name=profile.name,
+        profile_sha256=profile.sha256,
+        force_d_n=force_d_n,
+        dx_mm=dx_mm,
+        dt_s=0.01,
+        source_model_sha256="0" * 64,
+        export_command="tests/_driver_fixtures.py make_schedule",
+        contact_mm=(profile.contact_start_mm, profile.contact_end_mm),
+    )
+
+
+def write_dummy_policy(
+    folder: Path,
+    action: np.ndarray,
+    *,
+    obs_dim: int = 21,
+    hidden: tuple[int, ...] = (64, 64),
+    weight_scale: float = 0.01,
+    decision_interval: int = 25,
+    seed: int = 0,
+) -> Path:
+    """Write ``policy.onnx`` + ``policy.json`` (schema ``surftrack-onnx-policy/1``): a tanh MLP
+    (SB3's actor shape, ``hidden`` layers) whose output is ``action`` plus a small
+    observation-dependent term (last-layer weights of scale ``weight_scale``), in mode
+    ``eps_gains`` with the paper's exp1 base gains."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(seed)
+    act = np.asarray(action, dtype=np.float32).reshape(-1)
+    sizes = (obs_dim, *hidden)
+    nodes, inits = [], []
+    x = "obs"
+    for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
+        w = (rng.standard_normal((n_in, n_out)) / math.sqrt(n_in)).astype(np.float32)
+        inits += [
+            numpy_helper.from_array(w, f"w{i}"),
+            numpy_helper.from_array(np.zeros(n_out, np.float32), f"b{i}"),
+        ]
+        nodes += [
+            helper.make_node("Gemm", [x, f"w{i}", f"b{i}"], [f"h{i}"]),
+            helper.make_node("Tanh", [f"h{i}"], [f"a{i}"]),
+        ]
+        x = f"a{i}"
+    w_out = (rng.standard_normal((sizes[-1], act.size)) * weight_scale).astype(np.float32)
+    b_out = np.arctanh(np.clip(act, -0.999, 0.999)).astype(np.float32)
+    inits += [numpy_helper.from_array(w_out, "w_out"), numpy_helper.from_array(b_out, "b_out")]
+    nodes += [
+        helper.make_node("Gemm", [x, "w_out", "b_out"], ["z"]),
+        helper.make_node("Tanh", ["z"], ["action"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "dummy_actor",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, [None, obs_dim])],
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, [None, act.size])],
+        inits,
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "policy.onnx"
+    path.write_bytes(model.SerializeToString())
+    base = ControllerGains.paper_exp1()
+    sidecar = {
+        "schema": "surftrack-onnx-policy/1",
+        "onnx": {
+            "file": path.name,
+            "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "opset": 17,
+            "input": "obs",
+            "output": "action",
+        },
+        "algo": "dummy",
+        "observation": {"shape": [obs_dim], "dtype": "float32"},
+        "action": {
+            "shape": [int(act.size)],
+            "low": [-1.0] * act.size,
+            "high": [1.0] * act.size,
+            "raw_output": "tanh",
+        },
+        "normalization": {"enabled": False},
+        "postprocess": {"clip": [-1.0, 1.0]},
+        "tuning": {
+            "mode": "eps_gains",
+            "limits": {
+                "eps": [0.0, 0.6],
+                "kp_scale": [0.4, 1.2],
+                "ki_scale": [0.0, 2.0],
+                "kd_scale": [0.0, 2.0],
+            },
+            "base_gains": {"kp": base.kp, "ki": base.ki, "kd": base.kd},
+        },
+        "env_kwargs": {"action_mode": "eps_gains", "decision_interval": decision_interval},
+        "tuner_env_kwargs": {"decision_interval": decision_interval, "initial_eps": 0.0},
+        "profile": {"name": "exp1", "sha256": "0" * 64},
+        "source": {"model_sha256": "0" * 64, "export_command": "tests dummy"},
+    }
+    path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2))
+    return path

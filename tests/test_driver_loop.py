@@ -1,0 +1,610 @@
+"""The real driver (surftrack-drive): safety monitor rules, and the loop end to end through the
+virtual cell on loopback — tracking against the in-process simulator, faults, dry run, CLI.
+
+Real-time tests run a few seconds each on a short profile; the exp1 comparison is ``slow``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+from _driver_fixtures import (
+    GAINS,
+    check_commands,
+    check_log,
+    make_driver,
+    make_schedule,
+    run_driver,
+    short_profile,
+    sim_track_stats,
+    virtual_cell,
+    workspace_limits,
+    write_dummy_policy,
+)
+
+from surftrack_env.controller import ControllerGains
+from surftrack_env.driver.errors import DriverConfigError, SafetyStop
+from surftrack_env.driver.gains import FixedGains, PolicyGains, ScheduleGains
+from surftrack_env.driver.loop import (
+    DEFAULT_P_B_WORKPIECE_M,
+    LOG_COLUMNS,
+    DriveConfig,
+    DriveLog,
+    TimingReport,
+    read_drive_log,
+)
+from surftrack_env.driver.safety import (
+    CycleFlag,
+    SafetyLimits,
+    SafetyMonitor,
+    SafetyViolation,
+    StopReason,
+    WorkspaceBox,
+)
+from surftrack_env.driver.servers import RobotFaults, SensorFaults
+from surftrack_env.kinematics import TX90Kinematics
+
+#: the virtual cell's force variance may differ from the in-process simulator's by this factor on
+#: the short profile (few hundred samples, a real-time loop on a shared 2-core box); the exp1
+#: benchmark checks the issue's 20 %.
+VAR_FACTOR_SHORT = 1.6
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return TX90Kinematics()
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return short_profile(4.0)
+
+
+@pytest.fixture(scope="module")
+def q_start(profile):
+    """The simulated cell's start pose (ball 0.1 mm over the contact start, tool vertical)."""
+    from surftrack_env.sim.cell import PolishingCell
+
+    cell = PolishingCell(profile)
+    try:
+        return cell.q_start.copy()
+    finally:
+        cell.close()
+
+
+def _monitor(kin, profile, **kw):
+    limits = SafetyLimits(
+        **{"max_force_n": 37.5, "workspace": WorkspaceBox.around_profile(profile), **kw}
+    )
+    return SafetyMonitor(limits, kin, DEFAULT_P_B_WORKPIECE_M, 0.01)
+
+
+# =============================================================================================
+# safety monitor (no I/O)
+
+
+def test_default_workpiece_placement_is_the_simulated_cells():
+    from surftrack_env.sim.cell import CellConfig
+
+    assert tuple(CellConfig().p_B_workpiece_m) == DEFAULT_P_B_WORKPIECE_M
+
+
+def test_force_limit_asks_for_a_retract(kin, profile):
+    mon = _monitor(kin, profile)
+    assert mon.force_exceeded((0.0, 0.0, 20.0)) is None
+    assert mon.force_exceeded((30.0, 0.0, 30.0)) == pytest.approx(math.hypot(30, 30))  # |F|
+
+
+def test_nan_force_stops(kin, profile):
+    mon = _monitor(kin, profile)
+    with pytest.raises(SafetyViolation) as e:
+        mon.check_sensor(True, (0.0, math.nan, 1.0), 0, cycle=7)
+    assert e.value.reason is StopReason.SENSOR_INVALID and e.value.cycle == 7
+    assert isinstance(e.value, SafetyStop)  # the driver family's safety exception
+
+
+def test_nonzero_sensor_status_stops(kin, profile):
+    mon = _monitor(kin, profile)
+    with pytest.raises(SafetyViolation, match="status 0x80010000") as e:
+        mon.check_sensor(True, (0.0, 0.0, 1.0), 0x8001_0000, cycle=1)
+    assert e.value.reason is StopReason.SENSOR_STATUS
+
+
+def test_stale_sensor_stops_after_n_cycles(kin, profile):
+    mon = _monitor(kin, profile, sensor_stale_cycles=3)
+    f = (0.0, 0.0, 1.0)
+    assert mon.check_sensor(False, f, 0, 1) & CycleFlag.SENSOR_STALE
+    mon.check_sensor(False, f, 0, 2)
+    assert mon.check_sensor(True, f, 0, 3) == CycleFlag.NONE  # a fresh record resets the count
+    mon.check_sensor(False, f, 0, 4)
+    mon.check_sensor(False, f, 0, 5)
+    with pytest.raises(SafetyViolation) as e:
+        mon.check_sensor(False, f, 0, 6)
+    assert e.value.reason is StopReason.SENSOR_STALE
+
+
+def test_sensor_loss_fraction_stops(kin, profile):
+    mon = _monitor(kin, profile, sensor_loss_window=20, sensor_loss_fraction=0.2)
+    f = (0.0, 0.0, 1.0)
+    with pytest.raises(SafetyViolation) as e:
+        for i in range(100):  # every other record lost: 50 % > 20 %
+            mon.check_sensor(i % 2 == 0, f, 0, i)
+    assert e.value.reason is StopReason.SENSOR_LOSS
+    mon.reset()
+    for i in range(200):  # 1 in 10 lost: tolerated
+        mon.check_sensor(i % 10 != 0, f, 0, i)
+
+
+def test_workspace_box(kin, profile, q_start):
+    mon = _monitor(kin, profile)
+    p = mon.check_command(q_start, q_start, 1)
+    assert p[0] == pytest.approx(profile.contact_start_mm, abs=1e-3)
+    box = WorkspaceBox((0, 10), (-5, 5), (0, 20))
+    assert box.violation((5, 0, 10)) is None
+    assert "tool z" in box.violation((5, 0, -1))
+    assert box.violation((math.nan, 0, 1)) is not None
+    # a target 30 mm below the start leaves the default box (3 mm under the surface)
+    down = mon.tool_position_mm(q_start)
+    p_B = np.array(DEFAULT_P_B_WORKPIECE_M) + np.array([down[0], 0.0, down[2] - 30.0]) * 1e-3
+    q_low = kin.inverse_kinematics(p_B, np.diag([1.0, -1.0, -1.0]), q_start)
+    big = SafetyMonitor(
+        SafetyLimits(
+            max_force_n=37.5,
+            max_joint_speed_fraction=1.0,
+            workspace=WorkspaceBox.around_profile(profile),
+        ),
+        kin,
+        DEFAULT_P_B_WORKPIECE_M,
+        1.0,  # a long period so the speed rule does not fire first
+    )
+    with pytest.raises(SafetyViolation) as e:
+        big.check_command(q_low, q_start, 2)
+    assert e.value.reason is StopReason.WORKSPACE
+    with pytest.raises(DriverConfigError):
+        WorkspaceBox((1, 0), (0, 1), (0, 1))
+
+
+def test_joint_limits_are_refused_not_clamped(kin, profile, q_start):
+    mon = _monitor(kin, profile)
+    q = q_start.copy()
+    q[4] = kin.q_max_rad[4] - 0.001  # inside the URDF limit, inside the 0.01 rad margin
+    with pytest.raises(SafetyViolation) as e:
+        mon.check_command(q, q, 1)
+    assert e.value.reason is StopReason.JOINT_LIMIT
+    q[4] = math.nan
+    with pytest.raises(SafetyViolation):
+        mon.check_command(q, q_start, 1)
+
+
+def test_joint_velocity_is_refused(kin, profile, q_start):
+    mon = _monitor(kin, profile, max_joint_speed_fraction=0.3, workspace=None)
+    dq_ok = 0.29 * kin.v_max_rad_s[0] * 0.01
+    q = q_start.copy()
+    q[0] += dq_ok
+    mon.check_command(q, q_start, 1)  # 29 % of the max speed over one cycle: fine
+    q[0] = q_start[0] + 0.31 * kin.v_max_rad_s[0] * 0.01
+    with pytest.raises(SafetyViolation) as e:
+        mon.check_command(q, q_start, 1)
+    assert e.value.reason is StopReason.JOINT_VELOCITY
+
+
+def test_tracking_error_and_overrun(kin, profile, q_start):
+    mon = _monitor(kin, profile, max_tracking_error_mm=1.0, max_missed_deadlines=2)
+    assert mon.check_tracking(q_start, q_start, 1) == pytest.approx(0.0)
+    q = q_start.copy()
+    q[1] += 0.01  # ~5 mm at the tool
+    with pytest.raises(SafetyViolation) as e:
+        mon.check_tracking(q, q_start, 2)
+    assert e.value.reason is StopReason.TRACKING_ERROR
+    off = SafetyMonitor(mon.limits, kin, DEFAULT_P_B_WORKPIECE_M, 0.01, enforce_tracking=False)
+    assert off.check_tracking(q, q_start, 2) > 1.0  # dry run: reported, not enforced
+    mon.check_deadline(True, 1)
+    mon.check_deadline(False, 2)
+    mon.check_deadline(True, 3)
+    with pytest.raises(SafetyViolation) as e:
+        mon.check_deadline(True, 4)
+    assert e.value.reason is StopReason.OVERRUN
+
+
+def test_limits_and_config_validation():
+    with pytest.raises(DriverConfigError):
+        SafetyLimits(max_force_n=-1.0)
+    with pytest.raises(DriverConfigError):
+        SafetyLimits(max_force_n=10.0, sensor_loss_fraction=1.5)
+    with pytest.raises(DriverConfigError):
+        DriveConfig(dx_mm=0.0)
+    with pytest.raises(DriverConfigError, match="commanded"):
+        DriveConfig(controller_overrides={"state_feedback": "measured"})
+    with pytest.raises(DriverConfigError):
+        DriveConfig(sensor_grace_s=0.02)
+
+
+def test_drive_log_round_trip(tmp_path):
+    for name in ("a.csv", "a.jsonl"):
+        lg = DriveLog(tmp_path / name)
+        lg.header({"schema": "surftrack-drive-log/1"})
+        lg.row({"cycle": 1, "t_s": 0.01, "phase": "approach", "force_n": 1.5, "flags": 0})
+        lg.row({"cycle": 2, "t_s": 0.02, "phase": "track", "force_n": math.nan, "flags": 5})
+        # no summary: a crash leaves the rows readable
+        header, rows, summary = read_drive_log(tmp_path / name)
+        assert header["schema"] == "surftrack-drive-log/1" and summary is None
+        assert [r["cycle"] for r in rows] == [1, 2] and rows[0]["force_n"] == 1.5
+        assert rows[1]["force_n"] is None and rows[1]["flags"] == 5
+        lg.summary({"reason": "completed"})
+        lg.close()
+        assert read_drive_log(tmp_path / name)[2] == {"reason": "completed"}
+    assert "q_cmd_6" in LOG_COLUMNS and "flags" in LOG_COLUMNS
+
+
+def test_timing_report_percentiles():
+    rep = TimingReport.from_samples(
+        0.01, {"period": [10.0, 10.2, 9.8, 14.0], "busy": [0.5, 0.6, 0.7, 12.0]}, 1, 0
+    )
+    assert rep.stats["jitter"]["max"] == pytest.approx(4.0)
+    assert rep.stats["busy"]["p50"] == pytest.approx(0.65)
+    assert "missed deadlines" in rep.format()
+
+
+def test_policy_gains_follow_the_env_conventions(tmp_path):
+    pytest.importorskip("onnxruntime")
+    from agents.onnx_policy import OnnxPolicy
+    from surftrack_env.observation import OBS_DIM
+
+    a = np.array([-0.6, 0.0, -0.5, -0.5])  # ε 0.12, K_p 0.8×, K_i 0.5×, K_d 0.5×
+    policy = OnnxPolicy.load(write_dummy_policy(tmp_path, a, weight_scale=0.0))
+    src = PolicyGains(policy)
+    assert src.decision_interval == 25
+    g0 = src.initial(0.0)  # before the first decision: ε = initial_eps 0, base PID gains
+    assert g0.eps == 0.0 and g0.kp == pytest.approx(ControllerGains.paper_exp1().kp)
+    g = src.decide(np.zeros(OBS_DIM, dtype=np.float32))
+    assert g.eps == pytest.approx(0.12, abs=1e-4) and g.kp == pytest.approx(0.8 * 1.88, rel=1e-4)
+    assert np.allclose(src.action, a, atol=1e-4)
+    with pytest.raises(DriverConfigError):
+        PolicyGains(object())
+
+
+# =============================================================================================
+# end to end through the virtual cell (real time, loopback)
+
+
+def test_e2e_fixed_gains_tracks_like_the_simulator(profile, tmp_path):
+    log_path = tmp_path / "drive.csv"
+    with virtual_cell(profile) as cell:
+        driver = make_driver(profile, cell, FixedGains(GAINS), log_path)
+        res = run_driver(driver)
+        n_points = check_commands(cell, driver.limits)
+    assert res.completed, (res.reason, res.detail)
+    assert res.stop_sent and n_points == res.cycles
+    sim = sim_track_stats(profile, GAINS)
+    t = res.track
+    assert t["n"] == pytest.approx(sim["n"], abs=3)
+    assert abs(t["mean_n"] - 15.0) < 0.3
+    ratio = t["var_n2"] / sim["var_n2"]
+    print(
+        f"\nvirtual cell var {t['var_n2']:.5f} N², simulator {sim['var_n2']:.5f} N², ratio {ratio:.2f}"
+    )
+    print(res.timing.format())
+    assert 1 / VAR_FACTOR_SHORT <= ratio <= VAR_FACTOR_SHORT
+    rows = check_log(log_path, res)
+    assert {r["phase"] for r in rows} == {"approach", "track", "retract"}
+    z = [r["tool_z_mm"] for r in rows if r["phase"] == "retract"]
+    assert z[-1] - z[0] == pytest.approx(10.0 * 0.3, abs=0.3)  # straight up at 10 mm/s, 0.3 s
+    assert res.timing.stats["compute"]["p99"] < 5.0
+
+
+def test_e2e_gain_schedule_is_looked_up_at_x(profile, tmp_path):
+    pytest.importorskip("agents.schedule")
+    sched = make_schedule(profile)
+    log_path = tmp_path / "drive.jsonl"
+    with virtual_cell(profile) as cell:
+        driver = make_driver(profile, cell, ScheduleGains(sched), log_path)
+        res = run_driver(driver)
+        check_commands(cell, driver.limits)
+    assert res.completed, (res.reason, res.detail)
+    assert abs(res.track["mean_n"] - 15.0) < 0.3
+    rows = check_log(log_path, res)
+    track = [r for r in rows if r["phase"] == "track"]
+    for r in track[:: max(1, len(track) // 20)]:
+        # the gains of a cycle were looked up at x_d(n-1) = x_d(n) - Δx
+        g = sched.at(r["x_d_mm"] - 0.012)
+        assert r["eps"] == pytest.approx(g.eps, rel=1e-6) and r["kp"] == pytest.approx(
+            g.kp, rel=1e-6
+        )
+    assert track[-1]["eps"] > track[0]["eps"] + 0.05  # it changed along the path
+
+
+def test_e2e_onnx_policy_decides_every_interval(profile, tmp_path):
+    pytest.importorskip("onnxruntime")
+    from agents.onnx_policy import OnnxPolicy
+
+    a = np.array([-0.6, 0.0, 0.0, 0.0])  # ≈ the paper's gains with ε 0.12
+    policy = OnnxPolicy.load(write_dummy_policy(tmp_path, a, weight_scale=0.02))
+    log_path = tmp_path / "drive.csv"
+    profile3 = short_profile(3.0)
+    with virtual_cell(profile3) as cell:
+        driver = make_driver(profile3, cell, PolicyGains(policy), log_path, settle_s=0.2)
+        res = run_driver(driver)
+        check_commands(cell, driver.limits)
+    assert res.completed, (res.reason, res.detail)
+    rows = check_log(log_path, res)
+    decisions = [r["cycle"] for r in rows if r["flags"] & CycleFlag.DECISION]
+    n_track = sum(r["phase"] == "track" for r in rows)
+    assert len(decisions) == 1 + n_track // 25
+    assert all(b - a == 25 for a, b in itertools.pairwise(decisions))
+    eps = {round(r["eps"], 3) for r in rows if r["phase"] == "track"}
+    assert all(0.08 < e < 0.16 for e in eps)  # the policy's ε, within the declared limits
+    assert abs(res.track["mean_n"] - 15.0) < 0.5
+
+
+# =============================================================================================
+# faults through the virtual cell: the driver stops safely each time
+
+
+def _fault_run(profile, tmp_path, inject, *, limits=None, **config):
+    log_path = tmp_path / "drive.csv"
+    with virtual_cell(profile) as cell:
+        limits = limits or workspace_limits(profile)
+        driver = make_driver(
+            profile, cell, FixedGains(GAINS), log_path, limits=limits, settle_s=0.1, **config
+        )
+        res = run_driver(driver, lambda: inject(cell, driver))
+        n = check_commands(cell, limits)
+        received = list(cell.robot_server.points_received)
+    rows = check_log(log_path, res)
+    return res, rows, received, n
+
+
+def _stop_was_sent(received) -> bool:
+    return bool(received) and received[-1].sequence == -4
+
+
+def test_fault_sensor_packet_loss_stops(profile, tmp_path):
+    def inject(cell, driver):
+        cell.sensor_server.faults = SensorFaults(drop_every=2)
+
+    res, _, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason is StopReason.SENSOR_LOSS, res.detail
+    assert res.stop_sent and _stop_was_sent(received)
+    assert res.sensor["lost"] > 10
+
+
+def test_fault_garbage_and_out_of_order_packets_are_survived(profile, tmp_path):
+    def inject(cell, driver):
+        cell.sensor_server.faults = SensorFaults(garbage_every=2, swap_every=10, duplicate_every=3)
+        threading.Timer(1.0, driver.request_stop).start()
+
+    res, rows, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason is StopReason.INTERRUPTED, res.detail  # ran on until asked to stop
+    assert res.sensor["malformed"] > 20 and res.sensor["stale"] > 20
+    assert res.stop_sent and _stop_was_sent(received)
+    track = [r["force_n"] for r in rows if r["phase"] == "track"]
+    assert np.all(np.abs(np.array(track[-50:]) - 15.0) < 1.0)  # still tracking
+    assert rows[-1]["phase"] in ("retract", "done") or "retract" in {r["phase"] for r in rows}
+
+
+def test_fault_stalled_sensor_stops(profile, tmp_path):
+    def inject(cell, driver):
+        cell.sensor_server.faults = SensorFaults(stalled=True)
+
+    res, rows, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason is StopReason.SENSOR_STALE, res.detail
+    assert res.stop_sent and _stop_was_sent(received)
+    assert sum(1 for r in rows[-6:] if r["flags"] & CycleFlag.SENSOR_STALE) >= 4
+
+
+def test_fault_sensor_status_stops(profile, tmp_path):
+    def inject(cell, driver):
+        cell.sensor_server.faults = SensorFaults(status_word=0x8001_0000)
+
+    res, _, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason is StopReason.SENSOR_STATUS and res.stop_sent and _stop_was_sent(received)
+
+
+def test_fault_failure_reply_stops(profile, tmp_path):
+    def inject(cell, driver):
+        cell.robot_server.faults = RobotFaults(failure_every=7)
+
+    res, rows, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason is StopReason.ROBOT_FAILURE, res.detail
+    assert res.stop_sent and _stop_was_sent(received)  # the link was still up: −4 sent
+    assert rows[-1]["flags"] & CycleFlag.NOT_SENT or rows[-1]["event"] == "robot_failure"
+
+
+def test_fault_dropped_robot_socket_stops(profile, tmp_path):
+    def inject(cell, driver):
+        cell.robot_server.drop_connections()
+
+    res, rows, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason in (StopReason.ROBOT_LOST, StopReason.ROBOT_TIMEOUT), res.detail
+    assert not res.stop_sent and not _stop_was_sent(received)  # no link left to send it on
+    assert rows[-1]["flags"] & CycleFlag.STOP
+
+
+def test_fault_stalled_robot_state_stops(profile, tmp_path):
+    def inject(cell, driver):
+        cell.robot_server.faults = RobotFaults(state_stalled=True)
+
+    res, _, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason in (StopReason.ROBOT_STATE_STALE, StopReason.ROBOT_TIMEOUT), res.detail
+    assert res.stop_sent and _stop_was_sent(received)
+
+
+def test_force_limit_retracts_then_stops(profile, tmp_path):
+    """A limit just above F_d: the approach's overshoot trips it; the tool goes straight up."""
+    limits = workspace_limits(profile, max_force_n=17.0)
+    res, rows, received, _ = _fault_run(profile, tmp_path, lambda c, d: None, limits=limits)
+    assert res.reason is StopReason.FORCE_LIMIT, res.detail
+    assert res.stop_sent and _stop_was_sent(received)
+    trip = next(i for i, r in enumerate(rows) if r["flags"] & CycleFlag.FORCE_LIMIT)
+    after = rows[trip:]
+    assert {r["phase"] for r in after} <= {"retract", "approach", "track"}
+    z = [r["tool_z_mm"] for r in after if r["phase"] == "retract"]
+    assert len(z) >= 25 and np.all(np.diff(z) > 0)  # up every cycle
+    assert abs(rows[-1]["fz_n"]) < 1.0  # the tool came free
+
+
+# =============================================================================================
+# dry run and the CLI
+
+
+def test_dry_run_sends_no_motion_command(profile, tmp_path):
+    log_path = tmp_path / "dry.csv"
+    with virtual_cell(profile) as cell:
+        driver = make_driver(
+            profile, cell, FixedGains(GAINS), log_path, dry_run=True, max_duration_s=1.0
+        )
+        res = run_driver(driver)
+        assert len(cell.robot_server.points_received) == 0
+        assert cell.robot_server.counters["requests"] == 0
+    assert res.completed and res.dry_run and not res.stop_sent
+    rows = check_log(log_path, res)
+    assert len(rows) >= 80
+    assert all(r["flags"] & CycleFlag.DRY_RUN and r["flags"] & CycleFlag.NOT_SENT for r in rows)
+    # the logged command is the one the controller would send from the (static) pose: one
+    # approach step down, the same every cycle
+    z = [r["tool_z_mm"] for r in rows if r["tool_z_mm"] is not None]
+    assert len(z) == len(rows) - 1  # every cycle but the last (which ends the run)
+    assert max(z) - min(z) < 0.05
+
+
+def test_cli_refuses_without_an_address():
+    out = subprocess.run(
+        [sys.executable, "-m", "surftrack_env.driver.cli", "--profile", "exp1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2
+    assert "--host" in out.stderr and "--dry-run" in out.stderr
+
+
+def test_cli_refuses_motion_without_confirmation(profile, tmp_path):
+    csv = tmp_path / "short.csv"
+    profile.to_csv(csv)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "surftrack_env.driver.cli",
+            "--profile",
+            str(csv),
+            "--host",
+            "127.0.0.1",
+            "--log",
+            str(tmp_path / "x.csv"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
+    assert out.returncode == 2 and "--yes" in out.stderr
+
+
+@pytest.mark.parametrize("source", ["fixed", "schedule", "onnx"])
+def test_cli_dry_run_against_the_virtual_cell(profile, tmp_path, source):
+    csv = tmp_path / "short.csv"
+    profile.to_csv(csv)
+    extra: list[str] = []
+    if source == "schedule":
+        pytest.importorskip("agents.schedule")
+        sched_path, _ = make_schedule(profile).save(tmp_path / "sched.json")
+        extra = ["--schedule", str(sched_path)]
+    elif source == "onnx":
+        pytest.importorskip("onnxruntime")
+        extra = ["--onnx", str(write_dummy_policy(tmp_path, np.array([-0.6, 0.0, 0.0, 0.0])))]
+    log_path = tmp_path / "cli.jsonl"
+    with virtual_cell(profile) as cell:
+        p = cell.ports
+        out = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "surftrack_env.driver.cli",
+                "--profile",
+                str(csv),
+                "--host",
+                p.host,
+                "--sensor-port",
+                str(p.sensor),
+                "--motion-port",
+                str(p.motion),
+                "--state-port",
+                str(p.state),
+                "--dry-run",
+                "--max-duration",
+                "0.5",
+                "--log",
+                str(log_path),
+                "--reply-timeout",
+                "0.05",
+                *extra,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert cell.robot_server.counters["requests"] == 0
+    assert out.returncode == 0, out.stderr
+    assert "DRY RUN" in out.stdout and "cycle timing" in out.stdout and "p99" in out.stdout
+    header, rows, summary = read_drive_log(log_path)
+    assert summary["reason"] == "completed" and len(rows) >= 40
+    assert header["gains"]["name"].startswith(source)
+
+
+def test_cli_refuses_a_schedule_for_another_force(profile, tmp_path):
+    pytest.importorskip("agents.schedule")
+    csv = tmp_path / "short.csv"
+    profile.to_csv(csv)
+    sched_path, _ = make_schedule(profile).save(tmp_path / "sched.json")
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "surftrack_env.driver.cli",
+            "--profile",
+            str(csv),
+            "--host",
+            "127.0.0.1",
+            "--schedule",
+            str(sched_path),
+            "--force-d",
+            "6",
+            "--dry-run",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 2 and "F_d = 15" in out.stderr
+
+
+# =============================================================================================
+# the exp1 comparison (about 100 s of real time)
+
+
+@pytest.mark.slow
+def test_e2e_exp1_variance_within_20_percent_of_the_simulator(tmp_path):
+    from surftrack_env.profiles import get_profile
+
+    exp1 = get_profile("exp1")
+    with virtual_cell(exp1, lifetime_s=300.0) as cell:
+        driver = make_driver(
+            exp1, cell, FixedGains(GAINS), tmp_path / "exp1.csv", max_duration_s=200.0
+        )
+        res = run_driver(driver, timeout_s=250.0)
+        check_commands(cell, driver.limits)
+    assert res.completed, res.detail
+    sim = sim_track_stats(exp1, GAINS)
+    ratio = res.track["var_n2"] / sim["var_n2"]
+    print(
+        f"\nexp1: virtual cell var {res.track['var_n2']:.4f}, simulator {sim['var_n2']:.4f}, ratio {ratio:.3f}"
+    )
+    assert abs(res.track["mean_n"] - 15.0) < 0.3
+    assert 1 / 1.2 <= ratio <= 1.2

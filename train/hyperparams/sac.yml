@@ -1,0 +1,23 @@
+# SAC tuner for SurfTrack-v0 — rl-baselines3-zoo format (see ppo.yml).
+SurfTrack-v0:
+  n_timesteps: 100000
+  policy: MlpPolicy
+  n_envs: 2
+  # Off-policy: SB3 stores raw obs/rewards in the replay buffer and normalises them when sampling
+  # with the current statistics, so VecNormalize is safe here; reward normalisation (and its
+  # ±10 clip) keeps the critic's targets bounded despite rare 1e4-sized force-spike rewards.
+  normalize: true
+  env_kwargs:
+    profile: generator
+    randomize: true
+    action_mode: eps_gains
+  learning_rate: 0.0003
+  buffer_size: 100000
+  batch_size: 256
+  learning_starts: 2000
+  gamma: 0.98
+  tau: 0.02
+  train_freq: 1
+  gradient_steps: -1       # one gradient step per env step collected (n_envs per vec step)
+  ent_coef: auto
+  policy_kwargs: "dict(net_arch=[64, 64])"

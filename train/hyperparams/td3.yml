@@ -1,0 +1,21 @@
+# TD3 tuner for SurfTrack-v0 — rl-baselines3-zoo format (see ppo.yml; normalisation as sac.yml).
+SurfTrack-v0:
+  n_timesteps: 100000
+  policy: MlpPolicy
+  n_envs: 2
+  normalize: true
+  env_kwargs:
+    profile: generator
+    randomize: true
+    action_mode: eps_gains
+  learning_rate: 0.001
+  buffer_size: 100000
+  batch_size: 256
+  learning_starts: 2000
+  gamma: 0.98
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: -1
+  noise_type: normal
+  noise_std: 0.1
+  policy_kwargs: "dict(net_arch=[64, 64])"

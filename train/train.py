@@ -1,0 +1,250 @@
+"""Train an SB3 tuner (ε and the PID gains) on SurfTrack-v0, or search its hyperparameters.
+
+Examples::
+
+    python train/train.py --algo ppo                      # the default PPO tuner → runs/ppo_<id>/
+    python train/train.py --algo sac --timesteps 50000 --hyperparams learning_rate:0.0001
+    python train/train.py --resume runs/ppo_1             # continue after Ctrl-C
+    python train/train.py --optimize --n-trials 20        # Optuna, sqlite:///runs/optuna.db
+
+See ``docs/training.md`` (run folder, defaults, rl-zoo, several machines) and
+``docs/interfaces.md`` (the files a run writes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shlex
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from agents.sb3_factory import ALGOS, TrainConfigError, parse_key_values
+
+log = logging.getLogger("train")
+
+EXIT_CONFIG_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface (zoo-like names where the zoo has them)."""
+    p = argparse.ArgumentParser(
+        prog="train.py",
+        description="Train an SB3 tuner on SurfTrack-v0 (or search hyperparameters with Optuna).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--algo",
+        choices=list(ALGOS),
+        default=None,
+        help="algorithm (default ppo; a resumed run keeps its own)",
+    )
+    p.add_argument(
+        "-conf",
+        "--conf-file",
+        default=None,
+        help="zoo-style hyperparameter YAML (default train/hyperparams/<algo>.yml)",
+    )
+    p.add_argument(
+        "-params",
+        "--hyperparams",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help="override hyperparameters, values as YAML scalars (e.g. learning_rate:0.0001 "
+        'policy_kwargs:"dict(net_arch=[128, 128])")',
+    )
+    p.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="KEY:VALUE",
+        help="override env kwargs of gym.make('SurfTrack-v0', ...) (e.g. profile:exp1 "
+        "randomize:False action_mode:eps)",
+    )
+    p.add_argument("-n", "--timesteps", type=int, default=None, help="total env steps")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (subprocesses if > 1)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    p.add_argument(
+        "-f",
+        "--log-folder",
+        default=None,
+        help="parent folder of the runs (default runs/; on --resume, the resumed run's parent)",
+    )
+    p.add_argument(
+        "-i",
+        "--resume",
+        default=None,
+        metavar="PATH",
+        help="continue a run: its folder (latest checkpoint) or a checkpoint .zip",
+    )
+    p.add_argument(
+        "--eval-freq",
+        type=int,
+        default=20_000,
+        help="evaluate on the validation profiles every N env steps (<= 0: never)",
+    )
+    p.add_argument(
+        "--n-eval-episodes",
+        type=int,
+        default=None,
+        help="episodes per evaluation (default: one per evaluation profile)",
+    )
+    p.add_argument(
+        "--eval-profiles",
+        nargs="+",
+        default=None,
+        metavar="SPEC",
+        help="evaluation profiles: validation:<i> or CSV paths (default validation:0 2 8 11; "
+        "held-out profiles are refused)",
+    )
+    p.add_argument(
+        "--save-freq", type=int, default=20_000, help="checkpoint every N env steps (<= 0: never)"
+    )
+    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, auto)")
+    p.add_argument(
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch threads of the learner (1 leaves the cores to the simulations)",
+    )
+    p.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
+    p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: rollout tables)")
+    p.add_argument("--log-level", default="INFO", help="logging level")
+    o = p.add_argument_group("hyperparameter search (Optuna)")
+    o.add_argument("-optimize", "--optimize", action="store_true", help="run a search")
+    o.add_argument("--n-trials", type=int, default=10, help="trials run by this process")
+    o.add_argument(
+        "--max-total-trials",
+        type=int,
+        default=None,
+        help="stop once the study holds this many complete/pruned trials (all workers)",
+    )
+    o.add_argument("--trial-timesteps", type=int, default=20_000, help="env steps per trial")
+    o.add_argument(
+        "--n-evaluations", type=int, default=2, help="evaluations per trial (pruning points)"
+    )
+    o.add_argument(
+        "--storage",
+        default=None,
+        help="Optuna storage URL (default sqlite:///<log-folder>/optuna.db; a shared "
+        "postgresql:// or mysql:// URL for several machines)",
+    )
+    o.add_argument("--study-name", default=None, help="study name (default surftrack-<algo>)")
+    o.add_argument("--sampler", choices=["tpe", "random"], default="tpe")
+    o.add_argument("--pruner", choices=["median", "none"], default="median")
+    o.add_argument("--n-startup-trials", type=int, default=5, help="random trials before TPE")
+    return p
+
+
+def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _setup_logging(level: str, verbose: int) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+    )
+    if verbose < 2:  # per-episode messages of the env (terminations) stay out of the console
+        logging.getLogger("surftrack_env").setLevel(logging.WARNING)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (``surftrack-train``). Returns the exit status: 0 done, 2 bad input,
+    130 interrupted (a checkpoint was saved). Logs go to stderr; the run folder is printed as the
+    last line of stdout."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_logging(args.log_level, args.verbose)
+    command = (
+        shlex.join(sys.orig_argv)
+        if argv is None
+        else shlex.join(["python", "train/train.py", *argv])
+    )
+    import torch
+
+    torch.set_num_threads(max(1, args.num_threads))
+    if argv is None:
+        signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    try:
+        hyperparams = parse_key_values(args.hyperparams, "--hyperparams")
+        env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
+        if args.optimize:
+            return _optimize(args, hyperparams, env_kwargs)
+        from agents.training import TrainRequest, train
+
+        result = train(
+            TrainRequest(
+                algo=args.algo,
+                hyperparams_file=args.conf_file,
+                hyperparams=hyperparams,
+                env_kwargs=env_kwargs,
+                n_timesteps=args.timesteps,
+                n_envs=args.n_envs,
+                seed=args.seed,
+                log_folder=args.log_folder,
+                resume=args.resume,
+                eval_freq=args.eval_freq,
+                n_eval_episodes=args.n_eval_episodes,
+                eval_profiles=args.eval_profiles,
+                save_freq=args.save_freq,
+                device=args.device,
+                progress_bar=not args.no_progress_bar,
+                verbose=args.verbose,
+                command=command,
+                args={k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+            )
+        )
+    except TrainConfigError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG_ERROR
+    except KeyboardInterrupt:
+        log.warning("interrupted")
+        return EXIT_INTERRUPTED
+    print(result.run_dir)  # last line of stdout: RUN=$(python train/train.py ... | tail -n 1)
+    return EXIT_INTERRUPTED if result.interrupted else 0
+
+
+def _optimize(args: argparse.Namespace, hyperparams: dict, env_kwargs: dict) -> int:
+    from agents.hpo import HPORequest, optimize
+
+    if args.resume is not None:
+        raise TrainConfigError("--resume and --optimize cannot be combined")
+    try:
+        optimize(
+            HPORequest(
+                algo=args.algo or "ppo",
+                hyperparams_file=args.conf_file,
+                hyperparams=hyperparams,
+                env_kwargs=env_kwargs,
+                n_envs=args.n_envs,
+                n_trials=args.n_trials,
+                max_total_trials=args.max_total_trials,
+                trial_timesteps=args.trial_timesteps,
+                n_evaluations=args.n_evaluations,
+                storage=args.storage,
+                study_name=args.study_name,
+                log_folder=args.log_folder or "runs",
+                sampler=args.sampler,
+                pruner=args.pruner,
+                n_startup_trials=args.n_startup_trials,
+                eval_profiles=args.eval_profiles,
+                n_eval_episodes=args.n_eval_episodes,
+                seed=args.seed,
+                device=args.device,
+            )
+        )
+    except KeyboardInterrupt:
+        log.warning("search interrupted; finished trials are in the study")
+        return EXIT_INTERRUPTED
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
