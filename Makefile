@@ -28,6 +28,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+## The main job: train the default PPO tuner, evaluate it against the baselines, export it.
+run: $(STAMP)
+	$(BIN)/python train/main_job.py --out runs/main
+
 bench: $(STAMP)
 	$(BIN)/python -m surftrack_env.bench
 

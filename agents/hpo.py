@@ -42,6 +42,7 @@ from .sb3_factory import (
     atomic_write_text,
     build_model,
     check_profile_use,
+    close_vec_env,
     dump_yaml,
     get_algo,
     load_hyperparams,
@@ -90,10 +91,9 @@ def sample_ppo(trial: optuna.Trial, n_envs: int, budget: int) -> dict[str, Any]:
     }
 
 
-def sample_sac(trial: optuna.Trial, n_envs: int, budget: int) -> dict[str, Any]:
-    """SAC hyperparameters (gradient steps = env steps collected, the zoo's usual choice;
+def _off_policy_common(trial: optuna.Trial, budget: int) -> dict[str, Any]:
+    """Keys SAC and TD3 share (gradient steps = env steps collected, the zoo's usual choice;
     ``learning_starts`` capped at half the trial's ``budget``)."""
-    net = trial.suggest_categorical("net_arch", list(_NETS))
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 1e-3, log=True),
         "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256, 512]),
@@ -104,6 +104,15 @@ def sample_sac(trial: optuna.Trial, n_envs: int, budget: int) -> dict[str, Any]:
         ),
         "train_freq": trial.suggest_categorical("train_freq", [1, 4, 8]),
         "gradient_steps": -1,
+    }
+
+
+def sample_sac(trial: optuna.Trial, n_envs: int, budget: int) -> dict[str, Any]:
+    """SAC hyperparameters (gradient steps = env steps collected, the zoo's usual choice;
+    ``learning_starts`` capped at half the trial's ``budget``)."""
+    net = trial.suggest_categorical("net_arch", list(_NETS))
+    return {
+        **_off_policy_common(trial, budget),
         "policy_kwargs": {"net_arch": _NETS[net]},
     }
 
@@ -113,15 +122,7 @@ def sample_td3(trial: optuna.Trial, n_envs: int, budget: int) -> dict[str, Any]:
     at half the trial's ``budget``)."""
     net = trial.suggest_categorical("net_arch", list(_NETS))
     return {
-        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 1e-3, log=True),
-        "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256, 512]),
-        "gamma": trial.suggest_categorical("gamma", [0.95, 0.98, 0.99]),
-        "tau": trial.suggest_categorical("tau", [0.005, 0.01, 0.02, 0.05]),
-        "learning_starts": min(
-            trial.suggest_categorical("learning_starts", [100, 1000, 2000]), budget // 2
-        ),
-        "train_freq": trial.suggest_categorical("train_freq", [1, 4, 8]),
-        "gradient_steps": -1,
+        **_off_policy_common(trial, budget),
         "noise_type": "normal",
         "noise_std": trial.suggest_float("noise_std", 0.05, 0.5, log=True),
         "policy_kwargs": {"net_arch": _NETS[net]},
@@ -306,7 +307,7 @@ def optimize(req: HPORequest) -> optuna.Study:
                 log.warning("trial %d diverged (%s): pruned", trial.number, exc)
             raise optuna.TrialPruned() from exc
         finally:
-            venv.close()
+            close_vec_env(venv)
             eval_env.close()
 
     callbacks = []

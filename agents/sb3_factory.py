@@ -73,6 +73,7 @@ __all__ = [
     "atomic_write_text",
     "build_model",
     "check_profile_use",
+    "close_vec_env",
     "default_hyperparams_path",
     "dump_yaml",
     "get_algo",
@@ -94,8 +95,8 @@ ENV_ID = "SurfTrack-v0"
 ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
 
 #: Validation profiles the evaluation callback cycles through (one episode each by default):
-#: two smooth and two layered parts (0.2 / 0.25 mm), convex and concave regions, the four
-#: shortest-but-one of the set (88–105 mm of contact, ≈ 1 300 decisions in all).
+#: the four shortest of the set (88–105 mm of contact, ≈ 1 300 decisions in all), two smooth and
+#: two layered (0.2 / 0.25 mm), with convex and concave regions.
 DEFAULT_EVAL_PROFILES: tuple[str, ...] = (
     "validation:0",
     "validation:2",
@@ -807,6 +808,36 @@ def make_train_env(
     elif normalize_kwargs is not None:
         venv = VecNormalize(venv, **normalize_kwargs)
     return venv
+
+
+def close_vec_env(venv: VecEnv, timeout_s: float = 5.0) -> None:
+    """Close ``venv`` without hanging after an interrupted step.
+
+    A KeyboardInterrupt inside ``SubprocVecEnv.step_wait`` can leave some workers' replies read
+    and others pending; SB3's ``close()`` then waits for a reply that never comes. Here pending
+    replies are drained with a timeout, the workers are asked to close, and any worker still alive
+    after ``timeout_s`` is terminated.
+    """
+    base = venv.unwrapped
+    if not isinstance(base, SubprocVecEnv) or base.closed:
+        venv.close()
+        return
+    if base.waiting:
+        for remote in base.remotes:
+            with contextlib.suppress(EOFError, OSError):
+                if remote.poll(timeout_s / max(len(base.remotes), 1)):
+                    remote.recv()
+        base.waiting = False
+    for remote in base.remotes:
+        with contextlib.suppress(OSError):
+            remote.send(("close", None))
+    for proc in base.processes:
+        proc.join(timeout_s)
+        if proc.is_alive():
+            log.warning("env worker %s did not close; terminating it", proc.pid)
+            proc.terminate()
+            proc.join(timeout_s)
+    base.closed = True
 
 
 def make_eval_env(

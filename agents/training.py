@@ -54,6 +54,7 @@ from .sb3_factory import (
     atomic_write_text,
     build_model,
     check_profile_use,
+    close_vec_env,
     dump_yaml,
     get_algo,
     load_hyperparams,
@@ -626,7 +627,7 @@ def train(req: TrainRequest) -> TrainResult:
             log.warning("continue with: python train/train.py --resume %s", run_dir)
         return TrainResult(run_dir, n, interrupted, wall, rate, eval_wall)
     finally:
-        venv.close()
+        close_vec_env(venv)
         if eval_env is not None:
             eval_env.close()
         if file_handler is not None:

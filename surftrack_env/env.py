@@ -26,13 +26,17 @@ K_d × [0, 2] by default). NaN or out-of-bounds actions raise :class:`EnvError`.
 | 19, 20 | F_d / 15 N, Δx / 0.012 mm (the set-points, randomised in training) |
 
 ## Rewards
-Per decision: ``force = −mean(((F_n − F_d)/(0.02 F_d))²)`` over the interval's control cycles
-(measured normal force; a 2 % error costs 1), ``smooth = −smooth_weight · ‖a − a_prev‖²``
-(gain chatter is hard on a real robot), and ``−termination_penalty`` on a safety termination.
-Each term is in ``info["reward_terms"]``.
+Per decision: ``force = −min(mean(((F_n − F_d)/(0.02 F_d))²), force_cost_cap)`` over the
+interval's control cycles (measured normal force; a 2 % error costs 1, capped at
+``force_cost_cap`` = 100, a 20 % RMS error), ``smooth = −smooth_weight · ‖a − a_prev‖²`` (gain
+chatter is hard on a real robot), and on a safety termination ``termination = −(termination_penalty
++ force_cost_cap × decisions left to the profile end)``: ending an episode early is never cheaper
+than finishing it at the worst force cost. Each term is in ``info["reward_terms"]``.
 
 ## Episode End
-Reset runs the approach (touchdown and settling, no agent action). **Termination**: measured force
+Reset runs the approach (touchdown and settling, no agent action) with conservative gains
+(K_p × ``approach_kp_scale``, ε = 0: a stable touchdown in every randomised cell); the initial
+action's gains apply from the first track cycle. **Termination**: measured force
 above ``force_limit_factor × F_d``, or the true contact lost for ``contact_loss_s``. **Truncation**:
 x_d reaches the profile's contact end (the env then runs the lift-off and the log is complete).
 
@@ -109,7 +113,10 @@ class SurfTrackEnv(gym.Env):
         force_limit_factor: safety termination when the measured force exceeds this × F_d.
         contact_loss_s: safety termination when the true contact is lost this long.
         smooth_weight: weight of the action-change penalty.
-        termination_penalty: reward subtracted on a safety termination.
+        termination_penalty: fixed part of the reward subtracted on a safety termination.
+        force_cost_cap: largest force cost of one decision (also charged per decision left on a
+            safety termination).
+        approach_kp_scale: K_p multiplier during the approach and settling.
         initial_eps: ε before the first action (the paper's ε for its experiments is 0.12/0.15).
         render_mode: ``"human"`` (PyBullet GUI) or ``"rgb_array"``.
     """
@@ -132,6 +139,8 @@ class SurfTrackEnv(gym.Env):
         contact_loss_s: float = 0.3,
         smooth_weight: float = 0.05,
         termination_penalty: float = 200.0,
+        force_cost_cap: float = 100.0,
+        approach_kp_scale: float = 0.5,
         initial_eps: float = 0.0,
         render_mode: str | None = None,
     ) -> None:
@@ -154,6 +163,10 @@ class SurfTrackEnv(gym.Env):
             raise EnvError(f"contact_loss_s must be in [0.01, 10] s, got {contact_loss_s}")
         if not (0.0 <= smooth_weight <= 100.0) or not (0.0 <= termination_penalty <= 1e6):
             raise EnvError("smooth_weight must be in [0, 100] and termination_penalty in [0, 1e6]")
+        if not (1.0 <= force_cost_cap <= 1e6):
+            raise EnvError(f"force_cost_cap must be in [1, 1e6], got {force_cost_cap}")
+        if not (0.1 <= approach_kp_scale <= 1.0):
+            raise EnvError(f"approach_kp_scale must be in [0.1, 1], got {approach_kp_scale}")
         if not (0.0 <= initial_eps <= 1.0):
             raise EnvError(f"initial_eps must be in [0, 1], got {initial_eps}")
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -183,6 +196,8 @@ class SurfTrackEnv(gym.Env):
         self.contact_loss_s = contact_loss_s
         self.smooth_weight = smooth_weight
         self.termination_penalty = termination_penalty
+        self.force_cost_cap = force_cost_cap
+        self.approach_kp_scale = approach_kp_scale
         self.initial_eps = initial_eps
         self.render_mode = render_mode
 
@@ -333,9 +348,11 @@ class SurfTrackEnv(gym.Env):
         self.profile = profile
         self.force_d_n = force_d
         cell_seed = int(rng.integers(0, 2**31 - 1))
-        self.cell.reset(seed=cell_seed, gains=self.tuning.gains(a0))
+        approach = replace(base_gains, eps=0.0, kp=base_gains.kp * self.approach_kp_scale)
+        self.cell.reset(seed=cell_seed, gains=approach)
         while self.cell.phase == "approach":
             self.cell.step_cycle()
+        self.cell.set_gains(self.tuning.gains(a0))
         self._no_contact_cycles = 0
         self._forces = np.zeros(self.decision_interval)
         self._forces[:] = self.cell.log.as_dict()["force_meas_n"][-1]
@@ -389,10 +406,15 @@ class SurfTrackEnv(gym.Env):
                 cell.step_cycle()
             truncated = True
         fw = forces[:n] if n else forces[:1]
-        r_force = -float(np.mean(((fw - fd) / (0.02 * fd)) ** 2)) if n else 0.0
+        cap = self.force_cost_cap
+        r_force = -min(float(np.mean(((fw - fd) / (0.02 * fd)) ** 2)), cap) if n else 0.0
         da = a - self._action
         r_smooth = -self.smooth_weight * float(da @ da)
-        r_term = -self.termination_penalty if terminated else 0.0
+        r_term = 0.0
+        if terminated:
+            per_decision_mm = max(cell.controller.dx_mm * self.decision_interval, 1e-9)
+            left = max(self.profile.contact_end_mm - cell.controller.x_d_mm, 0.0) / per_decision_mm
+            r_term = -(self.termination_penalty + cap * left)
         self._action = a.copy()
         reward = r_force + r_smooth + r_term
         obs = self._observation(fw)

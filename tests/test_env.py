@@ -114,8 +114,26 @@ def test_unstable_cell_terminates_on_the_force_limit(short_profile):
         if term or trunc:
             break
     assert term
-    assert info["reward_terms"]["termination"] < 0
     assert "limit" in info["termination_reason"] or "contact" in info["termination_reason"]
+    # ending early is never cheaper than finishing at the worst force cost
+    left = (env.profile.contact_end_mm - info["x_mm"]) / (0.012 * env.decision_interval)
+    assert (
+        info["reward_terms"]["termination"]
+        <= -(env.termination_penalty + env.force_cost_cap * left) + 1e-9
+    )
+    assert info["reward_terms"]["force"] >= -env.force_cost_cap
+    env.close()
+
+
+def test_touchdown_uses_conservative_gains_then_the_initial_action(short_profile):
+    env = SurfTrackEnv(profile=short_profile, initial_eps=0.12, approach_kp_scale=0.5)
+    env.reset(seed=0)
+    log = env.episode_log()
+    approach = log["phase"] == 0
+    assert np.allclose(log["kp"][approach], 1.88 * 0.5)
+    assert np.allclose(log["eps"][approach], 0.0)
+    g = env.cell.controller.gains
+    assert g.kp == pytest.approx(1.88) and g.eps == pytest.approx(0.12)
     env.close()
 
 

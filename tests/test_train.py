@@ -226,7 +226,7 @@ def test_two_processes_share_one_optuna_study(short_csv: Path, tmp_path: Path) -
         "--n-trials",
         "1",
         "--trial-timesteps",
-        "64",
+        "32",
         "--n-evaluations",
         "1",
         "--storage",
@@ -400,11 +400,10 @@ def test_linear_schedule_and_off_policy_train_freq() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# other algorithms, subprocesses and a real Ctrl-C (slow)
+# other algorithms; subprocess envs and a real Ctrl-C (slow)
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_off_policy_algorithms_train_and_resume(algo: str, short_csv: Path, tmp_path: Path) -> None:
     logs = tmp_path / "runs"

@@ -2,8 +2,9 @@
 # train/train.py and by `python -m rl_zoo3.train --algo ppo --env SurfTrack-v0 -conf <this file>`.
 # Numbers in exponent notation need a dot or !!float for plain PyYAML (zoo): 0.0003, not 3e-4.
 SurfTrack-v0:
-  # ~15–25 min wall with 2 envs on 2 CPU cores (docs/training.md: measured throughput).
-  n_timesteps: 150000
+  # ≈ 18 min wall with 2 envs on 2 free CPU cores (≈ 105 env steps/s + 5 evaluations of
+  # ≈ 25 s), ≈ 26 min when other simulations share the cores; see docs/training.md.
+  n_timesteps: 100000
   policy: MlpPolicy
   n_envs: 2
   # Observations mix N, mm and curvature·radius scales; per-decision rewards span 0.1 to 1e4

@@ -1,0 +1,165 @@
+"""The main job (``make run``): train the default PPO tuner, evaluate it, export it.
+
+Steps, each through the project's own command line so the job is exactly what a user would run:
+
+1. ``train/train.py --algo ppo`` with the embedded defaults (train/hyperparams/ppo.yml: generator
+   profiles, domain randomisation, 2 envs) into ``<out>/train/ppo_<n>``;
+2. ``train/evaluate.py`` of the best model (chosen on the validation profiles) against the fixed-ε
+   baselines with the paper's gains and the best fixed ε of a grid, on exp1, exp2 and the held-out
+   set, into ``<out>/eval``;
+3. ``train/export.py``: gain schedules for exp1 and exp2 and the ONNX policy, into
+   ``<out>/export``; then an evaluation of the exported schedules beside the policy they came from.
+
+Run ``python train/main_job.py --help`` for the budget knobs. Each step's output folder is complete
+or absent; re-running with ``--skip-train RUN`` reuses a finished training run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+log = logging.getLogger("surftrack.main_job")
+HERE = Path(__file__).resolve().parent
+
+
+def _run(cmd: list[str]) -> None:
+    log.info("$ %s", " ".join(cmd))
+    subprocess.run(cmd, check=True)
+
+
+def _newest_run(folder: Path) -> Path:
+    runs = sorted(folder.glob("ppo_*"), key=lambda p: p.stat().st_mtime)
+    if not runs:
+        raise SystemExit(f"no training run found under {folder}")
+    return runs[-1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="runs/main", help="output folder (default runs/main)")
+    ap.add_argument("--timesteps", type=int, default=None, help="training budget (default: yml)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--profiles", default="exp1,exp2,heldout", help="evaluation profiles")
+    ap.add_argument("--seeds", type=int, default=1, help="evaluation seeds per profile")
+    ap.add_argument("--grid", default="0:0.6:0.1", help="ε grid for the best fixed ε")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--skip-train", metavar="RUN", help="use this finished run folder")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    out = Path(a.out)
+    py = sys.executable
+    t0 = time.time()
+
+    if a.skip_train:
+        run = Path(a.skip_train)
+    else:
+        cmd = [
+            py,
+            str(HERE / "train.py"),
+            "--algo",
+            "ppo",
+            "--seed",
+            str(a.seed),
+            "--log-folder",
+            str(out / "train"),
+        ]
+        if a.timesteps:
+            cmd += ["--timesteps", str(a.timesteps)]
+        _run(cmd)
+        run = _newest_run(out / "train")
+    t_train = time.time() - t0
+    # the validation-selected model when the budget reached an evaluation, else the final one
+    best = ["--load-best"] if (run / "best_model.zip").exists() else []
+    best_export = ["--best"] if best else []
+
+    _run(
+        [
+            py,
+            str(HERE / "evaluate.py"),
+            "--profiles",
+            a.profiles,
+            "--eps",
+            "0,0.12,0.15,0.5",
+            "--grid",
+            a.grid,
+            "--model",
+            str(run),
+            *best,
+            "--seeds",
+            str(a.seeds),
+            "--jobs",
+            str(a.jobs),
+            "--out",
+            str(out / "eval"),
+        ]
+    )
+    t_eval = time.time() - t0 - t_train
+
+    export = out / "export"
+    _run(
+        [
+            py,
+            str(HERE / "export.py"),
+            str(run),
+            *best_export,
+            "--profile",
+            "exp1",
+            "--out",
+            str(export),
+        ]
+    )
+    _run(
+        [
+            py,
+            str(HERE / "export.py"),
+            str(run),
+            *best_export,
+            "--profile",
+            "exp2",
+            "--out",
+            str(export),
+            "--no-onnx",
+        ]
+    )
+    _run(
+        [
+            py,
+            str(HERE / "evaluate.py"),
+            "--profiles",
+            "exp1,exp2",
+            "--eps",
+            "0",
+            "--model",
+            str(run),
+            *best,
+            "--schedule",
+            str(export / "schedule_exp1.json"),
+            "--schedule",
+            str(export / "schedule_exp2.json"),
+            "--onnx",
+            str(export / "policy.onnx"),
+            "--seeds",
+            str(a.seeds),
+            "--jobs",
+            str(a.jobs),
+            "--out",
+            str(out / "eval_export"),
+        ]
+    )
+    total = time.time() - t0
+    print(
+        f"main job done in {total / 60:.1f} min (train {t_train / 60:.1f}, "
+        f"evaluate {t_eval / 60:.1f}); run {run}"
+    )
+    print(f"  report: {out / 'eval' / 'report.md'}")
+    print(f"  exported: {export}  (schedules vs policy: {out / 'eval_export' / 'report.md'})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
