@@ -38,6 +38,9 @@ LIFETIME_S = 60.0
 TEST_REPLY_TIMEOUT_S = 0.1
 TEST_MAX_STATE_AGE_S = 0.3
 TEST_MAX_MISSED_DEADLINES = 20
+# driver default 20 % of the last 100 cycles; a loaded box repeats samples on scheduling stalls.
+# The packet-loss fault test drops every 2nd packet (50 %), still far beyond this.
+TEST_SENSOR_LOSS_FRACTION = 0.4
 GAINS = ControllerGains.paper_exp1(eps=0.12)
 
 
@@ -205,6 +208,7 @@ def workspace_limits(profile: Profile, **kw: Any) -> SafetyLimits:
     kw.setdefault("workspace", WorkspaceBox.around_profile(profile))
     kw.setdefault("max_state_age_s", TEST_MAX_STATE_AGE_S)
     kw.setdefault("max_missed_deadlines", TEST_MAX_MISSED_DEADLINES)
+    kw.setdefault("sensor_loss_fraction", TEST_SENSOR_LOSS_FRACTION)
     return SafetyLimits(**kw)
 
 

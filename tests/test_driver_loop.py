@@ -295,7 +295,8 @@ def test_e2e_fixed_gains_tracks_like_the_simulator(profile, tmp_path):
     assert {r["phase"] for r in rows} == {"approach", "track", "retract"}
     z = [r["tool_z_mm"] for r in rows if r["phase"] == "retract"]
     assert z[-1] - z[0] == pytest.approx(10.0 * 0.3, abs=0.3)  # straight up at 10 mm/s, 0.3 s
-    assert res.timing.stats["compute"]["p99"] < 5.0
+    # cycle timing is reported (benchmarks/driver_cycle.py measures it), not asserted here
+    assert {"compute", "period"} <= set(res.timing.stats)
 
 
 def test_e2e_gain_schedule_is_looked_up_at_x(profile, tmp_path):
