@@ -37,7 +37,6 @@ import multiprocessing
 import os
 import re
 import signal
-import tempfile
 import time
 import types
 import typing
@@ -56,6 +55,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+
+from surftrack_env.util import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -201,20 +202,6 @@ def dump_yaml(obj: Any) -> str:
     return yaml.dump(
         _plain(obj), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100
     )
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temp file in the same folder, then os.replace)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def parse_scalar(text: str) -> Any:

@@ -355,7 +355,7 @@ class SurfTrackEnv(gym.Env):
         self.cell.set_gains(self.tuning.gains(a0))
         self._no_contact_cycles = 0
         self._forces = np.zeros(self.decision_interval)
-        self._forces[:] = self.cell.log.as_dict()["force_meas_n"][-1]
+        self._forces[:] = self.cell.log.last("force_meas_n")
         self._last_log = None
         obs = self._observation()
         return obs, {

@@ -160,6 +160,12 @@ class CycleLog:
         self._data[self.n] = row
         self.n += 1
 
+    def last(self, name: str) -> float:
+        """The newest value of column `name` (no copy of the log)."""
+        if self.n == 0:
+            raise IndexError("the log is empty")
+        return float(self._data[self.n - 1, LOG_FIELDS.index(name)])
+
     def as_dict(self) -> dict[str, np.ndarray]:
         """Column name → array (copies). `phase` holds indices into :data:`PHASES`."""
         d = self._data[: self.n]
