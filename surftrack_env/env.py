@@ -56,21 +56,24 @@ import numpy as np
 from gymnasium import spaces
 
 from .controller import ControllerGains
+from .experiments import EXPERIMENTS
 from .observation import OBS_DIM, build_observation
 from .profiles import Profile, ProfileError, ProfileGenerator, get_profile
-from .sensor import SensorConfig
-from .sim.cell import CellConfig, PolishingCell
+from .sim.cell import REALISMS, CellConfig, PolishingCell
 from .sim.robot import RobotConfig
 from .tuning import ACTION_MODES, TuningLimits, TuningSpace
 
 log = logging.getLogger(__name__)
 
 
-#: Domain-randomisation ranges (used when ``randomize=True``), each (low, high).
+#: Domain-randomisation ranges (used when ``randomize=True``), each (low, high). The as-printed
+#: cell also draws a new printed part (a part seed, within the ranges of
+#: :class:`~surftrack_env.sim.part.PartConfig`) every episode.
 DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
-    "stiffness_n_mm": (14.0, 20.0),  # around the calibrated 19 N/mm; > 20 is unstable at Kp
+    # series stiffness (as-printed: besides the sensor's compliance); exp1 19, exp2 39 N/mm
+    "stiffness_n_mm": (14.0, 20.0),
     "damping_n_s_mm": (0.02, 0.1),
-    "friction": (0.2, 0.4),  # polished steel ball on PLA
+    "friction": (0.2, 0.4),  # steel ball on PLA (docs/physics.md)
     "cmd_latency_cycles": (1, 2),  # CS8 Ethernet link: 10–20 ms
     "sensor_noise_scale": (0.5, 2.0),  # × the sensor model's noise
     "force_d_n": (6.0, 15.0),  # the paper's two set-points span this
@@ -84,11 +87,10 @@ class EnvError(ValueError):
 
 def paper_settings(name: str) -> tuple[float, ControllerGains]:
     """(F_d [N], base gains) of the paper's experiment `name` ('exp1' or 'exp2')."""
-    if name == "exp2":
-        return 6.0, ControllerGains.paper_exp2()
-    if name == "exp1":
-        return 15.0, ControllerGains.paper_exp1()
-    raise EnvError(f"paper settings must be 'exp1' or 'exp2', got {name!r}")
+    if name not in EXPERIMENTS:
+        raise EnvError(f"paper settings must be 'exp1' or 'exp2', got {name!r}")
+    e = EXPERIMENTS[name]
+    return e.force_d_n, e.gains
 
 
 class SurfTrackEnv(gym.Env):
@@ -98,8 +100,12 @@ class SurfTrackEnv(gym.Env):
         profile: ``"exp1"``, ``"exp2"``, ``"heldout:<i>"``, ``"validation:<i>"``, a CSV path, a
             :class:`Profile`, or ``"generator"`` (a new training profile per reset, never a
             held-out or validation one).
-        settings: the paper's settings for F_d and the base gains: ``"auto"`` (exp2's for the
-            profile "exp2", exp1's otherwise), ``"exp1"`` or ``"exp2"``.
+        settings: the paper's settings for F_d, the base gains and (as-printed cell) the series
+            stiffness: ``"auto"`` (exp2's for the profile "exp2", exp1's otherwise), ``"exp1"`` or
+            ``"exp2"`` (surftrack_env/experiments.py).
+        realism: ``"as_printed"`` (default: the part as printed, the sensor as its datasheet and
+            its per-axis compliance; docs/physics.md) or ``"ideal"`` (the part is its CAD, one
+            constant stiffness, the earlier cleaner sensor).
         force_d_n: F_d [N]; overrides the settings' value when given.
         dx_mm: feed per cycle Δx [mm] (paper 0.012).
         action_mode: ``"eps"`` or ``"eps_gains"``.
@@ -107,8 +113,9 @@ class SurfTrackEnv(gym.Env):
             periods of the force loop's ~10 Hz oscillation, enough to see it, and 0.3 mm of travel).
         tuning_limits: declared limits (default :class:`TuningLimits`).
         cell: overrides of the cell, e.g. ``{"stiffness_n_mm": 18, "cmd_latency_cycles": 2,
-            "friction": 0.3, "sensor_latency_cycles": 1}``.
-        randomize: draw cell parameters and set-points per episode from `randomization`.
+            "friction": 0.3, "sensor_latency_cycles": 1, "part_seed": 7}``.
+        randomize: draw cell parameters and set-points per episode from `randomization` (and,
+            as-printed, a new part seed).
         randomization: ranges overriding :data:`DEFAULT_RANDOMIZATION` (keys must be known).
         force_limit_factor: safety termination when the measured force exceeds this × F_d.
         contact_loss_s: safety termination when the true contact is lost this long.
@@ -127,6 +134,7 @@ class SurfTrackEnv(gym.Env):
         self,
         profile: str | Profile = "exp1",
         settings: str = "auto",
+        realism: str = "as_printed",
         force_d_n: float | None = None,
         dx_mm: float = 0.012,
         action_mode: str = "eps_gains",
@@ -153,6 +161,9 @@ class SurfTrackEnv(gym.Env):
             )
         if settings not in ("auto", "exp1", "exp2"):
             raise EnvError(f"settings must be 'auto', 'exp1' or 'exp2', got {settings!r}")
+        if realism not in REALISMS:
+            raise EnvError(f"realism must be one of {REALISMS}, got {realism!r}")
+        self.realism = realism
         if force_d_n is not None and not (0.5 <= force_d_n <= 100.0):
             raise EnvError(f"force_d_n must be in [0.5, 100] N, got {force_d_n}")
         if not (0.0 <= dx_mm <= 0.2):
@@ -238,6 +249,7 @@ class SurfTrackEnv(gym.Env):
             "settle_s",
             "p_B_workpiece_m",
             "filter_cutoff_hz",
+            "part_seed",
         }
     )
 
@@ -248,17 +260,24 @@ class SurfTrackEnv(gym.Env):
                 f"unknown cell option(s) {sorted(unknown)}; valid: {sorted(self._CELL_KEYS)}"
             )
         try:  # validate now, not at the first reset
-            self._cell_config(dict(cell), 15.0)
+            self._cell_config(dict(cell), 15.0, self.realism, "exp1")
         except ValueError as exc:
             raise EnvError(f"cell option out of range: {exc}") from exc
         return dict(cell)
 
     @staticmethod
-    def _cell_config(o: dict[str, Any], force_d_n: float) -> tuple[CellConfig, dict[str, Any]]:
-        base = CellConfig()
+    def _cell_config(
+        o: dict[str, Any], force_d_n: float, realism: str, settings: str
+    ) -> tuple[CellConfig, dict[str, Any]]:
+        if realism == "ideal":
+            base = CellConfig.ideal()
+            k0 = base.contact.stiffness_n_mm
+        else:
+            base = CellConfig()
+            k0 = EXPERIMENTS[settings].series_stiffness_n_mm
         contact = replace(
             base.contact,
-            stiffness_n_mm=float(o.get("stiffness_n_mm", base.contact.stiffness_n_mm)),
+            stiffness_n_mm=float(o.get("stiffness_n_mm", k0)),
             damping_n_s_mm=float(o.get("damping_n_s_mm", base.contact.damping_n_s_mm)),
             friction=float(o.get("friction", base.contact.friction)),
         )
@@ -273,11 +292,8 @@ class SurfTrackEnv(gym.Env):
         ns = float(o.get("sensor_noise_scale", 1.0))
         if not (0.0 <= ns <= 20.0):
             raise EnvError(f"sensor_noise_scale must be in [0, 20], got {ns}")
-        sensor = SensorConfig(
-            rate_hz=s.rate_hz,
-            filter_cutoff_hz=o.get("filter_cutoff_hz", s.filter_cutoff_hz),
-            noise_force_n=s.noise_force_n * ns,
-            noise_torque_nm=s.noise_torque_nm * ns,
+        sensor = replace(
+            s.scaled_noise(ns), filter_cutoff_hz=o.get("filter_cutoff_hz", s.filter_cutoff_hz)
         )
         world = replace(
             base.world,
@@ -294,6 +310,7 @@ class SurfTrackEnv(gym.Env):
             approach_gap_mm=float(o.get("approach_gap_mm", base.approach_gap_mm)),
             settle_s=float(o.get("settle_s", base.settle_s)),
             p_B_workpiece_m=tuple(o.get("p_B_workpiece_m", base.p_B_workpiece_m)),
+            part_seed=o.get("part_seed", base.part_seed),
         )
         ctrl = {"force_d_n": force_d_n}
         for k in ("state_feedback", "contact_point"):
@@ -308,6 +325,8 @@ class SurfTrackEnv(gym.Env):
             o[k] = float(rng.uniform(*r[k]))
         lo, hi = r["cmd_latency_cycles"]
         o["cmd_latency_cycles"] = int(rng.integers(int(lo), int(hi) + 1))
+        if self.realism == "as_printed" and "part_seed" not in self.cell_overrides:
+            o["part_seed"] = int(rng.integers(1, 2**31 - 1))  # a new printed part (0: nominal)
         return o, float(rng.uniform(*r["force_d_n"])), float(rng.uniform(*r["dx_mm"]))
 
     # ------------------------------------------------------------------ gym API
@@ -328,7 +347,7 @@ class SurfTrackEnv(gym.Env):
         overrides = self.cell_overrides
         if self.randomize:
             overrides, force_d, dx = self._draw_randomized(rng)
-        cfg, ctrl = self._cell_config(overrides, force_d)
+        cfg, ctrl = self._cell_config(overrides, force_d, self.realism, settings)
         ctrl["dx_mm"] = dx
         self.tuning = TuningSpace(self.action_mode, base_gains, self.tuning_limits)
         a0 = self.tuning.action_for(replace(base_gains, eps=self.initial_eps))

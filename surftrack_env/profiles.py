@@ -257,6 +257,8 @@ class Profile:
         trim_windows_mm: x windows [mm] excluded from statistics (approach and separation).
         regions: convex/concave regions, sorted and disjoint (for reporting).
         layer_height_mm: 3-D printing layer height of the physical part [mm]; 0 = smooth.
+        part_seed: seed of the as-printed part made from this CAD (roughness, form error,
+            registration: surftrack_env/sim/part.py); None: derived from the CAD checksum.
         description: free text.
         phi_nodes_rad: eq. (1) φ(P_k) [rad] for every node (φ(P_n) = φ(P_{n−1})), read-only.
 
@@ -272,6 +274,7 @@ class Profile:
     regions: tuple[Region, ...]
     layer_height_mm: float = 0.0
     description: str = ""
+    part_seed: int | None = None
     phi_nodes_rad: np.ndarray = field(init=False, repr=False)
 
     # -- construction and validation -----------------------------------------------------------
@@ -329,6 +332,13 @@ class Profile:
         lh = float(self.layer_height_mm)
         if not (math.isfinite(lh) and lh >= 0.0):
             raise ProfileError(f"profile {name!r}: layer_height_mm must be ≥ 0, got {lh}")
+        ps = self.part_seed
+        if ps is not None and (
+            isinstance(ps, bool) or not isinstance(ps, int | np.integer) or not 0 <= ps < 2**63
+        ):
+            raise ProfileError(
+                f"profile {name!r}: part_seed must be an integer in [0, 2^63) or None, got {ps!r}"
+            )
 
         phi = np.arctan(np.diff(z) / dx)
         phi_nodes = np.append(phi, phi[-1])
@@ -343,6 +353,7 @@ class Profile:
         set_(self, "trim_windows_mm", tuple(trims))
         set_(self, "regions", tuple(regions))
         set_(self, "layer_height_mm", lh)
+        set_(self, "part_seed", None if ps is None else int(ps))
         set_(self, "description", str(self.description))
         set_(self, "phi_nodes_rad", _readonly(phi_nodes))
         set_(self, "_kappa", _readonly(kappa))
@@ -368,6 +379,7 @@ class Profile:
                 self.regions,
                 self.layer_height_mm,
                 self.description,
+                self.part_seed,
             ),
         )
 
@@ -544,8 +556,10 @@ class Profile:
             f"layer_height_mm={_fmt(self.layer_height_mm)}",
             f"contact_mm={_fmt(self.contact_start_mm)},{_fmt(self.contact_end_mm)}",
             "trim_windows_mm=" + ";".join(f"{_fmt(a)},{_fmt(b)}" for a, b in self.trim_windows_mm),
-            _CSV_HEADER,
         ]
+        if self.part_seed is not None:  # the printed part is part of the identity once fixed
+            lines.append(f"part_seed={self.part_seed}")
+        lines.append(_CSV_HEADER)
         lines.extend(
             f"{_fmt(a)},{_fmt(b)}" for a, b in zip(self._xl, self.z_mm.tolist(), strict=True)
         )
@@ -553,7 +567,8 @@ class Profile:
 
     @property
     def sha256(self) -> str:
-        """SHA-256 of the canonical content: x, z, contact range, trim windows, layer height.
+        """SHA-256 of the canonical content: x, z, contact range, trim windows, layer height and,
+        when set, the part seed.
 
         Values are hashed as 6-decimal text, so the checksum is the same across runs and platforms
         and survives a CSV round trip. Name, description and regions are not part of it.
@@ -574,6 +589,7 @@ class Profile:
             "trim_windows_mm": [[a, b] for a, b in self.trim_windows_mm],
             "regions": [{"kind": r.kind, "x0_mm": r.x0_mm, "x1_mm": r.x1_mm} for r in self.regions],
             "layer_height_mm": self.layer_height_mm,
+            **({} if self.part_seed is None else {"part_seed": self.part_seed}),
             "sha256": self.sha256,
         }
 
@@ -720,6 +736,7 @@ _SIDECAR_KEYS = (
     "trim_windows_mm",
     "regions",
     "layer_height_mm",
+    "part_seed",
     "sha256",
 )
 
@@ -820,6 +837,13 @@ def _profile_kwargs_from_meta(
         if lh < 0:
             raise ProfileError(f"{path}: sidecar key 'layer_height_mm' must be ≥ 0, got {lh}")
         kw["layer_height_mm"] = lh
+    if "part_seed" in meta:
+        ps = meta["part_seed"]
+        if isinstance(ps, bool) or not isinstance(ps, int) or not 0 <= ps < 2**63:
+            raise ProfileError(
+                f"{path}: sidecar key 'part_seed' must be an integer in [0, 2^63), got {ps!r}"
+            )
+        kw["part_seed"] = ps
     if "description" in meta:
         kw["description"] = meta["description"]
     return kw
@@ -1069,7 +1093,7 @@ def _build_exp1() -> Profile:
     b.ramp(53.0)  # 12–65 mm at −25°
     b.concave_arc(math.radians(20.0), dx_mm=20.0)  # 65–85 mm, R ≈ 26.2 mm
     b.ramp(35.0)  # 85–120 mm at +20°
-    return b.build(
+    prof = b.build(
         "exp1",
         contact_start_mm=2.4,
         contact_end_mm=117.3,
@@ -1080,6 +1104,7 @@ def _build_exp1() -> Profile:
             + b.describe()
         ),
     )
+    return dataclasses.replace(prof, part_seed=0)  # the nominal part (surftrack_env/sim/part.py)
 
 
 def _build_exp2() -> Profile:
@@ -1087,7 +1112,7 @@ def _build_exp2() -> Profile:
     b.ramp(125.0)  # 0–125 mm rising at +10°
     b.convex_arc(math.radians(-10.0), dx_mm=20.0)  # crest 125–145 mm, R ≈ 57.6 mm
     b.ramp(20.0)  # 145–165 mm at −10°
-    return b.build(
+    prof = b.build(
         "exp2",
         contact_start_mm=12.6,
         contact_end_mm=160.4,
@@ -1098,6 +1123,7 @@ def _build_exp2() -> Profile:
             "from the text: " + b.describe()
         ),
     )
+    return dataclasses.replace(prof, part_seed=0)  # the nominal part (surftrack_env/sim/part.py)
 
 
 _BUILTINS = {"exp1": _build_exp1, "exp2": _build_exp2}
@@ -1508,12 +1534,14 @@ def write_sets(root: Path | None = None, config: GeneratorConfig | None = None) 
         entries = []
         for i, seed in enumerate(seeds):
             pname = f"{set_name}_{i:02d}"
-            prof = gen.generate(seed, name=pname)
+            # each profile of a set is one fixed printed part: its part seed is the set seed
+            prof = dataclasses.replace(gen.generate(seed, name=pname), part_seed=seed)
             prof.to_csv(folder / f"{pname}.csv")
             entries.append(
                 {
                     "name": pname,
                     "seed": seed,
+                    "part_seed": prof.part_seed,
                     "file": f"{pname}.csv",
                     "sha256": prof.sha256,
                     "layer_height_mm": prof.layer_height_mm,

@@ -3,7 +3,10 @@
 The model turns the *true* wrench that the environment applies to the tool (expressed in the sensor
 frame {S}, N and N·m) into what the DAQ reports, one sample per call at the sensor's output rate:
 
-1. **Noise** — white Gaussian noise per axis on the raw signal (std `noise_force_n`, `noise_torque_nm`).
+1. **Noise** — white Gaussian noise per axis on the raw signal: Fx, Fy `noise_force_n`, Fz
+   `noise_force_z_n`, torques `noise_torque_nm`. With ``noise_at_output`` the figures are the
+   standard deviations of the DAQ's *output* (after its filter, as a datasheet measures them) and
+   the raw noise is scaled up by the filter's noise gain so that the output has exactly them.
 2. **Bias** — a constant offset per axis (drawn per episode, up to `bias_force_n`) plus a slow random
    walk (`drift_force_n_per_sqrt_s`); `tare()` stores the current reading as zero, as the DAQ's bias
    command (0x0042) does.
@@ -12,13 +15,23 @@ frame {S}, N and N·m) into what the DAQ reports, one sample per call at the sen
    discretised with the bilinear transform at the output rate (scipy.signal.butter + lfilter state).
 4. **Saturation** — ±`range_force_n` (200 N) and ±`range_torque_nm`; a saturated sample sets
    `status` bit `STATUS_SATURATED`, like the RDT status word.
-5. **Resolution** — output quantised to `resolution_force_n` (0.1 N) and `resolution_torque_nm`.
+5. **Resolution** — output quantised to `resolution_force_n` and `resolution_torque_nm`: the
+   DAQ's counts (10 000 counts/N, 100 000 counts/N·m).
 
-Values and sources (datasheet figures are from the public HEX-70-XE-200N sheet; rounded):
-  rate 100 Hz and 15 Hz filter: the paper's settings (DAQ speed 10 ms, filter code 4);
-  resolution 0.1 N and range ±200 N: the paper; torque range ±4 N·m (HEX-70 200 N version, approx.);
-  noise 0.03 N / 0.0015 N·m std: of the order of the sheet's "noise-free resolution" (assumption);
-  bias up to ±2 N and drift 0.005 N/√s: optical-sensor warm-up drift, order of magnitude (assumption).
+Values and sources — defaults = the HEX-70 as its datasheet (V1.0, 2017) and DAQ describe it:
+  rate 100 Hz and 15 Hz filter: the paper's settings (DAQ speed 10 ms, filter code 4), also the
+  public `etherdaq_driver` defaults; noise 1σ over 1 s, no load: Fx, Fy 0.035 N, Fz 0.15 N
+  (datasheet), taken as the raw 100 Hz signal's (``noise_at_output=False``: the sheet does not say
+  which filter setting it was measured with; after the paper's 15 Hz filter the Fz noise is
+  0.15 × 0.58 = 0.087 N. Read as the filtered output's, the noise alone, 0.0225 N², would leave
+  nothing for the loop of the paper's exp. I at ε = 0.12, 0.0255 N² in all — docs/physics.md);
+  torque noise 0.0015 N·m (assumption, no figure found);
+  output step 1e-4 N and 1e-5 N·m (the DAQ's counts; `etherdaq_driver` divides raw by 10 000);
+  the paper's "0.1 N resolution" is a specification figure, not the output step; range ±200 N:
+  the paper; torque range ±4 N·m (approx.); bias up to ±2 N and drift 0.005 N/√s: optical-sensor
+  warm-up drift, order of magnitude (assumption).
+:meth:`SensorConfig.ideal` is the earlier, cleaner model (0.03 N on every axis before the filter,
+0.1 N output step), kept for the ideal cell.
 
 The simulator samples the contact force once per control cycle (100 Hz), so the filter runs at the
 output rate; the DAQ's internal 1 kHz sampling and decimation are not modelled (content above 50 Hz
@@ -31,7 +44,7 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from scipy.signal import butter, lfilter_zi
+from scipy.signal import butter, lfilter, lfilter_zi
 
 STATUS_OK = 0
 STATUS_SATURATED = 0x0001
@@ -48,15 +61,41 @@ class SensorConfig:
     rate_hz: float = 100.0
     filter_cutoff_hz: float | None = 15.0  # None: no filter
     filter_order: int = 2
-    noise_force_n: float = 0.03
+    noise_force_n: float = 0.035
+    noise_force_z_n: float = 0.15
     noise_torque_nm: float = 0.0015
+    noise_at_output: bool = False
     bias_force_n: float = 2.0
     bias_torque_nm: float = 0.05
     drift_force_n_per_sqrt_s: float = 0.005
     range_force_n: float = 200.0
     range_torque_nm: float = 4.0
-    resolution_force_n: float = 0.1
-    resolution_torque_nm: float = 0.001
+    resolution_force_n: float = 1e-4
+    resolution_torque_nm: float = 1e-5
+
+    @classmethod
+    def ideal(cls, **overrides: float) -> SensorConfig:
+        """The ideal cell's sensor: 0.03 N raw noise on every axis, 0.1 N output step."""
+        kw: dict = dict(
+            noise_force_n=0.03,
+            noise_force_z_n=0.03,
+            noise_at_output=False,
+            resolution_force_n=0.1,
+            resolution_torque_nm=0.001,
+        )
+        kw.update(overrides)
+        return cls(**kw)
+
+    def scaled_noise(self, factor: float) -> SensorConfig:
+        """The same sensor with every noise figure × `factor`."""
+        from dataclasses import replace
+
+        return replace(
+            self,
+            noise_force_n=self.noise_force_n * factor,
+            noise_force_z_n=self.noise_force_z_n * factor,
+            noise_torque_nm=self.noise_torque_nm * factor,
+        )
 
     def __post_init__(self) -> None:
         if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
@@ -69,7 +108,7 @@ class SensorConfig:
         if self.filter_order not in (1, 2, 3, 4):
             raise SensorConfigError(f"filter_order must be 1..4, got {self.filter_order}")
         for f in fields(self):
-            if f.name in ("rate_hz", "filter_cutoff_hz", "filter_order"):
+            if f.name in ("rate_hz", "filter_cutoff_hz", "filter_order", "noise_at_output"):
                 continue
             v = getattr(self, f.name)
             if not (math.isfinite(v) and v >= 0):
@@ -94,9 +133,15 @@ class ForceSensorModel:
             b, a = butter(c.filter_order, c.filter_cutoff_hz, fs=c.rate_hz)
             self._b, self._a = b, a
             self._zi_unit = lfilter_zi(b, a)  # steady-state for a unit step
+            impulse = lfilter(b, a, np.r_[1.0, np.zeros(511)])
+            self.filter_noise_gain = float(np.sqrt(np.sum(impulse**2)))
         else:
             self._b = self._a = self._zi_unit = None
-        self._scale_noise = np.array([c.noise_force_n] * 3 + [c.noise_torque_nm] * 3)
+            self.filter_noise_gain = 1.0
+        noise = np.array([c.noise_force_n] * 2 + [c.noise_force_z_n] + [c.noise_torque_nm] * 3)
+        if c.noise_at_output:
+            noise = noise / self.filter_noise_gain
+        self._scale_noise = noise
         self._range = np.array([c.range_force_n] * 3 + [c.range_torque_nm] * 3)
         self._res = np.array([c.resolution_force_n] * 3 + [c.resolution_torque_nm] * 3)
         self._drift_step = c.drift_force_n_per_sqrt_s * math.sqrt(1.0 / c.rate_hz)

@@ -186,12 +186,41 @@ def test_rgb_array_render(short_profile):
 def test_generator_profiles_and_randomization_never_use_reserved_sets():
     env = SurfTrackEnv(profile="generator", randomize=True)
     reserved = env._generator.reserved_sha256()
-    seen = set()
+    seen: set[str] = set()
+    parts: set[int] = set()
     for seed in range(3):
         _, info = env.reset(seed=seed)
         assert env.profile.sha256 not in reserved
         seen.add(env.profile.sha256)
         assert 6.0 <= info["force_d_n"] <= 15.0
         assert 14.0 <= info["cell"]["stiffness_n_mm"] <= 20.0
-    assert len(seen) == 3
+        parts.add(info["cell"]["part_seed"])  # a new printed part every episode
+        assert env.cell.part is not None and env.cell.part.spec.seed == info["cell"]["part_seed"]
+    assert len(seen) == 3 and len(parts) == 3 and 0 not in parts
     env.close()
+
+
+def test_realism_switch_and_the_experiments_stiffness(short_profile):
+    """as_printed (default) serves the printed part and the experiment's series stiffness; ideal
+    serves the CAD with the ideal cell's constant stiffness; a fixed part seed can be asked for."""
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps")
+    env.reset(seed=0)
+    assert env.cell.config.realism == "as_printed" and env.cell.part is not None
+    assert env.cell.config.contact.stiffness_n_mm == 19.0  # exp1's (experiments.py)
+    env.close()
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps", settings="exp2")
+    env.reset(seed=0)
+    assert env.cell.config.contact.stiffness_n_mm == 39.0
+    env.close()
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps", realism="ideal")
+    env.reset(seed=0)
+    assert env.cell.part is None and env.cell.config.sensor.resolution_force_n == 0.1
+    env.close()
+    env = SurfTrackEnv(profile=short_profile, action_mode="eps", cell={"part_seed": 5})
+    env.reset(seed=0)
+    assert env.cell.part.spec.seed == 5
+    env.close()
+    with pytest.raises(EnvError, match="realism"):
+        SurfTrackEnv(profile=short_profile, realism="cad")
+    with pytest.raises(EnvError, match="part_seed"):
+        SurfTrackEnv(profile=short_profile, cell={"part_seed": -3})

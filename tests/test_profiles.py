@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -502,7 +503,10 @@ def test_committed_sets_match_manifest(name, seeds, n_min):
         assert p.sha256 == e["sha256"]
         assert p.name == e["name"]
         # the generator still reproduces the committed file (else rerun --write-sets)
-        assert g.generate(e["seed"]).sha256 == e["sha256"]
+        # … as one fixed printed part per profile, its part seed in the manifest
+        assert e["part_seed"] == e["seed"] == p.part_seed
+        part = dataclasses.replace(g.generate(e["seed"]), part_seed=e["seed"])
+        assert part.sha256 == e["sha256"]
     assert len({p.sha256 for p in profs}) == len(profs)
 
 

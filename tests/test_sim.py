@@ -24,7 +24,8 @@ def _flat(length_mm: float = 30.0):
 
 @pytest.fixture(scope="module")
 def flat_cell():
-    cell = PolishingCell(_flat(), CellConfig(), ControllerGains.paper_exp1())
+    # PyBullet's contact planes: the ideal cell's contact (the as-printed one: test_part.py)
+    cell = PolishingCell(_flat(), CellConfig.ideal(), ControllerGains.paper_exp1())
     yield cell
     cell.close()
 
@@ -212,8 +213,9 @@ def test_bad_configuration_names_the_parameter(factory, match):
 
 
 def test_sensor_filter_resolution_saturation_and_tare():
-    quiet = SensorConfig(
+    quiet = SensorConfig.ideal(
         noise_force_n=0.0,
+        noise_force_z_n=0.0,
         noise_torque_nm=0.0,
         bias_force_n=0.0,
         bias_torque_nm=0.0,
@@ -234,7 +236,9 @@ def test_sensor_filter_resolution_saturation_and_tare():
         out = s.sample(np.array([0.0, 0.0, 500.0, 0, 0, 0]))
     assert out[2] == pytest.approx(200.0) and s.status == STATUS_SATURATED
     # tare removes a constant load (tool weight) and the bias
-    s2 = ForceSensorModel(SensorConfig(noise_force_n=0.0), rng=np.random.default_rng(1))
+    s2 = ForceSensorModel(
+        SensorConfig.ideal(noise_force_n=0.0, noise_force_z_n=0.0), rng=np.random.default_rng(1)
+    )
     w = np.array([0.0, 0.0, 12.1, 0.0, 0.0, 0.0])
     s2.tare(w)
     assert np.allclose(s2.sample(w)[:3], 0.0, atol=0.1)
@@ -242,10 +246,11 @@ def test_sensor_filter_resolution_saturation_and_tare():
 
 def test_sensor_noise_is_filtered_and_quantised():
     s = ForceSensorModel(
-        SensorConfig(bias_force_n=0.0, drift_force_n_per_sqrt_s=0.0), rng=np.random.default_rng(0)
+        SensorConfig.ideal(bias_force_n=0.0, drift_force_n_per_sqrt_s=0.0),
+        rng=np.random.default_rng(0),
     )
     ys = np.array([s.sample(np.array([0, 0, 15.0, 0, 0, 0]))[2] for _ in range(2000)])
-    # raw noise std 0.03 N; the 15 Hz filter leaves ~0.013 N, which mostly rounds away on the
+    # ideal sensor: raw noise std 0.03 N; the 15 Hz filter leaves ~0.013 N, which mostly rounds away on the
     # 0.1 N grid: the output dithers between neighbouring steps only now and then
     assert 0.0 < ys.std() < 0.03
     assert set(np.round(ys, 1)) <= {14.9, 15.0, 15.1}
@@ -254,11 +259,11 @@ def test_sensor_noise_is_filtered_and_quantised():
 
 @pytest.mark.slow
 def test_paper_exp1_calibration_effect():
-    """The calibration the rest depends on: ε = 0.12 cuts exp1 variance to ≤ 0.6× of ε = 0."""
+    """The ideal cell's calibration: ε = 0.12 cuts exp1 variance to ≤ 0.6× of ε = 0."""
     prof = get_profile("exp1")
     var = {}
     for eps in (0.0, 0.12):
-        cell = PolishingCell(prof, CellConfig(), ControllerGains.paper_exp1(eps=eps))
+        cell = PolishingCell(prof, CellConfig.ideal(), ControllerGains.paper_exp1(eps=eps))
         cell.reset(seed=0)
         log = cell.run()
         m = log["phase"] == 1

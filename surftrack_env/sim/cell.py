@@ -30,7 +30,9 @@ from ..controller import ControllerConfig, ControllerGains, PriorVelocityControl
 from ..kinematics import KinematicsError, TX90Kinematics
 from ..profiles import Profile
 from ..sensor import ForceSensorModel, SensorConfig
-from .contact import ContactConfig
+from .compliant import CompliantContact
+from .contact import ComplianceConfig, ContactConfig
+from .part import AsPrintedPart, PartConfig, PartSpec
 from .robot import RobotConfig, SimRobot, tool_mass_below_sensor
 from .workpiece import Workpiece
 from .world import SimConfigError, World, WorldConfig
@@ -38,6 +40,10 @@ from .world import SimConfigError, World, WorldConfig
 log = logging.getLogger(__name__)
 
 PHASES = ("approach", "track", "retract", "done")
+REALISMS = ("as_printed", "ideal")
+#: HEX-70 body height 31.5 mm: the tilt pivot is taken at its mid-height, 15.75 mm above the
+#: measuring frame on its tool-side face (assumption; the datasheet gives no elastic centre)
+SENSOR_HALF_HEIGHT_MM = 15.75
 _R_DOWN = np.diag([1.0, -1.0, -1.0])  # Rx(π): tool z down, tool x = base x
 # Nominal elbow-up, wrist-flipped-down seed for IK at the working height (see docs/physics.md).
 _Q_SEED = np.array([0.0, 0.4, 1.8, 0.0, 1.0, math.pi])
@@ -52,6 +58,15 @@ class CellConfig:
     """Everything that defines the simulated cell (units in the names; defaults = calibrated preset).
 
     Attributes:
+        realism: ``"as_printed"`` (default): the part as printed (sim/part.py: roughness, form
+            error, registration, friction variation), the sensor as its datasheet (per-axis
+            noise, the DAQ's counts) and its per-axis compliance; ``"ideal"``: the part is its
+            CAD (plus layer steps), one constant stiffness, the earlier cleaner sensor — use
+            :meth:`ideal` for that whole preset.
+        part: ranges of the as-printed mechanisms (a part seed draws one part from them).
+        part_seed: the printed part; None: the profile's ``part_seed`` (or one derived from its
+            checksum).
+        compliance: the sensor's datasheet compliance (as-printed cell).
         world, robot, contact, sensor: sub-configurations (see their modules).
         control_hz: controller rate (the paper: 100 Hz, Δt = 10 ms).
         sensor_latency_cycles: age of the force sample a cycle reads (UDP, DAQ buffering).
@@ -64,6 +79,10 @@ class CellConfig:
         retract_speed_mm_s, retract_s: lift-off at the end.
     """
 
+    realism: str = "as_printed"
+    part: PartConfig = field(default_factory=PartConfig)
+    part_seed: int | None = None
+    compliance: ComplianceConfig = field(default_factory=ComplianceConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     contact: ContactConfig = field(default_factory=ContactConfig)
@@ -71,7 +90,7 @@ class CellConfig:
     control_hz: float = 100.0
     sensor_latency_cycles: int = 1
     p_B_workpiece_m: tuple[float, float, float] = (0.46, 0.05, 0.30)
-    approach_gap_mm: float = 0.1
+    approach_gap_mm: float = 0.5
     settle_s: float = 0.5
     settle_timeout_s: float = 5.0
     approach_timeout_s: float = 3.0
@@ -79,6 +98,11 @@ class CellConfig:
     retract_s: float = 0.3
 
     def __post_init__(self) -> None:
+        if self.realism not in REALISMS:
+            raise SimConfigError(f"realism must be one of {REALISMS}, got {self.realism!r}")
+        ps = self.part_seed
+        if ps is not None and (isinstance(ps, bool) or not isinstance(ps, int) or ps < 0):
+            raise SimConfigError(f"part_seed must be an integer >= 0 or None, got {ps!r}")
         ratio = self.world.physics_hz / self.control_hz
         if not (1.0 <= self.control_hz <= 1000.0):
             raise SimConfigError(f"control_hz must be in [1, 1000], got {self.control_hz}")
@@ -110,6 +134,19 @@ class CellConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and lo <= v <= hi):
                 raise SimConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
+
+    @classmethod
+    def ideal(cls, **overrides: Any) -> CellConfig:
+        """The ideal cell: the part is its CAD, one constant stiffness k = 19 N/mm, μ = 0.3, the
+        earlier sensor model (0.03 N noise, 0.1 N step), a 0.1 mm approach gap."""
+        kw: dict[str, Any] = dict(
+            realism="ideal",
+            contact=ContactConfig(stiffness_n_mm=19.0, friction=0.3),
+            sensor=SensorConfig.ideal(),
+            approach_gap_mm=0.1,
+        )
+        kw.update(overrides)
+        return cls(**kw)
 
     @property
     def substeps(self) -> int:
@@ -144,6 +181,7 @@ LOG_FIELDS = (
     "v_x",
     "v_z",
     "n_contacts",
+    "contact_k_n_mm",
 )
 
 
@@ -215,6 +253,24 @@ class PolishingCell:
         self._R_tool_sensor = self.kin.sensor_rotation_in_tool()
         self._built = False
         self.log = CycleLog()
+        self.part: AsPrintedPart | None = None
+        if self.config.realism == "as_printed":
+            seed = self.config.part_seed
+            if seed is None:
+                seed = profile.part_seed
+            if seed is None:
+                seed = int(profile.sha256[:12], 16)
+            spec = PartSpec.draw(self.config.part, seed, layered=profile.layer_height_mm > 0)
+            self.part = AsPrintedPart(
+                profile,
+                spec,
+                self.controller_config.ball_radius_mm,
+                contact_force_n=self.controller_config.force_d_n,
+            )
+        p_S = self.kin.frame_pose(np.zeros(6), "ft_sensor")[0]
+        p_ball = self.kin.tool_pose(np.zeros(6))[0]
+        #: lever from the sensor's elastic centre to the ball centre [mm]
+        self.lever_mm = float(np.linalg.norm(p_ball - p_S)) * 1e3 + SENSOR_HALF_HEIGHT_MM
         self.q_start = self._solve_start_pose()
 
     @staticmethod
@@ -275,11 +331,29 @@ class PolishingCell:
         self.world.reset()
         self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
         self.workpiece = Workpiece(
-            self.world, self.profile, np.array(cfg.p_B_workpiece_m), cfg.contact
+            self.world,
+            self.profile,
+            np.array(cfg.p_B_workpiece_m),
+            cfg.contact,
+            part=self.part,
         )
+        self.contact_model: CompliantContact | None = None
+        if self.part is not None:
+            comp = cfg.compliance
+            self.contact_model = CompliantContact(
+                self.part.envelope,
+                c_lat_mm_n=comp.lateral_compliance_mm_n(self.lever_mm),
+                c_ax_mm_n=1.0 / comp.axial_n_mm,
+                series_n_mm=cfg.contact.stiffness_n_mm,
+                friction=cfg.contact.friction,
+                friction_scale=self.part.friction_scale_at,
+                damping_n_s_mm=cfg.contact.damping_n_s_mm,
+                dt_s=cfg.dt_s,
+            )
         self.sensor = ForceSensorModel(cfg.sensor, rng=rng)
         self.robot.reset(self.q_start)
         self._q_true = self.q_start.copy()
+        self._f_ext_B = None
         # tare with the tool free, as the real DAQ bias command before the approach
         w0 = self.true_wrench_S()[0]
         self.sensor.tare(w0)
@@ -323,6 +397,19 @@ class PolishingCell:
         fx = fy = fz = tx = ty = tz = 0.0
         fn_sum = 0.0
         n = 0
+        if self.contact_model is not None:  # as-printed: the compliant contact's force
+            st = self.contact_model.state
+            if st.normal_n > 0.0:
+                n, fn_sum = 1, st.normal_n
+                o = self.config.p_B_workpiece_m
+                ax, az = st.fx_n, st.fz_n
+                rx = o[0] + st.px_mm * 1e-3 - sx
+                rz = o[2] + st.pz_mm * 1e-3 - sz
+                ry = self._ball_y_m - sy
+                fx, fz = ax, az
+                tx = ry * az
+                ty = rz * ax - rx * az
+                tz = -ry * ax
         for box in self.workpiece.boxes:
             for pt in get(bodyA=body, bodyB=box):
                 fn = pt[9]
@@ -364,11 +451,31 @@ class PolishingCell:
             (wrench on the tool in {S} [N, N·m], true normal force [N], contact count).
         """
         self.robot.send(q_target_rad)
-        p_ball, _ = self.kin.tool_pose(self._q_true)
-        self.workpiece.update_contacts(p_ball, self.controller_config.ball_radius_mm)
-        self.world.step(self.config.substeps)
+        if self.contact_model is None:
+            p_ball, _ = self.kin.tool_pose(self._q_true)
+            self.workpiece.update_contacts(p_ball, self.controller_config.ball_radius_mm)
+            self.world.step(self.config.substeps)
+        else:  # the arm carries last cycle's contact force while it moves
+            self.world.step(self.config.substeps, self._f_ext_B)
         self.robot.sample_state()
         self._q_true = self.robot.latest_q
+        if self.contact_model is not None:
+            p_ball, _ = self.kin.tool_pose(self._q_true)
+            o = self.config.p_B_workpiece_m
+            self._ball_y_m = float(p_ball[1])
+            st = self.contact_model.update(
+                (float(p_ball[0]) - o[0]) * 1e3, (float(p_ball[2]) - o[2]) * 1e3
+            )
+            self._f_ext_B = (
+                None
+                if st.normal_n <= 0.0
+                else (
+                    self.robot.body,
+                    self.robot.ball_link,
+                    (st.fx_n, 0.0, st.fz_n),
+                    (o[0] + st.px_mm * 1e-3, self._ball_y_m, o[2] + st.pz_mm * 1e-3),
+                )
+            )
         wrench, fn_true, n_c = self.true_wrench_S()
         self.force_true_n, self.n_contacts = fn_true, n_c
         return wrench, fn_true, n_c
@@ -424,6 +531,9 @@ class PolishingCell:
             res.v_x,
             res.v_z,
             n_c,
+            self.contact_model.state.k_n_mm
+            if self.contact_model is not None
+            else self.config.contact.stiffness_n_mm,
         )
         self.log.append(row)
         return dict(zip(LOG_FIELDS, row, strict=True))

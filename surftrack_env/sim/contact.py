@@ -36,9 +36,11 @@ class ContactConfig:
     """Spring–damper contact parameters (units in the names).
 
     Attributes:
-        stiffness_n_mm: series contact stiffness k along the contact normal [N/mm].
+        stiffness_n_mm: series contact stiffness k along the contact normal [N/mm]: in the ideal
+            cell all of the loop's compliance; in the as-printed cell what remains besides the
+            sensor's datasheet compliance (tool mount, printed part, fixture).
         damping_n_s_mm: contact damping c [N·s/mm] (PLA + tool structural damping; small).
-        friction: Coulomb friction coefficient ball–PLA (polished steel on PLA ≈ 0.2–0.4).
+        friction: Coulomb friction coefficient ball–PLA (docs/physics.md: 0.3, range 0.2–0.4).
         max_contacts: contact planes handed to the engine (2 covers a ball on a layer step).
         merge_distance_mm: closest points nearer than this are one contact (polyline discretisation).
         reach_margin_mm: features farther than ball radius + this are ignored.
@@ -65,6 +67,71 @@ class ContactConfig:
                 raise ContactConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
         if self.max_contacts not in (1, 2, 3):
             raise ContactConfigError(f"max_contacts must be 1, 2 or 3, got {self.max_contacts}")
+
+
+@dataclass(frozen=True)
+class ComplianceConfig:
+    """Compliance between the robot's rigid flange and the part, for the as-printed cell.
+
+    The HEX-70's elastic body (datasheet V1.0, deformation at rated load: Fxy 1.7 mm at 200 N,
+    Fz 0.3 mm at 200 N, Txy 2.5° at 10 N·m) seen at the ball centre, a lever ``lever_mm`` below the
+    sensor's elastic centre, plus one series compliance along the contact normal (tool mount,
+    printed part, fixture: the calibrated unknown of each experiment, ``ContactConfig.
+    stiffness_n_mm`` in the as-printed cell). In the tracking plane, with
+    the tool vertical, the compliance at the ball is C = diag(c_lat + c_tilt·L², c_ax) in the tool's
+    (x, z); the stiffness along the contact normal n of a ball sliding with friction μ in the
+    direction t_f (the friction force on the tool is μN·t_f) is
+
+        1 / k_n = nᵀ C (n + μ t_f) + 1 / k_series,
+
+    so it follows from the normal's angle to the tool axis (φ), the tool length and the friction
+    force (docs/physics.md derives it). Units in the names.
+    """
+
+    axial_n_mm: float = 200.0 / 0.3
+    lateral_n_mm: float = 200.0 / 1.7
+    tilt_nm_rad: float = 10.0 / math.radians(2.5)
+    #: sliding speed [mm/s] above which the friction direction is taken from the motion
+    slide_speed_mm_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (
+            ("axial_n_mm", 1.0, 1e6),
+            ("lateral_n_mm", 1.0, 1e6),
+            ("tilt_nm_rad", 1.0, 1e7),
+            ("slide_speed_mm_s", 0.0, 100.0),
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise ContactConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
+
+    def lateral_compliance_mm_n(self, lever_mm: float) -> float:
+        """Compliance of the ball centre across the tool axis [mm/N]: shear plus tilt × L²."""
+        return 1.0 / self.lateral_n_mm + lever_mm * lever_mm * 1e-3 / self.tilt_nm_rad
+
+    def normal_stiffness_n_mm(
+        self,
+        nx: float,
+        nz: float,
+        tfx: float,
+        tfz: float,
+        mu: float,
+        lever_mm: float,
+        series_n_mm: float,
+    ) -> float:
+        """k_n [N/mm] for the unit contact normal (nx, nz) and the unit friction direction
+        (tfx, tfz) (direction of the friction force on the tool; (0, 0) when not sliding), both in
+        the base frame's x–z with the tool vertical, friction coefficient `mu`, lever `lever_mm`,
+        series stiffness `series_n_mm` [N/mm].
+
+        With a strongly self-energising friction direction the sum could approach zero; it is
+        floored at the series compliance's 10 % (k_n ≤ 10 k_series).
+        """
+        c_lat = self.lateral_compliance_mm_n(lever_mm)
+        c_ax = 1.0 / self.axial_n_mm
+        c_s = 1.0 / series_n_mm
+        g = nx * c_lat * (nx + mu * tfx) + nz * c_ax * (nz + mu * tfz) + c_s
+        return 1.0 / max(g, 0.1 * c_s)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,10 +1,17 @@
-"""The PLA workpiece in PyBullet: a visual extrusion of the profile and its contact planes.
+"""The PLA workpiece in PyBullet: a visual extrusion of the part and, for the ideal cell, its
+contact planes.
 
 The workpiece frame {P} sits at `p_B_workpiece_m` in the base frame with axes parallel to {B}
-(docs/conventions.md). The physical surface is the profile's `physical_polyline` (CAD plus layer
-steps). Contact is handled as described in :mod:`surftrack_env.sim.contact`: every control cycle the
-distinct closest features of the surface to the ball centre become thin static boxes whose top face is
-the tangent plane there; PyBullet's spring–damper contact and friction act on them.
+(docs/conventions.md).
+
+- **Ideal cell** (``part=None``): the physical surface is the profile's `physical_polyline` (CAD
+  plus layer steps). Contact is handled as described in :mod:`surftrack_env.sim.contact`: every
+  control cycle the distinct closest features of the surface to the ball centre become thin static
+  boxes whose top face is the tangent plane there; PyBullet's spring–damper contact and friction act
+  on them.
+- **As-printed cell** (an :class:`~surftrack_env.sim.part.AsPrintedPart`): the visual shows the
+  printed surface; the contact is :class:`~surftrack_env.sim.compliant.CompliantContact`, solved by
+  the cell, so no contact bodies are created.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import pybullet as p
 
 from ..profiles import Profile
 from .contact import ContactConfig, ContactFeature, PolylineSurface
+from .part import AsPrintedPart
 from .world import World
 
 _BOX_HALF_M = (0.004, 0.02, 0.002)  # tangent-plane box: ±4 mm along the surface, 40 mm wide
@@ -41,17 +49,22 @@ class Workpiece:
         p_B_workpiece_m: np.ndarray,
         contact: ContactConfig,
         width_m: float = 0.05,
+        part: AsPrintedPart | None = None,
     ) -> None:
         self.world = world
         self.profile = profile
         self.origin_m = np.asarray(p_B_workpiece_m, dtype=float)
         self.contact = contact
-        x, z = profile.physical_polyline(max_spacing_mm=0.1)
-        self.surface = PolylineSurface(x, z)
+        self.part = part
+        if part is None:
+            x, z = profile.physical_polyline(max_spacing_mm=0.1)
+        else:
+            x, z = part.x_mm, part.z_mm
+        self.surface = PolylineSurface(x, z) if part is None else None
         c = world.client
         box = c.createCollisionShape(p.GEOM_BOX, halfExtents=list(_BOX_HALF_M))
         self.boxes: list[int] = []
-        for i in range(contact.max_contacts):
+        for i in range(contact.max_contacts if part is None else 0):
             b = c.createMultiBody(0.0, box, -1, [0.0, 0.2 * i, _PARK_Z_M])
             c.changeDynamics(
                 b,
@@ -90,6 +103,8 @@ class Workpiece:
 
     def update_contacts(self, ball_centre_B_m: np.ndarray, ball_radius_mm: float) -> None:
         """Re-pose the contact planes for the ball centred at `ball_centre_B_m` (base frame, m)."""
+        if self.surface is None:
+            raise RuntimeError("an as-printed workpiece has no contact planes (CompliantContact)")
         rel = (np.asarray(ball_centre_B_m) - self.origin_m) * 1e3
         self.features = feats = self.surface.features(
             float(rel[0]), float(rel[2]), ball_radius_mm, self.contact

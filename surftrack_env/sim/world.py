@@ -100,10 +100,24 @@ class World:
         if self.gui:
             c.configureDebugVisualizer(c.COV_ENABLE_GUI, 0)
 
-    def step(self, n: int = 1) -> None:
-        """Advance the physics by `n` steps of `dt_s`."""
+    def step(self, n: int = 1, external_force: tuple | None = None) -> None:
+        """Advance the physics by `n` steps of `dt_s`.
+
+        Args:
+            n: physics steps.
+            external_force: (body, link, force_N (3,), point_m (3,)), both in the world frame,
+                applied during every step (PyBullet clears external forces after each step).
+        """
         cid = self.client._client  # raw call: bullet_client's per-call wrapper costs ~1 µs
+        if external_force is None:
+            for _ in range(n):
+                p.stepSimulation(physicsClientId=cid)
+            return
+        body, link, force, point = external_force
+        apply = p.applyExternalForce
+        frame = p.WORLD_FRAME
         for _ in range(n):
+            apply(body, link, force, point, frame, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
 
     def render_rgb(
