@@ -6,12 +6,14 @@ evaluates it ``n_evaluations`` times on the validation profiles (the same evalua
 uses) and reports each evaluation to Optuna, whose pruner (median by default) stops
 unpromising trials early. The objective is the last evaluation's mean episode return.
 
-Storage: an SQLite file ``<log-folder>/optuna.db`` by default; any Optuna/SQLAlchemy URL
-(``postgresql://user:pw@host/db``, ``mysql+pymysql://...``) lets the same command on several
-machines work on one study (``load_if_exists=True``; each worker's sampler is seeded from
-``seed`` and its process id, so workers do not draw the same start-up trials). SQLite is fine for
-several processes on one machine (a 60 s lock timeout; schema creation is retried); it is not safe
-over a network file system.
+Storage (:func:`make_storage`): Optuna's journal file ``<log-folder>/optuna.journal`` by default,
+which several processes on one machine append to under a file lock (nothing to create, so nothing
+to race on); ``sqlite:///FILE`` works too (its schema is created under a file lock). For workers
+on several machines pass a database URL (``postgresql://user:pw@host/db``, ``mysql+pymysql://...``)
+whose study was created once beforehand. The same command then joins the same study
+(``load_if_exists=True``; each worker's sampler is seeded from ``seed`` and its process id, so
+workers do not draw the same start-up trials). Neither file storage is safe over a network file
+system.
 
 The best trial's hyperparameters are written as a zoo-style file
 ``<log-folder>/optuna/<study>_best.yml`` (usable with ``train.py --conf-file``).
@@ -21,17 +23,16 @@ from __future__ import annotations
 
 import logging
 import os
-import random
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import optuna
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import sync_envs_normalization
+
+from surftrack_env.util import atomic_write_text, to_jsonable
 
 from .sb3_factory import (
     DEFAULT_EVAL_PROFILES,
@@ -39,7 +40,6 @@ from .sb3_factory import (
     LoggingEvalCallback,
     TrainConfigError,
     TrainSpec,
-    atomic_write_text,
     build_model,
     check_profile_use,
     close_vec_env,
@@ -181,22 +181,34 @@ class TrialEvalCallback(LoggingEvalCallback):
         return cont
 
 
-def make_storage(url: str, retries: int = 10) -> optuna.storages.BaseStorage | str:
-    """An Optuna storage for ``url``; SQLite gets a 60 s lock timeout and retried creation
-    (two processes creating the schema of a new file at once may collide)."""
-    if not url.startswith("sqlite"):
-        return url
-    import sqlalchemy.exc
+def make_storage(url: str) -> optuna.storages.BaseStorage:
+    """The Optuna storage for `url`, safe for workers that open it at the same time.
 
-    for attempt in range(retries):
-        try:
-            return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}})
-        except sqlalchemy.exc.OperationalError as exc:
-            if attempt == retries - 1:
-                raise
-            log.debug("storage %s busy (%s), retrying", url, exc)
-            time.sleep(0.2 * (attempt + 1) + random.random() * 0.2)
-    raise AssertionError("unreachable")
+    - a path (no ``://``, e.g. ``runs/optuna.journal``): Optuna's :class:`JournalStorage` on
+      that file — appends under a file lock, no schema to create: the storage for several
+      processes on one machine (the default);
+    - ``sqlite:///FILE``: an RDB storage whose schema is created by one process at a time
+      (Optuna's file lock on ``FILE.lock``), with a 60 s busy timeout;
+    - any other database URL (``postgresql://…``, ``mysql+pymysql://…``) for workers on several
+      machines: create its schema and study once before they start (``optuna create-study
+      --storage URL --study-name NAME --direction maximize``, see docs/training.md).
+    """
+    from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock, JournalStorage
+
+    if "://" not in url:
+        path = Path(url)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return JournalStorage(JournalFileBackend(str(path), JournalFileOpenLock(f"{path}.lock")))
+    if not url.startswith("sqlite:///"):
+        return optuna.storages.RDBStorage(url)
+    db = Path(url[len("sqlite:///") :])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    lock = JournalFileOpenLock(f"{db}.lock")  # a lock older than 30 s is stale
+    lock.acquire()  # the first worker creates the tables (alembic) while the others wait
+    try:
+        return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}})
+    finally:
+        lock.release()
 
 
 def _study(req: HPORequest, storage: Any, name: str) -> optuna.Study:
@@ -217,22 +229,16 @@ def _study(req: HPORequest, storage: Any, name: str) -> optuna.Study:
         if req.pruner == "median"
         else optuna.pruners.NopPruner()
     )
-    for attempt in range(10):
-        try:
-            return optuna.create_study(
-                storage=storage,
-                study_name=name,
-                direction="maximize",
-                sampler=sampler,
-                pruner=pruner,
-                load_if_exists=True,
-            )
-        except Exception as exc:  # concurrent creation on a fresh SQLite file
-            transient = "locked" in str(exc).lower() or "exists" in str(exc)
-            if attempt == 9 or not transient:
-                raise
-            time.sleep(0.2 * (attempt + 1) + random.random() * 0.2)
-    raise AssertionError("unreachable")
+    # create_study(load_if_exists=True) is one insert of the study row: two workers meeting here
+    # get the same study (Optuna catches the duplicate and loads it)
+    return optuna.create_study(
+        storage=storage,
+        study_name=name,
+        direction="maximize",
+        sampler=sampler,
+        pruner=pruner,
+        load_if_exists=True,
+    )
 
 
 def optimize(req: HPORequest) -> optuna.Study:
@@ -266,7 +272,7 @@ def optimize(req: HPORequest) -> optuna.Study:
 
     log_folder = Path(req.log_folder)
     log_folder.mkdir(parents=True, exist_ok=True)
-    url = req.storage or f"sqlite:///{(log_folder / 'optuna.db').resolve()}"
+    url = req.storage or str((log_folder / "optuna.journal").resolve())
     name = req.study_name or f"surftrack-{algo}"
     study = _study(req, make_storage(url), name)
     log.info("study %r on %s: %d trials so far", name, url, len(study.trials))
@@ -277,7 +283,7 @@ def optimize(req: HPORequest) -> optuna.Study:
         spec: TrainSpec = resolve_spec(
             algo, hp, n_timesteps=req.trial_timesteps, n_envs=base.n_envs
         )
-        trial.set_user_attr("hyperparams", _yaml_safe(spec.hyperparams))
+        trial.set_user_attr("hyperparams", to_jsonable(spec.hyperparams))
         seed = (req.seed or 0) + 1_000 * trial.number
         norm_kw = spec.normalize_kwargs if spec.normalize else None
         venv = make_train_env(env_kwargs, spec.n_envs, seed, normalize_kwargs=norm_kw)
@@ -323,16 +329,6 @@ def optimize(req: HPORequest) -> optuna.Study:
     finally:
         _write_best(study, log_folder, name, algo, env_kwargs, full_budget)
     return study
-
-
-def _yaml_safe(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _yaml_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_yaml_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def _write_best(

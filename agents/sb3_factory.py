@@ -6,9 +6,11 @@ What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
 - hyperparameter files ``train/hyperparams/<algo>.yml`` in rl-baselines3-zoo's format (a top-level
   ``SurfTrack-v0:`` entry holding ``n_timesteps``, ``policy``, ``n_envs``, ``normalize``,
   ``env_kwargs``, ``policy_kwargs`` and the algorithm's keyword arguments), their command-line
-  overrides (``key:value``, values parsed as YAML scalars) and their validation against the
-  algorithm's ``__init__`` signature, so that a typo or a wrong type fails *before* any process
-  or simulation starts (:class:`HyperparameterError`);
+  overrides (``key:value``, :func:`surftrack_env.util.parse_key_values`) and their validation
+  in one place, :func:`resolve_spec`: keys against the algorithm's ``__init__`` signature, a few
+  ranges, then SB3 itself constructs the model on an env with SurfTrack-v0's spaces, so that a
+  typo, a wrong type or a refused combination fails *before* any process or simulation starts
+  (:class:`HyperparameterError`);
 - the environment factory: ``SubprocVecEnv`` (one env per process, ``n_envs > 1``) or
   ``DummyVecEnv`` of :class:`~stable_baselines3.common.monitor.Monitor`-wrapped envs, optionally
   inside :class:`~stable_baselines3.common.vec_env.VecNormalize`; evaluation envs over a few
@@ -18,18 +20,16 @@ What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
 
 Hyperparameter values in files and on the command line
 ------------------------------------------------------
-YAML 1.1 (PyYAML) reads ``1e-4`` as a *string*; the loader here reads any number in exponent
-notation as a float (``!!float 1e-4``, ``0.0001`` and ``1.0e-4`` work everywhere, rl-zoo included).
-``policy_kwargs`` and ``normalize`` may be mappings or rl-zoo strings such as
-``"dict(net_arch=[64, 64], activation_fn=nn.ReLU)"``: the strings are parsed by a restricted
-literal parser (literals, ``dict(...)``, ``torch.nn`` activations), never ``eval``.
+Files and ``key:value`` items are read by :func:`surftrack_env.util.load_yaml` (safe YAML with
+``1e-4`` read as a float, as YAML 1.2 does; write ``0.0001`` or ``1.0e-4`` in files that rl-zoo's
+plain PyYAML also reads). ``policy_kwargs`` and ``normalize`` may be mappings or rl-zoo strings such
+as ``"dict(net_arch=[64, 64], activation_fn=nn.ReLU)"``, evaluated as rl-zoo does (with ``dict``,
+``nn`` and ``th`` in scope) but without builtins or ``__`` names (:func:`parse_literal`).
 ``learning_rate`` and ``clip_range`` accept rl-zoo's ``"lin_<value>"`` (linear decay to 0).
 """
 
 from __future__ import annotations
 
-import ast
-import collections.abc
 import contextlib
 import inspect
 import logging
@@ -38,9 +38,7 @@ import os
 import re
 import signal
 import time
-import types
-import typing
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,7 +54,14 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
-from surftrack_env.util import atomic_write_text
+from surftrack_env.util import (
+    ConfigValueError,
+    atomic_path,
+    atomic_write_text,
+    load_yaml,
+    parse_key_values,
+    to_jsonable,
+)
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +89,6 @@ __all__ = [
     "make_train_env",
     "parse_key_values",
     "parse_literal",
-    "parse_scalar",
     "resolve_env_kwargs",
     "resolve_spec",
 ]
@@ -151,40 +155,6 @@ class HyperparameterError(TrainConfigError):
 # ---------------------------------------------------------------------------------------------
 
 
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads ``1e-4`` / ``3E5`` (no dot) as floats."""
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
-
-
-def load_yaml(text: str, where: str = "<string>") -> Any:
-    """Parse YAML text with :class:`_Loader` (safe; exponent floats)."""
-    try:
-        return yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
-    except yaml.YAMLError as exc:
-        raise HyperparameterError(f"{where}: invalid YAML ({exc})") from exc
-
-
-def _plain(obj: Any) -> Any:
-    """``obj`` with tuples as lists and numpy scalars/arrays as Python values (YAML-safe)."""
-    if isinstance(obj, Mapping):
-        return {str(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, str | Path):
-        return str(obj)  # also str subclasses such as torch's TorchVersion
-    return obj
-
-
 class _Dumper(yaml.SafeDumper):
     """Block-style mappings, flow-style lists of scalars (``shape: [21]``)."""
 
@@ -198,100 +168,33 @@ _Dumper.add_representer(list, _represent_list)
 
 
 def dump_yaml(obj: Any) -> str:
-    """YAML text of ``obj`` (plain types; keys in insertion order)."""
+    """YAML text of ``obj`` (plain types, see :func:`~surftrack_env.util.to_jsonable`; keys in
+    insertion order)."""
     return yaml.dump(
-        _plain(obj), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100
-    )
-
-
-def parse_scalar(text: str) -> Any:
-    """A command-line value as a YAML scalar: ``0.99`` → float, ``1e-4`` → float, ``True`` →
-    bool, ``'exp1'`` or ``exp1`` → str, ``[64, 64]`` → list, ``{a: 1}`` → dict, ``null`` → None.
-    """
-    return load_yaml(text, where=f"value {text!r}")
-
-
-def parse_key_values(items: Iterable[str] | None, what: str = "--hyperparams") -> dict[str, Any]:
-    """``["key:value", ...]`` → ``{key: parse_scalar(value)}`` (rl-zoo's syntax).
-
-    Raises:
-        HyperparameterError: an item without ``:`` or with an empty key.
-    """
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, value = str(item).partition(":")
-        key = key.strip()
-        if not sep or not key:
-            raise HyperparameterError(
-                f"{what}: {item!r} is not key:value (e.g. learning_rate:0.0003 or "
-                "profile:validation:0)"
-            )
-        out[key] = parse_scalar(value)
-    return out
-
-
-_ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid", "Softplus")
-
-
-def _activation(name: str) -> type:
-    import torch.nn as nn
-
-    short = name.split(".")[-1]
-    prefix = name[: -len(short)].rstrip(".")
-    if short not in _ACTIVATIONS or prefix not in ("", "nn", "th.nn", "torch.nn"):
-        raise HyperparameterError(
-            f"unknown activation {name!r}; valid: {', '.join('nn.' + a for a in _ACTIVATIONS)}"
-        )
-    return getattr(nn, short)
-
-
-def _dotted(node: ast.AST) -> str | None:
-    if isinstance(node, ast.Name):
-        return node.id
-    if isinstance(node, ast.Attribute):
-        base = _dotted(node.value)
-        return None if base is None else f"{base}.{node.attr}"
-    return None
-
-
-def _literal(node: ast.AST, text: str) -> Any:
-    if isinstance(node, ast.Constant):
-        return node.value
-    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
-        v = _literal(node.operand, text)
-        if isinstance(v, int | float) and not isinstance(v, bool):
-            return -v if isinstance(node.op, ast.USub) else v
-    if isinstance(node, ast.List):
-        return [_literal(e, text) for e in node.elts]
-    if isinstance(node, ast.Tuple):
-        return tuple(_literal(e, text) for e in node.elts)
-    if isinstance(node, ast.Dict):
-        if any(k is None for k in node.keys):
-            raise HyperparameterError(f"{text!r}: '**' is not supported")
-        return {
-            _literal(k, text): _literal(v, text)
-            for k, v in zip(node.keys, node.values, strict=True)
-        }
-    if isinstance(node, ast.Call) and _dotted(node.func) == "dict" and not node.args:
-        if any(kw.arg is None for kw in node.keywords):
-            raise HyperparameterError(f"{text!r}: '**' is not supported")
-        return {kw.arg: _literal(kw.value, text) for kw in node.keywords}
-    name = _dotted(node)
-    if name is not None:
-        return _activation(name)
-    raise HyperparameterError(
-        f"{text!r}: only literals, lists, dict(...) / {{...}} and torch.nn activations "
-        f"(e.g. nn.ReLU) are allowed, found {ast.unparse(node)!r}"
+        to_jsonable(obj), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100
     )
 
 
 def parse_literal(text: str) -> Any:
-    """Parse an rl-zoo Python-literal string such as ``"dict(net_arch=[64, 64])"`` safely."""
+    """Evaluate an rl-zoo string such as ``"dict(net_arch=[64, 64], activation_fn=nn.ReLU)"``
+    the way rl_zoo3 does (Python with ``dict``, ``nn`` = ``torch.nn`` and ``th`` = ``torch`` in
+    scope), without builtins and refusing any ``__`` name, so a file cannot reach ``os``.
+
+    Raises:
+        HyperparameterError: the text does not evaluate, or names a dunder.
+    """
+    import torch
+    import torch.nn as nn
+
+    if "__" in text:
+        raise HyperparameterError(f"{text!r}: names with '__' are not allowed")
     try:
-        tree = ast.parse(text.strip(), mode="eval")
-    except SyntaxError as exc:
-        raise HyperparameterError(f"{text!r}: not a Python literal ({exc.msg})") from exc
-    return _literal(tree.body, text)
+        return eval(text.strip(), {"__builtins__": {}}, {"dict": dict, "nn": nn, "th": torch})
+    except Exception as exc:
+        raise HyperparameterError(
+            f"{text!r} cannot be evaluated as a literal, dict(...) or torch.nn name "
+            f"({type(exc).__name__}: {exc})"
+        ) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -334,7 +237,10 @@ def load_hyperparams(
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise HyperparameterError(f"hyperparameter file {p}: cannot read it ({exc})") from exc
-    data = load_yaml(text, where=str(p))
+    try:
+        data = load_yaml(text, where=str(p))
+    except ConfigValueError as exc:
+        raise HyperparameterError(str(exc)) from exc
     if not isinstance(data, dict):
         raise HyperparameterError(f"{p}: expected a mapping with a top-level {env_id!r} key")
     if env_id in data:
@@ -348,47 +254,6 @@ def load_hyperparams(
     if not isinstance(block, dict):
         raise HyperparameterError(f"{p}: the {env_id!r} entry must be a mapping")
     return dict(block)
-
-
-def _type_ok(value: Any, tp: Any) -> bool | None:
-    """Does ``value`` match annotation ``tp``? None where the annotation cannot be checked."""
-    if tp is inspect.Parameter.empty or tp is Any:
-        return None
-    if tp is type(None) or tp is None:
-        return value is None
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        results = [_type_ok(value, a) for a in typing.get_args(tp)]
-        if any(r is True for r in results):
-            return True
-        return None if any(r is None for r in results) else False
-    if tp is bool:
-        return isinstance(value, bool | np.bool_)
-    if tp is int:
-        return isinstance(value, int | np.integer) and not isinstance(value, bool)
-    if tp is float:
-        return isinstance(value, int | float | np.number) and not isinstance(value, bool)
-    if tp is str:
-        return isinstance(value, str)
-    if origin is dict or tp is dict:
-        return isinstance(value, dict)
-    if origin is tuple or tp is tuple:
-        return isinstance(value, tuple)
-    if origin is list or tp is list:
-        return isinstance(value, list)
-    if origin is type:
-        return isinstance(value, type)
-    if origin is collections.abc.Callable or tp is collections.abc.Callable:
-        return callable(value)
-    if isinstance(tp, type):
-        return isinstance(value, tp)
-    return None
-
-
-def _type_name(tp: Any) -> str:
-    s = str(tp).replace("typing.", "").replace("collections.abc.", "")
-    s = re.sub(r"<class '([\w.]+)'>", lambda m: m.group(1).split(".")[-1], s)
-    return s.replace("Callable[[float], float]", "schedule ('lin_<value>')")
 
 
 #: (check, description) applied to processed values of these keys (when they are numbers).
@@ -522,7 +387,15 @@ def _policy_kwargs(value: Any) -> dict[str, Any] | None:
         )
     out = dict(value)
     if isinstance(out.get("activation_fn"), str):
-        out["activation_fn"] = _activation(out["activation_fn"])
+        import torch.nn as nn
+
+        fn = parse_literal(out["activation_fn"])
+        if not (isinstance(fn, type) and issubclass(fn, nn.Module)):
+            raise HyperparameterError(
+                f"policy_kwargs.activation_fn={out['activation_fn']!r} is not a torch.nn module "
+                "(e.g. nn.ReLU, nn.Tanh)"
+            )
+        out["activation_fn"] = fn
     return out
 
 
@@ -599,14 +472,6 @@ def resolve_spec(
     if isinstance(kwargs.get("train_freq"), list):
         kwargs["train_freq"] = tuple(kwargs["train_freq"])
     for key, value in kwargs.items():
-        if key == "policy":
-            continue
-        ok = _type_ok(value, params[key].annotation)
-        if ok is False:
-            raise HyperparameterError(
-                f"hyperparameter {key}={hp[key]!r} ({type(hp[key]).__name__}) has the wrong type "
-                f"for {cls.__name__}: expected {_type_name(params[key].annotation)}"
-            )
         if key in _RANGES and isinstance(value, int | float) and not isinstance(value, bool):
             check, desc = _RANGES[key]
             if not check(value):
@@ -647,7 +512,7 @@ def resolve_spec(
 
     gamma = kwargs.get("gamma", params["gamma"].default if "gamma" in params else None)
     norm, norm_kw = _normalize(hp.get("normalize", False), gamma)
-    return TrainSpec(
+    spec = TrainSpec(
         algo=algo,
         hyperparams=hp,
         env_kwargs=env_kwargs,
@@ -658,6 +523,45 @@ def resolve_spec(
         algo_kwargs=kwargs,
         action_noise=noise,
     )
+    _check_with_sb3(spec)
+    return spec
+
+
+class _SpacesOnlyEnv(gym.Env):
+    """An env with SurfTrack-v0's spaces that cannot be stepped: lets SB3 construct a model (and
+    so check its arguments) without any simulation."""
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        self.observation_space = observation_space
+        self.action_space = action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> Any:
+        raise RuntimeError("_SpacesOnlyEnv is for constructing models only")
+
+    def step(self, action: Any) -> Any:
+        raise RuntimeError("_SpacesOnlyEnv is for constructing models only")
+
+
+def _check_with_sb3(spec: TrainSpec) -> None:
+    """The one check of argument types and combinations: SB3 constructs the model on an env with
+    the training env's spaces (no simulation, no process).
+
+    Raises:
+        HyperparameterError: the SB3 class refuses the arguments (with its message).
+    """
+    from surftrack_env.tuning import ACTION_MODES
+
+    cls = _env_class()
+    mode = spec.env_kwargs.get("action_mode")
+    if mode not in ACTION_MODES:  # a bad mode is reported by resolve_env_kwargs
+        mode = inspect.signature(cls.__init__).parameters["action_mode"].default
+    probe = cls(profile="exp1", action_mode=mode)  # builds no cell until reset()
+    env = DummyVecEnv([lambda: _SpacesOnlyEnv(probe.observation_space, probe.action_space)])
+    try:
+        build_model(spec, env, seed=None)
+    finally:
+        env.close()
+        probe.close()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -693,9 +597,9 @@ def resolve_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, Any]:
         out.setdefault(key, params[key].default)
     limits = out.get("tuning_limits")
     if limits is None:
-        out["tuning_limits"] = _plain(asdict(TuningLimits()))
+        out["tuning_limits"] = to_jsonable(asdict(TuningLimits()))
     elif isinstance(limits, dict):
-        out["tuning_limits"] = _plain(limits)
+        out["tuning_limits"] = to_jsonable(limits)
     env = _make_raw_env(out)
     env.close()
     return out
@@ -906,9 +810,8 @@ class SaveVecNormalizeCallback(BaseCallback):
     def _on_step(self) -> bool:
         vn = self.model.get_vec_normalize_env()
         if vn is not None:
-            tmp = self.path.with_name(f".{self.path.name}.tmp")
-            vn.save(str(tmp))
-            os.replace(tmp, self.path)
+            with atomic_path(self.path) as tmp:
+                vn.save(str(tmp))
         return True
 
 

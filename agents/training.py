@@ -43,6 +43,8 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 
+from surftrack_env.util import atomic_path, atomic_write_text, load_yaml
+
 from .sb3_factory import (
     DEFAULT_EVAL_PROFILES,
     ENV_ID,
@@ -51,14 +53,12 @@ from .sb3_factory import (
     SaveVecNormalizeCallback,
     TrainConfigError,
     TrainSpec,
-    atomic_write_text,
     build_model,
     check_profile_use,
     close_vec_env,
     dump_yaml,
     get_algo,
     load_hyperparams,
-    load_yaml,
     make_eval_env,
     make_train_env,
     resolve_env_kwargs,
@@ -328,9 +328,8 @@ def _space_record(space: Any, bounds: bool) -> dict[str, Any]:
 
 def _atomic_save(saver: Any, path: Path) -> None:
     """``saver(tmp)`` then rename to ``path`` (SB3 save functions write where they are told)."""
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    saver(str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        saver(str(tmp))
 
 
 def _check_vecnormalize(path: Path) -> None:

@@ -1,11 +1,49 @@
-"""Small shared helpers (atomic file writes)."""
+"""Small shared helpers: one atomic write, one JSON/YAML sanitiser, one ``key:value`` parser.
+
+- :func:`atomic_path` / :func:`atomic_write_bytes` / :func:`atomic_write_text`: every file the
+  project writes (run folders, reports, exported policies, plots, logs) goes through these, so a
+  reader never sees a half-written file;
+- :func:`to_jsonable`: the one conversion of results and configurations to plain JSON/YAML types;
+- :func:`load_yaml`, :func:`parse_value`, :func:`parse_key_values`: YAML typing for files and for
+  command-line ``key:value`` items (``train.py --hyperparams/--env-kwargs``,
+  ``evaluate.py --env-kwargs``), with numbers in exponent notation (``1e-4``) read as floats as
+  YAML 1.2 does (PyYAML's YAML 1.1 would read them as strings).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import math
 import os
+import re
 import tempfile
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+__all__ = [
+    "ConfigValueError",
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "load_yaml",
+    "parse_key_values",
+    "parse_value",
+    "to_jsonable",
+]
+
+
+class ConfigValueError(ValueError):
+    """A configuration text (YAML file or ``key:value`` item) that cannot be read."""
+
+
+# ---------------------------------------------------------------------------------------------
+# atomic writes
+# ---------------------------------------------------------------------------------------------
 
 
 def _default_mode() -> int:
@@ -15,20 +53,29 @@ def _default_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write `data` to `path` atomically: a temp file in the same folder, fsync, then rename.
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside `path` to write to; on success it is fsynced and renamed
+    to `path`, on an exception removed (the old file, or none, stays).
 
-    A reader never sees a half-written file; an interrupted write leaves the old file (or none).
+    The temporary name keeps `path`'s suffix, so savers that append one when it is missing
+    (``np.savez``, SB3's ``model.save``, matplotlib's ``savefig``) write exactly there::
+
+        with atomic_path(run / "model.zip") as tmp:
+            model.save(tmp)
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, name = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
+    )
+    os.close(fd)
+    tmp = Path(name)
     try:
         # mkstemp creates 0600; keep an existing file's mode, else what open() would give
         os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else _default_mode())
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
+        yield tmp
+        with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -37,6 +84,117 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
         raise
 
 
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write `data` to `path` atomically (see :func:`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """UTF-8 text version of :func:`atomic_write_bytes`."""
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+# ---------------------------------------------------------------------------------------------
+# plain values for JSON and YAML
+# ---------------------------------------------------------------------------------------------
+
+
+def to_jsonable(v: Any) -> Any:
+    """A copy of `v` in plain JSON/YAML types.
+
+    Mappings → dicts with str keys, tuples/lists/arrays → lists, numpy scalars → Python numbers,
+    dataclass instances → dicts of their fields, paths (and str subclasses) → str, NaN/±inf →
+    None (JSON has no such numbers); any other object → ``str(v)``.
+    """
+    if isinstance(v, Mapping):
+        return {str(k): to_jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [to_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return to_jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if v is None or isinstance(v, bool | int):
+        return v
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, str | Path):
+        return str(v)
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return to_jsonable({f.name: getattr(v, f.name) for f in dataclasses.fields(v)})
+    return str(v)
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML and key:value items
+# ---------------------------------------------------------------------------------------------
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-4`` / ``3E5`` (no dot) as floats, as YAML 1.2 does."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def load_yaml(text: str, where: str = "<string>") -> Any:
+    """Parse YAML `text` safely (no Python objects), with exponent numbers as floats.
+
+    Raises:
+        ConfigValueError: invalid YAML (the message names `where`).
+    """
+    try:
+        return yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
+    except yaml.YAMLError as exc:
+        raise ConfigValueError(f"{where}: invalid YAML ({exc})") from exc
+
+
+def parse_value(text: str) -> Any:
+    """One command-line value as YAML: ``0.99`` and ``1e-4`` → float, ``64`` → int, ``true`` /
+    ``True`` → bool, ``exp1`` / ``'exp1'`` → str, ``[64, 64]`` → list, ``{a: 1}`` → dict,
+    ``null`` or nothing → None.
+
+    Raises:
+        ConfigValueError: invalid YAML.
+    """
+    return load_yaml(text, where=f"value {text!r}")
+
+
+def parse_key_values(
+    items: Iterable[str] | None, what: str = "--hyperparams", merge_mappings: bool = False
+) -> dict[str, Any]:
+    """``["key:value", ...]`` → ``{key: parse_value(value)}`` (rl-zoo's syntax; the value may
+    contain ``:``, e.g. ``profile:validation:0``).
+
+    Args:
+        items: the items, in order (a later key replaces an earlier one).
+        what: the option's name, for messages.
+        merge_mappings: a key given twice with mapping values merges them
+            (``cell:{a: 1} cell:{b: 2}`` → ``cell: {a: 1, b: 2}``).
+
+    Raises:
+        ConfigValueError: an item without ``:``, a key that is not an identifier, or invalid
+            YAML.
+    """
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = str(item).partition(":")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise ConfigValueError(
+                f"{what}: {item!r} is not key:value (e.g. learning_rate:0.0003, "
+                "profile:validation:0 or 'cell:{stiffness_n_mm: 18}')"
+            )
+        try:
+            val = parse_value(text)
+        except ConfigValueError as exc:
+            raise ConfigValueError(f"{what} {item!r}: {exc}") from None
+        if merge_mappings and isinstance(val, dict) and isinstance(out.get(key), dict):
+            val = {**out[key], **val}
+        out[key] = val
+    return out

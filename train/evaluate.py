@@ -34,30 +34,6 @@ log = logging.getLogger("surftrack.evaluate")
 DEFAULT_EPS = "0,0.12,0.15,0.5"
 
 
-def _parse_env_kwargs(items: list[str] | None) -> dict[str, Any]:
-    """``k:v`` items → dict; v is a YAML scalar or flow mapping/list; mappings given twice merge."""
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, text = item.partition(":")
-        key = key.strip()
-        if not sep or not key.isidentifier():
-            raise ValueError(
-                f"--env-kwargs {item!r}: expected KEY:VALUE, e.g. dx_mm:0.012 or "
-                "'cell:{stiffness_n_mm: 18}'"
-            )
-        try:
-            val = yaml.safe_load(text) if text.strip() else None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"--env-kwargs {item!r}: value is not valid YAML ({exc})") from None
-        if isinstance(val, dict) and isinstance(out.get(key), dict):
-            out[key] = {**out[key], **val}
-        else:
-            out[key] = val
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
     p = argparse.ArgumentParser(
@@ -144,6 +120,7 @@ def build_config(args: argparse.Namespace):
     from agents.baselines import GainPoint, grid_points, parse_values
     from agents.controllers import ControllerSpec, parse_controller, preflight
     from agents.evaluation import EvalConfig, resolve_profiles, validate_env_kwargs
+    from surftrack_env.util import parse_key_values
 
     if args.seeds < 1 or args.val_seeds < 1:
         raise ValueError("--seeds and --val-seeds must be ≥ 1")
@@ -198,7 +175,7 @@ def build_config(args: argparse.Namespace):
                 "(a gain schedule runs only on the profile it was exported for)"
             )
     val_profiles = resolve_profiles([args.val_profiles]) if "validation" in select else []
-    env_kwargs = _parse_env_kwargs(args.env_kwargs)
+    env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True)
     validate_env_kwargs(env_kwargs, unique, profiles[0])
     out = Path(args.out or f"runs/eval_{datetime.now().strftime('%Y%m%d_%H%M%S')}")
     seeds = [args.seed_offset + i for i in range(args.seeds)]

@@ -5,7 +5,7 @@ Examples::
     python train/train.py --algo ppo                      # the default PPO tuner → runs/ppo_<id>/
     python train/train.py --algo sac --timesteps 50000 --hyperparams learning_rate:0.0001
     python train/train.py --resume runs/ppo_1             # continue after Ctrl-C
-    python train/train.py --optimize --n-trials 20        # Optuna, sqlite:///runs/optuna.db
+    python train/train.py --optimize --n-trials 20        # Optuna, journal runs/optuna.journal
 
 See ``docs/training.md`` (run folder, defaults, rl-zoo, several machines) and
 ``docs/interfaces.md`` (the files a run writes).
@@ -22,7 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agents.sb3_factory import ALGOS, TrainConfigError, parse_key_values
+from agents.sb3_factory import ALGOS, TrainConfigError
+from surftrack_env.util import ConfigValueError, parse_key_values
 
 log = logging.getLogger("train")
 
@@ -131,8 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument(
         "--storage",
         default=None,
-        help="Optuna storage URL (default sqlite:///<log-folder>/optuna.db; a shared "
-        "postgresql:// or mysql:// URL for several machines)",
+        help="Optuna storage: a journal file path (default <log-folder>/optuna.journal; "
+        "processes on one machine), sqlite:///FILE, or a postgresql:// / mysql:// URL whose "
+        "study exists (several machines)",
     )
     o.add_argument("--study-name", default=None, help="study name (default surftrack-<algo>)")
     o.add_argument("--sampler", choices=["tpe", "random"], default="tpe")
@@ -201,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 args={k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
             )
         )
-    except TrainConfigError as exc:
+    except (TrainConfigError, ConfigValueError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     except KeyboardInterrupt:
