@@ -7,18 +7,18 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from conftest import REPO, tensorboard_scalar_count, wait_for
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import sb3_factory as fac
-from agents.sb3_factory import HyperparameterError, parse_literal, parse_scalar, resolve_spec
+from agents.sb3_factory import HyperparameterError, parse_literal, resolve_spec
 from agents.training import (
     CheckpointNotFoundError,
     CorruptCheckpointError,
@@ -27,9 +27,9 @@ from agents.training import (
     train,
 )
 from surftrack_env.profiles import SegmentBuilder
+from surftrack_env.util import ConfigValueError, parse_key_values, parse_value
 from train.train import main
 
-REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "train" / "train.py"
 TINY_PPO = ["n_steps:64", "batch_size:32", "n_epochs:1"]
 
@@ -215,10 +215,29 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues_the_count(
 # ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("kind", ["journal", "sqlite"])
+def test_workers_opening_a_new_storage_at_once_share_one_study(tmp_path: Path, kind: str) -> None:
+    """The race of a fresh SQLite file (two workers creating its schema at once) cannot happen:
+    four processes released by one barrier open a new storage and study together."""
+    import multiprocessing as mp
+
+    from conftest import open_study_together, set_barrier
+
+    url = str(tmp_path / "study.journal") if kind == "journal" else f"sqlite:///{tmp_path}/s.db"
+    ctx = mp.get_context("spawn")
+    n = 4
+    with ctx.Pool(n, initializer=set_barrier, initargs=(ctx.Barrier(n),)) as pool:
+        seen = pool.map(open_study_together, [url] * n)
+    assert seen == [1] * n
+
+
 def test_two_processes_share_one_optuna_study(short_csv: Path, tmp_path: Path) -> None:
-    optuna = pytest.importorskip("optuna")
-    db = tmp_path / "study.db"
-    storage = f"sqlite:///{db}"
+    """Two workers of the same command on the default storage (a journal file in the log
+    folder) add their trials to one study."""
+    import optuna
+    from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+    logs = tmp_path / "runs"
     args = [
         sys.executable,
         str(SCRIPT),
@@ -229,13 +248,11 @@ def test_two_processes_share_one_optuna_study(short_csv: Path, tmp_path: Path) -
         "32",
         "--n-evaluations",
         "1",
-        "--storage",
-        storage,
         "--study-name",
         "shared",
         "--seed",
         "1",
-        *cli(short_csv, tmp_path / "runs", hyper=["n_epochs:1"]),
+        *cli(short_csv, logs, hyper=["n_epochs:1"]),
     ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     procs = [
@@ -245,10 +262,11 @@ def test_two_processes_share_one_optuna_study(short_csv: Path, tmp_path: Path) -
     outs = [p.communicate(timeout=300)[0].decode() for p in procs]
     for p, out in zip(procs, outs, strict=True):
         assert p.returncode == 0, out
+    storage = JournalStorage(JournalFileBackend(str(logs / "optuna.journal")))
     study = optuna.load_study(study_name="shared", storage=storage)
-    assert len(study.trials) >= 2
+    assert len(study.trials) == 2
     assert all(t.state.is_finished() for t in study.trials)
-    best = tmp_path / "runs" / "optuna" / "shared_best.yml"
+    best = logs / "optuna" / "shared_best.yml"
     assert "SurfTrack-v0" in yaml.safe_load(best.read_text())
 
 
@@ -271,12 +289,12 @@ def test_unknown_algorithm_lists_the_choices(capsys: pytest.CaptureFixture[str])
     ("hyper", "match"),
     [
         (["n_step:64"], r"unknown hyperparameter 'n_step'.*n_steps"),
-        (["n_steps:abc"], r"n_steps='abc' \(str\) has the wrong type.*expected int"),
+        (["n_steps:abc"], r"PPO refused the hyperparameters.*'n_steps': 'abc'"),
         (["learning_rate:fast"], r"learning_rate='fast'.*lin_<value>"),
         (["gamma:1.5"], r"gamma=1.5 must be in \(0, 1\]"),
-        (["normalize_advantage:3"], r"normalize_advantage=3 \(int\).*expected bool"),
+        (["batch_size:1"], r"batch_size=1 must be >= 2"),
         (["policy:CnnPolicyX"], r"valid choices for PPO: MlpPolicy"),
-        (["policy_kwargs:__import__('os')"], r"only literals"),
+        (["policy_kwargs:__import__('os')"], r"'__' are not allowed"),
         (["noise_type:normal"], r"off-policy"),
         (["normalize:{norm_obs: true, clipobs: 5}"], r"unknown VecNormalize key"),
     ],
@@ -349,24 +367,57 @@ def test_resume_from_a_missing_or_corrupt_checkpoint_is_a_clear_error(
 # ---------------------------------------------------------------------------------------------
 
 
-def test_values_parse_as_yaml_scalars_and_safe_literals() -> None:
-    assert parse_scalar("1e-4") == pytest.approx(1e-4)
-    assert parse_scalar("3E5") == 300000.0
-    assert parse_scalar("0.99") == 0.99 and parse_scalar("64") == 64
-    assert parse_scalar("True") is True and parse_scalar("'exp1'") == "exp1"
-    assert parse_scalar("validation:0") == "validation:0"
-    assert parse_scalar("[64, 64]") == [64, 64]
-    assert fac.parse_key_values(["profile:'generator'", "randomize:True"]) == {
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [
+        ("1e-4", 1e-4),
+        ("3E5", 300000.0),
+        ("0.99", 0.99),
+        ("64", 64),
+        ("true", True),
+        ("True", True),
+        ("exp1", "exp1"),
+        ("'exp1'", "exp1"),
+        ("validation:0", "validation:0"),
+        ("[64,64]", [64, 64]),
+        ("{a: 1}", {"a": 1}),
+        ("", None),
+    ],
+)
+def test_values_parse_as_yaml(text: str, value: object) -> None:
+    parsed = parse_value(text)
+    assert parsed == value and type(parsed) is type(value)
+    # the one key:value parser of train.py and evaluate.py types values the same way
+    assert parse_key_values([f"k:{text}"]) == {"k": value}
+
+
+def test_key_values_merge_mappings_and_refuse_bad_items() -> None:
+    items = ["profile:'generator'", "randomize:True", "cell:{a: 1}", "cell:{b: 2}"]
+    assert parse_key_values(items, merge_mappings=True) == {
         "profile": "generator",
         "randomize": True,
+        "cell": {"a": 1, "b": 2},
     }
+    assert parse_key_values(items)["cell"] == {"b": 2}
+    for bad in ("oops", ":1", "a b:1", "k:[1,"):
+        with pytest.raises(ConfigValueError):
+            parse_key_values([bad])
+
+
+def test_zoo_strings_evaluate_without_builtins() -> None:
     import torch.nn as nn
 
     kw = parse_literal("dict(net_arch=dict(pi=[64], vf=[64]), activation_fn=nn.ReLU)")
     assert kw == {"net_arch": {"pi": [64], "vf": [64]}, "activation_fn": nn.ReLU}
-    for bad in ("__import__('os').system('true')", "open('x')", "dict(**x)", "nn.Module"):
+    for bad in ("__import__('os').system('true')", "open('x')", "dict(**x)", "().__class__"):
         with pytest.raises(HyperparameterError):
             parse_literal(bad)
+    with pytest.raises(HyperparameterError, match=r"not a torch\.nn module"):
+        resolve_spec(
+            "ppo",
+            {"policy": "MlpPolicy", "n_timesteps": 8},
+            {"policy_kwargs": {"activation_fn": "nn.Linear"}},
+        )
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
@@ -445,7 +496,13 @@ def test_sigint_to_a_subprocess_run_saves_and_resumes(short_csv: Path, tmp_path:
         lines.append(line.decode())
         if "training PPO" in lines[-1]:
             break
-    time.sleep(6.0)  # some rollouts
+    (run,) = wait_for(lambda: run_dirs(logs), what="the run folder")
+    # two PPO updates logged (each after a 2 × 64-step rollout), then a Ctrl-C mid-run
+    wait_for(
+        lambda: tensorboard_scalar_count(run / "tb", "time/iterations") >= 2,
+        timeout_s=120,
+        what="two logged PPO iterations",
+    )
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
     out = "".join(lines) + proc.communicate(timeout=120)[0].decode()
     assert proc.returncode == 130, out

@@ -27,7 +27,6 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
 
 log = logging.getLogger("surftrack.evaluate")
 

@@ -1,0 +1,89 @@
+"""Helpers shared by the test modules (fixtures are found by pytest; plain helpers are imported
+as ``from conftest import ...``)."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import pytest
+
+from surftrack_env.profiles import Profile
+
+REPO = Path(__file__).resolve().parents[1]
+
+T = TypeVar("T")
+
+
+def wait_for(
+    probe: Callable[[], T], timeout_s: float = 60.0, what: str = "condition", poll_s: float = 0.05
+) -> T:
+    """Poll `probe` until it returns something truthy and return that; a wait on a counter or a
+    file, never a fixed sleep. Fails the test after `timeout_s` [s] (a generous bound: it only
+    limits how long a broken run hangs)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = probe()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(poll_s)
+
+
+@pytest.fixture(scope="module")
+def profile_csv_of(tmp_path_factory: pytest.TempPathFactory) -> Callable[[Profile], Path]:
+    """``profile_csv_of(profile)`` writes `profile` as ``<tmp>/<name>.csv`` (+ its sidecar) once
+    per module and returns the path (what ``--profiles`` / ``profile:`` accept)."""
+    folder = tmp_path_factory.mktemp("profiles")
+
+    def write(profile: Profile) -> Path:
+        path = folder / f"{profile.name}.csv"
+        if not path.exists():
+            profile.to_csv(path)
+        return path
+
+    return write
+
+
+def result_rows(out_dir: Path) -> list[dict[str, Any]]:
+    """The rows of an evaluation's ``results.json``."""
+    return json.loads((Path(out_dir) / "results.json").read_text())["rows"]
+
+
+def tensorboard_scalar_count(tb_dir: Path, tag: str) -> int:
+    """How many values of `tag` the TensorBoard event files under `tb_dir` hold so far."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    n = 0
+    for f in Path(tb_dir).rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
+        acc.Reload()
+        if tag in acc.Tags().get("scalars", []):
+            n += len(acc.Scalars(tag))
+    return n
+
+
+_BARRIER: Any = None
+
+
+def set_barrier(barrier: Any) -> None:
+    """Pool initializer of :func:`open_study_together` (a barrier travels only at start-up)."""
+    global _BARRIER
+    _BARRIER = barrier
+
+
+def open_study_together(url: str, name: str = "race") -> int:
+    """Worker of the storage race test: wait at the barrier, then open the storage and create
+    (or load) the study at the same instant as the other workers; returns the studies seen."""
+    import optuna
+
+    from agents.hpo import make_storage
+
+    _BARRIER.wait(timeout=120)
+    storage = make_storage(url)
+    optuna.create_study(storage=storage, study_name=name, load_if_exists=True)
+    return len(optuna.get_all_study_summaries(storage))
