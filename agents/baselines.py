@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -193,15 +193,16 @@ def grid_points(
 
 
 def best_point(
-    rows: Sequence[Mapping[str, Any]],
+    rows: Sequence[Any],
     candidates: Iterable[GainPoint],
     normalise: bool = False,
 ) -> tuple[GainPoint, float] | None:
     """The candidate with the lowest mean variance over `rows`.
 
     Args:
-        rows: result rows with ``point`` (a :class:`GainPoint`), ``var_n2`` and ``force_d_n``
-            (e.g. all seeds of one profile, or all validation profiles × seeds).
+        rows: result rows (:class:`~agents.rows.ResultRow`: ``point``, ``var_n2``,
+            ``force_d_n``, ``terminated``), e.g. all seeds of one profile, or all validation
+            profiles × seeds.
         candidates: points to choose among.
         normalise: score var/F_d² (dimensionless) instead of var [N²].
 
@@ -211,14 +212,14 @@ def best_point(
     """
     by_point: dict[GainPoint, list[float]] = {}
     for r in rows:
-        p = r.get("point")
+        p = r.point
         if p is None:
             continue
-        v = r.get("var_n2")
-        if r.get("terminated") or v is None:
+        v = r.var_n2
+        if r.terminated or v is None:
             score = math.inf
         else:
-            score = v / float(r["force_d_n"]) ** 2 if normalise else v
+            score = v / float(r.force_d_n) ** 2 if normalise else v
         by_point.setdefault(p, []).append(score)
     best: tuple[GainPoint, float] | None = None
     for p in sorted(set(candidates)):

@@ -1,30 +1,36 @@
 """Evaluate controllers × profiles × seeds in parallel and collect rows on the paper's terms.
 
-Flow of :func:`run_evaluation`:
+:func:`run_evaluation` is one pipeline of five stages, each a function of this module:
 
-1. (optional) validation selection: the fixed-gain candidates (the ε grid × gain grid, else the
-   ``eps`` list) run on the validation profiles; the point with the lowest mean variance/F_d²
-   becomes ``best-eps[validation]`` (and ``best-eps+gains[validation]`` with a gain grid);
-2. every controller runs on every target profile and seed (episodes shared between controllers that
-   name the same setting run once);
-3. per profile, the fixed point with the lowest seed-mean variance becomes ``best-eps[oracle]``
-   (unit gains) and ``best-eps+gains[oracle]`` (any gains, only with a gain grid) — selected on the
-   very episodes it is scored on, hence "oracle";
-4. every row gets its paired (same seed) variance change against ε = 0 and the best fixed ε.
+1. **resolve** (:func:`resolve_controllers`): the user's controllers become a :class:`Plan` —
+   the fixed baselines (ε = 0 added as the reference), the learned controllers and the fixed
+   candidate points of the best-fixed selection (ε grid × gain grid plus the unit-gain
+   baselines);
+2. **jobs** (:func:`make_jobs`): one :class:`Job` per controller × profile × seed, profile-major
+   (workers keep their env); jobs that name the same setting share one episode;
+3. **run** (:class:`Runner`): a ``spawn`` process pool, one env per process (rebuilt only when
+   the profile or env kwargs change); each finished row is appended to
+   ``results.partial.jsonl`` at once;
+4. **select** the best fixed setting: on the validation profiles before the target episodes
+   (:func:`select_on_validation`, ``best-eps[validation]`` and, with a gain grid,
+   ``best-eps+gains[validation]``), and per target profile on the very episodes it is scored on
+   (:func:`select_oracle`, ``best-eps[oracle]`` / ``best-eps+gains[oracle]``, hence "oracle");
+   the lowest (seed-)mean variance wins, a safety termination never does;
+5. **rows** (:func:`finish_rows`): every :class:`~agents.rows.ResultRow` gets its paired (same
+   seed) variance change against ε = 0 and the best fixed ε.
 
-Parallelism: a ``spawn`` process pool, one env per process (rebuilt only when the profile or env
-kwargs change), jobs submitted profile by profile. Each finished row is appended to
-``results.partial.jsonl`` in the output folder at once (see :mod:`agents.report` for the final
-files).
+The controllers themselves are :mod:`agents.controllers` (specs, loading) and
+:mod:`agents.baselines` (fixed gains, grids, :func:`~agents.baselines.best_point`); the final
+files are :mod:`agents.report`'s.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 import multiprocessing as mp
-import os
 import re
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -44,11 +50,13 @@ from surftrack_env.profiles import (
     get_profile,
     load_profile_set,
 )
+from surftrack_env.util import atomic_path, to_jsonable
 
 from .baselines import GainPoint, best_point
 from .controllers import ControllerSpec, build_tuner
 from .metrics import episode_metrics, pct_change
 from .rollout import make_env_kwargs, run_episode
+from .rows import ROW_KEYS, TRACK_PHASE, ResultRow
 
 log = logging.getLogger(__name__)
 
@@ -57,55 +65,20 @@ __all__ = [
     "EvalConfig",
     "EvalResult",
     "Job",
+    "JobResult",
+    "Plan",
+    "Runner",
+    "finish_rows",
+    "make_jobs",
     "profile_choices",
+    "resolve_controllers",
     "resolve_profiles",
     "run_evaluation",
+    "run_job",
+    "select_on_validation",
+    "select_oracle",
     "validate_env_kwargs",
 ]
-
-#: Keys every result row has (results.json / results.csv column order starts with these).
-ROW_KEYS: tuple[str, ...] = (
-    "profile",
-    "controller",
-    "role",
-    "kind",
-    "eps",
-    "kp_scale",
-    "ki_scale",
-    "kd_scale",
-    "seed",
-    "force_d_n",
-    "mean_n",
-    "min_n",
-    "max_n",
-    "var_n2",
-    "std_n",
-    "fluct_pct",
-    "band_n",
-    "rms_err_n",
-    "var_change_vs_eps0_pct",
-    "var_change_vs_best_pct",
-    "var_convex_n2",
-    "var_concave_n2",
-    "contact_loss_s",
-    "peak_force_n",
-    "peak_true_force_n",
-    "terminated",
-    "termination_reason",
-    "eps_mean",
-    "kp_mean",
-    "ki_mean",
-    "kd_mean",
-    "coverage",
-    "n_samples",
-    "track_s",
-    "n_decisions",
-    "reward",
-    "wall_s",
-    "selected_from",
-    "profile_sha256",
-    "error",
-)
 
 #: env kwargs the evaluator sets itself
 RESERVED_ENV_KEYS = frozenset({"profile", "action_mode"})
@@ -236,109 +209,7 @@ def _merged_kwargs(
 
 
 # ----------------------------------------------------------------------------------------------
-# jobs (run in worker processes)
-# ----------------------------------------------------------------------------------------------
-
-
-@dataclass
-class Job:
-    """One episode: `spec` on `profile` with `seed`."""
-
-    profile: Profile
-    spec: ControllerSpec
-    seed: int
-    env_kwargs: dict[str, Any]
-    trace: bool = False
-    save_log: str | None = None
-
-    @property
-    def key(self) -> tuple:
-        return (self.profile.name, self.profile.sha256, self.spec.key, self.seed)
-
-
-_ENV: Any = None
-_ENV_KEY: str | None = None
-_TUNERS: dict[tuple, Any] = {}
-
-
-def _worker_init() -> None:
-    import signal
-
-    # Ctrl-C is the parent's to handle: it cancels the queue and stops the workers
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-
-
-def _get_env(kwargs: dict[str, Any]) -> Any:
-    global _ENV, _ENV_KEY
-    prof = kwargs["profile"]
-    key = repr(
-        (prof.name, prof.sha256, sorted((k, repr(v)) for k, v in kwargs.items() if k != "profile"))
-    )
-    if _ENV is None or key != _ENV_KEY:
-        if _ENV is not None:
-            _ENV.close()
-        import gymnasium as gym
-
-        import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
-
-        _ENV = gym.make("SurfTrack-v0", **kwargs)
-        _ENV_KEY = key
-    return _ENV
-
-
-def _decimate(a: np.ndarray, n_max: int) -> np.ndarray:
-    step = max(1, math.ceil(a.size / n_max))
-    return a[::step].astype(np.float32)
-
-
-def run_job(job: Job) -> dict[str, Any]:
-    """Run one episode and return its row (plus ``_trace`` when asked); errors become a row with
-    ``error`` set, so one failing episode does not stop the evaluation."""
-    spec = job.spec
-    row: dict[str, Any] = {
-        "profile": job.profile.name,
-        "profile_sha256": job.profile.sha256,
-        "seed": job.seed,
-    }
-    try:
-        tuner = _TUNERS.get(spec.key)
-        if tuner is None:
-            tuner = build_tuner(spec)
-            _TUNERS[spec.key] = tuner
-        kwargs = make_env_kwargs(job.env_kwargs, tuner, job.profile)
-        env = _get_env(kwargs)
-        res = run_episode(env, tuner, job.seed)
-    except Exception as exc:  # reported in the row and the report
-        log.exception("job %s on %s seed %d failed", spec.label, job.profile.name, job.seed)
-        row["error"] = f"{type(exc).__name__}: {exc}"
-        return row
-    m = episode_metrics(res.log, job.profile, res.force_d_n)
-    row.update(m)
-    row.update(
-        force_d_n=res.force_d_n,
-        dx_mm=res.reset_info.get("dx_mm"),
-        terminated=res.terminated,
-        termination_reason=res.reason,
-        n_decisions=res.n_decisions,
-        reward=res.reward,
-        wall_s=res.wall_s,
-        error=None,
-    )
-    if job.trace:
-        tr = res.log["phase"] == 1
-        row["_trace"] = {k: _decimate(res.log[k][tr], TRACE_MAX_POINTS) for k in TRACE_FIELDS}
-    if job.save_log:
-        path = Path(job.save_log)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **res.log)
-        os.replace(tmp, path)
-    return row
-
-
-# ----------------------------------------------------------------------------------------------
-# orchestration
+# configuration and result
 # ----------------------------------------------------------------------------------------------
 
 
@@ -379,33 +250,245 @@ class EvalResult:
     """Rows (one per controller × profile × seed; grid rows with role "grid"), traces of the first
     seed per (profile, controller) for the plots, and what was selected."""
 
-    rows: list[dict[str, Any]]
+    rows: list[ResultRow]
     traces: dict[tuple[str, str], dict[str, np.ndarray]]
     controllers: list[ControllerSpec]
     selections: dict[str, Any]
-    val_rows: list[dict[str, Any]]
+    val_rows: list[ResultRow]
     wall_s: float
     n_episodes: int
+
+
+# ----------------------------------------------------------------------------------------------
+# 1. resolve controllers
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Plan:
+    """The controllers of an evaluation, resolved (stage 1).
+
+    Attributes:
+        baselines: fixed controllers, ε = 0 (the reference of every variance change) included.
+        learned: learned controllers (preflighted).
+        grid: the user's fixed candidate points (sorted, unique).
+        oracle: whether the per-profile (oracle) selection runs.
+    """
+
+    baselines: list[ControllerSpec]
+    learned: list[ControllerSpec]
+    grid: list[GainPoint]
+    oracle: bool
+
+    @property
+    def base_points(self) -> list[GainPoint]:
+        """The baselines' settings."""
+        return [c.point for c in self.baselines if c.point is not None]
+
+    @property
+    def points(self) -> list[GainPoint]:
+        """Every fixed setting that runs on the target profiles (grid and baselines)."""
+        return sorted(set(self.grid) | set(self.base_points))
+
+    @property
+    def validation_candidates(self) -> list[GainPoint]:
+        """What the validation selection chooses among: the grid, else the baselines."""
+        return sorted(set(self.grid) or set(self.base_points))
+
+    @property
+    def with_gains(self) -> bool:
+        """Whether a gain grid was given (then "+gains" selections are made too)."""
+        return any(not p.unit_gains for p in self.grid)
+
+    def grid_specs(self) -> list[ControllerSpec]:
+        """Specs (role "grid") of the grid points that are not baselines, for the oracle."""
+        if not self.oracle:
+            return []
+        base = set(self.base_points)
+        return [_grid_spec(p) for p in self.grid if p not in base]
+
+
+def _grid_spec(point: GainPoint) -> ControllerSpec:
+    return ControllerSpec.fixed(point, role="grid", label=f"grid:{point.label}")
+
+
+def resolve_controllers(cfg: EvalConfig) -> Plan:
+    """Stage 1: split `cfg`'s controllers into fixed baselines and learned ones, add ε = 0 as the
+    reference when it is missing, and collect the candidate points of the selections."""
+    baselines = [c for c in cfg.controllers if c.kind == "fixed"]
+    learned = [c for c in cfg.controllers if c.kind != "fixed"]
+    if not any(c.point == GainPoint(0.0) for c in baselines):
+        baselines.insert(0, ControllerSpec.fixed(GainPoint(0.0), role="reference"))
+        log.info("adding ε = 0 as the reference of the variance reduction")
+    return Plan(
+        baselines=baselines,
+        learned=learned,
+        grid=sorted(set(cfg.grid)),
+        oracle="oracle" in cfg.select,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# 2. jobs
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Job:
+    """One episode: `spec` on `profile` with `seed`."""
+
+    profile: Profile
+    spec: ControllerSpec
+    seed: int
+    env_kwargs: dict[str, Any]
+    trace: bool = False
+    save_log: str | None = None
+
+    @property
+    def key(self) -> tuple:
+        """What defines the episode (jobs with one key share it)."""
+        return (self.profile.name, self.profile.sha256, self.spec.key, self.seed)
 
 
 def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", name).strip("_") or "x"
 
 
-class _Runner:
-    """Runs jobs (deduplicated) in a pool, appending finished rows to the partial file."""
+def make_jobs(
+    cfg: EvalConfig,
+    profiles: Sequence[Profile],
+    specs: Sequence[ControllerSpec],
+    seeds: Sequence[int],
+    trace: bool,
+) -> list[Job]:
+    """Stage 2: every spec on every profile and seed, profile-major (workers keep their env); a
+    spec made for one profile (a gain schedule) only on that one. `trace`: keep the first seed's
+    track-phase trace for the plots."""
+    out = []
+    for p in profiles:
+        for spec in specs:
+            if spec.profile_sha256 is not None and spec.profile_sha256 != p.sha256:
+                continue  # a schedule made for another profile
+            for s in seeds:
+                save = None
+                if cfg.save_logs:
+                    save = str(
+                        cfg.out_dir / "logs" / _safe(p.name) / f"{_safe(spec.label)}_s{s}.npz"
+                    )
+                out.append(
+                    Job(
+                        profile=p,
+                        spec=spec,
+                        seed=int(s),
+                        env_kwargs=dict(cfg.env_kwargs),
+                        trace=trace and s == seeds[0],
+                        save_log=save,
+                    )
+                )
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# 3. run (in worker processes)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class JobResult:
+    """An episode's row (controller fields not yet filled) and, when asked, its trace."""
+
+    row: ResultRow
+    trace: dict[str, np.ndarray] | None = None
+
+
+_ENV: Any = None
+_ENV_KEY: str | None = None
+_TUNERS: dict[tuple, Any] = {}
+
+
+def _worker_init() -> None:
+    import signal
+
+    # Ctrl-C is the parent's to handle: it cancels the queue and stops the workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+def _get_env(kwargs: dict[str, Any]) -> Any:
+    global _ENV, _ENV_KEY
+    prof = kwargs["profile"]
+    key = repr(
+        (prof.name, prof.sha256, sorted((k, repr(v)) for k, v in kwargs.items() if k != "profile"))
+    )
+    if _ENV is None or key != _ENV_KEY:
+        if _ENV is not None:
+            _ENV.close()
+        import gymnasium as gym
+
+        import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
+
+        _ENV = gym.make("SurfTrack-v0", **kwargs)
+        _ENV_KEY = key
+    return _ENV
+
+
+def _decimate(a: np.ndarray, n_max: int) -> np.ndarray:
+    step = max(1, math.ceil(a.size / n_max))
+    return a[::step].astype(np.float32)
+
+
+def run_job(job: Job) -> JobResult:
+    """Run one episode and return its row (plus the trace when asked); errors become a row with
+    ``error`` set, so one failing episode does not stop the evaluation."""
+    spec = job.spec
+    base = ResultRow(profile=job.profile.name, profile_sha256=job.profile.sha256, seed=job.seed)
+    try:
+        tuner = _TUNERS.get(spec.key)
+        if tuner is None:
+            tuner = build_tuner(spec)
+            _TUNERS[spec.key] = tuner
+        kwargs = make_env_kwargs(job.env_kwargs, tuner, job.profile)
+        env = _get_env(kwargs)
+        res = run_episode(env, tuner, job.seed)
+    except Exception as exc:  # reported in the row and the report
+        log.exception("job %s on %s seed %d failed", spec.label, job.profile.name, job.seed)
+        return JobResult(base.replace(error=f"{type(exc).__name__}: {exc}"))
+    m = episode_metrics(res.log, job.profile, res.force_d_n)
+    row = base.replace(
+        **{f.name: getattr(m, f.name) for f in dataclasses.fields(m)},
+        force_d_n=res.force_d_n,
+        dx_mm=res.reset_info.get("dx_mm"),
+        terminated=res.terminated,
+        termination_reason=res.reason,
+        n_decisions=res.n_decisions,
+        reward=res.reward,
+        wall_s=res.wall_s,
+    )
+    trace = None
+    if job.trace:
+        tr = res.log["phase"] == TRACK_PHASE
+        trace = {k: _decimate(res.log[k][tr], TRACE_MAX_POINTS) for k in TRACE_FIELDS}
+    if job.save_log:
+        with atomic_path(job.save_log) as tmp:
+            np.savez_compressed(tmp, **res.log)
+    return JobResult(row, trace)
+
+
+class Runner:
+    """Stage 3: runs jobs (deduplicated by :attr:`Job.key`) in a pool, appending finished rows to
+    the partial file; :meth:`result` gives a job's :class:`JobResult`."""
 
     def __init__(self, cfg: EvalConfig, partial: Path | None, progress: bool) -> None:
         self.cfg = cfg
         self.partial = partial
         self.progress = progress
-        self.done: dict[tuple, dict[str, Any]] = {}
+        self.done: dict[tuple, JobResult] = {}
         self._pool: ProcessPoolExecutor | None = None
         if partial is not None:
             partial.parent.mkdir(parents=True, exist_ok=True)
             partial.write_text("")
 
-    def __enter__(self) -> _Runner:
+    def __enter__(self) -> Runner:
         if self.cfg.jobs > 1:
             self._pool = ProcessPoolExecutor(
                 max_workers=self.cfg.jobs,
@@ -430,16 +513,15 @@ class _Runner:
         for p in procs:
             p.join(timeout=5)
 
-    def _record(self, job: Job, row: dict[str, Any]) -> None:
-        self.done[job.key] = row
+    def _record(self, job: Job, result: JobResult) -> None:
+        self.done[job.key] = result
         if self.partial is not None:
-            rec = {k: v for k, v in row.items() if not k.startswith("_")}
-            rec["controller"] = job.spec.label
-            rec["role"] = job.spec.role
+            rec = result.row.replace(controller=job.spec.label, role=job.spec.role)
             with self.partial.open("a") as fh:
-                fh.write(json.dumps(_jsonable(rec)) + "\n")
+                fh.write(json.dumps(to_jsonable(rec)) + "\n")
 
     def run(self, jobs: Sequence[Job], desc: str) -> None:
+        """Run the jobs not run yet (a progress bar named `desc`)."""
         todo: list[Job] = []
         keys: set[tuple] = set()
         for j in jobs:
@@ -455,8 +537,7 @@ class _Runner:
         try:
             if self._pool is None:
                 for j in todo:
-                    row = run_job(j)
-                    self._record(j, row)
+                    self._record(j, run_job(j))
                     bar.set_postfix_str(f"{j.profile.name} {j.spec.label} s{j.seed}", refresh=False)
                     bar.update()
             else:
@@ -473,45 +554,15 @@ class _Runner:
         finally:
             bar.close()
 
-    def row(self, job: Job) -> dict[str, Any]:
+    def result(self, job: Job) -> JobResult:
+        """The finished job's result."""
         return self.done[job.key]
 
 
-def _jobs(
-    cfg: EvalConfig,
-    profiles: Sequence[Profile],
-    specs: Sequence[ControllerSpec],
-    seeds: Sequence[int],
-    trace: bool,
-) -> list[Job]:
-    out = []
-    for p in profiles:  # profile-major: workers keep their env
-        for spec in specs:
-            if spec.profile_sha256 is not None and spec.profile_sha256 != p.sha256:
-                continue  # a schedule made for another profile
-            for s in seeds:
-                save = None
-                if cfg.save_logs:
-                    save = str(
-                        cfg.out_dir / "logs" / _safe(p.name) / f"{_safe(spec.label)}_s{s}.npz"
-                    )
-                out.append(
-                    Job(
-                        profile=p,
-                        spec=spec,
-                        seed=int(s),
-                        env_kwargs=dict(cfg.env_kwargs),
-                        trace=trace and s == seeds[0],
-                        save_log=save,
-                    )
-                )
-    return out
-
-
-def _row_for(spec: ControllerSpec, raw: dict[str, Any], selected_from: str | None = None) -> dict:
-    row = {k: v for k, v in raw.items() if not k.startswith("_")}
+def _row_for(spec: ControllerSpec, raw: ResultRow, selected_from: str | None = None) -> ResultRow:
+    """`raw` labelled as `spec`'s row."""
     p = spec.point
-    row.update(
+    return raw.replace(
         controller=spec.label,
         role=spec.role,
         kind=spec.kind,
@@ -521,31 +572,119 @@ def _row_for(spec: ControllerSpec, raw: dict[str, Any], selected_from: str | Non
         kd_scale=p.kd_scale if p is not None else None,
         selected_from=selected_from,
     )
-    if p is not None:
-        row["point"] = p
-    return row
 
 
-def _select_validation(
-    cfg: EvalConfig, runner: _Runner, candidates: list[GainPoint], progress_desc: str
-) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    specs = [ControllerSpec.fixed(pt, role="grid", label=f"grid:{pt.label}") for pt in candidates]
-    jobs = _jobs(cfg, cfg.val_profiles, specs, cfg.val_seeds, trace=False)
-    runner.run(jobs, progress_desc)
-    rows = [_row_for(j.spec, runner.row(j)) for j in jobs]
-    ok = [r for r in rows if not r.get("error")]
-    sel: dict[str, Any] = {}
-    unit = [p for p in candidates if p.unit_gains]
-    b = best_point(ok, unit, normalise=True)
-    if b is not None:
-        sel["best-eps[validation]"] = {"point": b[0], "score_var_over_fd2": b[1]}
+# ----------------------------------------------------------------------------------------------
+# 4. select the best fixed setting
+# ----------------------------------------------------------------------------------------------
+
+
+def select_on_validation(
+    cfg: EvalConfig, plan: Plan, runner: Runner
+) -> tuple[dict[str, Any], list[ControllerSpec], list[ResultRow]]:
+    """Stage 4a: run the candidate points on the validation profiles and pick the lowest mean
+    variance/F_d² (unit gains; and any gains with a gain grid).
+
+    Returns:
+        (selections ``{label: {"point", "score_var_over_fd2"}}``, the picks as specs to run on
+        the target profiles, the validation rows).
+    """
+    if "validation" not in cfg.select or not cfg.val_profiles:
+        return {}, [], []
+    candidates = plan.validation_candidates
+    jobs = make_jobs(
+        cfg, cfg.val_profiles, [_grid_spec(p) for p in candidates], cfg.val_seeds, trace=False
+    )
+    runner.run(jobs, "validation grid")
+    rows = [_row_for(j.spec, runner.result(j).row) for j in jobs]
+    ok = [r for r in rows if not r.error]
+    picks = [("best-eps[validation]", "best_eps", [p for p in candidates if p.unit_gains])]
     if any(not p.unit_gains for p in candidates):
-        b = best_point(ok, candidates, normalise=True)
+        picks.append(("best-eps+gains[validation]", "best_gains", candidates))
+    sel: dict[str, Any] = {}
+    specs: list[ControllerSpec] = []
+    for label, role, cands in picks:
+        b = best_point(ok, cands, normalise=True)
         if b is not None:
-            sel["best-eps+gains[validation]"] = {"point": b[0], "score_var_over_fd2": b[1]}
+            sel[label] = {"point": b[0], "score_var_over_fd2": b[1]}
+            specs.append(ControllerSpec.fixed(b[0], role=role, label=label))
+    return sel, specs, rows
+
+
+def select_oracle(
+    cfg: EvalConfig,
+    plan: Plan,
+    point_rows: Mapping[tuple[str, GainPoint], list[ResultRow]],
+) -> tuple[dict[str, dict[str, Any]], list[ControllerSpec], list[tuple[str, str, GainPoint]]]:
+    """Stage 4b: per target profile, the fixed point with the lowest seed-mean variance among
+    the episodes run on it (unit gains; and any gains with a gain grid).
+
+    Args:
+        point_rows: (profile, point) → the rows of that fixed point on that profile.
+
+    Returns:
+        (selections ``{label: {profile: {"point", "score_var_n2"}}}``, one spec per label,
+        the picks as (profile, label, point)).
+    """
+    if not plan.oracle:
+        return {}, [], []
+    points = plan.points
+    choices = [("best-eps[oracle]", "best_eps", [p for p in points if p.unit_gains])]
+    if plan.with_gains:
+        choices.append(("best-eps+gains[oracle]", "best_gains", points))
+    selections: dict[str, dict[str, Any]] = {}
+    specs: dict[str, ControllerSpec] = {}
+    picks: list[tuple[str, str, GainPoint]] = []
+    for prof in cfg.profiles:
+        prow = [
+            r for (pn, _), rs in point_rows.items() if pn == prof.name for r in rs if not r.error
+        ]
+        for label, role, cands in choices:
+            b = best_point(prow, cands)
+            if b is None:
+                continue
+            selections.setdefault(label, {})[prof.name] = {"point": b[0], "score_var_n2": b[1]}
+            specs.setdefault(label, ControllerSpec.fixed(b[0], role=role, label=label))
+            picks.append((prof.name, label, b[0]))
+    return selections, list(specs.values()), picks
+
+
+# ----------------------------------------------------------------------------------------------
+# 5. rows
+# ----------------------------------------------------------------------------------------------
+
+
+def finish_rows(rows: Sequence[ResultRow]) -> list[ResultRow]:
+    """Stage 5: every row with its paired (same profile and seed) variance change vs ε = 0 and vs
+    the best fixed ε (the oracle's, else the validation's)."""
+    ref0: dict[tuple[str, int], float] = {}
+    best: dict[tuple[str, int], float] = {}
+    best_val: dict[tuple[str, int], float] = {}
     for r in rows:
-        r.pop("point", None)
-    return sel, rows
+        k = (r.profile, r.seed)
+        if r.var_n2 is None:
+            continue
+        if r.kind == "fixed" and r.role in ("baseline", "reference") and r.point == GainPoint(0.0):
+            ref0[k] = r.var_n2
+        if r.controller == "best-eps[oracle]":
+            best[k] = r.var_n2
+        if r.controller == "best-eps[validation]":
+            best_val[k] = r.var_n2
+    out = []
+    for r in rows:
+        k = (r.profile, r.seed)
+        out.append(
+            r.replace(
+                var_change_vs_eps0_pct=pct_change(r.var_n2, ref0.get(k)),
+                var_change_vs_best_pct=pct_change(r.var_n2, best.get(k, best_val.get(k))),
+            )
+        )
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the pipeline
+# ----------------------------------------------------------------------------------------------
 
 
 def run_evaluation(
@@ -554,163 +693,55 @@ def run_evaluation(
     partial_path: Path | None = None,
     on_phase: Callable[[str], None] | None = None,
 ) -> EvalResult:
-    """Run everything `cfg` asks for (see the module docstring) and return the rows.
+    """Run everything `cfg` asks for: resolve → jobs → run → select → rows (module docstring).
 
     Raises:
         KeyboardInterrupt: passed on after the pool has been shut down (the partial file keeps
             the rows finished so far).
     """
     t0 = time.perf_counter()
-    baselines = [c for c in cfg.controllers if c.kind == "fixed"]
-    learned = [c for c in cfg.controllers if c.kind != "fixed"]
-    if not any(c.point == GainPoint(0.0) for c in baselines):
-        baselines.insert(0, ControllerSpec.fixed(GainPoint(0.0), role="reference"))
-        log.info("adding ε = 0 as the reference of the variance reduction")
-    base_points = [c.point for c in baselines if c.point is not None]
-    candidates = sorted(set(cfg.grid) | {p for p in base_points if p.unit_gains})
-    grid_only = [p for p in sorted(set(cfg.grid)) if p not in base_points]
-    selections: dict[str, Any] = {}
-    val_rows: list[dict[str, Any]] = []
-    with _Runner(cfg, partial_path, progress) as runner:
-        if "validation" in cfg.select and cfg.val_profiles:
-            if on_phase:
-                on_phase("validation selection")
-            sel, val_rows = _select_validation(
-                cfg, runner, sorted(set(cfg.grid) or set(base_points)), "validation grid"
-            )
-            selections.update(sel)
-        grid_specs = (
-            [ControllerSpec.fixed(p, role="grid", label=f"grid:{p.label}") for p in grid_only]
-            if "oracle" in cfg.select
-            else []
-        )
-        val_specs = []
-        for name, s in selections.items():
-            pt = s["point"]
-            role = "best_eps" if "+gains" not in name else "best_gains"
-            val_specs.append(ControllerSpec.fixed(pt, role=role, label=name))
-        # run all target episodes: baselines, grid, validation picks, learned
-        all_specs = baselines + grid_specs + val_specs + learned
+    plan = resolve_controllers(cfg)  # 1
+    with Runner(cfg, partial_path, progress) as runner:
+        if on_phase and "validation" in cfg.select and cfg.val_profiles:
+            on_phase("validation selection")
+        selections, val_specs, val_rows = select_on_validation(cfg, plan, runner)  # 4a
+        specs = plan.baselines + plan.grid_specs() + val_specs + plan.learned
         if on_phase:
             on_phase("evaluation")
-        jobs = _jobs(cfg, cfg.profiles, all_specs, cfg.seeds, trace=True)
-        runner.run(jobs, "evaluate")
+        jobs = make_jobs(cfg, cfg.profiles, specs, cfg.seeds, trace=True)  # 2
+        runner.run(jobs, "evaluate")  # 3
         n_episodes = len(runner.done)
 
-    # ---- assemble rows
-    rows: list[dict[str, Any]] = []
+    rows: list[ResultRow] = []
     traces: dict[tuple[str, str], dict[str, np.ndarray]] = {}
-    point_rows: dict[tuple[str, GainPoint], list[dict[str, Any]]] = {}
+    point_rows: dict[tuple[str, GainPoint], list[ResultRow]] = {}
     point_traces: dict[tuple[str, GainPoint], dict[str, np.ndarray]] = {}
     for j in jobs:
-        raw = runner.row(j)
-        sel_from = j.spec.point.label if j.spec in val_specs and j.spec.point else None
-        row = _row_for(j.spec, raw, selected_from=sel_from)
-        if j.spec.point is not None and j.spec.role != "best_eps" and j.spec.role != "best_gains":
+        res = runner.result(j)
+        picked = j.spec.role in ("best_eps", "best_gains")  # a validation pick
+        row = _row_for(j.spec, res.row, j.spec.point.label if picked and j.spec.point else None)
+        if j.spec.point is not None and not picked:
             point_rows.setdefault((j.profile.name, j.spec.point), []).append(row)
-            if "_trace" in raw:
-                point_traces[(j.profile.name, j.spec.point)] = raw["_trace"]
+            if res.trace is not None:
+                point_traces[(j.profile.name, j.spec.point)] = res.trace
         rows.append(row)
-        if "_trace" in raw and j.spec.role != "grid":
-            traces[(j.profile.name, j.spec.label)] = raw["_trace"]
-    oracle_specs: list[ControllerSpec] = []
-    if "oracle" in cfg.select:
-        any_gains = any(not p.unit_gains for p in candidates) or any(
-            not p.unit_gains for p in cfg.grid
-        )
-        all_points = sorted(set(cfg.grid) | set(base_points))
-        for prof in cfg.profiles:
-            prow = [r for (pn, _), rs in point_rows.items() if pn == prof.name for r in rs]
-            prow = [r for r in prow if not r.get("error")]
-            picks = [("best-eps[oracle]", "best_eps", [p for p in all_points if p.unit_gains])]
-            if any_gains:
-                picks.append(("best-eps+gains[oracle]", "best_gains", all_points))
-            for label, role, cands in picks:
-                b = best_point(prow, cands)
-                if b is None:
-                    continue
-                pt = b[0]
-                selections.setdefault(label, {})[prof.name] = {"point": pt, "score_var_n2": b[1]}
-                spec = ControllerSpec.fixed(pt, role=role, label=label)
-                if label not in [s.label for s in oracle_specs]:
-                    oracle_specs.append(spec)
-                src = pt.label
-                for r in point_rows.get((prof.name, pt), []):
-                    nr = dict(r)
-                    nr.update(controller=label, role=role, selected_from=src)
-                    rows.append(nr)
-                if (prof.name, pt) in point_traces:
-                    traces[(prof.name, label)] = point_traces[(prof.name, pt)]
-    # order: baselines, oracle picks, validation picks, learned (grid rows stay in `rows`)
-    controllers = baselines + oracle_specs + val_specs + learned
-    _add_reductions(rows)
-    for r in rows:
-        r.pop("point", None)
+        if res.trace is not None and j.spec.role != "grid":
+            traces[(j.profile.name, j.spec.label)] = res.trace
+    oracle_sel, oracle_specs, picks = select_oracle(cfg, plan, point_rows)  # 4b
+    selections.update(oracle_sel)
+    for prof_name, label, pt in picks:
+        role = "best_eps" if "+gains" not in label else "best_gains"
+        for r in point_rows.get((prof_name, pt), []):
+            rows.append(r.replace(controller=label, role=role, selected_from=pt.label))
+        if (prof_name, pt) in point_traces:
+            traces[(prof_name, label)] = point_traces[(prof_name, pt)]
     return EvalResult(
-        rows=rows,
+        rows=finish_rows(rows),  # 5
         traces=traces,
-        controllers=controllers,
+        # order: baselines, oracle picks, validation picks, learned (grid rows stay in `rows`)
+        controllers=plan.baselines + oracle_specs + val_specs + plan.learned,
         selections=selections,
         val_rows=val_rows,
         wall_s=time.perf_counter() - t0,
         n_episodes=n_episodes,
     )
-
-
-def _add_reductions(rows: list[dict[str, Any]]) -> None:
-    """Paired (same profile and seed) variance change vs ε = 0 and vs the best fixed ε."""
-    ref0: dict[tuple[str, int], float] = {}
-    best: dict[tuple[str, int], float] = {}
-    best_val: dict[tuple[str, int], float] = {}
-    for r in rows:
-        k = (r["profile"], r["seed"])
-        if r.get("var_n2") is None:
-            continue
-        if (
-            r.get("kind") == "fixed"
-            and r.get("role") in ("baseline", "reference")
-            and (
-                r.get("eps") == 0.0
-                and r.get("kp_scale") == 1.0
-                and r.get("ki_scale") == 1.0
-                and r.get("kd_scale") == 1.0
-            )
-        ):
-            ref0[k] = r["var_n2"]
-        if r.get("controller") == "best-eps[oracle]":
-            best[k] = r["var_n2"]
-        if r.get("controller") == "best-eps[validation]":
-            best_val[k] = r["var_n2"]
-    for r in rows:
-        k = (r["profile"], r["seed"])
-        r["var_change_vs_eps0_pct"] = pct_change(r.get("var_n2"), ref0.get(k))
-        r["var_change_vs_best_pct"] = pct_change(r.get("var_n2"), best.get(k, best_val.get(k)))
-
-
-def _jsonable(v: Any) -> Any:
-    """JSON-safe copy: numpy scalars/arrays to Python, NaN/inf to None, GainPoint to dict."""
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, GainPoint):
-        return {
-            "eps": v.eps,
-            "kp_scale": v.kp_scale,
-            "ki_scale": v.ki_scale,
-            "kd_scale": v.kd_scale,
-        }
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, Path):
-        return str(v)
-    return v
-
-
-def jsonable(v: Any) -> Any:
-    """Public alias of the JSON conversion used for results.json."""
-    return _jsonable(v)

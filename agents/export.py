@@ -42,11 +42,12 @@ import gymnasium as gym
 import numpy as np
 
 import surftrack_env  # registers SurfTrack-v0
-from surftrack_env.util import atomic_write_bytes, atomic_write_text
+from surftrack_env.util import atomic_write_bytes, atomic_write_text, to_jsonable
 
 from .controllers import env_spaces
 from .onnx_policy import INPUT_NAME, MIN_OPSET, OUTPUT_NAME, SIDECAR_SCHEMA, OnnxPolicy, sha256_file
 from .rollout import run_episode
+from .rows import TRACK_PHASE
 from .sb3_tuner import REQUIRED_ENV_KEYS, ModelLoadError, SB3Tuner, _read_config, load_sb3_tuner
 from .schedule import SMOOTHING_METHODS, GainSchedule
 
@@ -95,13 +96,6 @@ class LoadedModel:
     def algo(self) -> str:
         """The SB3 algorithm class name ("PPO", "SAC", …)."""
         return type(self.tuner.model).__name__
-
-
-def _jsonable(obj: Any) -> Any:
-    """A JSON-safe copy (tuples → lists, numpy scalars → floats, anything else → str)."""
-    return json.loads(
-        json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
-    )
 
 
 def load_model(
@@ -267,7 +261,7 @@ def export_schedule(
                 "would stop mid-part — check the model and the cell settings on this profile"
             )
         lg = res.log
-        track = lg["phase"] == 1
+        track = lg["phase"] == TRACK_PHASE
         # the first track row is the last cycle of the approach (the cell labels a cycle after
         # running it): it ran with the reset gains and Δx = 0, before the policy's first decision
         track[np.argmax(track)] = False
@@ -300,7 +294,7 @@ def export_schedule(
                 for k, v in _source(m, command).items()
                 if k not in ("model_sha256", "export_command")
             }
-            | {"env_kwargs": _jsonable(kw)},
+            | {"env_kwargs": to_jsonable(kw)},
         )
     finally:
         env.close()
@@ -487,10 +481,10 @@ def export_onnx(
             "limits": {k: list(v) for k, v in asdict(tun.limits).items()},
             "base_gains": {"kp": tun.base.kp, "ki": tun.base.ki, "kd": tun.base.kd},
         },
-        "env_kwargs": _jsonable(m.env_kwargs),
+        "env_kwargs": to_jsonable(m.env_kwargs),
         # what any env running the policy must use: the training's interval and initial ε, and
         # the limits its actions are scaled to
-        "tuner_env_kwargs": _jsonable(
+        "tuner_env_kwargs": to_jsonable(
             {k: m.env_kwargs[k] for k in REQUIRED_ENV_KEYS if k in m.env_kwargs}
             | {"tuning_limits": asdict(tun.limits)}
         ),

@@ -1,6 +1,6 @@
 """Normal-force statistics of one episode, on the paper's terms, and their aggregation over seeds.
 
-Which samples count (``docs/interfaces.md``): the track phase (``phase == 1``) with the tool's
+Which samples count (``docs/interfaces.md``): the track phase (``phase == TRACK_PHASE``) with the tool's
 desired x (``x_d_mm``) outside every ``profile.trim_windows_mm`` window — the paper's exclusion of
 the approach/contact and separation stretches. All statistics use the *measured* normal force
 (``force_meas_n``, what the paper's HEX-70 reported).
@@ -22,6 +22,8 @@ import numpy as np
 
 from surftrack_env.profiles import Profile
 
+from .rows import METRIC_KEYS, TRACK_PHASE, EpisodeMetrics
+
 __all__ = [
     "METRIC_KEYS",
     "aggregate",
@@ -31,30 +33,6 @@ __all__ = [
     "track_mask",
 ]
 
-#: Per-episode numeric metrics that :func:`aggregate` summarises over seeds.
-METRIC_KEYS: tuple[str, ...] = (
-    "mean_n",
-    "min_n",
-    "max_n",
-    "var_n2",
-    "std_n",
-    "fluct_pct",
-    "band_n",
-    "rms_err_n",
-    "var_convex_n2",
-    "var_concave_n2",
-    "contact_loss_s",
-    "peak_force_n",
-    "peak_true_force_n",
-    "eps_mean",
-    "kp_mean",
-    "ki_mean",
-    "kd_mean",
-    "coverage",
-)
-
-_TRACK = 1  # index of "track" in surftrack_env.sim.cell.PHASES
-
 
 def track_mask(log: Mapping[str, np.ndarray], profile: Profile) -> np.ndarray:
     """Boolean mask of the samples that enter the statistics.
@@ -63,7 +41,7 @@ def track_mask(log: Mapping[str, np.ndarray], profile: Profile) -> np.ndarray:
     """
     phase = np.asarray(log["phase"])
     x = np.asarray(log["x_d_mm"], dtype=float)
-    mask = phase == _TRACK
+    mask = phase == TRACK_PHASE
     for a, b in profile.trim_windows_mm:
         mask &= ~((x >= a) & (x <= b))
     return mask
@@ -83,7 +61,7 @@ def _var(x: np.ndarray) -> float | None:
 
 def episode_metrics(
     log: Mapping[str, np.ndarray], profile: Profile, force_d_n: float
-) -> dict[str, Any]:
+) -> EpisodeMetrics:
     """Statistics of one episode's log.
 
     Args:
@@ -94,7 +72,7 @@ def episode_metrics(
         force_d_n: the set-point F_d [N] of the episode.
 
     Returns:
-        ``mean_n``, ``min_n``, ``max_n`` [N]; ``var_n2`` (population variance, ddof 0) [N²];
+        :class:`~agents.rows.EpisodeMetrics`: ``mean_n``, ``min_n``, ``max_n`` [N]; ``var_n2`` (population variance, ddof 0) [N²];
         ``std_n`` [N]; ``band_n`` = (max − min)/2 [N] and ``fluct_pct`` = band / F_d · 100 (the
         paper's Table 3 "±" rate); ``rms_err_n`` = √mean((F − F_d)²) [N]; ``var_convex_n2`` and
         ``var_concave_n2`` (None without such a region or samples in it); ``contact_loss_s``: time
@@ -128,18 +106,6 @@ def episode_metrics(
             fluct_pct=100.0 * band / fd,
             rms_err_n=float(np.sqrt(np.mean((fm - fd) ** 2))),
         )
-    else:
-        for k in (
-            "mean_n",
-            "min_n",
-            "max_n",
-            "var_n2",
-            "std_n",
-            "band_n",
-            "fluct_pct",
-            "rms_err_n",
-        ):
-            out[k] = None
     m_x = np.asarray(log["m_x_mm"], dtype=float)[mask]
     out["var_convex_n2"] = _var(fm[_region_mask(m_x, profile, "convex")])
     out["var_concave_n2"] = _var(fm[_region_mask(m_x, profile, "concave")])
@@ -150,11 +116,11 @@ def episode_metrics(
     for key in ("eps", "kp", "ki", "kd"):
         g = np.asarray(log[key], dtype=float)[mask]
         out[f"{key}_mean"] = float(g.mean()) if g.size else None
-    x_track = np.asarray(log["x_d_mm"], dtype=float)[np.asarray(log["phase"]) >= _TRACK]
+    x_track = np.asarray(log["x_d_mm"], dtype=float)[np.asarray(log["phase"]) >= TRACK_PHASE]
     span = profile.contact_end_mm - profile.contact_start_mm
     reached = float(x_track.max()) if x_track.size else profile.contact_start_mm
     out["coverage"] = float(np.clip((reached - profile.contact_start_mm) / span, 0.0, 1.0))
-    return out
+    return EpisodeMetrics(**out)
 
 
 def pct_change(value: float | None, reference: float | None) -> float | None:
@@ -183,18 +149,18 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float | None, float | Non
     return m, s, half
 
 
-def aggregate(rows: Sequence[Mapping[str, Any]], keys: Sequence[str] = METRIC_KEYS) -> dict:
-    """Summary over seeds of rows of one controller × profile.
+def aggregate(rows: Sequence[Any], keys: Sequence[str] = METRIC_KEYS) -> dict:
+    """Summary over seeds of rows (:class:`~agents.rows.ResultRow`) of one controller × profile.
 
     Returns ``{"n": seeds, "terminated": count, key: {"mean", "std", "ci95", "n"}, ...}``; a key
     whose values are all None maps to None (missing values are left out of the summary).
     """
     out: dict[str, Any] = {
         "n": len(rows),
-        "terminated": sum(1 for r in rows if r.get("terminated")),
+        "terminated": sum(1 for r in rows if r.terminated),
     }
     for k in keys:
-        vals = [r[k] for r in rows if r.get(k) is not None]
+        vals = [getattr(r, k) for r in rows if getattr(r, k) is not None]
         if not vals:
             out[k] = None
             continue

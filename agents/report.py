@@ -31,10 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from surftrack_env.util import atomic_write_text
+from surftrack_env.util import atomic_write_text, to_jsonable
 
-from .evaluation import ROW_KEYS, EvalConfig, EvalResult, jsonable
+from .evaluation import EvalConfig, EvalResult
 from .metrics import aggregate, pct_change
+from .rows import ROW_KEYS, ResultRow
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +118,7 @@ def _env_defaults() -> dict[str, Any]:
         for k, p in sig.parameters.items()
         if k != "self" and p.default is not inspect.Parameter.empty
     }
-    return jsonable({"kwargs": kw, "cell": dataclasses.asdict(CellConfig())})
+    return to_jsonable({"kwargs": kw, "cell": dataclasses.asdict(CellConfig())})
 
 
 def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = None) -> dict:
@@ -144,7 +145,7 @@ def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = No
         "seeds": list(cfg.seeds),
         "jobs": cfg.jobs,
         "select": sorted(cfg.select),
-        "grid": [jsonable(p) for p in cfg.grid],
+        "grid": [to_jsonable(p) for p in cfg.grid],
         "val_profiles": [p.name for p in cfg.val_profiles],
         "val_seeds": list(cfg.val_seeds),
         "profiles": [
@@ -169,38 +170,38 @@ def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = No
                 "label": c.label,
                 "kind": c.kind,
                 "role": c.role,
-                "point": jsonable(c.point) if c.point is not None else None,
+                "point": to_jsonable(c.point) if c.point is not None else None,
                 "path": c.path,
                 "action_mode": c.action_mode,
                 "required_env_kwargs": c.env_kwargs,
             }
             for c in res.controllers
         ]
-        meta["selections"] = jsonable(res.selections)
+        meta["selections"] = to_jsonable(res.selections)
         meta["wall_s"] = res.wall_s
         meta["n_episodes"] = res.n_episodes
-        meta["n_errors"] = sum(1 for r in res.rows if r.get("error"))
+        meta["n_errors"] = sum(1 for r in res.rows if r.error)
     return meta
 
 
-def summarise(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
+def summarise(rows: Sequence[ResultRow]) -> dict[tuple[str, str], dict[str, Any]]:
     """(profile, controller) → :func:`~agents.metrics.aggregate` of its rows (errors left out),
     plus ``role``, ``kind``, ``eps`` and ``force_d_n``."""
-    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    groups: dict[tuple[str, str], list[ResultRow]] = {}
     for r in rows:
-        groups.setdefault((r["profile"], r["controller"]), []).append(r)
+        groups.setdefault((r.profile, r.controller), []).append(r)
     out = {}
     for k, rs in groups.items():
-        ok = [r for r in rs if not r.get("error")]
+        ok = [r for r in rs if not r.error]
         agg = aggregate(ok)
         agg["errors"] = len(rs) - len(ok)
         first = rs[0]
         agg.update(
-            role=first.get("role"),
-            kind=first.get("kind"),
-            eps=first.get("eps"),
-            force_d_n=next((r["force_d_n"] for r in ok if r.get("force_d_n")), None),
-            selected_from=first.get("selected_from"),
+            role=first.role,
+            kind=first.kind,
+            eps=first.eps,
+            force_d_n=next((r.force_d_n for r in ok if r.force_d_n), None),
+            selected_from=first.selected_from,
         )
         out[k] = agg
     return out
@@ -509,21 +510,19 @@ def _grid_section(
     res: EvalResult, summ: Mapping[tuple[str, str], dict], profiles: Sequence[str]
 ) -> str:
     grid_rows = [
-        r
-        for r in res.rows
-        if r.get("kind") == "fixed" and r.get("role") in ("grid", "baseline", "reference")
+        r for r in res.rows if r.kind == "fixed" and r.role in ("grid", "baseline", "reference")
     ]
-    if not any(r.get("role") == "grid" for r in res.rows):
+    if not any(r.role == "grid" for r in res.rows):
         return ""
     out = ["## Fixed-gain grid search (variance N², seed mean)"]
     for p in profiles:
         pts: dict[tuple[float, str], float] = {}
         for r in grid_rows:
-            if r["profile"] != p:
+            if r.profile != p:
                 continue
             g = _gains_label(r)
-            agg = summ.get((p, r["controller"]))
-            pts[(r["eps"], g)] = _m(agg, "var_n2")
+            agg = summ.get((p, r.controller))
+            pts[(r.eps, g)] = _m(agg, "var_n2")
         gains = sorted({k[1] for k in pts})
         epss = sorted({k[0] for k in pts})
         body = [[f"{e:g}", *(_g(pts.get((e, g))) for g in gains)] for e in epss]
@@ -547,8 +546,8 @@ def _at_edge(res: EvalResult, cfg: EvalConfig) -> list[str]:
     return out
 
 
-def _gains_label(r: Mapping[str, Any]) -> str:
-    return f"Kp×{r['kp_scale']:g} Ki×{r['ki_scale']:g} Kd×{r['kd_scale']:g}"
+def _gains_label(r: ResultRow) -> str:
+    return f"Kp×{r.kp_scale:g} Ki×{r.ki_scale:g} Kd×{r.kd_scale:g}"
 
 
 def _render(
@@ -566,7 +565,7 @@ def _render(
         + f" · surftrack {meta['versions'].get('surftrack')} · wall {res.wall_s:.0f} s for "
         f"{res.n_episodes} episodes ({cfg.jobs} process{'es' if cfg.jobs > 1 else ''})",
         f"- seeds: {', '.join(map(str, cfg.seeds))}; env kwargs: "
-        f"`{json.dumps(jsonable(cfg.env_kwargs)) if cfg.env_kwargs else 'defaults'}` (paper settings: "
+        f"`{json.dumps(to_jsonable(cfg.env_kwargs)) if cfg.env_kwargs else 'defaults'}` (paper settings: "
         "exp2's F_d and gains for exp2, exp1's for every other profile)",
         "- statistics: measured normal force, track phase only, samples whose x_d lies outside the "
         "profile's trim windows (the paper's excluded approach and separation data); variance = "
@@ -608,7 +607,7 @@ def _render(
             f"{len(cfg.val_profiles)} validation profiles × seeds {cfg.val_seeds} by the lowest mean "
             f"variance/F_d²: {picks or 'none (no candidates ran)'}."
         )
-    errors = [r for r in res.rows if r.get("error")]
+    errors = [r for r in res.rows if r.error]
     lines.append("")
     paper_profs = [p for p in profiles if p in ("exp1", "exp2")]
     if paper_profs:
@@ -633,10 +632,7 @@ def _render(
         lines += [g, ""]
     if errors:
         lines += ["## Failed episodes", ""]
-        lines += [
-            f"- {r['profile']} · {r['controller']} · seed {r['seed']}: {r['error']}"
-            for r in errors[:50]
-        ]
+        lines += [f"- {r.profile} · {r.controller} · seed {r.seed}: {r.error}" for r in errors[:50]]
         lines.append("")
     lines += ["## Files", ""]
     lines += ["- `results.json`, `results.csv`: one row per controller × profile × seed"]
@@ -650,8 +646,7 @@ def _render(
 
 
 def _csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
-    extra = sorted({k for r in rows for k in r} - set(ROW_KEYS))
-    cols = list(ROW_KEYS) + extra
+    cols = list(ROW_KEYS)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
@@ -691,16 +686,16 @@ def _plots(res: EvalResult, cfg: EvalConfig, out: Path) -> list[Path]:
         grid_pts = []
         for r_ in res.rows:
             if (
-                r_["profile"] == p
-                and r_.get("kind") == "fixed"
-                and r_.get("role") in ("grid", "baseline", "reference")
+                r_.profile == p
+                and r_.kind == "fixed"
+                and r_.role in ("grid", "baseline", "reference")
             ):
-                agg = summ.get((p, r_["controller"]))
-                if agg and agg.get("var_n2") and r_["seed"] == cfg.seeds[0]:
+                agg = summ.get((p, r_.controller))
+                if agg and agg.get("var_n2") and r_.seed == cfg.seeds[0]:
                     grid_pts.append(
-                        (r_["eps"], _gains_label(r_), agg["var_n2"]["mean"], agg["var_n2"]["std"])
+                        (r_.eps, _gains_label(r_), agg["var_n2"]["mean"], agg["var_n2"]["std"])
                     )
-        if any(r_.get("role") == "grid" for r_ in res.rows) and grid_pts:
+        if any(r_.role == "grid" for r_ in res.rows) and grid_pts:
             r = plot_eps_grid(grid_pts, p, pdir / f"eps_grid_{_safe(p)}.png")
             if r:
                 paths.append(r)
@@ -730,10 +725,10 @@ def write_outputs(
     except Exception:  # a plotting problem must not lose the numbers
         log.exception("plotting failed; writing the results without plots")
         plots = []
-    rows = [jsonable(r) for r in res.rows]
+    rows = [to_jsonable(r) for r in res.rows]
     paths = {"csv": out / "results.csv", "json": out / "results.json", "report": out / "report.md"}
     atomic_write_text(paths["csv"], _csv_text(rows))
-    doc = {"meta": jsonable(meta), "rows": rows, "validation_rows": jsonable(res.val_rows)}
+    doc = {"meta": to_jsonable(meta), "rows": rows, "validation_rows": to_jsonable(res.val_rows)}
     atomic_write_text(paths["json"], json.dumps(doc, indent=1, allow_nan=False) + "\n")
     atomic_write_text(paths["report"], _render(res, cfg, meta, plots, out))
     for i, p in enumerate(plots):

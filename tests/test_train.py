@@ -416,7 +416,7 @@ def test_zoo_strings_evaluate_without_builtins() -> None:
         resolve_spec(
             "ppo",
             {"policy": "MlpPolicy", "n_timesteps": 8},
-            {"policy_kwargs": {"activation_fn": "nn.Linear"}},
+            {"policy_kwargs": {"activation_fn": "dict"}},
         )
 
 

@@ -261,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     partial.unlink(missing_ok=True)
     print(_summary(res, cfg))
     print(f"\nreport: {paths['report']}\nresults: {paths['json']}, {paths['csv']}")
-    n_err = sum(1 for r in res.rows if r.get("error"))
+    n_err = sum(1 for r in res.rows if r.error)
     if n_err:
         print(f"{n_err} episode(s) failed; see the report", file=sys.stderr)
         return 1

@@ -1,0 +1,154 @@
+"""The typed records of an evaluation: one episode's statistics and one result row.
+
+:class:`EpisodeMetrics` is what :func:`agents.metrics.episode_metrics` computes from a log;
+:class:`ResultRow` is one controller × profile × seed of ``results.json`` / ``results.csv``
+(:mod:`agents.evaluation` builds them, :mod:`agents.report` and the tests read them). The key lists
+:data:`METRIC_KEYS` and :data:`ROW_KEYS` are derived from these classes, so each field is spelt
+once.
+
+:data:`TRACK_PHASE` is the value of the log's ``phase`` column during tracking (an index into the
+sim's :data:`~surftrack_env.sim.cell.PHASES`); every statistic counts only those samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from surftrack_env.sim.cell import PHASES
+
+from .baselines import GainPoint
+
+__all__ = [
+    "METRIC_KEYS",
+    "ROW_KEYS",
+    "TRACK_PHASE",
+    "EpisodeMetrics",
+    "ResultRow",
+]
+
+#: ``log["phase"]`` of the track phase (approach 0, track 1, retract 2, done 3).
+TRACK_PHASE: int = PHASES.index("track")
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """Normal-force statistics of one episode (see :func:`agents.metrics.episode_metrics`).
+
+    Force statistics are None when no sample counts; units are in the names (N, N², s, %).
+    """
+
+    mean_n: float | None = None
+    min_n: float | None = None
+    max_n: float | None = None
+    var_n2: float | None = None
+    std_n: float | None = None
+    fluct_pct: float | None = None
+    band_n: float | None = None
+    rms_err_n: float | None = None
+    var_convex_n2: float | None = None
+    var_concave_n2: float | None = None
+    contact_loss_s: float | None = None
+    peak_force_n: float | None = None
+    peak_true_force_n: float | None = None
+    eps_mean: float | None = None
+    kp_mean: float | None = None
+    ki_mean: float | None = None
+    kd_mean: float | None = None
+    coverage: float | None = None
+    n_samples: int = 0
+    track_s: float = 0.0
+
+
+#: Per-episode numeric metrics that :func:`agents.metrics.aggregate` summarises over seeds.
+METRIC_KEYS: tuple[str, ...] = tuple(
+    f.name for f in dataclasses.fields(EpisodeMetrics) if f.name not in ("n_samples", "track_s")
+)
+
+
+@dataclass(frozen=True)
+class ResultRow:
+    """One episode of one controller on one profile, on the paper's terms.
+
+    Attributes:
+        profile, profile_sha256: the profile's name and checksum.
+        controller, role, kind: the report's controller label, its role (``baseline``,
+            ``reference``, ``grid``, ``best_eps``, ``best_gains``, ``learned``) and kind
+            (``fixed``, ``sb3``, ``schedule``, ``onnx``).
+        eps, kp_scale, ki_scale, kd_scale: the fixed setting (None for learned controllers).
+        seed: the episode seed; force_d_n: its set-point F_d [N]; dx_mm: its path step [mm].
+        var_change_vs_eps0_pct, var_change_vs_best_pct: paired (same seed) variance change vs
+            ε = 0 and vs the best fixed ε [%].
+        terminated, termination_reason: a safety stop and its reason.
+        n_decisions, reward, wall_s: decisions taken, the return and the episode's wall time [s].
+        selected_from: for a selected best point, the grid point it is.
+        error: why the episode failed (the other statistics are then None).
+        The other fields are :class:`EpisodeMetrics`'.
+    """
+
+    profile: str
+    controller: str = ""
+    role: str = ""
+    kind: str = ""
+    eps: float | None = None
+    kp_scale: float | None = None
+    ki_scale: float | None = None
+    kd_scale: float | None = None
+    seed: int = 0
+    force_d_n: float | None = None
+    mean_n: float | None = None
+    min_n: float | None = None
+    max_n: float | None = None
+    var_n2: float | None = None
+    std_n: float | None = None
+    fluct_pct: float | None = None
+    band_n: float | None = None
+    rms_err_n: float | None = None
+    var_change_vs_eps0_pct: float | None = None
+    var_change_vs_best_pct: float | None = None
+    var_convex_n2: float | None = None
+    var_concave_n2: float | None = None
+    contact_loss_s: float | None = None
+    peak_force_n: float | None = None
+    peak_true_force_n: float | None = None
+    terminated: bool | None = None
+    termination_reason: str | None = None
+    eps_mean: float | None = None
+    kp_mean: float | None = None
+    ki_mean: float | None = None
+    kd_mean: float | None = None
+    coverage: float | None = None
+    n_samples: int | None = None
+    track_s: float | None = None
+    n_decisions: int | None = None
+    reward: float | None = None
+    wall_s: float | None = None
+    selected_from: str | None = None
+    profile_sha256: str = ""
+    error: str | None = None
+    dx_mm: float | None = None
+
+    @property
+    def point(self) -> GainPoint | None:
+        """The fixed setting as a :class:`GainPoint` (None for learned controllers)."""
+        if self.kind != "fixed" or self.eps is None:
+            return None
+        return GainPoint(
+            self.eps,
+            1.0 if self.kp_scale is None else self.kp_scale,
+            1.0 if self.ki_scale is None else self.ki_scale,
+            1.0 if self.kd_scale is None else self.kd_scale,
+        )
+
+    def replace(self, **changes: Any) -> ResultRow:
+        """A copy with `changes` (field names of this class)."""
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The row as a plain dict in :data:`ROW_KEYS` order."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+#: Keys of every row, in the results.json / results.csv column order.
+ROW_KEYS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(ResultRow))
