@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
 from surftrack_env.env import OBS_DIM, EnvError, SurfTrackEnv
 from surftrack_env.profiles import SegmentBuilder
-from surftrack_env.sim.cell import LOG_FIELDS
+from surftrack_env.sim.cell import LOG_FIELDS, PHASES
 
 
 def _short(length_mm: float = 16.0):
@@ -85,7 +85,7 @@ def test_episode_runs_to_truncation_with_a_complete_log(short_profile):
     assert info["eps"] == pytest.approx(0.12)
     log = env.episode_log()
     assert set(LOG_FIELDS) <= set(log)
-    track = log["phase"] == 1
+    track = log["phase"] == PHASES.index("track")
     assert log["force_meas_n"][track].mean() == pytest.approx(15.0, abs=0.15)
     assert log["phase"][-1] == 3  # lifted off: the log holds the whole run
     # progress observation went from ~0 to ~1

@@ -21,25 +21,10 @@ from agents import controllers as ctl
 from agents.baselines import FixedGainsTuner, GainPoint, GridError, best_point, parse_values
 from agents.controllers import ControllerSpecError, parse_controller
 from agents.metrics import episode_metrics, mean_ci95, pct_change, track_mask
+from agents.rows import ROW_KEYS, ResultRow
 from agents.sb3_tuner import ModelLoadError, load_sb3_tuner
 from surftrack_env.profiles import Profile, SegmentBuilder
 from train import evaluate
-
-REQUIRED_ROW_KEYS = {
-    "profile",
-    "controller",
-    "eps",
-    "seed",
-    "mean_n",
-    "min_n",
-    "max_n",
-    "var_n2",
-    "std_n",
-    "fluct_pct",
-    "contact_loss_s",
-    "peak_force_n",
-    "terminated",
-}
 
 
 def _tiny_profile() -> Profile:
@@ -100,32 +85,32 @@ def test_metrics_hand_values() -> None:
     assert mask.tolist() == [False, False, False, True, True, True, True, True, True] + [False] * 3
     m = episode_metrics(log, prof, force_d_n=15.0)
     f = np.array([14.0, 15.0, 16.0, 13.0, 17.0, 15.0])
-    assert m["n_samples"] == 6
-    assert m["track_s"] == pytest.approx(0.06)
-    assert m["mean_n"] == pytest.approx(f.mean())
-    assert m["min_n"] == 13.0 and m["max_n"] == 17.0
-    assert m["var_n2"] == pytest.approx(np.var(f))
-    assert m["std_n"] == pytest.approx(np.std(f))
-    assert m["band_n"] == pytest.approx(2.0)
-    assert m["fluct_pct"] == pytest.approx(100 * 2.0 / 15.0)
-    assert m["rms_err_n"] == pytest.approx(math.sqrt(np.mean((f - 15.0) ** 2)))
+    assert m.n_samples == 6
+    assert m.track_s == pytest.approx(0.06)
+    assert m.mean_n == pytest.approx(f.mean())
+    assert m.min_n == 13.0 and m.max_n == 17.0
+    assert m.var_n2 == pytest.approx(np.var(f))
+    assert m.std_n == pytest.approx(np.std(f))
+    assert m.band_n == pytest.approx(2.0)
+    assert m.fluct_pct == pytest.approx(100 * 2.0 / 15.0)
+    assert m.rms_err_n == pytest.approx(math.sqrt(np.mean((f - 15.0) ** 2)))
     # convex region 4–6 mm: samples at 4.5, 5.0 (15, 16); concave 8–10 mm: 8.5, 9.0, 10.0
-    assert m["var_convex_n2"] == pytest.approx(np.var([15.0, 16.0]))
-    assert m["var_concave_n2"] == pytest.approx(np.var([13.0, 17.0, 15.0]))
+    assert m.var_convex_n2 == pytest.approx(np.var([15.0, 16.0]))
+    assert m.var_concave_n2 == pytest.approx(np.var([13.0, 17.0, 15.0]))
     # no contact at x = 4.5 and 10.0 among the counted samples
-    assert m["contact_loss_s"] == pytest.approx(0.02)
+    assert m.contact_loss_s == pytest.approx(0.02)
     # the peak covers the whole episode, trimmed and approach samples included
-    assert m["peak_force_n"] == 99.0
-    assert m["peak_true_force_n"] == 99.5
-    assert m["eps_mean"] == pytest.approx(0.12)
-    assert m["coverage"] == pytest.approx(1.0)
+    assert m.peak_force_n == 99.0
+    assert m.peak_true_force_n == 99.5
+    assert m.eps_mean == pytest.approx(0.12)
+    assert m.coverage == pytest.approx(1.0)
 
 
 def test_metrics_without_counted_samples_and_region() -> None:
     log, prof = _synthetic_log()
     log = dict(log, phase=np.zeros(12))
     m = episode_metrics(log, prof, 15.0)
-    assert m["n_samples"] == 0 and m["var_n2"] is None and m["var_convex_n2"] is None
+    assert m.n_samples == 0 and m.var_n2 is None and m.var_convex_n2 is None
     with pytest.raises(ValueError, match="force_d_n"):
         episode_metrics(log, prof, 0.0)
 
@@ -157,9 +142,9 @@ def test_parse_values_and_grid() -> None:
 def test_best_point_skips_terminated() -> None:
     a, b = GainPoint(0.0), GainPoint(0.1)
     rows = [
-        {"point": a, "var_n2": 0.06, "force_d_n": 15.0},
-        {"point": b, "var_n2": 0.01, "force_d_n": 15.0, "terminated": True},
-        {"point": b, "var_n2": 0.01, "force_d_n": 15.0},
+        ResultRow("p", kind="fixed", eps=a.eps, var_n2=0.06, force_d_n=15.0),
+        ResultRow("p", kind="fixed", eps=b.eps, var_n2=0.01, force_d_n=15.0, terminated=True),
+        ResultRow("p", kind="fixed", eps=b.eps, var_n2=0.01, force_d_n=15.0),
     ]
     assert best_point(rows, [a, b])[0] == a
     assert best_point(rows[2:], [a, b]) == (b, 0.01)
@@ -362,7 +347,7 @@ def test_baseline_cli_run_writes_everything(tmp_path, tiny_csv) -> None:
     rows = doc["rows"]
     assert {r["controller"] for r in rows} == {"eps=0", "eps=0.12", "best-eps[oracle]"}
     for r in rows:
-        assert set(r) >= REQUIRED_ROW_KEYS
+        assert set(r) == set(ROW_KEYS)
         assert r["terminated"] is False and r["var_n2"] > 0
     by = {r["controller"]: r for r in rows}
     assert by["eps=0"]["var_change_vs_eps0_pct"] == 0.0
@@ -370,7 +355,7 @@ def test_baseline_cli_run_writes_everything(tmp_path, tiny_csv) -> None:
     assert best["eps"] == min((0.0, 0.12), key=lambda e: by[f"eps={e:g}"]["var_n2"])
     with (out / "results.csv").open() as fh:
         csv_rows = list(csv.DictReader(fh))
-    assert len(csv_rows) == len(rows) and set(csv_rows[0]) >= REQUIRED_ROW_KEYS
+    assert len(csv_rows) == len(rows) and list(csv_rows[0]) == list(ROW_KEYS)
     report = (out / "report.md").read_text()
     assert "Table 3" in report and "fuzzy PI" in report and "best-eps[oracle]" in report
     assert (out / "plots" / "force_vs_x_tiny.png").stat().st_size > 1000

@@ -21,6 +21,7 @@ import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
 from agents.export import export_onnx, load_model
 from agents.onnx_policy import OnnxPolicy, OnnxPolicyError, OnnxPolicyTuner
 from agents.rollout import make_env_kwargs, run_episode
+from agents.rows import TRACK_PHASE
 from agents.schedule import GainSchedule, ScheduleError, ScheduleTuner, reduce_to_grid, smooth
 from surftrack_env.controller import ControllerGains
 from surftrack_env.profiles import SegmentBuilder
@@ -501,7 +502,7 @@ def test_exported_tuners_replay_the_policy(exported: Path, ppo_run: Path, profil
     torch_log, onnx_log, sched_log = logs.values()
     for c in ("eps", "kp", "ki", "kd"):
         np.testing.assert_allclose(onnx_log[c], torch_log[c], atol=1e-5 * torch_log[c].max())
-    track = torch_log["phase"] == 1
-    f_var = [np.var(lg["force_meas_n"][lg["phase"] == 1]) for lg in logs.values()]
+    track = torch_log["phase"] == TRACK_PHASE
+    f_var = [np.var(lg["force_meas_n"][lg["phase"] == TRACK_PHASE]) for lg in logs.values()]
     assert f_var[1] == pytest.approx(f_var[0], rel=1e-3)
     assert np.mean(np.abs(sched_log["eps"][track] - torch_log["eps"][track])) < 0.1
