@@ -49,4 +49,4 @@ def test_documented_zoo_command_trains_with_our_hyperparameter_file(tmp_path: Pa
     assert (run / "SurfTrack-v0.zip").is_file(), out[-4000:]
     assert (run / "SurfTrack-v0" / "vecnormalize.pkl").is_file()  # normalize: true was read
     config = (run / "SurfTrack-v0" / "config.yml").read_text()
-    assert "eps_gains" in config  # env_kwargs from the YAML file reached the zoo
+    assert "log_std_init=-0.5" in config  # our hyperparameter file was used
