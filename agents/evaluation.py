@@ -70,6 +70,7 @@ __all__ = [
     "Runner",
     "finish_rows",
     "make_jobs",
+    "numbered",
     "profile_choices",
     "resolve_controllers",
     "resolve_profiles",
@@ -136,14 +137,11 @@ def resolve_profiles(specs: Iterable[str]) -> list[Profile]:
                 out.append(p)
     if not out:
         raise ProfileError(f"no profiles given; valid: {profile_choices()}")
-    names: dict[str, int] = {}
     final = []
-    for p in out:
-        n = names.get(p.name, 0) + 1
-        names[p.name] = n
-        if n > 1:
+    for p, name in zip(out, numbered([p.name for p in out], "#"), strict=True):
+        if name != p.name:
             p = Profile(
-                name=f"{p.name}#{n}",
+                name=name,
                 x_mm=p.x_mm,
                 z_mm=p.z_mm,
                 contact_start_mm=p.contact_start_mm,
@@ -155,6 +153,18 @@ def resolve_profiles(specs: Iterable[str]) -> list[Profile]:
             )
         final.append(p)
     return final
+
+
+def numbered(names: Sequence[str], sep: str) -> list[str]:
+    """`names` with the second, third … occurrence of a name suffixed ``<sep>2``, ``<sep>3`` …
+    (report labels must be unique)."""
+    seen: dict[str, int] = {}
+    out = []
+    for name in names:
+        n = seen.get(name, 0) + 1
+        seen[name] = n
+        out.append(name if n == 1 else f"{name}{sep}{n}")
+    return out
 
 
 def validate_env_kwargs(

@@ -11,7 +11,7 @@ from typing import Any, TypeVar
 
 import pytest
 
-from surftrack_env.profiles import Profile
+from surftrack_env.profiles import Profile, SegmentBuilder
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -34,19 +34,19 @@ def wait_for(
         time.sleep(poll_s)
 
 
-@pytest.fixture(scope="module")
-def profile_csv_of(tmp_path_factory: pytest.TempPathFactory) -> Callable[[Profile], Path]:
-    """``profile_csv_of(profile)`` writes `profile` as ``<tmp>/<name>.csv`` (+ its sidecar) once
-    per module and returns the path (what ``--profiles`` / ``profile:`` accept)."""
-    folder = tmp_path_factory.mktemp("profiles")
-
-    def write(profile: Profile) -> Path:
-        path = folder / f"{profile.name}.csv"
-        if not path.exists():
-            profile.to_csv(path)
-        return path
-
-    return write
+def short_flat_profile(name: str = "short22", length_mm: float = 22.0) -> Profile:
+    """A flat profile, contact from 2.5 mm to 2 mm before its end: ≈ 58 decisions per episode
+    at 1.2 mm/s (the tiny budgets of the training tests)."""
+    return (
+        SegmentBuilder()
+        .flat(length_mm)
+        .build(
+            name,
+            contact_start_mm=2.5,
+            contact_end_mm=length_mm - 2.0,
+            trim_windows_mm=((2.5, 2.8),),
+        )
+    )
 
 
 def result_rows(out_dir: Path) -> list[dict[str, Any]]:

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from conftest import result_rows
 from gymnasium import spaces
 
 from agents import controllers as ctl
@@ -401,7 +402,7 @@ def test_learned_model_end_to_end(tmp_path, tiny_csv) -> None:
         ]
     )
     assert rc == 0
-    rows = json.loads((out / "results.json").read_text())["rows"]
+    rows = result_rows(out)
     learned = [r for r in rows if r["kind"] == "sb3"]
     assert len(learned) == 1 and learned[0]["eps"] is None
     assert learned[0]["controller"].startswith("ppo:")
@@ -476,7 +477,7 @@ def test_schedule_runs_only_on_its_profile(tmp_path, tiny_csv, capsys) -> None:
         ]
     )
     assert rc == 0
-    rows = json.loads((out / "results.json").read_text())["rows"]
+    rows = result_rows(out)
     sched = [r for r in rows if r["kind"] == "schedule"]
     assert len(sched) == 1 and sched[0]["error"] is None
     assert 0.05 < sched[0]["eps_mean"] < 0.25  # ε ramps along x
@@ -508,3 +509,10 @@ def test_model_file_companions(tmp_path) -> None:
         ck / "ppo_vecnormalize_2000_steps.pkl",
         run / "config.yml",
     )
+
+
+def test_duplicate_names_are_numbered() -> None:
+    from agents.evaluation import numbered
+
+    assert numbered(["a", "b", "a", "a"], "#") == ["a", "b", "a#2", "a#3"]
+    assert numbered(["eps=0", "eps=0"], " #") == ["eps=0", "eps=0 #2"]

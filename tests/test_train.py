@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import REPO, tensorboard_scalar_count, wait_for
+from conftest import REPO, short_flat_profile, tensorboard_scalar_count, wait_for
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -26,7 +26,6 @@ from agents.training import (
     find_checkpoint,
     train,
 )
-from surftrack_env.profiles import SegmentBuilder
 from surftrack_env.util import ConfigValueError, parse_key_values, parse_value
 from train.train import main
 
@@ -37,11 +36,7 @@ TINY_PPO = ["n_steps:64", "batch_size:32", "n_epochs:1"]
 @pytest.fixture(scope="module")
 def short_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 22 mm flat profile: contact 2.5–20 mm, ≈ 58 decisions per episode at 1.2 mm/s."""
-    prof = (
-        SegmentBuilder()
-        .flat(22.0)
-        .build("short22", contact_start_mm=2.5, contact_end_mm=20.0, trim_windows_mm=((2.5, 2.8),))
-    )
+    prof = short_flat_profile()
     path = tmp_path_factory.mktemp("profiles") / "short22.csv"
     prof.to_csv(path)
     return path

@@ -10,19 +10,13 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import REPO
-
-from surftrack_env.profiles import SegmentBuilder
+from conftest import REPO, short_flat_profile
 
 pytest.importorskip("rl_zoo3", reason="rl_zoo3 is in the 'zoo' extra (pip install -e '.[zoo]')")
 
 
 def test_documented_zoo_command_trains_with_our_hyperparameter_file(tmp_path: Path) -> None:
-    prof = (
-        SegmentBuilder()
-        .flat(22.0)
-        .build("short22", contact_start_mm=2.5, contact_end_mm=20.0, trim_windows_mm=((2.5, 2.8),))
-    )
+    prof = short_flat_profile()
     csv = tmp_path / "short22.csv"
     prof.to_csv(csv)
     logs = tmp_path / "logs"

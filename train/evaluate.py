@@ -114,11 +114,12 @@ def build_config(args: argparse.Namespace):
     """Resolve profiles, controllers (loading and checking every learned one), grids and env
     kwargs into an :class:`agents.evaluation.EvalConfig` — everything that can fail before
     simulating fails here."""
+    from dataclasses import replace
     from datetime import datetime
 
     from agents.baselines import GainPoint, grid_points, parse_values
     from agents.controllers import ControllerSpec, parse_controller, preflight
-    from agents.evaluation import EvalConfig, resolve_profiles, validate_env_kwargs
+    from agents.evaluation import EvalConfig, numbered, resolve_profiles, validate_env_kwargs
     from surftrack_env.util import parse_key_values
 
     if args.seeds < 1 or args.val_seeds < 1:
@@ -136,23 +137,15 @@ def build_config(args: argparse.Namespace):
     for text in (args.controller or []) + learned_text:
         spec = parse_controller(text)
         if spec.kind == "sb3" and args.load_best:
-            from dataclasses import replace
-
             spec = replace(spec, prefer_best=True)
         if spec.kind == "fixed" and any(s.point == spec.point for s in specs):
             continue
         specs.append(spec)
     specs = preflight(specs)  # loads every learned controller once; raises before simulating
-    seen: dict[str, int] = {}
-    unique = []
-    for s in specs:
-        n = seen.get(s.label, 0) + 1
-        seen[s.label] = n
-        if n > 1:
-            from dataclasses import replace
-
-            s = replace(s, label=f"{s.label} #{n}")
-        unique.append(s)
+    labels = numbered([s.label for s in specs], " #")
+    unique = [
+        s if s.label == lab else replace(s, label=lab) for s, lab in zip(specs, labels, strict=True)
+    ]
     kp, ki, kd = (
         parse_values(args.kp_grid, "--kp-grid"),
         parse_values(args.ki_grid, "--ki-grid"),
