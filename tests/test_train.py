@@ -494,7 +494,7 @@ def test_sigint_to_a_subprocess_run_saves_and_resumes(short_csv: Path, tmp_path:
     (run,) = wait_for(lambda: run_dirs(logs), what="the run folder")
     # two PPO updates logged (each after a 2 × 64-step rollout), then a Ctrl-C mid-run
     wait_for(
-        lambda: tensorboard_scalar_count(run / "tb", "time/iterations") >= 2,
+        lambda: tensorboard_scalar_count(run / "tb", "train/loss") >= 2,
         timeout_s=120,
         what="two logged PPO iterations",
     )
