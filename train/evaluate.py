@@ -27,35 +27,10 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
 
 log = logging.getLogger("surftrack.evaluate")
 
 DEFAULT_EPS = "0,0.12,0.15,0.5"
-
-
-def _parse_env_kwargs(items: list[str] | None) -> dict[str, Any]:
-    """``k:v`` items → dict; v is a YAML scalar or flow mapping/list; mappings given twice merge."""
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, text = item.partition(":")
-        key = key.strip()
-        if not sep or not key.isidentifier():
-            raise ValueError(
-                f"--env-kwargs {item!r}: expected KEY:VALUE, e.g. dx_mm:0.012 or "
-                "'cell:{stiffness_n_mm: 18}'"
-            )
-        try:
-            val = yaml.safe_load(text) if text.strip() else None
-        except yaml.YAMLError as exc:
-            raise ValueError(f"--env-kwargs {item!r}: value is not valid YAML ({exc})") from None
-        if isinstance(val, dict) and isinstance(out.get(key), dict):
-            out[key] = {**out[key], **val}
-        else:
-            out[key] = val
-    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -139,11 +114,13 @@ def build_config(args: argparse.Namespace):
     """Resolve profiles, controllers (loading and checking every learned one), grids and env
     kwargs into an :class:`agents.evaluation.EvalConfig` — everything that can fail before
     simulating fails here."""
+    from dataclasses import replace
     from datetime import datetime
 
     from agents.baselines import GainPoint, grid_points, parse_values
     from agents.controllers import ControllerSpec, parse_controller, preflight
-    from agents.evaluation import EvalConfig, resolve_profiles, validate_env_kwargs
+    from agents.evaluation import EvalConfig, numbered, resolve_profiles, validate_env_kwargs
+    from surftrack_env.util import parse_key_values
 
     if args.seeds < 1 or args.val_seeds < 1:
         raise ValueError("--seeds and --val-seeds must be ≥ 1")
@@ -160,23 +137,15 @@ def build_config(args: argparse.Namespace):
     for text in (args.controller or []) + learned_text:
         spec = parse_controller(text)
         if spec.kind == "sb3" and args.load_best:
-            from dataclasses import replace
-
             spec = replace(spec, prefer_best=True)
         if spec.kind == "fixed" and any(s.point == spec.point for s in specs):
             continue
         specs.append(spec)
     specs = preflight(specs)  # loads every learned controller once; raises before simulating
-    seen: dict[str, int] = {}
-    unique = []
-    for s in specs:
-        n = seen.get(s.label, 0) + 1
-        seen[s.label] = n
-        if n > 1:
-            from dataclasses import replace
-
-            s = replace(s, label=f"{s.label} #{n}")
-        unique.append(s)
+    labels = numbered([s.label for s in specs], " #")
+    unique = [
+        s if s.label == lab else replace(s, label=lab) for s, lab in zip(specs, labels, strict=True)
+    ]
     kp, ki, kd = (
         parse_values(args.kp_grid, "--kp-grid"),
         parse_values(args.ki_grid, "--ki-grid"),
@@ -198,7 +167,7 @@ def build_config(args: argparse.Namespace):
                 "(a gain schedule runs only on the profile it was exported for)"
             )
     val_profiles = resolve_profiles([args.val_profiles]) if "validation" in select else []
-    env_kwargs = _parse_env_kwargs(args.env_kwargs)
+    env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True)
     validate_env_kwargs(env_kwargs, unique, profiles[0])
     out = Path(args.out or f"runs/eval_{datetime.now().strftime('%Y%m%d_%H%M%S')}")
     seeds = [args.seed_offset + i for i in range(args.seeds)]
@@ -285,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     partial.unlink(missing_ok=True)
     print(_summary(res, cfg))
     print(f"\nreport: {paths['report']}\nresults: {paths['json']}, {paths['csv']}")
-    n_err = sum(1 for r in res.rows if r.get("error"))
+    n_err = sum(1 for r in res.rows if r.error)
     if n_err:
         print(f"{n_err} episode(s) failed; see the report", file=sys.stderr)
         return 1
