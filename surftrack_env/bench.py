@@ -5,8 +5,10 @@
 
 1. a full episode of ``SurfTrack-v0`` on the profile with a fixed ε (reset included), timing the
    env's control cycles;
-2. raw ``stepSimulation`` of the same scene (the TX90 pressed on the part, motors holding, the
-   contact planes in place): the physics alone, per control cycle (``physics_hz/control_hz`` steps);
+2. raw ``stepSimulation`` of the same scene (the TX90 pressed on the part, motors holding; the
+   ideal cell's contact planes in place — the as-printed cell has none, its contact is solved per
+   cycle outside the engine): the physics alone, per control cycle (``physics_hz/control_hz``
+   steps);
 
 and reports cycles/s, the real-time factor (simulated s per wall s), the env's overhead over the
 physics (everything that is not ``stepSimulation``: controller, kinematics, sensor, contact
@@ -28,9 +30,11 @@ from .controller import ControllerGains
 from .env import SurfTrackEnv
 
 
-def run_benchmark(profile: str = "exp1", eps: float = 0.12, raw_cycles: int = 3000) -> dict:
+def run_benchmark(
+    profile: str = "exp1", eps: float = 0.12, raw_cycles: int = 3000, realism: str = "as_printed"
+) -> dict:
     """Measure and return the figures (see the module docstring)."""
-    env = SurfTrackEnv(profile=profile, action_mode="eps")
+    env = SurfTrackEnv(profile=profile, action_mode="eps", realism=realism)
     t0 = time.perf_counter()
     env.reset(seed=0)
     t_reset = time.perf_counter() - t0
@@ -65,6 +69,7 @@ def run_benchmark(profile: str = "exp1", eps: float = 0.12, raw_cycles: int = 30
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
         "profile": profile,
+        "realism": realism,
         "episode_cycles": cycles,
         "simulated_s": sim_s,
         "env_wall_s": t_env,
@@ -87,11 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", default="exp1", help="profile spec (default exp1)")
     ap.add_argument("--eps", type=float, default=0.12, help="fixed ε of the run (default 0.12)")
     ap.add_argument("--raw-cycles", type=int, default=3000, help="cycles of raw stepping")
+    ap.add_argument("--realism", default="as_printed", choices=("as_printed", "ideal"))
     ap.add_argument("--json", help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
-    r = run_benchmark(args.profile, args.eps, args.raw_cycles)
+    r = run_benchmark(args.profile, args.eps, args.raw_cycles, args.realism)
     print(
-        f"SurfTrack-v0 on {r['profile']}: {r['episode_cycles']} control cycles "
+        f"SurfTrack-v0 ({r['realism']}) on {r['profile']}: {r['episode_cycles']} control cycles "
         f"({r['simulated_s']:.1f} s simulated) in {r['env_wall_s']:.2f} s wall"
     )
     print(

@@ -254,7 +254,13 @@ def test_two_processes_share_one_optuna_study(short_csv: Path, tmp_path: Path) -
         subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         for _ in range(2)
     ]
-    outs = [p.communicate(timeout=300)[0].decode() for p in procs]
+    try:
+        outs = [p.communicate(timeout=300)[0].decode() for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
     for p, out in zip(procs, outs, strict=True):
         assert p.returncode == 0, out
     storage = JournalStorage(JournalFileBackend(str(logs / "optuna.journal")))
@@ -487,19 +493,24 @@ def test_sigint_to_a_subprocess_run_saves_and_resumes(short_csv: Path, tmp_path:
     )
     assert proc.stdout is not None
     lines = []
-    for line in proc.stdout:
-        lines.append(line.decode())
-        if "training PPO" in lines[-1]:
-            break
-    (run,) = wait_for(lambda: run_dirs(logs), what="the run folder")
-    # two PPO updates logged (each after a 2 × 64-step rollout), then a Ctrl-C mid-run
-    wait_for(
-        lambda: tensorboard_scalar_count(run / "tb", "train/loss") >= 2,
-        timeout_s=120,
-        what="two logged PPO iterations",
-    )
-    os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
-    out = "".join(lines) + proc.communicate(timeout=120)[0].decode()
+    try:
+        for line in proc.stdout:
+            lines.append(line.decode())
+            if "training PPO" in lines[-1]:
+                break
+        (run,) = wait_for(lambda: run_dirs(logs), what="the run folder")
+        # two PPO updates logged (each after a 2 × 64-step rollout), then a Ctrl-C mid-run
+        wait_for(
+            lambda: tensorboard_scalar_count(run / "tb", "train/loss") >= 2,
+            timeout_s=120,
+            what="two logged PPO iterations",
+        )
+        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
+        out = "".join(lines) + proc.communicate(timeout=120)[0].decode()
+    finally:  # never leave a 100k-step training running behind a failed test
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
     assert proc.returncode == 130, out
     (run,) = run_dirs(logs)
     ck = find_checkpoint(run)

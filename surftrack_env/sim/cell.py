@@ -6,10 +6,15 @@ One control cycle (:meth:`PolishingCell.step_cycle`), in the order a real PC-sid
    arrived (``sensor_latency_cycles`` old);
 2. run the controller (the same :class:`~surftrack_env.controller.PriorVelocityController` the real
    driver uses) → θ_d; send it through the robot link (``cmd_latency_cycles``);
-3. re-pose the contact planes at the ball's true position and run ``physics_hz / control_hz``
-   physics steps;
-4. sample the joints and the true tool wrench (contact + tool weight, in the sensor frame); the
-   sensor model turns it into the DAQ's reading.
+3. run ``physics_hz / control_hz`` physics steps — ideal cell: with the contact planes re-posed at
+   the ball's true position (PyBullet's contact); as-printed cell: with last cycle's contact force
+   applied to the arm;
+4. sample the joints and the true tool wrench (contact + tool weight, in the sensor frame) — the
+   as-printed cell solves its compliant contact (sim/compliant.py) from the true joints here; the
+   sensor model turns the wrench into the DAQ's reading.
+
+``CellConfig.realism`` chooses the cell: ``"as_printed"`` (default; docs/physics.md) or ``"ideal"``
+(:meth:`CellConfig.ideal`).
 
 Episode phases: ``approach`` (Δx = 0, the force loop brings the ball from a small gap onto the part at
 the profile's contact start and settles there for ``settle_s``) → ``track`` (Δx per cycle until x_d
@@ -443,9 +448,10 @@ class PolishingCell:
         return np.concatenate([f_S, t_S]), fn_sum, n
 
     def advance(self, q_target_rad: np.ndarray) -> tuple[np.ndarray, float, int]:
-        """One control period of the plant: send `q_target_rad` through the robot link, re-pose
-        the contact planes at the ball's true position, run ``substeps`` physics steps, then
-        sample the joints and the true tool wrench.
+        """One control period of the plant: send `q_target_rad` through the robot link, run
+        ``substeps`` physics steps (ideal: contact planes re-posed at the ball first; as-printed:
+        last cycle's contact force on the arm), then sample the joints, solve the as-printed
+        contact, and return the true tool wrench.
 
         Returns:
             (wrench on the tool in {S} [N, N·m], true normal force [N], contact count).
