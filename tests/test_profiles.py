@@ -13,7 +13,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from surftrack_env import profiles as prof_mod
 from surftrack_env.profiles import (
     HELDOUT_SEEDS,
     VALIDATION_SEEDS,
@@ -27,6 +26,7 @@ from surftrack_env.profiles import (
     get_profile,
     load_profile_set,
 )
+from surftrack_env.profiles import sets as prof_mod
 
 R_BALL = 7.0
 

@@ -1,0 +1,300 @@
+"""The seeded profile generator: :class:`GeneratorConfig` (bounds, units in the names) and
+:class:`ProfileGenerator` (deterministic per seed; training draws avoid the committed sets).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .builder import SegmentBuilder
+from .geometry import BALL_RADIUS_MM, SAMPLE_SPACING_MM, Profile, ProfileError
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """Bounds of generated profiles (units in the names; angles in degrees for readability).
+
+    The defaults keep a Ø14 mm ball in single-point contact and the part within a TX90 workspace
+    with the tool vertical:
+
+    Attributes:
+        spacing_mm: CAD sample spacing [mm] (0.5, see the module docstring).
+        length_mm: (min, max) x extent of a profile [mm]; 80–180 (robot x range ≈ 0.2–0.25 m).
+        max_slope_deg: |φ| bound [deg] everywhere (30).
+        max_abs_height_mm: |z − z(0)| bound [mm] (30).
+        ball_radius_mm: tool ball radius [mm] the bounds are made for (7).
+        convex_radius_mm: (min, max) radius of convex arcs [mm] (10–250), drawn log-uniformly.
+        concave_radius_mm: (min, max) radius of concave arcs [mm] (14–250); min ≥ 2·ball radius
+            keeps curvature·radius ≤ 0.5 < 1, so the ball touches at one point and the contact
+            map is monotone.
+        min_turn_deg: smallest slope change of one arc [deg] (5).
+        max_arc_dx_mm: largest x extent of one arc [mm] (40).
+        line_length_mm: (min, max) x extent of a flat/ramp between arcs [mm] (4–40).
+        p_level: probability that an arc ends level (a flat follows) (0.25).
+        p_arc_after_arc: probability that an arc directly follows an arc (S-curve, compound)
+            (0.2).
+        lead_in_extra_mm: (min, max) length [mm] by which the first straight extends past the
+            approach window, and the last straight before the separation window (2–10).
+        contact_start_margin_mm: (min, max) contact start after x = 0 [mm] (2.0–13.0; paper 2.4,
+            12.6).
+        contact_end_margin_mm: (min, max) contact end before the profile end [mm] (2.0–5.0).
+        approach_window_mm: (min, max) length of the approach trim window [mm] (0.2–0.6).
+        separation_window_mm: (min, max) length of the separation trim window [mm] (0.4–0.6).
+        p_layered: probability that the physical part shows layer steps (0.5).
+        layer_heights_mm: layer heights drawn from for layered parts [mm] (0.1–0.3, FDM).
+    """
+
+    spacing_mm: float = SAMPLE_SPACING_MM
+    length_mm: tuple[float, float] = (80.0, 180.0)
+    max_slope_deg: float = 30.0
+    max_abs_height_mm: float = 30.0
+    ball_radius_mm: float = BALL_RADIUS_MM
+    convex_radius_mm: tuple[float, float] = (10.0, 250.0)
+    concave_radius_mm: tuple[float, float] = (14.0, 250.0)
+    min_turn_deg: float = 5.0
+    max_arc_dx_mm: float = 40.0
+    line_length_mm: tuple[float, float] = (4.0, 40.0)
+    p_level: float = 0.25
+    p_arc_after_arc: float = 0.2
+    lead_in_extra_mm: tuple[float, float] = (2.0, 10.0)
+    contact_start_margin_mm: tuple[float, float] = (2.0, 13.0)
+    contact_end_margin_mm: tuple[float, float] = (2.0, 5.0)
+    approach_window_mm: tuple[float, float] = (0.2, 0.6)
+    separation_window_mm: tuple[float, float] = (0.4, 0.6)
+    p_layered: float = 0.5
+    layer_heights_mm: tuple[float, ...] = (0.1, 0.15, 0.2, 0.25, 0.3)
+
+    def __post_init__(self) -> None:
+        def rng_ok(name: str, lo_min: float = 0.0) -> None:
+            v = getattr(self, name)
+            if not (
+                len(v) == 2 and all(math.isfinite(float(t)) for t in v) and lo_min <= v[0] <= v[1]
+            ):
+                raise ProfileError(f"GeneratorConfig.{name} must be (min, max) ≥ {lo_min}: {v!r}")
+
+        for n in (
+            "length_mm",
+            "convex_radius_mm",
+            "concave_radius_mm",
+            "line_length_mm",
+            "lead_in_extra_mm",
+            "contact_start_margin_mm",
+            "contact_end_margin_mm",
+            "approach_window_mm",
+            "separation_window_mm",
+        ):
+            rng_ok(n)
+        if not 0 < self.spacing_mm <= 5.0:
+            raise ProfileError(
+                f"GeneratorConfig.spacing_mm must be in (0, 5], got {self.spacing_mm}"
+            )
+        if not 0 < self.max_slope_deg < 80:
+            raise ProfileError(
+                f"GeneratorConfig.max_slope_deg must be in (0, 80): {self.max_slope_deg}"
+            )
+        if not 0 < self.min_turn_deg < 2 * self.max_slope_deg:
+            raise ProfileError("GeneratorConfig.min_turn_deg must be in (0, 2·max_slope_deg)")
+        if self.convex_radius_mm[0] <= 0 or self.line_length_mm[0] <= 0:
+            raise ProfileError("GeneratorConfig radii and line lengths must be > 0")
+        if self.concave_radius_mm[0] <= self.ball_radius_mm:
+            raise ProfileError(
+                f"GeneratorConfig.concave_radius_mm min {self.concave_radius_mm[0]} must exceed "
+                f"ball_radius_mm {self.ball_radius_mm} (curvature·radius < 1); use ≥ 2× radius"
+            )
+        if self.concave_radius_mm[0] < 2 * self.ball_radius_mm:
+            logger.warning(
+                "GeneratorConfig.concave_radius_mm min %.1f < 2·ball radius: contact map is "
+                "steep in tight valleys",
+                self.concave_radius_mm[0],
+            )
+        for n in ("p_level", "p_arc_after_arc", "p_layered"):
+            if not 0.0 <= getattr(self, n) <= 1.0:
+                raise ProfileError(f"GeneratorConfig.{n} must be a probability in [0, 1]")
+        if self.p_layered > 0 and (
+            not self.layer_heights_mm or any(not 0 < h < 5 for h in self.layer_heights_mm)
+        ):
+            raise ProfileError("GeneratorConfig.layer_heights_mm must be non-empty, each in (0, 5)")
+        min_len = (
+            self.contact_start_margin_mm[1]
+            + self.approach_window_mm[1]
+            + self.contact_end_margin_mm[1]
+            + self.separation_window_mm[1]
+            + 2 * self.lead_in_extra_mm[1]
+        )
+        if self.length_mm[0] < min_len:
+            raise ProfileError(
+                f"GeneratorConfig.length_mm min {self.length_mm[0]} is shorter than the lead-in "
+                f"and tail it needs ({min_len:.1f} mm)"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict (tuples as lists)."""
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GeneratorConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ProfileError."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ProfileError(f"unknown GeneratorConfig key(s) {sorted(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+class ProfileGenerator:
+    """Seeded generator of realistic profiles: flats, ramps, convex and concave arcs, layers.
+
+    ``generate(seed)`` is deterministic per seed and configuration (it only uses
+    ``Generator.random()`` of NumPy's PCG64, whose stream NumPy keeps stable). Every profile starts
+    at (0, 0) on a straight stretch that covers the approach window and ends on one that covers the
+    separation window; arcs in between are labelled as regions.
+    """
+
+    def __init__(self, config: GeneratorConfig | None = None) -> None:
+        self.config = config if config is not None else GeneratorConfig()
+        self._reserved_sha: frozenset[str] | None = None
+
+    # -- one profile -----------------------------------------------------------------------------
+
+    def generate(self, seed: int, name: str | None = None) -> Profile:
+        """The profile of ``seed`` (an int ≥ 0); ``name`` defaults to "gen:<seed>"."""
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ProfileError(f"seed must be a non-negative int, got {seed!r}")
+        rng = np.random.default_rng(int(seed))
+        for _ in range(500):
+            prof = self._draw(rng, int(seed), name if name is not None else f"gen:{seed}")
+            if prof is not None:
+                return prof
+        raise RuntimeError(f"ProfileGenerator: no valid profile for seed {seed} in 500 draws")
+
+    def _draw(self, rng: np.random.Generator, seed: int, name: str) -> Profile | None:
+        c = self.config
+        u = rng.random
+
+        def uni(lo_hi: tuple[float, float]) -> float:
+            return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * u()
+
+        def loguni(lo_hi: tuple[float, float]) -> float:
+            return math.exp(math.log(lo_hi[0]) + (math.log(lo_hi[1]) - math.log(lo_hi[0])) * u())
+
+        sp = c.spacing_mm
+        max_phi = math.radians(c.max_slope_deg)
+        min_turn = math.radians(c.min_turn_deg)
+        zmax = c.max_abs_height_mm
+        length = sp * round(uni(c.length_mm) / sp)
+        length = min(max(length, c.length_mm[0]), c.length_mm[1])
+        cs = round(uni(c.contact_start_margin_mm), 1)
+        w_app = round(uni(c.approach_window_mm), 1)
+        ce = round(length - uni(c.contact_end_margin_mm), 1)
+        w_sep = round(uni(c.separation_window_mm), 1)
+        lead = cs + w_app + uni(c.lead_in_extra_mm)
+        tail = (length - ce) + w_sep + uni(c.lead_in_extra_mm)
+        phi0 = 0.0 if u() < 0.5 else (2 * u() - 1) * 0.7 * max_phi
+        b = SegmentBuilder(phi0_rad=phi0)
+        b.line(lead)
+        arc_room_min = 1.0
+        for _ in range(10_000):  # bounded: a config with no feasible turn finishes straight
+            room = length - tail - b.x_mm
+            if room < arc_room_min:
+                break
+            phi = b.phi_rad
+            # target slope: level sometimes, else steer the height back towards 0
+            if u() < c.p_level and abs(phi) >= min_turn:
+                target = 0.0
+            else:
+                p_down = min(max(0.5 + b.z_mm / zmax, 0.05), 0.95)
+                sign = -1.0 if u() < p_down else 1.0
+                target = sign * max_phi * u()
+                if abs(target - phi) < min_turn:
+                    continue
+            lo, hi = c.concave_radius_mm if target > phi else c.convex_radius_mm
+            radius = loguni((lo, hi))
+            ds = abs(math.sin(target) - math.sin(phi))
+            dx = radius * ds
+            cap = min(c.max_arc_dx_mm, room)
+            if dx > cap:
+                radius = cap / ds
+                dx = cap
+                if radius < lo:
+                    if room < c.max_arc_dx_mm:
+                        break  # no room left for this turn; finish straight
+                    continue
+            b.arc(target, radius_mm=radius)
+            room = length - tail - b.x_mm
+            if room <= 0 or u() < c.p_arc_after_arc:
+                continue
+            seg = uni(c.line_length_mm)
+            t = math.tan(b.phi_rad)
+            if t * b.z_mm > 0:  # heading away from 0: keep |z| ≲ 0.6·zmax
+                seg = min(seg, max((0.6 * zmax - abs(b.z_mm)) / abs(t), 0.0))
+            seg = min(seg, room)
+            if seg > 1e-6:
+                b.line(seg)
+        b.line(length - b.x_mm)
+        layer = 0.0
+        if u() < c.p_layered:
+            layer = c.layer_heights_mm[
+                min(int(u() * len(c.layer_heights_mm)), len(c.layer_heights_mm) - 1)
+            ]
+        try:
+            prof = b.build(
+                name,
+                contact_start_mm=cs,
+                contact_end_mm=ce,
+                trim_windows_mm=((cs, round(cs + w_app, 1)), (round(ce - w_sep, 1), ce)),
+                layer_height_mm=layer,
+                description=f"ProfileGenerator seed {seed}: {b.describe()}",
+                spacing_mm=sp,
+            )
+        except ProfileError:
+            return None
+        return prof if self._within_bounds(prof) else None
+
+    def _within_bounds(self, p: Profile) -> bool:
+        c = self.config
+        tol = 1e-6
+        return bool(
+            c.length_mm[0] - tol <= p.length_mm <= c.length_mm[1] + tol
+            and np.max(np.abs(p.z_mm - p.z_mm[0])) <= c.max_abs_height_mm + tol
+            and np.max(np.abs(p.phi_nodes_rad)) <= math.radians(c.max_slope_deg) + 1e-5
+            and np.max(np.abs(p._kappa)) * c.ball_radius_mm < 1.0
+        )
+
+    # -- training draws --------------------------------------------------------------------------
+
+    def reserved_sha256(self) -> frozenset[str]:
+        """Checksums of the committed held-out and validation profiles (from their manifests)."""
+        if self._reserved_sha is None:
+            from .sets import committed_checksums  # sets builds on the generator (write_sets)
+
+            self._reserved_sha = committed_checksums()
+        return self._reserved_sha
+
+    def sample_training(self, rng: np.random.Generator) -> Profile:
+        """A training profile from a seed drawn with ``rng``, named "train:<seed>".
+
+        The seed is never in HELDOUT_SEEDS or VALIDATION_SEEDS, and a profile whose sha256 is in
+        either committed set is never returned (it is redrawn).
+        """
+        from .sets import HELDOUT_SEEDS, VALIDATION_SEEDS
+
+        reserved = self.reserved_sha256()
+        for _ in range(1000):
+            seed = int(rng.integers(0, 2**62))
+            if seed in HELDOUT_SEEDS or seed in VALIDATION_SEEDS:
+                continue
+            prof = self.generate(seed, name=f"train:{seed}")
+            if prof.sha256 in reserved:
+                continue
+            return prof
+        raise RuntimeError("sample_training: 1000 draws hit reserved seeds/checksums")

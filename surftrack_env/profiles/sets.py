@@ -1,0 +1,173 @@
+"""The committed held-out and validation sets under ``assets/profiles/<set>/``: seeds, manifests,
+loading with checksum verification, regeneration (:func:`write_sets`), and :func:`get_profile`
+(built-ins, set members and CSV paths by spec).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+from importlib.resources import files
+from pathlib import Path
+from typing import Any, Literal
+
+from ..util import atomic_write_text
+from .builder import _BUILTINS, _builtin, builtin_names
+from .generator import GeneratorConfig, ProfileGenerator
+from .geometry import Profile, ProfileError
+
+logger = logging.getLogger(__name__)
+
+
+#: Seeds whose profiles form the committed held-out test set; never drawn for training.
+HELDOUT_SEEDS = range(1_000_000, 1_000_024)
+#: Seeds whose profiles form the committed validation set; never drawn for training.
+VALIDATION_SEEDS = range(2_000_000, 2_000_012)
+
+_SET_SEEDS: dict[str, range] = {"heldout": HELDOUT_SEEDS, "validation": VALIDATION_SEEDS}
+_MANIFEST_FORMAT = "surftrack-profile-set/1"
+
+
+def get_profile(spec: str) -> Profile:
+    """A profile by spec: "exp1", "exp2", "heldout:<i>", "validation:<i>" or a CSV path.
+
+    Built-ins and sets are cached; profiles are immutable, so sharing them is safe.
+
+    Raises:
+        ProfileError: for an unknown spec (listing the valid names) or a bad file/index.
+    """
+    s = str(spec).strip()
+    if s in _BUILTINS:
+        return _builtin(s)
+    kind, sep, idx = s.partition(":")
+    if sep and kind in _SET_SEEDS:
+        profiles = _load_set_cached(kind)
+        try:
+            i = int(idx)
+        except ValueError:
+            i = None
+        if i is None or not 0 <= i < len(profiles):
+            raise ProfileError(
+                f"profile spec {spec!r}: index must be an integer 0..{len(profiles) - 1}"
+            )
+        return profiles[i]
+    p = Path(s)
+    if p.suffix.lower() == ".csv" or p.exists():
+        return Profile.from_csv(p)
+    raise ProfileError(
+        f"unknown profile {spec!r}; valid: {', '.join(builtin_names())}, "
+        f"heldout:0..{len(HELDOUT_SEEDS) - 1}, validation:0..{len(VALIDATION_SEEDS) - 1}, "
+        "or a path to a .csv file"
+    )
+
+
+def _set_dir(set_name: str) -> Path:
+    return Path(str(files("assets").joinpath("profiles", set_name)))
+
+
+def _read_manifest(folder: Path) -> dict[str, Any]:
+    path = folder / "manifest.json"
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ProfileError(
+            f"{path} not found; run 'python -m surftrack_env.profiles --write-sets'"
+        ) from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ProfileError(f"{path}: cannot read manifest ({exc})") from None
+    if (
+        not isinstance(manifest, dict)
+        or manifest.get("format") != _MANIFEST_FORMAT
+        or not isinstance(manifest.get("profiles"), list)
+    ):
+        raise ProfileError(f"{path}: not a {_MANIFEST_FORMAT} manifest")
+    for e in manifest["profiles"]:
+        if not (isinstance(e, dict) and {"name", "seed", "file", "sha256"} <= set(e)):
+            raise ProfileError(f"{path}: entry {e!r} needs keys name, seed, file, sha256")
+    return manifest
+
+
+def committed_checksums() -> frozenset[str]:
+    """sha256 of every profile in the committed sets' manifests (a missing set is logged and
+    skipped), the checksums a training draw must avoid."""
+    shas: set[str] = set()
+    for set_name in _SET_SEEDS:
+        try:
+            manifest = _read_manifest(_set_dir(set_name))
+        except ProfileError as exc:
+            logger.warning("reserved set %s unavailable (%s)", set_name, exc)
+            continue
+        shas.update(e["sha256"] for e in manifest["profiles"])
+    return frozenset(shas)
+
+
+def load_profile_set(name: Literal["heldout", "validation"]) -> list[Profile]:
+    """Load a committed profile set, verifying each profile's sha256 against the manifest.
+
+    Raises:
+        ProfileError: unknown set name, missing manifest/file, or a checksum mismatch.
+    """
+    return list(_load_set_cached(name))
+
+
+@functools.cache
+def _load_set_cached(name: str) -> tuple[Profile, ...]:
+    if name not in _SET_SEEDS:
+        raise ProfileError(f"unknown profile set {name!r}; valid: {', '.join(_SET_SEEDS)}")
+    folder = _set_dir(name)
+    manifest = _read_manifest(folder)
+    out = []
+    for e in manifest["profiles"]:
+        prof = Profile.from_csv(folder / e["file"], name=e["name"])
+        if prof.sha256 != e["sha256"]:
+            raise ProfileError(
+                f"{folder / e['file']}: sha256 {prof.sha256} does not match the manifest "
+                f"({e['sha256']}); the file was modified — restore it from git or rerun "
+                "'python -m surftrack_env.profiles --write-sets'"
+            )
+        out.append(prof)
+    return tuple(out)
+
+
+def write_sets(root: Path | None = None, config: GeneratorConfig | None = None) -> list[Path]:
+    """Generate and write the held-out and validation sets (CSV + sidecar + manifest.json).
+
+    Returns the manifest paths. Each file is written atomically; the manifest last.
+    """
+    gen = ProfileGenerator(config)
+    written = []
+    for set_name, seeds in _SET_SEEDS.items():
+        folder = (root / set_name) if root is not None else _set_dir(set_name)
+        entries = []
+        for i, seed in enumerate(seeds):
+            pname = f"{set_name}_{i:02d}"
+            # each profile of a set is one fixed printed part: its part seed is the set seed
+            prof = dataclasses.replace(gen.generate(seed, name=pname), part_seed=seed)
+            prof.to_csv(folder / f"{pname}.csv")
+            entries.append(
+                {
+                    "name": pname,
+                    "seed": seed,
+                    "part_seed": prof.part_seed,
+                    "file": f"{pname}.csv",
+                    "sha256": prof.sha256,
+                    "layer_height_mm": prof.layer_height_mm,
+                    "length_mm": prof.length_mm,
+                }
+            )
+        manifest = {
+            "format": _MANIFEST_FORMAT,
+            "set": set_name,
+            "seeds": [seeds.start, seeds.stop],
+            "generator_config": gen.config.to_dict(),
+            "sha256_note": "Profile.sha256: 6-decimal text of x, z, contact, trims, layer height",
+            "profiles": entries,
+        }
+        mpath = folder / "manifest.json"
+        atomic_write_text(mpath, json.dumps(manifest, indent=2) + "\n")
+        written.append(mpath)
+        logger.info("wrote %d profiles to %s", len(entries), folder)
+    _load_set_cached.cache_clear()
+    return written
