@@ -283,7 +283,7 @@ def export_schedule(
             profile_sha256=prof.sha256,
             force_d_n=float(base.force_d_n),
             dx_mm=float(res.reset_info["dx_mm"]),
-            dt_s=float(base.cell.config.dt_s),
+            dt_s=float(base.control_dt_s),
             decision_interval=int(base.decision_interval),
             contact_mm=(prof.contact_start_mm, prof.contact_end_mm),
             source_model_sha256=m.model_sha256,

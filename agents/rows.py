@@ -6,8 +6,8 @@
 :data:`METRIC_KEYS` and :data:`ROW_KEYS` are derived from these classes, so each field is spelt
 once.
 
-:data:`TRACK_PHASE` is the value of the log's ``phase`` column during tracking (an index into the
-sim's :data:`~surftrack_env.sim.cell.PHASES`); every statistic counts only those samples.
+:data:`TRACK_PHASE` is the value of the log's ``phase`` column during tracking
+(:attr:`surftrack_env.episode.Phase.TRACK`); every statistic counts only those samples.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from surftrack_env.sim.cell import PHASES
+from surftrack_env.episode import Phase
 
 from .baselines import GainPoint
 
@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 #: ``log["phase"]`` of the track phase (approach 0, track 1, retract 2, done 3).
-TRACK_PHASE: int = PHASES.index("track")
+TRACK_PHASE: Phase = Phase.TRACK
 
 
 @dataclass(frozen=True)

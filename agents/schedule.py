@@ -698,8 +698,8 @@ def smooth(
 class ScheduleTuner:
     """Runs a :class:`GainSchedule` in ``SurfTrack-v0`` (the Tuner protocol of docs/interfaces.md).
 
-    At each decision it reads x_d from the controller (``env.cell.controller.x_d_mm``; from the
-    observation's path progress if the env has no cell) and returns
+    At each decision it reads x_d from the controller (``env.x_d_mm``; from the
+    observation's path progress if the env has none) and returns
     ``env.tuning.action_for(schedule.at(x + lead_mm))``.
 
     Args:
@@ -780,19 +780,19 @@ class ScheduleTuner:
         if self.check_profile:
             s.check_profile(env.profile)
         self._env = env
-        cell = getattr(env, "cell", None)
+        feed_mm = getattr(env, "feed_mm", None)
         if self.lead_mm is not None:
             self._lead = float(self.lead_mm)
-        elif cell is not None:
-            self._lead = 0.5 * env.decision_interval * cell.controller.dx_mm
+        elif feed_mm is not None:
+            self._lead = 0.5 * env.decision_interval * feed_mm
         else:
             self._lead = 0.5 * (s.decision_interval or 1) * s.dx_mm
 
     def x_mm(self, obs: np.ndarray) -> float:
         """Current path position x_d [mm] (the controller's, or from the observation's progress)."""
-        cell = getattr(self._env, "cell", None)
-        if cell is not None:
-            return float(cell.controller.x_d_mm)
+        x_d_mm = getattr(self._env, "x_d_mm", None)
+        if x_d_mm is not None:
+            return float(x_d_mm)
         if self.schedule.contact_mm is None:
             raise ScheduleError(
                 "profile.contact_start_mm",

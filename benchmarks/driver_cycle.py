@@ -48,18 +48,18 @@ def record_inputs(
 ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray], list[bool]]:
     """(q_start, per-cycle measured joints, sensor forces, whether the feed is on) from the
     simulated cell (whose controller is the same, so the replay follows the same path)."""
-    from surftrack_env.sim.cell import PolishingCell
+    from surftrack_env.sim.cell import Phase, PolishingCell
 
     cell = PolishingCell(profile, gains=GAINS)
     cell.reset(seed=0)
     qs, fs, feed = [], [], []
     try:
         for _ in range(cycles):
-            if cell.phase not in ("approach", "track"):
+            if cell.phase not in (Phase.APPROACH, Phase.TRACK):
                 break
             qs.append(cell.robot.read_q())
             fs.append(np.array(cell._sensor_q[0][:3]))
-            feed.append(cell.phase == "track")
+            feed.append(cell.phase is Phase.TRACK)
             cell.step_cycle()
         return cell.q_start.copy(), qs, fs, feed
     finally:

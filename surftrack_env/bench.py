@@ -42,14 +42,14 @@ def run_benchmark(
     base = env.tuning.base
     a = env.tuning.action_for(ControllerGains(eps=eps, kp=base.kp, ki=base.ki, kd=base.kd))
     a = a.astype(np.float32)
-    n0 = cell.log.n
+    n0 = cell.n_cycles
     t0 = time.perf_counter()
     while True:
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             break
     t_env = time.perf_counter() - t0
-    cycles = cell.log.n - n0
+    cycles = cell.n_cycles - n0
     sim_s = cycles * cell.config.dt_s
 
     # raw physics of the same scene: put the arm back in contact mid-profile and step only

@@ -59,7 +59,7 @@ from .controller import ControllerGains
 from .experiments import EXPERIMENTS
 from .observation import OBS_DIM, build_observation
 from .profiles import Profile, ProfileError, ProfileGenerator, get_profile
-from .sim.cell import REALISMS, CellConfig, PolishingCell
+from .sim.cell import REALISMS, CellConfig, Phase, PolishingCell
 from .sim.robot import RobotConfig
 from .tuning import ACTION_MODES, TuningLimits, TuningSpace
 
@@ -369,12 +369,12 @@ class SurfTrackEnv(gym.Env):
         cell_seed = int(rng.integers(0, 2**31 - 1))
         approach = replace(base_gains, eps=0.0, kp=base_gains.kp * self.approach_kp_scale)
         self.cell.reset(seed=cell_seed, gains=approach)
-        while self.cell.phase == "approach":
+        while self.cell.phase is Phase.APPROACH:
             self.cell.step_cycle()
         self.cell.set_gains(self.tuning.gains(a0))
         self._no_contact_cycles = 0
         self._forces = np.zeros(self.decision_interval)
-        self._forces[:] = self.cell.log.last("force_meas_n")
+        self._forces[:] = self.cell.last_record.force_meas_n
         self._last_log = None
         obs = self._observation()
         return obs, {
@@ -406,21 +406,21 @@ class SurfTrackEnv(gym.Env):
         forces = self._forces
         for _ in range(self.decision_interval):
             rec = cell.step_cycle()
-            f = rec["force_meas_n"]
-            if cell.phase == "track":
+            f = rec.force_meas_n
+            if rec.phase is Phase.TRACK:
                 forces[n] = f
                 n += 1
             if f > limit:
                 terminated, reason = True, f"force {f:.1f} N above the limit {limit:.1f} N"
                 break
-            self._no_contact_cycles = self._no_contact_cycles + 1 if rec["n_contacts"] == 0 else 0
+            self._no_contact_cycles = self._no_contact_cycles + 1 if rec.n_contacts == 0 else 0
             if self._no_contact_cycles >= loss_cycles:
                 terminated, reason = True, f"contact lost for {self.contact_loss_s} s"
                 break
-            if cell.phase != "track":
+            if rec.phase is not Phase.TRACK:
                 break
         truncated = False
-        if not terminated and cell.phase != "track":
+        if not terminated and cell.phase is not Phase.TRACK:
             while not cell.done:  # lift-off, so the log holds the whole run
                 cell.step_cycle()
             truncated = True
@@ -431,15 +431,15 @@ class SurfTrackEnv(gym.Env):
         r_smooth = -self.smooth_weight * float(da @ da)
         r_term = 0.0
         if terminated:
-            per_decision_mm = max(cell.controller.dx_mm * self.decision_interval, 1e-9)
-            left = max(self.profile.contact_end_mm - cell.controller.x_d_mm, 0.0) / per_decision_mm
+            per_decision_mm = max(cell.dx_mm * self.decision_interval, 1e-9)
+            left = max(self.profile.contact_end_mm - cell.x_d_mm, 0.0) / per_decision_mm
             r_term = -(self.termination_penalty + cap * left)
         self._action = a.copy()
         reward = r_force + r_smooth + r_term
         obs = self._observation(fw)
         info = {
             "reward_terms": {"force": r_force, "smooth": r_smooth, "termination": r_term},
-            "x_mm": cell.controller.x_d_mm,
+            "x_mm": cell.x_d_mm,
             "eps": gains.eps,
             "kp": gains.kp,
             "ki": gains.ki,
@@ -451,15 +451,15 @@ class SurfTrackEnv(gym.Env):
             info["termination_reason"] = reason
             log.info("episode terminated on %s: %s", self.profile.name, reason)
         if terminated or truncated:
-            self._last_log = cell.log.as_dict()
+            self._last_log = cell.log_columns()
         return obs, float(reward), terminated, truncated, info
 
     def _observation(self, forces: np.ndarray | None = None) -> np.ndarray:
         cell = self.cell
         assert cell is not None
-        p_B, _ = cell.kin.tool_pose(cell.robot.read_q())
+        p_B = cell.measured_tool_position_B_m()
         o = cell.config.p_B_workpiece_m
-        dx = cell.controller.dx_mm if cell.phase == "track" else self.dx_mm
+        dx = cell.dx_mm if cell.phase is Phase.TRACK else self.dx_mm
         return build_observation(
             self._forces if forces is None else forces,
             (p_B[0] - o[0]) * 1e3,
@@ -468,10 +468,32 @@ class SurfTrackEnv(gym.Env):
             self._action,
             self.force_d_n,
             dx,
-            cell.controller_config.ball_radius_mm,
+            cell.ball_radius_mm,
         )
 
     # ------------------------------------------------------------------ extras
+    @property
+    def x_d_mm(self) -> float | None:
+        """The controller's desired x now [mm in {P}]; None before the first reset."""
+        return None if self.cell is None else self.cell.x_d_mm
+
+    @property
+    def feed_mm(self) -> float | None:
+        """The feed per control cycle now, Δx [mm] (0 outside tracking); None before the first
+        reset."""
+        return None if self.cell is None else self.cell.dx_mm
+
+    @property
+    def control_dt_s(self) -> float:
+        """The control period Δt [s] of the current cell.
+
+        Raises:
+            EnvError: before the first reset.
+        """
+        if self.cell is None:
+            raise EnvError("call reset() before reading control_dt_s")
+        return self.cell.config.dt_s
+
     def episode_log(self) -> dict[str, np.ndarray]:
         """Per-cycle log of the last finished episode (or the running one): x, measured and true
         F_n, ε, gains and the controller internals; see :data:`surftrack_env.sim.cell.LOG_FIELDS`."""
@@ -479,12 +501,11 @@ class SurfTrackEnv(gym.Env):
             return self._last_log
         if self.cell is None:
             raise EnvError("no episode has run yet")
-        return self.cell.log.as_dict()
+        return self.cell.log_columns()
 
     def render(self):
         if self.render_mode == "rgb_array" and self.cell is not None:
-            p_B, _ = self.cell.kin.tool_pose(self.cell.robot.read_q())
-            return self.cell.world.render_rgb(p_B)
+            return self.cell.render_rgb()
         return None
 
     def close(self) -> None:

@@ -132,7 +132,7 @@ def test_touchdown_uses_conservative_gains_then_the_initial_action(short_profile
     approach = log["phase"] == 0
     assert np.allclose(log["kp"][approach], 1.88 * 0.5)
     assert np.allclose(log["eps"][approach], 0.0)
-    g = env.cell.controller.gains
+    g = env.cell.gains
     assert g.kp == pytest.approx(1.88) and g.eps == pytest.approx(0.12)
     env.close()
 

@@ -430,7 +430,7 @@ def test_schedule_tuner_applies_schedule(tmp_path, profile_csv):
     xs, applied = [], []
     done = False
     while not done:
-        xs.append(env.unwrapped.cell.controller.x_d_mm)
+        xs.append(env.unwrapped.x_d_mm)
         obs, _, term, trunc, info = env.step(tuner.act(obs))
         applied.append((info["eps"], info["kp"], info["ki"], info["kd"]))
         done = term or trunc

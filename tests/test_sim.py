@@ -8,7 +8,7 @@ import pytest
 from surftrack_env.controller import ControllerGains
 from surftrack_env.profiles import SegmentBuilder, get_profile
 from surftrack_env.sensor import STATUS_SATURATED, ForceSensorModel, SensorConfig, SensorConfigError
-from surftrack_env.sim.cell import CellConfig, PolishingCell, ReachError
+from surftrack_env.sim.cell import LOG_FIELDS, CellConfig, Phase, PolishingCell, ReachError
 from surftrack_env.sim.contact import ContactConfig, ContactConfigError, PolylineSurface
 from surftrack_env.sim.robot import RobotConfig
 from surftrack_env.sim.world import SimConfigError, WorldConfig
@@ -176,11 +176,16 @@ def test_episode_phases_and_force_regulation():
     """A short flat run: approach, track at F_d, retract; the measured mean is F_d."""
     cell = PolishingCell(_flat(14.0), CellConfig(), ControllerGains.paper_exp1(eps=0.12))
     cell.reset(seed=1)
+    first = cell.step_cycle()
+    assert first.phase is Phase.APPROACH and cell.last_record is first
+    assert first.as_row() == tuple(v[-1] for v in cell.log_columns().values())
     log = cell.run()
+    assert cell.last_record.phase is Phase.DONE and cell.last_record.t_s == log["t_s"][-1]
+    assert list(log) == list(LOG_FIELDS)
     phases = set(log["phase"].astype(int))
     assert phases == {0, 1, 2, 3} or phases == {0, 1, 2}
     assert cell.done
-    track = log["phase"] == 1
+    track = log["phase"] == Phase.TRACK
     assert log["force_meas_n"][track][50:].mean() == pytest.approx(15.0, abs=0.1)
     assert log["force_true_n"][track][50:].mean() == pytest.approx(15.0, abs=0.3)
     # lift-off at the end: contact gone

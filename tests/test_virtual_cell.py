@@ -52,12 +52,11 @@ def test_externally_driven_cell_replays_the_simulator_exactly(profile):
         assert np.allclose(ext.q_start, ref.q_start)
         for _ in range(150):  # approach and first contact
             ref.step_cycle()
-            sample = ext.step_physics(ref._q_cmd)
+            sample = ext.step_physics(ref.q_cmd_rad)
             assert np.allclose(sample.q_rad, ref.q_true_rad, atol=1e-12)
             assert sample.force_true_n == pytest.approx(ref.force_true_n, abs=1e-9)
         assert sample.n_contacts >= 1 and sample.force_true_n > 5.0
-        with pytest.raises(RuntimeError):
-            ext.step_cycle()
+        assert not hasattr(ext, "step_cycle") and not hasattr(ext, "controller")
     finally:
         ref.close()
         ext.close()

@@ -16,178 +16,104 @@ One control cycle (:meth:`PolishingCell.step_cycle`), in the order a real PC-sid
 ``CellConfig.realism`` chooses the cell: ``"as_printed"`` (default; docs/physics.md) or ``"ideal"``
 (:meth:`CellConfig.ideal`).
 
-Episode phases: ``approach`` (Δx = 0, the force loop brings the ball from a small gap onto the part at
-the profile's contact start and settles there for ``settle_s``) → ``track`` (Δx per cycle until x_d
-reaches the contact end) → ``retract`` (straight up at ``retract_speed_mm_s`` for ``retract_s``).
-Only ``track`` samples outside the profile's trim windows enter the statistics.
+The physics and the sensor are the :class:`~.plant.Plant`'s; this module adds the controller, the
+episode (:class:`~surftrack_env.episode.EpisodeSequencer`) and the per-cycle record
+(:class:`CycleRecord`, one row of :data:`LOG_FIELDS`).
+
+Episode phases (:class:`~surftrack_env.episode.Phase`): ``APPROACH`` (Δx = 0, the force loop brings
+the ball from a small gap onto the part at the profile's contact start and settles there for
+``settle_s``) → ``TRACK`` (Δx per cycle until x_d reaches the contact end) → ``RETRACT`` (straight
+up at ``retract_speed_mm_s`` for ``retract_s``) → ``DONE``. A cycle is labelled with the phase after
+its update (the sequencer's convention). Only ``TRACK`` samples outside the profile's trim windows
+enter the statistics.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..controller import ControllerConfig, ControllerGains, PriorVelocityController
-from ..kinematics import KinematicsError, TX90Kinematics
+from ..episode import PHASES, ApproachTimeoutError, EpisodeConfig, EpisodeSequencer, Phase
+from ..kinematics import TX90Kinematics
 from ..profiles import Profile
-from ..sensor import ForceSensorModel, SensorConfig
-from .compliant import CompliantContact
-from .contact import ComplianceConfig, ContactConfig
-from .part import AsPrintedPart, PartConfig, PartSpec
-from .robot import RobotConfig, SimRobot, tool_mass_below_sensor
-from .workpiece import Workpiece
-from .world import SimConfigError, World, WorldConfig
+from .plant import _R_DOWN, REALISMS, SENSOR_HALF_HEIGHT_MM, CellConfig, Plant, ReachError
+from .world import SimConfigError
 
 log = logging.getLogger(__name__)
 
-PHASES = ("approach", "track", "retract", "done")
-REALISMS = ("as_printed", "ideal")
-#: HEX-70 body height 31.5 mm: the tilt pivot is taken at its mid-height, 15.75 mm above the
-#: measuring frame on its tool-side face (assumption; the datasheet gives no elastic centre)
-SENSOR_HALF_HEIGHT_MM = 15.75
-_R_DOWN = np.diag([1.0, -1.0, -1.0])  # Rx(π): tool z down, tool x = base x
-# Nominal elbow-up, wrist-flipped-down seed for IK at the working height (see docs/physics.md).
-_Q_SEED = np.array([0.0, 0.4, 1.8, 0.0, 1.0, math.pi])
+__all__ = [
+    "LOG_FIELDS",
+    "PHASES",
+    "REALISMS",
+    "SENSOR_HALF_HEIGHT_MM",
+    "CellConfig",
+    "CycleLog",
+    "CycleRecord",
+    "Phase",
+    "PolishingCell",
+    "ReachError",
+]
 
 
-class ReachError(SimConfigError):
-    """The TX90 cannot reach the whole profile with the tool held vertical."""
-
-
-@dataclass(frozen=True)
-class CellConfig:
-    """Everything that defines the simulated cell (units in the names; defaults = calibrated preset).
+@dataclass(frozen=True, slots=True)
+class CycleRecord:
+    """One control cycle of :class:`PolishingCell` (a row of :data:`LOG_FIELDS`, in that order).
 
     Attributes:
-        realism: ``"as_printed"`` (default): the part as printed (sim/part.py: roughness, form
-            error, registration, friction variation), the sensor as its datasheet (per-axis
-            noise, the DAQ's counts) and its per-axis compliance; ``"ideal"``: the part is its
-            CAD (plus layer steps), one constant stiffness, the earlier cleaner sensor — use
-            :meth:`ideal` for that whole preset.
-        part: ranges of the as-printed mechanisms (a part seed draws one part from them).
-        part_seed: the printed part; None: the profile's ``part_seed`` (or one derived from its
-            checksum).
-        compliance: the sensor's datasheet compliance (as-printed cell).
-        world, robot, contact, sensor: sub-configurations (see their modules).
-        control_hz: controller rate (the paper: 100 Hz, Δt = 10 ms).
-        sensor_latency_cycles: age of the force sample a cycle reads (UDP, DAQ buffering).
-        p_B_workpiece_m: origin of the workpiece frame {P} in the base frame.
-        approach_gap_mm: initial gap between the ball and the part at the contact start.
-        settle_s: the feed starts once the measured force has stayed within ±5 % of F_d for this
-            long after touchdown (the loop holds x meanwhile) …
-        settle_timeout_s: … or, at the latest, this long after touchdown.
-        approach_timeout_s: no contact within this time → SimConfigError.
-        retract_speed_mm_s, retract_s: lift-off at the end.
+        t_s: time at the end of the cycle since the reset [s].
+        phase: the cycle's phase (after its update; :mod:`surftrack_env.episode`).
+        x_c_mm, x_d_mm, m_x_mm: contact point from FK, desired x, contact-point x [mm in {P}].
+        phi_rad, dphi_rad: prior inclination at the contact and its correction [rad].
+        force_meas_n: measured normal force the controller used [N].
+        force_true_n: true normal contact force at the end of the cycle [N].
+        eps, kp, ki, kd: the controller gains of the cycle.
+        dforce_n: force error [N]; v_pid, v_pri, v_feed, v_control, v_x, v_z: the controller's
+            velocity terms (see :class:`~surftrack_env.controller.PriorVelocityController`).
+        n_contacts: number of contact points.
+        contact_k_n_mm: the contact's normal stiffness [N/mm].
     """
 
-    realism: str = "as_printed"
-    part: PartConfig = field(default_factory=PartConfig)
-    part_seed: int | None = None
-    compliance: ComplianceConfig = field(default_factory=ComplianceConfig)
-    world: WorldConfig = field(default_factory=WorldConfig)
-    robot: RobotConfig = field(default_factory=RobotConfig)
-    contact: ContactConfig = field(default_factory=ContactConfig)
-    sensor: SensorConfig = field(default_factory=SensorConfig)
-    control_hz: float = 100.0
-    sensor_latency_cycles: int = 1
-    p_B_workpiece_m: tuple[float, float, float] = (0.46, 0.05, 0.30)
-    approach_gap_mm: float = 0.5
-    settle_s: float = 0.5
-    settle_timeout_s: float = 5.0
-    approach_timeout_s: float = 3.0
-    retract_speed_mm_s: float = 10.0
-    retract_s: float = 0.3
+    t_s: float
+    phase: Phase
+    x_c_mm: float
+    x_d_mm: float
+    m_x_mm: float
+    phi_rad: float
+    dphi_rad: float
+    force_meas_n: float
+    force_true_n: float
+    eps: float
+    kp: float
+    ki: float
+    kd: float
+    dforce_n: float
+    v_pid: float
+    v_pri: float
+    v_feed: float
+    v_control: float
+    v_x: float
+    v_z: float
+    n_contacts: int
+    contact_k_n_mm: float
 
-    def __post_init__(self) -> None:
-        if self.realism not in REALISMS:
-            raise SimConfigError(f"realism must be one of {REALISMS}, got {self.realism!r}")
-        ps = self.part_seed
-        if ps is not None and (isinstance(ps, bool) or not isinstance(ps, int) or ps < 0):
-            raise SimConfigError(f"part_seed must be an integer >= 0 or None, got {ps!r}")
-        ratio = self.world.physics_hz / self.control_hz
-        if not (1.0 <= self.control_hz <= 1000.0):
-            raise SimConfigError(f"control_hz must be in [1, 1000], got {self.control_hz}")
-        if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
-            raise SimConfigError(
-                f"physics_hz ({self.world.physics_hz}) must be an integer multiple of control_hz "
-                f"({self.control_hz})"
-            )
-        if not (
-            isinstance(self.sensor_latency_cycles, int) and 0 <= self.sensor_latency_cycles <= 20
-        ):
-            raise SimConfigError(
-                f"sensor_latency_cycles must be an integer in [0, 20], got "
-                f"{self.sensor_latency_cycles!r}"
-            )
-        if abs(self.sensor.rate_hz - self.control_hz) > 1e-9:
-            raise SimConfigError(
-                f"sensor.rate_hz ({self.sensor.rate_hz}) must equal control_hz ({self.control_hz}):"
-                " the cell samples the sensor once per control cycle"
-            )
-        for name, lo, hi in (
-            ("approach_gap_mm", 0.0, 20.0),
-            ("settle_s", 0.0, 30.0),
-            ("settle_timeout_s", 0.0, 60.0),
-            ("approach_timeout_s", 0.1, 60.0),
-            ("retract_speed_mm_s", 0.1, 200.0),
-            ("retract_s", 0.0, 10.0),
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise SimConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
+    def as_row(self) -> tuple[float, ...]:
+        """The record as a tuple in :data:`LOG_FIELDS` order (the phase as its integer)."""
+        return tuple(getattr(self, name) for name in LOG_FIELDS)
 
-    @classmethod
-    def ideal(cls, **overrides: Any) -> CellConfig:
-        """The ideal cell: the part is its CAD, one constant stiffness k = 19 N/mm, μ = 0.3, the
-        earlier sensor model (0.03 N noise, 0.1 N step), a 0.1 mm approach gap."""
-        kw: dict[str, Any] = dict(
-            realism="ideal",
-            contact=ContactConfig(stiffness_n_mm=19.0, friction=0.3),
-            sensor=SensorConfig.ideal(),
-            approach_gap_mm=0.1,
-        )
-        kw.update(overrides)
-        return cls(**kw)
-
-    @property
-    def substeps(self) -> int:
-        """Physics steps per control cycle."""
-        return round(self.world.physics_hz / self.control_hz)
-
-    @property
-    def dt_s(self) -> float:
-        """Control period [s]."""
-        return 1.0 / self.control_hz
+    def __getitem__(self, name: str) -> Any:
+        """``record["force_meas_n"]``: the field by name (for callers of the former dict)."""
+        if name not in LOG_FIELDS:
+            raise KeyError(f"unknown cycle field {name!r}; fields: {', '.join(LOG_FIELDS)}")
+        return getattr(self, name)
 
 
-LOG_FIELDS = (
-    "t_s",
-    "phase",
-    "x_c_mm",
-    "x_d_mm",
-    "m_x_mm",
-    "phi_rad",
-    "dphi_rad",
-    "force_meas_n",
-    "force_true_n",
-    "eps",
-    "kp",
-    "ki",
-    "kd",
-    "dforce_n",
-    "v_pid",
-    "v_pri",
-    "v_feed",
-    "v_control",
-    "v_x",
-    "v_z",
-    "n_contacts",
-    "contact_k_n_mm",
-)
+#: Column names of the per-cycle log, in :class:`CycleRecord` order.
+LOG_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(CycleRecord))
 
 
 class CycleLog:
@@ -210,13 +136,14 @@ class CycleLog:
         return float(self._data[self.n - 1, LOG_FIELDS.index(name)])
 
     def as_dict(self) -> dict[str, np.ndarray]:
-        """Column name → array (copies). `phase` holds indices into :data:`PHASES`."""
+        """Column name → array (copies). `phase` holds :class:`Phase` integers."""
         d = self._data[: self.n]
         return {name: d[:, i].copy() for i, name in enumerate(LOG_FIELDS)}
 
 
-class PolishingCell:
-    """The simulated cell running the paper's controller on one profile.
+class PolishingCell(Plant):
+    """The simulated cell running the paper's controller on one profile: the :class:`~.plant.Plant`
+    plus the controller and the episode.
 
     Args:
         profile: the workpiece's CAD profile.
@@ -225,6 +152,7 @@ class PolishingCell:
         controller: ControllerConfig fields to override (F_d, Δx, state_feedback, …); Δt,
             the workpiece placement and R_d are the cell's (Δt = 1/control_hz, tool vertical).
         gui: open the PyBullet GUI.
+        kinematics: a shared :class:`~surftrack_env.kinematics.TX90Kinematics` (built if None).
     """
 
     def __init__(
@@ -236,9 +164,7 @@ class PolishingCell:
         gui: bool = False,
         kinematics: TX90Kinematics | None = None,
     ) -> None:
-        self.config = config or CellConfig()
-        self.profile = profile
-        self.kin = kinematics or TX90Kinematics()
+        cfg = config or CellConfig()
         overrides = dict(controller or {})
         for owned in ("dt_s", "p_B_workpiece_m", "R_B_tool_desired"):
             if owned in overrides:
@@ -247,118 +173,27 @@ class PolishingCell:
                     "p_B_workpiece_m, tool held vertical); set it on CellConfig instead"
                 )
         self.controller_config = ControllerConfig(
-            p_B_workpiece_m=np.array(self.config.p_B_workpiece_m),
-            dt_s=self.config.dt_s,
+            p_B_workpiece_m=np.array(cfg.p_B_workpiece_m),
+            dt_s=cfg.dt_s,
             R_B_tool_desired=_R_DOWN,
             **overrides,
         )
         self._gains0 = gains or ControllerGains.paper_exp1()
-        self.world = World(self.config.world, gui=gui)
-        self._tool_mass_kg, self._tool_com_S_m = tool_mass_below_sensor(self._urdf_path())
-        self._R_tool_sensor = self.kin.sensor_rotation_in_tool()
-        self._built = False
         self.log = CycleLog()
-        self.part: AsPrintedPart | None = None
-        if self.config.realism == "as_printed":
-            seed = self.config.part_seed
-            if seed is None:
-                seed = profile.part_seed
-            if seed is None:
-                seed = int(profile.sha256[:12], 16)
-            spec = PartSpec.draw(self.config.part, seed, layered=profile.layer_height_mm > 0)
-            self.part = AsPrintedPart(
-                profile,
-                spec,
-                self.controller_config.ball_radius_mm,
-                contact_force_n=self.controller_config.force_d_n,
-            )
-        p_S = self.kin.frame_pose(np.zeros(6), "ft_sensor")[0]
-        p_ball = self.kin.tool_pose(np.zeros(6))[0]
-        #: lever from the sensor's elastic centre to the ball centre [mm]
-        self.lever_mm = float(np.linalg.norm(p_ball - p_S)) * 1e3 + SENSOR_HALF_HEIGHT_MM
-        self.q_start = self._solve_start_pose()
-
-    @staticmethod
-    def _urdf_path():
-        from assets import asset_path
-
-        from .robot import URDF_NAME
-
-        return asset_path("urdf", URDF_NAME)
-
-    # ------------------------------------------------------------------ geometry / placement
-    def profile_point_B_m(self, x_mm: float, height_above_mm: float) -> np.ndarray:
-        """Ball-centre position in {B} [m] at profile x with the ball `height_above_mm` over the
-        CAD surface (0 = touching)."""
-        r = self.controller_config.ball_radius_mm
-        xc = x_mm  # the ball centre's x; its height is the CAD offset curve's at that x
-        zc = float(self.profile.centre_height_at(xc, r)) + height_above_mm
-        o = self.config.p_B_workpiece_m
-        return np.array([o[0] + xc * 1e-3, o[1], o[2] + zc * 1e-3])
-
-    def _solve_start_pose(self) -> np.ndarray:
-        """IK at the contact start; also checks the whole path is reachable (ReachError)."""
-        prof = self.profile
-        q = _Q_SEED.copy()
-        xs = np.linspace(prof.contact_start_mm, prof.contact_end_mm, 9)
-        q_start = None
-        for x in xs:
-            target = self.profile_point_B_m(float(x), self.config.approach_gap_mm)
-            try:
-                q = self.kin.inverse_kinematics(target, _R_DOWN, q)
-            except KinematicsError as exc:
-                raise ReachError(
-                    f"profile {prof.name!r}: the TX90 cannot reach x = {x:.1f} mm with the tool "
-                    f"vertical (ball centre at {np.round(target, 4).tolist()} m in the base frame):"
-                    f" {exc}. Move the workpiece (CellConfig.p_B_workpiece_m) or shorten/flatten "
-                    "the profile."
-                ) from exc
-            if not self.kin.within_limits(q, margin_rad=0.05):
-                raise ReachError(
-                    f"profile {prof.name!r}: reaching x = {x:.1f} mm needs joints within 0.05 rad "
-                    f"of their limits (q = {np.round(np.degrees(q), 1).tolist()} deg)"
-                )
-            sv = self.kin.min_singular_value(q)
-            if sv < 0.08:
-                raise ReachError(
-                    f"profile {prof.name!r}: x = {x:.1f} mm is near a singularity (σ_min = {sv:.3f})"
-                )
-            if q_start is None:
-                q_start = q.copy()
-        assert q_start is not None
-        return q_start
+        super().__init__(
+            profile,
+            cfg,
+            gui=gui,
+            kinematics=kinematics,
+            ball_radius_mm=self.controller_config.ball_radius_mm,
+            part_contact_force_n=self.controller_config.force_d_n,
+        )
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, gains: ControllerGains | None = None) -> None:
         """Rebuild the world deterministically and start a new run at the contact start."""
         cfg = self.config
-        rng = np.random.default_rng(seed)
-        self.world.reset()
-        self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
-        self.workpiece = Workpiece(
-            self.world,
-            self.profile,
-            np.array(cfg.p_B_workpiece_m),
-            cfg.contact,
-            part=self.part,
-        )
-        self.contact_model: CompliantContact | None = None
-        if self.part is not None:
-            comp = cfg.compliance
-            self.contact_model = CompliantContact(
-                self.part.envelope,
-                c_lat_mm_n=comp.lateral_compliance_mm_n(self.lever_mm),
-                c_ax_mm_n=1.0 / comp.axial_n_mm,
-                series_n_mm=cfg.contact.stiffness_n_mm,
-                friction=cfg.contact.friction,
-                friction_scale=self.part.friction_scale_at,
-                damping_n_s_mm=cfg.contact.damping_n_s_mm,
-                dt_s=cfg.dt_s,
-            )
-        self.sensor = ForceSensorModel(cfg.sensor, rng=rng)
-        self.robot.reset(self.q_start)
-        self._q_true = self.q_start.copy()
-        self._f_ext_B = None
+        super().reset(seed)
         # tare with the tool free, as the real DAQ bias command before the approach
         w0 = self.true_wrench_S()[0]
         self.sensor.tare(w0)
@@ -369,136 +204,94 @@ class PolishingCell:
         self._dx_nominal = self.controller_config.dx_mm
         self.controller.reset(self.q_start, x_start_mm=self.profile.contact_start_mm)
         self.controller.dx_mm = 0.0
-        self.phase = "approach"
-        self.t_s = 0.0
-        self._t_contact: float | None = None
-        self._t_in_band: float | None = None
-        self._t_retract = 0.0
+        self.episode = EpisodeSequencer(
+            EpisodeConfig(
+                force_d_n=self.controller.force_d_n,
+                contact_end_mm=self.profile.contact_end_mm,
+                settle_s=cfg.settle_s,
+                settle_timeout_s=cfg.settle_timeout_s,
+                approach_timeout_s=cfg.approach_timeout_s,
+                retract_s=cfg.retract_s,
+            )
+        )
         self.log = CycleLog()
         self.last_result = None
-        self.force_true_n = 0.0
-        self.n_contacts = 0
+        self._last_record: CycleRecord | None = None
+        self._q_cmd = self.q_start.copy()
+
+    # ------------------------------------------------------------------ the narrow interface
+    @property
+    def phase(self) -> Phase:
+        """The episode's current phase."""
+        return self.episode.phase
 
     @property
     def done(self) -> bool:
         """The episode has finished (retract completed)."""
-        return self.phase == "done"
+        return self.episode.done
+
+    @property
+    def gains(self) -> ControllerGains:
+        """The controller gains in use."""
+        return self.controller.gains
 
     def set_gains(self, gains: ControllerGains) -> None:
         """Change ε, K_p, K_i, K_d from the next cycle on."""
         self.controller.set_gains(gains)
 
-    def true_wrench_S(self) -> tuple[np.ndarray, float, int]:
-        """(wrench on the tool in {S} [N, N·m], true normal force [N], contact count) now.
-
-        Contact forces from the engine's contact points (normal + both friction directions) plus
-        the weight of the tool below the sensor; the tool's inertia is neglected (accelerations of
-        a 1.2 mm/s feed are ~1e-3 m/s², 1e-3 N on 1.2 kg).
-        """
-        get = self.world.client.getContactPoints
-        body = self.robot.body
-        p_S, R_S = self.kin.frame_pose(self._q_true, "ft_sensor")
-        sx, sy, sz = float(p_S[0]), float(p_S[1]), float(p_S[2])
-        fx = fy = fz = tx = ty = tz = 0.0
-        fn_sum = 0.0
-        n = 0
-        if self.contact_model is not None:  # as-printed: the compliant contact's force
-            st = self.contact_model.state
-            if st.normal_n > 0.0:
-                n, fn_sum = 1, st.normal_n
-                o = self.config.p_B_workpiece_m
-                ax, az = st.fx_n, st.fz_n
-                rx = o[0] + st.px_mm * 1e-3 - sx
-                rz = o[2] + st.pz_mm * 1e-3 - sz
-                ry = self._ball_y_m - sy
-                fx, fz = ax, az
-                tx = ry * az
-                ty = rz * ax - rx * az
-                tz = -ry * ax
-        for box in self.workpiece.boxes:
-            for pt in get(bodyA=body, bodyB=box):
-                fn = pt[9]
-                if fn == 0.0:
-                    continue
-                n += 1
-                fn_sum += fn
-                # Force on A (robot) = fn·normalOnB + f1·d1 + f2·d2. PyBullet flips the normal to
-                # the query order but not the friction directions, whose sign follows the internal
-                # pair order (robot created before the contact boxes). Checked physically in
-                # tests/test_sim.py (friction opposes sliding; joint-torque balance).
-                nb, f1, d1, f2, d2 = pt[7], pt[10], pt[11], pt[12], pt[13]
-                ax = fn * nb[0] + f1 * d1[0] + f2 * d2[0]
-                ay = fn * nb[1] + f1 * d1[1] + f2 * d2[1]
-                az = fn * nb[2] + f1 * d1[2] + f2 * d2[2]
-                rx, ry, rz = pt[5][0] - sx, pt[5][1] - sy, pt[5][2] - sz
-                fx += ax
-                fy += ay
-                fz += az
-                tx += ry * az - rz * ay
-                ty += rz * ax - rx * az
-                tz += rx * ay - ry * ax
-        # tool weight at its centre of mass
-        wz = -self._tool_mass_kg * self.config.world.gravity_m_s2
-        c = R_S @ self._tool_com_S_m
-        fz += wz
-        tx += c[1] * wz
-        ty -= c[0] * wz
-        f_S = R_S.T @ np.array([fx, fy, fz])
-        t_S = R_S.T @ np.array([tx, ty, tz])
-        return np.concatenate([f_S, t_S]), fn_sum, n
-
-    def advance(self, q_target_rad: np.ndarray) -> tuple[np.ndarray, float, int]:
-        """One control period of the plant: send `q_target_rad` through the robot link, run
-        ``substeps`` physics steps (ideal: contact planes re-posed at the ball first; as-printed:
-        last cycle's contact force on the arm), then sample the joints, solve the as-printed
-        contact, and return the true tool wrench.
-
-        Returns:
-            (wrench on the tool in {S} [N, N·m], true normal force [N], contact count).
-        """
-        self.robot.send(q_target_rad)
-        if self.contact_model is None:
-            p_ball, _ = self.kin.tool_pose(self._q_true)
-            self.workpiece.update_contacts(p_ball, self.controller_config.ball_radius_mm)
-            self.world.step(self.config.substeps)
-        else:  # the arm carries last cycle's contact force while it moves
-            self.world.step(self.config.substeps, self._f_ext_B)
-        self.robot.sample_state()
-        self._q_true = self.robot.latest_q
-        if self.contact_model is not None:
-            p_ball, _ = self.kin.tool_pose(self._q_true)
-            o = self.config.p_B_workpiece_m
-            self._ball_y_m = float(p_ball[1])
-            st = self.contact_model.update(
-                (float(p_ball[0]) - o[0]) * 1e3, (float(p_ball[2]) - o[2]) * 1e3
-            )
-            self._f_ext_B = (
-                None
-                if st.normal_n <= 0.0
-                else (
-                    self.robot.body,
-                    self.robot.ball_link,
-                    (st.fx_n, 0.0, st.fz_n),
-                    (o[0] + st.px_mm * 1e-3, self._ball_y_m, o[2] + st.pz_mm * 1e-3),
-                )
-            )
-        wrench, fn_true, n_c = self.true_wrench_S()
-        self.force_true_n, self.n_contacts = fn_true, n_c
-        return wrench, fn_true, n_c
+    @property
+    def x_d_mm(self) -> float:
+        """The controller's desired x now [mm in {P}]."""
+        return self.controller.x_d_mm
 
     @property
-    def q_true_rad(self) -> np.ndarray:
-        """True joint angles at the end of the last cycle [rad] (simulator truth)."""
-        return self._q_true.copy()
+    def dx_mm(self) -> float:
+        """The feed per cycle now [mm] (0 outside ``TRACK``)."""
+        return self.controller.dx_mm
 
-    def step_cycle(self) -> dict[str, Any]:
+    @property
+    def q_cmd_rad(self) -> np.ndarray:
+        """The joint command sent last [rad] (the start pose after :meth:`reset`)."""
+        return self._q_cmd.copy()
+
+    @property
+    def last_record(self) -> CycleRecord:
+        """The newest cycle's record.
+
+        Raises:
+            RuntimeError: no cycle has run since the reset.
+        """
+        if self._last_record is None:
+            raise RuntimeError("no cycle has run yet: call step_cycle() after reset()")
+        return self._last_record
+
+    @property
+    def n_cycles(self) -> int:
+        """Cycles logged since the reset."""
+        return self.log.n
+
+    def log_columns(self) -> dict[str, np.ndarray]:
+        """The episode's log so far: :data:`LOG_FIELDS` name → array (copies)."""
+        return self.log.as_dict()
+
+    def measured_tool_position_B_m(self) -> np.ndarray:
+        """Ball-centre position in {B} [m] from FK of the measured (delayed) joint angles, as a
+        real cell knows it."""
+        return self.kin.tool_pose(self.robot.read_q())[0]
+
+    def render_rgb(self) -> np.ndarray:
+        """An RGB image of the cell looking at the tool (see :meth:`~.world.World.render_rgb`)."""
+        return self.world.render_rgb(self.measured_tool_position_B_m())
+
+    # ------------------------------------------------------------------ one cycle
+    def step_cycle(self) -> CycleRecord:
         """Run one control cycle; returns the cycle's record (also appended to :attr:`log`)."""
-        if self.phase == "done":
+        if self.episode.done:
             raise RuntimeError("episode finished: call reset()")
         cfg = self.config
         q_meas = self.robot.read_q()
         f_meas_S = self._sensor_q[0]
-        if self.phase == "retract":
+        if self.episode.phase is Phase.RETRACT:
             twist = np.array([0.0, 0.0, cfg.retract_speed_mm_s * 1e-3, 0.0, 0.0, 0.0])
             q_prev = self.controller.q_cmd_rad if self.last_result is None else self._q_cmd
             q_cmd = q_prev + self.kin.joint_increment(q_prev, twist, cfg.dt_s)
@@ -513,11 +306,19 @@ class PolishingCell:
         self._sensor_q.append(sample)
         self._sensor_q.pop(0)
         self.t_s += cfg.dt_s
-        self._advance_phase(res)
+        was = self.episode.phase
+        try:
+            phase = self.episode.update(self.t_s, res.force_n_n, self.controller.x_d_mm)
+        except ApproachTimeoutError as exc:
+            raise SimConfigError(
+                f"{exc} at the contact start of {self.profile.name!r}; check approach_gap_mm"
+            ) from exc
+        if was is Phase.APPROACH and phase is Phase.TRACK:
+            self.controller.dx_mm = self._dx_nominal
         g = self.controller.gains
         row = (
             self.t_s,
-            PHASES.index(self.phase),
+            phase,
             res.x_c_mm,
             res.x_d_mm,
             res.m_x_mm,
@@ -537,40 +338,11 @@ class PolishingCell:
             res.v_x,
             res.v_z,
             n_c,
-            self.contact_model.state.k_n_mm
-            if self.contact_model is not None
-            else self.config.contact.stiffness_n_mm,
+            self.contact_stiffness_n_mm,
         )
         self.log.append(row)
-        return dict(zip(LOG_FIELDS, row, strict=True))
-
-    def _advance_phase(self, res) -> None:
-        cfg = self.config
-        if self.phase == "approach":
-            fd = self.controller.force_d_n
-            if self._t_contact is None and res.force_n_n > 0.5 * fd:
-                self._t_contact = self.t_s
-            if abs(res.force_n_n - fd) > 0.05 * fd:
-                self._t_in_band = None
-            elif self._t_in_band is None:
-                self._t_in_band = self.t_s
-            settled = self._t_in_band is not None and self.t_s - self._t_in_band >= cfg.settle_s
-            if self._t_contact is not None and (
-                settled or self.t_s - self._t_contact >= cfg.settle_timeout_s
-            ):
-                self.phase = "track"
-                self.controller.dx_mm = self._dx_nominal
-            elif self._t_contact is None and self.t_s > cfg.approach_timeout_s:
-                raise SimConfigError(
-                    f"no contact within approach_timeout_s = {cfg.approach_timeout_s} s at the "
-                    f"contact start of {self.profile.name!r}; check approach_gap_mm"
-                )
-        elif self.phase == "track":
-            if self.controller.x_d_mm >= self.profile.contact_end_mm:
-                self.phase = "retract"
-                self._t_retract = self.t_s
-        elif self.phase == "retract" and self.t_s - self._t_retract >= cfg.retract_s:
-            self.phase = "done"
+        rec = self._last_record = CycleRecord(*row)
+        return rec
 
     def run(self, max_cycles: int | None = None) -> dict[str, np.ndarray]:
         """Run the episode to the end (or `max_cycles`); returns the log columns."""
@@ -579,6 +351,3 @@ class PolishingCell:
             self.step_cycle()
             n += 1
         return self.log.as_dict()
-
-    def close(self) -> None:
-        self.world.close()

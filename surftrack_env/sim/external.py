@@ -1,12 +1,13 @@
-"""The simulated cell driven from outside: the physics of :class:`~.cell.PolishingCell` without its
-controller, for a virtual cell that serves the robot and sensor protocols to a real driver.
+"""The simulated cell driven from outside: the :class:`~.plant.Plant` (physics + sensor, no
+controller), for a virtual cell that serves the robot and sensor protocols to a real driver.
 
-:class:`ExternallyDrivenCell` reuses the cell's pieces unchanged (world, :class:`~.robot.SimRobot`,
-:class:`~.workpiece.Workpiece`, :class:`~surftrack_env.sensor.ForceSensorModel`, the start pose and
-the true-wrench computation) and replaces :meth:`~.cell.PolishingCell.step_cycle` by
-:meth:`ExternallyDrivenCell.step_physics`: apply a joint target, run one control period of
-physics, and return the joints and the sensor model's reading of the true wrench. The steps are
-those of ``step_cycle`` 2–4 in the same order, so the same target sequence gives the same physics.
+:class:`ExternallyDrivenCell` is the plant that :class:`~.cell.PolishingCell` also builds on (world,
+:class:`~.robot.SimRobot`, :class:`~.workpiece.Workpiece`,
+:class:`~surftrack_env.sensor.ForceSensorModel`, the start pose and the true-wrench computation),
+stepped by :meth:`ExternallyDrivenCell.step_physics`: apply a joint target, run one control period
+of physics (:meth:`~.plant.Plant.advance`), and return the joints and the sensor model's reading of
+the true wrench. These are steps 2–4 of ``PolishingCell.step_cycle`` in the same order, so the same
+target sequence gives the same physics.
 
 Differences from ``PolishingCell`` (all on purpose):
 
@@ -32,9 +33,10 @@ from typing import Any
 import numpy as np
 
 from ..controller import ControllerGains
+from ..kinematics import TX90Kinematics
 from ..profiles import Profile
 from ..sensor import ForceSensorModel
-from .cell import CellConfig, PolishingCell
+from .plant import DEFAULT_BALL_RADIUS_MM, DEFAULT_FORCE_D_N, CellConfig, Plant
 
 log = logging.getLogger(__name__)
 
@@ -64,30 +66,49 @@ class PhysicsSample:
     sensor_status: int
 
 
-class ExternallyDrivenCell(PolishingCell):
-    """The polishing cell's physics, stepped one control period at a time with external targets.
+class ExternallyDrivenCell(Plant):
+    """The simulated cell's physics, stepped one control period at a time with external targets.
 
     Args:
         profile: the workpiece's CAD profile.
-        config: cell configuration (the same :class:`~.cell.CellConfig` as the simulator's).
-        **kw: further :class:`~.cell.PolishingCell` arguments (``gui``, ``kinematics``, …).
+        config: cell configuration (the same :class:`~.plant.CellConfig` as the simulator's).
+        gui: open the PyBullet GUI.
+        kinematics: a shared :class:`~surftrack_env.kinematics.TX90Kinematics` (built if None).
+        controller: the external controller's ControllerConfig overrides, of which only
+            ``ball_radius_mm`` and ``force_d_n`` matter here (the tool ball and the force the
+            as-printed part's envelope is made for); other keys are ignored.
+        gains: accepted for compatibility with the earlier signature; unused (no controller runs
+            here).
     """
 
-    def __init__(self, profile: Profile, config: CellConfig | None = None, **kw: Any) -> None:
-        kw.setdefault("gains", ControllerGains.paper_exp1())  # unused: no controller runs here
-        super().__init__(profile, config, **kw)
+    def __init__(
+        self,
+        profile: Profile,
+        config: CellConfig | None = None,
+        gui: bool = False,
+        kinematics: TX90Kinematics | None = None,
+        controller: dict[str, Any] | None = None,
+        gains: ControllerGains | None = None,
+    ) -> None:
+        del gains  # no controller runs here
+        ctrl = controller or {}
+        super().__init__(
+            profile,
+            config,
+            gui=gui,
+            kinematics=kinematics,
+            ball_radius_mm=float(ctrl.get("ball_radius_mm", DEFAULT_BALL_RADIUS_MM)),
+            part_contact_force_n=float(ctrl.get("force_d_n", DEFAULT_FORCE_D_N)),
+        )
         self._target: np.ndarray | None = None
-        self._sensor_rng = np.random.default_rng()
 
     def reset(self, seed: int | None = None, gains: ControllerGains | None = None) -> None:
         """Rebuild the world, put the arm at :attr:`q_start` at rest and draw a new sensor offset.
 
-        The sensor model is left untared (see the module docstring).
+        The sensor model is left untared (see the module docstring). `gains` is accepted for
+        compatibility and unused.
         """
-        super().reset(seed=seed, gains=gains)
-        # a fresh, untared sensor model (the cell's is tared): the client biases the sensor
-        self._sensor_rng = np.random.default_rng(seed)
-        self.sensor = ForceSensorModel(self.sensor.config, rng=self._sensor_rng)
+        super().reset(seed=seed)
         self._target = self.q_start.copy()
 
     @property
@@ -96,10 +117,6 @@ class ExternallyDrivenCell(PolishingCell):
         if self._target is None:
             raise RuntimeError("call reset() first")
         return self._target.copy()
-
-    def step_cycle(self) -> dict[str, Any]:
-        """Not available: this cell has no controller; use :meth:`step_physics`."""
-        raise RuntimeError("ExternallyDrivenCell has no controller: call step_physics(q_target)")
 
     def step_physics(self, q_target_rad: np.ndarray | None = None) -> PhysicsSample:
         """One control period: send the target (``None`` = keep the last one), re-pose the contact

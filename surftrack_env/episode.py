@@ -1,0 +1,184 @@
+"""The episode sequencer: approach → track → retract → done, pure (no simulator, no I/O).
+
+One :class:`EpisodeSequencer` per run. Call :meth:`EpisodeSequencer.update` once per control
+cycle, after the cycle's controller step, with the cycle's end time, the measured normal force and
+the controller's x_d; it returns the phase that cycle is labelled with. The same call serves the
+simulated cell (:class:`~surftrack_env.sim.cell.PolishingCell`) and a 10 ms real-time loop: it does
+a few comparisons and allocates nothing.
+
+Rules (times in s since the start of the approach, forces in N, x in mm in {P}):
+
+* ``APPROACH`` (the feed is off, Δx = 0): touchdown is the first cycle with F_n > ½ F_d. The
+  feed starts (→ ``TRACK``) once F_n has stayed within ±5 % of F_d for ``settle_s`` after
+  touchdown, or at the latest ``settle_timeout_s`` after touchdown. No touchdown within
+  ``approach_timeout_s`` raises :class:`ApproachTimeoutError`.
+* ``TRACK`` (Δx per cycle): → ``RETRACT`` once x_d ≥ ``contact_end_mm``.
+* ``RETRACT`` (lift-off, the caller moves the tool up): → ``DONE`` ``retract_s`` after the
+  retract began.
+
+Labelling convention (one for every log): a cycle is labelled with the phase **after** its
+update, i.e. the value :meth:`~EpisodeSequencer.update` returns. The cycle on which the feed
+starts is the first ``TRACK`` cycle; the one on which x_d reaches the contact end is the first
+``RETRACT`` cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+__all__ = [
+    "PHASES",
+    "ApproachTimeoutError",
+    "EpisodeConfig",
+    "EpisodeError",
+    "EpisodeSequencer",
+    "Phase",
+]
+
+
+class Phase(IntEnum):
+    """The phase of an episode; the integer is the value of a log's ``phase`` column."""
+
+    APPROACH = 0
+    TRACK = 1
+    RETRACT = 2
+    DONE = 3
+
+    @property
+    def label(self) -> str:
+        """Lower-case name ("approach", "track", …), as in :data:`PHASES`."""
+        return self.name.lower()
+
+
+#: Phase names in integer order (``PHASES[Phase.TRACK] == "track"``), for older callers.
+PHASES: tuple[str, ...] = tuple(p.label for p in Phase)
+
+
+class EpisodeError(ValueError):
+    """An episode configuration is invalid, or an episode cannot proceed."""
+
+
+class ApproachTimeoutError(EpisodeError):
+    """No touchdown (F_n > ½ F_d) within ``approach_timeout_s``."""
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """The sequencer's rules (units in the names; see the module docstring).
+
+    Attributes:
+        force_d_n: desired normal force F_d > 0 [N].
+        contact_end_mm: x_d at which tracking ends [mm in {P}].
+        settle_s: in-band time after touchdown before the feed starts [s].
+        settle_timeout_s: the feed starts at the latest this long after touchdown [s].
+        approach_timeout_s: no touchdown within this time → :class:`ApproachTimeoutError` [s].
+        retract_s: duration of the lift-off [s].
+        touchdown_fraction: touchdown is F_n > this × F_d (0.5).
+        settle_band_fraction: "in band" is |F_n − F_d| ≤ this × F_d (0.05).
+    """
+
+    force_d_n: float
+    contact_end_mm: float
+    settle_s: float = 0.5
+    settle_timeout_s: float = 5.0
+    approach_timeout_s: float = 3.0
+    retract_s: float = 0.3
+    touchdown_fraction: float = 0.5
+    settle_band_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("force_d_n", "contact_end_mm", "settle_s", "settle_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise EpisodeError(f"EpisodeConfig.{name} must be a finite number, got {v!r}")
+        if self.force_d_n <= 0:
+            raise EpisodeError(f"EpisodeConfig.force_d_n must be > 0 N, got {self.force_d_n}")
+        for name in ("settle_s", "settle_timeout_s", "approach_timeout_s", "retract_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise EpisodeError(f"EpisodeConfig.{name} must be a finite time ≥ 0 s, got {v!r}")
+        for name in ("touchdown_fraction", "settle_band_fraction"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 < v < 1):
+                raise EpisodeError(f"EpisodeConfig.{name} must be in (0, 1), got {v!r}")
+
+
+class EpisodeSequencer:
+    """Phases of one episode from per-cycle measurements (see the module docstring).
+
+    Args:
+        config: the rules.
+    """
+
+    __slots__ = ("_phase", "_t_contact", "_t_in_band", "_t_retract", "config")
+
+    def __init__(self, config: EpisodeConfig) -> None:
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new episode in ``APPROACH``."""
+        self._phase = Phase.APPROACH
+        self._t_contact: float | None = None
+        self._t_in_band: float | None = None
+        self._t_retract = 0.0
+
+    @property
+    def phase(self) -> Phase:
+        """The current phase (the label of the last updated cycle)."""
+        return self._phase
+
+    @property
+    def done(self) -> bool:
+        """The episode has finished."""
+        return self._phase is Phase.DONE
+
+    @property
+    def feed_on(self) -> bool:
+        """Whether x_d advances on the next cycle (only in ``TRACK``)."""
+        return self._phase is Phase.TRACK
+
+    @property
+    def t_contact_s(self) -> float | None:
+        """Time of touchdown [s], None before it."""
+        return self._t_contact
+
+    def update(self, t_s: float, force_n: float, x_d_mm: float) -> Phase:
+        """Advance by one cycle that ended at `t_s` [s] with measured normal force `force_n` [N]
+        and the controller's x_d `x_d_mm` [mm]; returns the cycle's label (the new phase).
+
+        Raises:
+            RuntimeError: the episode is done (call :meth:`reset`).
+            ApproachTimeoutError: no touchdown within ``approach_timeout_s``.
+        """
+        cfg = self.config
+        phase = self._phase
+        if phase is Phase.APPROACH:
+            fd = cfg.force_d_n
+            if self._t_contact is None and force_n > cfg.touchdown_fraction * fd:
+                self._t_contact = t_s
+            if abs(force_n - fd) > cfg.settle_band_fraction * fd:
+                self._t_in_band = None
+            elif self._t_in_band is None:
+                self._t_in_band = t_s
+            settled = self._t_in_band is not None and t_s - self._t_in_band >= cfg.settle_s
+            if self._t_contact is not None and (
+                settled or t_s - self._t_contact >= cfg.settle_timeout_s
+            ):
+                self._phase = Phase.TRACK
+            elif self._t_contact is None and t_s > cfg.approach_timeout_s:
+                raise ApproachTimeoutError(
+                    f"no contact within approach_timeout_s = {cfg.approach_timeout_s} s"
+                )
+        elif phase is Phase.TRACK:
+            if x_d_mm >= cfg.contact_end_mm:
+                self._phase = Phase.RETRACT
+                self._t_retract = t_s
+        elif phase is Phase.RETRACT:
+            if t_s - self._t_retract >= cfg.retract_s:
+                self._phase = Phase.DONE
+        else:
+            raise RuntimeError("episode finished: call reset()")
+        return self._phase
