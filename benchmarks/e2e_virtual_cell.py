@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
             [
                 sys.executable,
                 "-m",
-                "surftrack_env.driver.virtual_cell",
+                "surftrack_env.devices.virtual_cell",
                 "--profile",
                 args.profile,
                 "--seed",
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             out, _ = proc.communicate(timeout=30)
         cell_timing = json.loads(out.strip().splitlines()[-1])
     else:
-        from surftrack_env.driver.virtual_cell import VirtualCell
+        from surftrack_env.devices.virtual_cell import VirtualCell
 
         sys.setswitchinterval(0.0005)
         with VirtualCell(profile, seed=args.seed) as cell:

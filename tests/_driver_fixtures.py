@@ -60,7 +60,7 @@ def short_profile(track_mm: float = 4.0, name: str = "short") -> Profile:
 @contextlib.contextmanager
 def virtual_cell(profile: Profile, **kw: Any) -> Iterator[Any]:
     """A started :class:`VirtualCell` on ephemeral loopback ports (closed on exit)."""
-    from surftrack_env.driver.virtual_cell import VirtualCell
+    from surftrack_env.devices.virtual_cell import VirtualCell
 
     kw.setdefault("seed", 0)
     kw.setdefault("lifetime_s", LIFETIME_S)

@@ -29,6 +29,7 @@ from _driver_fixtures import (
 )
 
 from surftrack_env.controller import ControllerGains
+from surftrack_env.devices import RobotFaults, SensorFaults
 from surftrack_env.driver.errors import DriverConfigError, SafetyStop
 from surftrack_env.driver.gains import FixedGains, PolicyGains, ScheduleGains
 from surftrack_env.driver.loop import (
@@ -47,7 +48,6 @@ from surftrack_env.driver.safety import (
     StopReason,
     WorkspaceBox,
 )
-from surftrack_env.driver.servers import RobotFaults, SensorFaults
 from surftrack_env.kinematics import TX90Kinematics
 
 #: the virtual cell's force variance may differ from the in-process simulator's by this factor on

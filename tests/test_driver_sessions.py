@@ -15,6 +15,13 @@ import time
 import numpy as np
 import pytest
 
+from surftrack_env.devices import (
+    KinematicRobot,
+    NetFTServer,
+    RobotFaults,
+    SensorFaults,
+    SimpleMessageServer,
+)
 from surftrack_env.driver import simple_message as sm
 from surftrack_env.driver.errors import (
     DriverConfigError,
@@ -35,13 +42,6 @@ from surftrack_env.driver.rdt import (
 )
 from surftrack_env.driver.robot_client import JointState, RobotLink, SimpleMessageRobotLink
 from surftrack_env.driver.sensor_client import NetFTClient
-from surftrack_env.driver.servers import (
-    KinematicRobot,
-    NetFTServer,
-    RobotFaults,
-    SensorFaults,
-    SimpleMessageServer,
-)
 
 LIFETIME_S = 10.0
 WRENCH = (1.5, -2.0, 12.0, 0.1, -0.2, 0.05)  # N, N·m
@@ -568,7 +568,7 @@ def test_driver_imports_no_simulator():
     """The real-robot side must run without PyBullet."""
     code = (
         "import sys; import surftrack_env.driver as d; "
-        "import surftrack_env.driver.servers, surftrack_env.driver.robot_client, "
+        "import surftrack_env.driver.robot_client, "
         "surftrack_env.driver.sensor_client; "
         "assert 'pybullet' not in sys.modules, 'pybullet imported'"
     )

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pytest
 
-from surftrack_env.driver.servers import NetFTServer, SensorFaults
+from surftrack_env.devices import NetFTServer, SensorFaults
 
 WRENCH = (1.5, -2.0, 12.0, 0.1, -0.2, 0.05)  # N, N·m
 COUNTS = (15_000, -20_000, 120_000, 10_000, -20_000, 5_000)  # OptoForce default scaling

@@ -15,11 +15,11 @@ import pytest
 from _driver_fixtures import short_profile, virtual_cell
 
 from surftrack_env.controller import ControllerGains
+from surftrack_env.devices import KinematicRobot, NetFTServer, SimpleMessageServer
 from surftrack_env.driver import simple_message as sm
 from surftrack_env.driver.errors import DriverConfigError, RobotReplyError
 from surftrack_env.driver.robot_client import SimpleMessageRobotLink
 from surftrack_env.driver.sensor_client import NetFTClient
-from surftrack_env.driver.servers import KinematicRobot, NetFTServer, SimpleMessageServer
 from surftrack_env.sim.cell import CellConfig, PolishingCell
 from surftrack_env.sim.external import ExternallyDrivenCell
 
@@ -244,7 +244,7 @@ def test_virtual_cell_cli_prints_ports_and_serves(profile, tmp_path):
         [
             sys.executable,
             "-m",
-            "surftrack_env.driver.virtual_cell",
+            "surftrack_env.devices.virtual_cell",
             "--profile",
             str(csv),
             "--duration",
@@ -285,7 +285,7 @@ def test_virtual_cell_cli_prints_ports_and_serves(profile, tmp_path):
 
 def test_virtual_cell_matches_the_cell_latency_settings(profile):
     cell_cfg = CellConfig()
-    from surftrack_env.driver.virtual_cell import VirtualCell
+    from surftrack_env.devices.virtual_cell import VirtualCell
 
     vc = VirtualCell(profile, cell_cfg)
     try:

@@ -9,15 +9,15 @@ Layout (wire format separate from session):
 * :mod:`.sensor_client` — :class:`~.sensor_client.NetFTClient`, the UDP RDT session.
 * :mod:`.robot_client` — :class:`~.robot_client.RobotLink` (the interface a transport implements)
   and :class:`~.robot_client.SimpleMessageRobotLink` (two TCP sockets to the VAL3 server).
-* :mod:`.servers` — the device side, reusable by tests and the virtual cell:
-  :class:`~.servers.NetFTServer` and :class:`~.servers.SimpleMessageServer`, with fault injection.
 * :mod:`.safety` — :class:`~.safety.SafetyMonitor`, its limits and the typed stop reasons
   (:class:`~.safety.SafetyViolation`, a :class:`~.errors.SafetyStop`; :class:`~.safety.StopReason`).
 * :mod:`.gains` — where the gains come from: fixed, a gain schedule, an ONNX policy.
 * :mod:`.loop` — :class:`~.loop.Driver`, the 10 ms control loop on real links, and its log.
 * :mod:`.cli` — ``surftrack-drive``.
-* :mod:`.virtual_cell` — ``surftrack-virtual-cell``: the PyBullet cell behind both protocols (the
-  only module here that imports the simulator; nothing above imports it).
+
+The device side (the Net F/T and VAL3 emulators with fault injection, and
+``surftrack-virtual-cell``, the PyBullet cell behind both protocols) lives in
+:mod:`surftrack_env.devices`; nothing here imports it or the simulator.
 
 Units: forces N, torques N·m, joints rad, durations s (the SI side of the conventions).
 """

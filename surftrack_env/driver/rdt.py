@@ -1,6 +1,6 @@
 """Wire format of the ATI Net F/T "RDT" protocol, as spoken by the OptoForce / OnRobot HEX
 Ethernet DAQ (no sockets here: see :mod:`~surftrack_env.driver.sensor_client` and
-:mod:`~surftrack_env.driver.servers` for the sessions).
+:mod:`surftrack_env.devices` for the sessions).
 
 Protocol (UDP, device port :data:`RDT_PORT` = 49152, everything **big-endian**):
 

@@ -1,6 +1,6 @@
 """Wire format of ROS-Industrial *simple_message*, **little-endian** as the Stäubli VAL3 server
 (ros-industrial/staubli_val3_driver) speaks it. No sockets here: see
-:mod:`~surftrack_env.driver.robot_client` and :mod:`~surftrack_env.driver.servers`.
+:mod:`~surftrack_env.driver.robot_client` and :mod:`surftrack_env.devices`.
 
 Frame (all i32 / f32, little-endian)::
 

@@ -17,7 +17,7 @@ Differences from ``PolishingCell`` (all on purpose):
 * Latency: :meth:`step_physics` applies its target through the robot's command queue of
   ``robot.cmd_latency_cycles`` periods (0 = at once). A real-time caller that takes the target
   received during one period and applies it at the next period boundary already adds one period;
-  see :mod:`surftrack_env.driver.virtual_cell` for how it matches the cell's latencies.
+  see :mod:`surftrack_env.devices.virtual_cell` for how it matches the cell's latencies.
 
 Units: SI at this interface (joints rad, wrench N and N·m in the sensor frame {S}), like
 :class:`~.robot.SimRobot`.

@@ -2,7 +2,7 @@
 
 A :class:`VirtualCell` serves, on loopback by default,
 
-* a **force sensor** — :class:`~.servers.NetFTServer` (ATI Net F/T RDT over UDP, as the OptoForce
+* a **force sensor** — :class:`~.val3.NetFTServer` (ATI Net F/T RDT over UDP, as the OptoForce
   / OnRobot DAQ) fed by the simulated sensor: the :class:`~surftrack_env.sensor.ForceSensorModel`
   output (noise, offset and drift, the DAQ's 15 Hz filter, 0.1 N resolution) of the cell's true
   tool wrench. The server runs with ``filtering="source"`` (the model filters; the server only
@@ -10,7 +10,7 @@ A :class:`VirtualCell` serves, on loopback by default,
   ``clock="external"`` (one record per physics tick, sent when that tick's measurement is due);
   the client's bias command zeroes the reading (the model is not tared: until then the tool's
   weight and the sensor offset show, as on the real DAQ);
-* a **robot** — :class:`~.servers.SimpleMessageServer` (Stäubli VAL3 ROS-Industrial
+* a **robot** — :class:`~.val3.SimpleMessageServer` (Stäubli VAL3 ROS-Industrial
   simple_message over TCP: motion port with JOINT_TRAJ_PT service requests, state port with
   JOINT_POSITION at 50 Hz and STATUS at 10 Hz) whose robot object, :class:`VirtualRobot`, drives
   the simulated TX90 (:class:`~surftrack_env.sim.external.ExternallyDrivenCell`: the simulated
@@ -67,11 +67,12 @@ from typing import Any
 
 import numpy as np
 
+from ..driver.errors import DriverConfigError
+from ..driver.loop import sleep_until
+from ..driver.rdt import cutoff_for_filter_code
 from ..profiles import Profile, get_profile
-from .errors import DriverConfigError
-from .loop import sleep_until
-from .rdt import cutoff_for_filter_code
-from .servers import NetFTServer, SimpleMessageServer
+from .netft import NetFTServer
+from .val3 import SimpleMessageServer
 
 __all__ = ["VirtualCell", "VirtualCellPorts", "VirtualRobot", "main"]
 
@@ -79,7 +80,7 @@ log = logging.getLogger(__name__)
 
 
 class VirtualRobot:
-    """The :class:`~.servers.SimulatedRobot` that :class:`~.servers.SimpleMessageServer` drives:
+    """The :class:`~.val3.SimulatedRobot` that :class:`~.val3.SimpleMessageServer` drives:
     it hands joint targets to the physics thread and the released joint angles back.
 
     Thread-safe (server threads call it, the physics thread reads and writes it).
@@ -405,7 +406,7 @@ class VirtualCell:
 
 def _code_for(cutoff_hz: float | None) -> int:
     """The OptoForce filter code of a model cut-off (0 when none or not one of the DAQ's)."""
-    from .rdt import FILTER_CUTOFF_HZ
+    from ..driver.rdt import FILTER_CUTOFF_HZ
 
     for code, hz in FILTER_CUTOFF_HZ.items():
         if hz == cutoff_hz:
