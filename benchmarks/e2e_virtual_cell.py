@@ -73,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.profile,
                 "--seed",
                 str(args.seed),
+                "--free-ports",
                 "--ports-file",
                 str(ports_file),
                 "--log-level",

@@ -6,15 +6,22 @@ Skipped unless the client package is importable (neither is a project dependency
   calibration_override=pynetft.Calibration(...)))``, ``client.samples(timeout)``,
   ``client.bias()``, ``client.health()``. With ``calibration_override`` it skips its HTTP
   calibration discovery, so the UDP emulator is enough.
-* ``NetFT`` (2.0.1 tried): ``NetFT.Sensor(ip)`` (port fixed to 49152, so the test re-points its
-  socket), ``getMeasurement()`` returns raw counts.
+* ``NetFT`` (2.0.1 tried): ``NetFT.Sensor(ip)`` (port fixed to 49152: the server test re-points
+  its socket; the virtual-cell test reads ``surftrack-virtual-cell`` on its default ports with no
+  flag at all), ``getMeasurement()`` returns raw counts.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import socket
+import subprocess
+import sys
+
 import pytest
 
-from surftrack_env.devices import NetFTServer, SensorFaults
+from surftrack_env.devices import MOTION_PORT, NETFT_PORT, STATE_PORT, NetFTServer, SensorFaults
 
 WRENCH = (1.5, -2.0, 12.0, 0.1, -0.2, 0.05)  # N, N·m
 COUNTS = (15_000, -20_000, 120_000, 10_000, -20_000, 5_000)  # OptoForce default scaling
@@ -74,3 +81,69 @@ def test_netft_reads_our_server():
             sensor.send(0)  # stop
         finally:
             sensor.sock.close()
+
+
+def _busy_ports() -> list[str]:
+    """The standard device ports that something on this machine already holds."""
+    busy = []
+    for kind, port, name in (
+        (socket.SOCK_DGRAM, NETFT_PORT, f"{NETFT_PORT}/udp"),
+        (socket.SOCK_STREAM, MOTION_PORT, f"{MOTION_PORT}/tcp"),
+        (socket.SOCK_STREAM, STATE_PORT, f"{STATE_PORT}/tcp"),
+    ):
+        with socket.socket(socket.AF_INET, kind) as s:
+            if kind == socket.SOCK_STREAM:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                busy.append(name)
+    return busy
+
+
+def test_netft_reads_the_virtual_cell_on_its_default_ports(tmp_path):
+    """``surftrack-virtual-cell`` with no port flag is where a standard client looks (49152)."""
+    netft = pytest.importorskip("NetFT")
+    from _driver_fixtures import short_profile
+
+    busy = _busy_ports()
+    if busy:
+        pytest.skip(f"standard device ports in use on this machine: {', '.join(busy)}")
+    csv = tmp_path / "short.csv"
+    short_profile(4.0).to_csv(csv)
+    cmd = [sys.executable, "-m", "surftrack_env.devices.virtual_cell", "--profile", str(csv)]
+    cmd += ["--duration", "30", "--log-level", "WARNING"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        if not line:  # exited before serving
+            err = proc.communicate(timeout=10)[1]
+            if "cannot bind" in err:  # taken between the probe and the bind
+                pytest.skip(f"standard device ports taken meanwhile: {err.strip()}")
+            raise AssertionError(f"surftrack-virtual-cell failed: {err}")
+        info = json.loads(line)
+        assert (info["sensor"], info["motion"], info["state"]) == (
+            NETFT_PORT,
+            MOTION_PORT,
+            STATE_PORT,
+        )
+        sensor = netft.Sensor("127.0.0.1")  # the client's own port: 49152, no flag
+        try:
+            sensor.sock.settimeout(2.0)
+            counts = tuple(sensor.getMeasurement())
+            assert len(counts) == 6 and any(counts)  # the free tool's weight and offset
+            # default OptoForce scaling 10 000 counts/N: a few N on the resting tool
+            assert 0.1 < abs(counts[2]) / 10_000.0 < 100.0
+            sensor.startStreaming(handler=False)
+            assert all(len(sensor.receive()) == 6 for _ in range(3))
+            sensor.send(0)  # stop
+        finally:
+            sensor.sock.close()
+        proc.send_signal(2)
+        err = proc.communicate(timeout=20)[1]
+    finally:
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
+            proc.communicate(timeout=5)
+    assert proc.returncode == 0, err

@@ -249,6 +249,7 @@ def test_virtual_cell_cli_prints_ports_and_serves(profile, tmp_path):
             str(csv),
             "--duration",
             "20",
+            "--free-ports",
             "--ports-file",
             str(ports_file),
             "--log-level",

@@ -54,6 +54,7 @@ __all__ = [
     "STATE_PORT",
     "TX90_JOINT_LIMITS_RAD",
     "KinematicRobot",
+    "PointRecord",
     "RobotFaults",
     "SimpleMessageServer",
     "SimulatedRobot",
@@ -153,7 +154,8 @@ class RobotFaults:
 
     Attributes:
         failure_every: answer every k-th JOINT_TRAJ_PT request FAILURE (point not queued).
-        reply_delay_s: delay every motion reply by this long [s] (stall).
+        reply_delay_s: delay motion replies by this long [s] (a stall, or a late reply).
+        delay_every: with ``reply_delay_s``, delay only every k-th reply (0 = every reply).
         reply_garbage: answer motion requests with a frame whose LENGTH is corrupt.
         state_stalled: stream nothing on the state port (connection stays open).
         state_garbage: send one frame with a corrupt LENGTH on the state port, then go on.
@@ -162,6 +164,7 @@ class RobotFaults:
 
     failure_every: int = 0
     reply_delay_s: float = 0.0
+    delay_every: int = 0
     reply_garbage: bool = False
     state_stalled: bool = False
     state_garbage: bool = False
@@ -169,11 +172,76 @@ class RobotFaults:
 
     def __post_init__(self) -> None:
         _check_k("failure_every", self.failure_every)
+        _check_k("delay_every", self.delay_every)
         if not (math.isfinite(self.reply_delay_s) and self.reply_delay_s >= 0):
             raise DriverConfigError(f"reply_delay_s must be ≥ 0, got {self.reply_delay_s!r}")
 
 
 _GARBAGE_FRAME = (-7).to_bytes(4, "little", signed=True) + b"\xde\xad\xbe\xef" * 3
+
+
+class PointRecord(Sequence[JointTrajPt]):
+    """The JOINT_TRAJ_PT requests a server received, newest last, in a preallocated ring buffer.
+
+    One float64 row per point (sequence, 10 joint slots [rad], velocity fraction, duration [s]):
+    a long run keeps no Python object per point, so the record adds nothing for the garbage
+    collector to walk (a deque of message objects made the full collections of a two-minute run
+    tens of ms long). Items are rebuilt as :class:`JointTrajPt` when read.
+
+    Args:
+        capacity: most points kept (the oldest are overwritten); 0 keeps none.
+    """
+
+    _WIDTH = 1 + MAX_JOINTS + 2
+
+    def __init__(self, capacity: int) -> None:
+        if not (isinstance(capacity, int) and capacity >= 0):
+            raise DriverConfigError(f"record capacity must be an int ≥ 0, got {capacity!r}")
+        self._cap = capacity
+        self._buf = np.zeros((capacity, self._WIDTH))
+        self._n = 0  # points appended since the last clear
+        self._lock = threading.Lock()
+
+    def append(self, pt: JointTrajPt) -> None:
+        """Record one point (overwrites the oldest when full)."""
+        if self._cap == 0:
+            return
+        with self._lock:
+            row = self._buf[self._n % self._cap]
+            row[0] = pt.sequence
+            row[1 : 1 + MAX_JOINTS] = pt.joints_rad
+            row[-2] = pt.velocity_fraction
+            row[-1] = pt.duration_s
+            self._n += 1
+
+    def clear(self) -> None:
+        """Forget every point."""
+        with self._lock:
+            self._n = 0
+
+    @property
+    def total(self) -> int:
+        """Points appended since the last :meth:`clear` (kept or overwritten)."""
+        return self._n
+
+    def __len__(self) -> int:
+        return min(self._n, self._cap)
+
+    def _point(self, i: int) -> JointTrajPt:
+        row = self._buf[(self._n - len(self) + i) % self._cap]
+        return JointTrajPt(
+            int(row[0]), tuple(float(v) for v in row[1 : 1 + MAX_JOINTS]), row[-2], row[-1]
+        )
+
+    def __getitem__(self, index: int | slice) -> Any:
+        with self._lock:
+            n = len(self)
+            if isinstance(index, slice):
+                return [self._point(i) for i in range(*index.indices(n))]
+            i = index + n if index < 0 else index
+            if not 0 <= i < n:
+                raise IndexError(f"point index {index} out of range ({n} kept)")
+            return self._point(i)
 
 
 @dataclass(frozen=True, slots=True)
@@ -220,7 +288,8 @@ class SimpleMessageServer:
         io_timeout_s: timeout of every socket send [s].
         blend_fraction: in [0, 1): how early (as a fraction of its duration) a point may hand
             over to the next queued one (see "Execution timing").
-        record_limit: most JOINT_TRAJ_PT kept in :attr:`points_received` (oldest dropped).
+        record_limit: most JOINT_TRAJ_PT kept in :attr:`points_received` (oldest dropped;
+            preallocated, 104 bytes a point).
     """
 
     def __init__(
@@ -239,16 +308,12 @@ class SimpleMessageServer:
         lifetime_s: float | None = None,
         io_timeout_s: float = 1.0,
         blend_fraction: float = 0.0,
-        record_limit: int = 1_000_000,
+        record_limit: int = 100_000,
     ) -> None:
         if not (math.isfinite(blend_fraction) and 0.0 <= blend_fraction < 1.0):
             raise DriverConfigError(f"blend_fraction must be in [0, 1), got {blend_fraction!r}")
-        if not (isinstance(record_limit, int) and record_limit >= 0):
-            raise DriverConfigError(f"record_limit must be an int ≥ 0, got {record_limit!r}")
         self.blend_fraction = float(blend_fraction)
-        self.points_received: collections.deque[JointTrajPt] = collections.deque(
-            maxlen=record_limit
-        )
+        self.points_received = PointRecord(record_limit)
         """Every JOINT_TRAJ_PT request received on the motion port, in order (special sequences
         and refused points included), for tests to check what a client sent."""
         if not 1 <= n_joints <= MAX_JOINTS:
@@ -290,6 +355,7 @@ class SimpleMessageServer:
         self._threads: list[threading.Thread] = []
         self._state_garbage_sent = False
         self._requests = 0
+        self._replies = 0
         self.counters: collections.Counter[str] = collections.Counter()
         """requests, success, failure, stops, session_drops, bad_frames, joint_msgs, status_msgs,
         executed, robot_refusals."""
@@ -521,7 +587,11 @@ class SimpleMessageServer:
         if reply is None:
             return True
         faults = self.faults
-        if faults.reply_delay_s > 0:
+        self._replies += 1
+        if faults.reply_delay_s > 0 and (
+            not faults.delay_every or self._replies % faults.delay_every == 0
+        ):
+            self.counters["delayed_replies"] += 1
             self._stop.wait(faults.reply_delay_s)
         data = _GARBAGE_FRAME if faults.reply_garbage else encode_message(reply)
         try:

@@ -68,11 +68,11 @@ from typing import Any
 import numpy as np
 
 from ..driver.errors import DriverConfigError
-from ..driver.loop import sleep_until
 from ..driver.rdt import cutoff_for_filter_code
+from ..driver.realtime import TimingRecorder, freeze_gc, sleep_until
 from ..profiles import Profile, get_profile
-from .netft import NetFTServer
-from .val3 import SimpleMessageServer
+from .netft import NETFT_PORT, NetFTServer
+from .val3 import MOTION_PORT, STATE_PORT, SimpleMessageServer
 
 __all__ = ["VirtualCell", "VirtualCellPorts", "VirtualRobot", "main"]
 
@@ -171,6 +171,10 @@ class VirtualCell:
         max_catchup_ticks: a tick later than this many periods restarts the clock (counted in
             :attr:`overruns`) instead of simulating the missed ticks in a burst.
         lifetime_s: stop by itself after this long [s] (``None`` = until :meth:`close`).
+        record_limit: JOINT_TRAJ_PT kept in ``robot_server.points_received`` (preallocated).
+        freeze_gc: call :func:`~surftrack_env.driver.realtime.freeze_gc` (process-wide) once the
+            world is built, so no full garbage collection pauses the tick loop (see
+            :mod:`surftrack_env.driver.realtime`).
     """
 
     def __init__(
@@ -190,6 +194,8 @@ class VirtualCell:
         spin_s: float = 0.0003,
         max_catchup_ticks: int = 3,
         lifetime_s: float | None = None,
+        record_limit: int = 100_000,
+        freeze_gc: bool = True,
     ) -> None:
         from ..sim.cell import CellConfig
         from ..sim.external import ExternallyDrivenCell
@@ -240,10 +246,12 @@ class VirtualCell:
             status_rate_hz=status_rate_hz,
             blend_fraction=blend_fraction,
             lifetime_s=lifetime_s,
+            record_limit=record_limit,
         )
+        self.freeze_gc = freeze_gc
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._lateness_ms: collections.deque[float] = collections.deque(maxlen=200_000)
+        self._timing = TimingRecorder(("lateness", "busy"))
         self.ticks = 0
         """Physics ticks run."""
         self.overruns = 0
@@ -261,6 +269,8 @@ class VirtualCell:
         self._reset_world()
         self.sensor_server.start()
         self.robot_server.start()
+        if self.freeze_gc:
+            freeze_gc()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="VirtualCell-physics", daemon=True)
         self._thread.start()
@@ -302,17 +312,21 @@ class VirtualCell:
         return self.cell.q_start.copy()
 
     def timing(self) -> dict[str, float]:
-        """Physics-tick lateness after its deadline [ms] (p50, p99, max) and counters."""
-        a = np.asarray(self._lateness_ms, dtype=float)
-        if a.size == 0:
+        """Tick timing [ms] and counters: ``lateness`` (wake-up after the tick's deadline) and
+        ``busy`` (wake-up to the end of the tick's work: release, sensor record, physics) as
+        p50, p99, p99.9 and max over the newest 2¹⁸ ticks; ``ticks``, ``overruns``."""
+        if self._timing.count == 0:
             return {"ticks": 0}
-        return {
-            "ticks": self.ticks,
-            "lateness_p50_ms": float(np.percentile(a, 50)),
-            "lateness_p99_ms": float(np.percentile(a, 99)),
-            "lateness_max_ms": float(a.max()),
-            "overruns": self.overruns,
-        }
+        out: dict[str, float] = {"ticks": self.ticks}
+        for name in self._timing.names:
+            for k, v in self._timing.percentiles(name).items():
+                out[f"{name}_{k}_ms"] = v
+        out["overruns"] = self.overruns
+        return out
+
+    def lateness_ms(self) -> np.ndarray:
+        """Every kept tick's lateness after its deadline [ms], oldest first."""
+        return self._timing.values("lateness")
 
     # ------------------------------------------------------------------ physics
 
@@ -366,7 +380,6 @@ class VirtualCell:
                 sleep_until(deadline, self.spin_s)
                 now = time.perf_counter()
                 late = now - deadline
-                self._lateness_ms.append(late * 1e3)
                 # 1. release the state simulated for this boundary
                 held = self._held
                 self.robot.release(held.q_rad)
@@ -387,11 +400,14 @@ class VirtualCell:
                 ):
                     log.info("client session ended: resetting the cell to the start pose")
                     self._reset_world()
+                    if self.freeze_gc:
+                        freeze_gc()
                     self.resets += 1
                     t0, k = time.perf_counter() + dt, 0
                     continue
                 # 3. simulate the next period with the newest target
                 self._held = self.cell.step_physics(self.robot.take_target())
+                self._timing.record(late * 1e3, (time.perf_counter() - now) * 1e3)
                 self.ticks += 1
                 k += 1
                 if time.perf_counter() - (t0 + k * dt) > self.max_catchup_ticks * dt:
@@ -423,14 +439,36 @@ def _parser() -> argparse.ArgumentParser:
         prog="surftrack-virtual-cell",
         description="Serve the simulated polishing cell (PyBullet TX90 + HEX-70) in real time "
         "behind the real protocols: Net F/T RDT (UDP) for the force sensor, ROS-Industrial "
-        "simple_message (TCP, Staubli VAL3) for the robot. Prints one JSON line with the bound "
-        "ports, then runs until Ctrl-C / SIGTERM or --duration.",
+        "simple_message (TCP, Staubli VAL3) for the robot, on the devices' standard ports "
+        "(49152/udp, 11000/tcp, 11002/tcp; --free-ports for free ones). Prints one JSON line "
+        "with the bound ports, then runs until Ctrl-C / SIGTERM or --duration.",
     )
     p.add_argument("--profile", default="exp1", help="exp1 | exp2 | heldout:<i> | CSV path")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
-    p.add_argument("--sensor-port", type=int, default=0, help="RDT UDP port (0 = free; DAQ 49152)")
-    p.add_argument("--motion-port", type=int, default=0, help="motion TCP port (0 = free; 11000)")
-    p.add_argument("--state-port", type=int, default=0, help="state TCP port (0 = free; 11002)")
+    p.add_argument(
+        "--sensor-port",
+        type=int,
+        default=None,
+        help=f"RDT UDP port (default {NETFT_PORT}, the DAQ's; 0 = a free one)",
+    )
+    p.add_argument(
+        "--motion-port",
+        type=int,
+        default=None,
+        help=f"motion TCP port (default {MOTION_PORT}, the VAL3 server's; 0 = a free one)",
+    )
+    p.add_argument(
+        "--state-port",
+        type=int,
+        default=None,
+        help=f"state TCP port (default {STATE_PORT}, the VAL3 server's; 0 = a free one)",
+    )
+    p.add_argument(
+        "--free-ports",
+        action="store_true",
+        help="bind free ports instead of the standard ones (for tests; read them from the "
+        "printed line or --ports-file); an explicit --*-port still wins",
+    )
     p.add_argument("--seed", type=int, default=0, help="sensor noise/offset seed")
     p.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
     p.add_argument(
@@ -453,6 +491,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--log-level", default="INFO", help="logging level")
     return p
+
+
+def _port(given: int | None, standard: int, free: bool) -> int:
+    """The port to bind: the one given, else 0 with ``--free-ports``, else the standard one."""
+    if given is not None:
+        return given
+    return 0 if free else standard
 
 
 def build_cell_config(args: argparse.Namespace) -> Any:
@@ -492,9 +537,9 @@ def main(argv: list[str] | None = None) -> int:
             profile,
             cfg,
             host=args.host,
-            sensor_port=args.sensor_port,
-            motion_port=args.motion_port,
-            state_port=args.state_port,
+            sensor_port=_port(args.sensor_port, NETFT_PORT, args.free_ports),
+            motion_port=_port(args.motion_port, MOTION_PORT, args.free_ports),
+            state_port=_port(args.state_port, STATE_PORT, args.free_ports),
             seed=args.seed,
             reset_on_disconnect=args.reset_on_disconnect,
         )
@@ -511,7 +556,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cell.start()
     except OSError as exc:
-        print(f"surftrack-virtual-cell: cannot bind: {exc}", file=sys.stderr)
+        print(
+            f"surftrack-virtual-cell: cannot bind: {exc}; another virtual cell or device "
+            "emulator may hold the standard ports (49152/udp, 11000/tcp, 11002/tcp): stop it, or "
+            "use --free-ports",
+            file=sys.stderr,
+        )
         cell.close()
         return 2
     ports = cell.ports

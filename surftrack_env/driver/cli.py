@@ -123,7 +123,10 @@ def _parser() -> argparse.ArgumentParser:
         "range ± 5 mm, y ± 5 mm, 3 mm below to 25 mm above the surface)",
     )
     sa.add_argument(
-        "--reply-timeout", type=float, default=None, help="robot reply timeout [s] (one cycle)"
+        "--reply-timeout",
+        type=float,
+        default=None,
+        help="how late a robot reply may be [s] (default: the link budget, 5 cycles = 0.05)",
     )
     sa.add_argument(
         "--max-joint-speed", type=float, default=0.3, help="joint speed limit [fraction of max]"

@@ -39,9 +39,18 @@ cycle's slack) → log row, flushed. A cycle that ends after the next tick runs 
 once; more than a whole period late drops the missed ticks (counted). ``max_missed_deadlines``
 overruns in a row stop the run.
 
-The link's reply timeout is set to ``reply_timeout_s`` (default one cycle) once connected, so a
-socket never blocks the loop for more than a cycle; a timeout closes the link (the controller
-stops the arm on a lost socket).
+Link timing (docs/driver.md, "Link-timing policy"): one budget, :data:`LINK_BUDGET_CYCLES` (5)
+cycles = 50 ms. A JOINT_TRAJ_PT reply may take up to ``reply_timeout_s`` (default the budget);
+meanwhile nothing else is sent (one point in flight at most), so the arm finishes that 10 ms point
+and holds. The late cycle's missed ticks are dropped (no burst) and the next cycle reads fresh
+inputs. No reply within the budget closes the link (the controller stops the arm on a lost
+socket). A joint state older than ``SafetyLimits.max_state_age_s`` (70 ms: one 20 ms stream period
+plus the budget) or no new force record for ``sensor_stale_cycles`` (5) stops the run before a
+point is built on it; ``max_missed_deadlines`` (5) late cycles in a row stop it too.
+
+Real time: the per-cycle timing samples are preallocated arrays and, once set-up is done, the
+heap is frozen for the garbage collector (:func:`~.realtime.freeze_gc`), so no full collection
+pauses the loop.
 
 Dry run (``dry_run=True``): everything above except that no motion command is sent (not even the
 stop): the links are only read. As the arm does not move, the controller is re-anchored at the
@@ -59,6 +68,7 @@ Units: controller quantities mm, mm/s, N, s, rad (docs/conventions.md); timing c
 from __future__ import annotations
 
 import contextlib
+import csv
 import dataclasses
 import json
 import logging
@@ -92,6 +102,7 @@ from .errors import (
     SensorUnreachable,
 )
 from .gains import GainSource
+from .realtime import TimingRecorder, freeze_gc, sleep_until
 from .robot_client import RobotLink
 from .safety import (
     CycleFlag,
@@ -105,6 +116,7 @@ from .sensor_client import NetFTClient
 
 __all__ = [
     "DEFAULT_P_B_WORKPIECE_M",
+    "LINK_BUDGET_CYCLES",
     "LOG_COLUMNS",
     "PHASES",
     "DriveConfig",
@@ -118,6 +130,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 PHASES = ("approach", "track", "retract", "done")
+LINK_BUDGET_CYCLES = 5
+"""The link budget in control cycles (50 ms at 10 ms): how late a reply may be, how many late
+cycles in a row are absorbed (the CS9 UDP driver's anchor: it stops when the PC lags more than 5
+cycles). See docs/driver.md, "Link-timing policy"."""
 DEFAULT_P_B_WORKPIECE_M = (0.46, 0.05, 0.30)
 """Workpiece origin {P} in the base frame [m]: the simulated cell's default placement
 (``CellConfig.p_B_workpiece_m``, checked equal by a test; the driver does not import the sim)."""
@@ -164,19 +180,6 @@ JOINT_TRAJ_PT round trip; busy: wake-up to log write); flags: :class:`~.safety.C
 event: the stop reason in the cycle that stopped."""
 
 
-def sleep_until(deadline_s: float, spin_s: float = 0.0005) -> None:
-    """Wait until ``time.perf_counter() >= deadline_s``: sleep until ``spin_s`` before it, then
-    spin with ``time.sleep(0)`` (which releases the GIL) for the last stretch."""
-    while True:
-        remaining = deadline_s - time.perf_counter()
-        if remaining <= 0.0:
-            return
-        if remaining > spin_s:
-            time.sleep(remaining - spin_s)
-        else:
-            time.sleep(0)
-
-
 # =============================================================================================
 # configuration and results
 
@@ -201,7 +204,8 @@ class DriveConfig:
         bias_check_s, max_bias_residual_n: after the bias, |F| averaged over this long must be
             below this [s, N].
         sensor_grace_s: longest wait for a force record newer than the last one used [s].
-        reply_timeout_s: robot link timeout during the loop [s] (default: one cycle).
+        reply_timeout_s: robot link timeout during the loop [s]: how late a reply may be
+            (default: the link budget, :data:`LINK_BUDGET_CYCLES` cycles).
         connect_timeout_s: timeout while connecting and reading the first state [s].
         velocity_fraction: JOINT_TRAJ_PT velocity field (fraction of the joints' max speed the
             controller may use; the safety monitor's limit by default).
@@ -306,9 +310,18 @@ class DriveConfig:
                     f"controller option {owned!r} is a DriveConfig field; set it there"
                 )
 
+    @property
+    def reply_budget_s(self) -> float:
+        """How late a motion reply may be [s]: ``reply_timeout_s``, else the link budget."""
+        return self.reply_timeout_s or LINK_BUDGET_CYCLES * self.dt_s
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-able copy (for the log header)."""
         return dataclasses.asdict(self)
+
+
+_TIMING_NAMES = ("period", "lateness", "sensor_wait", "compute", "send", "busy")
+_TIMING_COLUMNS = tuple(f"{k}_ms" for k in _TIMING_NAMES)
 
 
 def _pct(values: Sequence[float], q: float) -> float:
@@ -325,7 +338,7 @@ class TimingReport:
         cycles: cycles run.
         dt_ms: the nominal period.
         stats: per quantity (``period``, ``jitter`` = |period − dt|, ``lateness``,
-            ``sensor_wait``, ``compute``, ``send``, ``busy``) → {"p50", "p99", "max"}.
+            ``sensor_wait``, ``compute``, ``send``, ``busy``) → {"p50", "p99", "p99.9", "max"}.
         missed_deadlines: cycles that ended after the next tick.
         skipped_ticks: ticks dropped because a cycle ran more than a period late.
     """
@@ -347,16 +360,17 @@ class TimingReport:
         """Build from per-cycle samples [ms] (``period`` gives ``jitter`` too)."""
         dt_ms = dt_s * 1e3
         data = dict(samples)
-        data["jitter"] = [abs(p - dt_ms) for p in samples.get("period", [])]
+        data["jitter"] = np.abs(np.asarray(samples.get("period", []), dtype=float) - dt_ms)
         stats = {}
         for name in ("period", "jitter", "lateness", "sensor_wait", "compute", "send", "busy"):
-            v = data.get(name, [])
+            v = np.asarray(data.get(name, []), dtype=float)
             stats[name] = {
                 "p50": _pct(v, 50),
                 "p99": _pct(v, 99),
-                "max": float(np.nanmax(v)) if len(v) and np.isfinite(v).any() else math.nan,
+                "p99.9": _pct(v, 99.9),
+                "max": float(np.nanmax(v)) if v.size and np.isfinite(v).any() else math.nan,
             }
-        n = len(samples.get("busy", []))
+        n = int(np.isfinite(np.asarray(samples.get("busy", []), dtype=float)).sum())
         return cls(n, dt_ms, stats, missed_deadlines, skipped_ticks)
 
     def to_dict(self) -> dict[str, Any]:
@@ -368,10 +382,13 @@ class TimingReport:
         lines = [
             f"cycle timing over {self.cycles} cycles (dt = {self.dt_ms:g} ms): "
             f"{self.missed_deadlines} missed deadlines, {self.skipped_ticks} skipped ticks",
-            f"  {'[ms]':<12}{'p50':>9}{'p99':>9}{'max':>9}",
+            f"  {'[ms]':<12}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}",
         ]
         for name, s in self.stats.items():
-            lines.append(f"  {name:<12}{s['p50']:>9.3f}{s['p99']:>9.3f}{s['max']:>9.3f}")
+            p999 = s.get("p99.9", math.nan)
+            lines.append(
+                f"  {name:<12}{s['p50']:>9.3f}{s['p99']:>9.3f}{p999:>9.3f}{s['max']:>9.3f}"
+            )
         return "\n".join(lines)
 
 
@@ -436,7 +453,11 @@ class DriveLog:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.jsonl = self.path.suffix.lower() == ".jsonl"
-        self._fh: IO[str] | None = open(self.path, "w", encoding="utf-8", buffering=1)  # noqa: SIM115
+        self._fh: IO[str] | None = open(  # noqa: SIM115 - closed by close()
+            self.path, "w", encoding="utf-8", newline=""
+        )
+        self._csv = csv.writer(self._fh, lineterminator="\n")
+        self._cells: list[str] = [""] * len(LOG_COLUMNS)  # reused by every row
         self.rows = 0
 
     def _write(self, line: str) -> None:
@@ -451,7 +472,7 @@ class DriveLog:
             self._write(json.dumps({"type": "header", **meta}, default=str))
         else:
             self._write("# header " + json.dumps(meta, default=str))
-            self._write(",".join(LOG_COLUMNS))
+            self._write_cells(LOG_COLUMNS)
 
     def row(self, values: dict[str, Any]) -> None:
         """Write one cycle (missing columns are empty / null)."""
@@ -462,8 +483,17 @@ class DriveLog:
                 rec[c] = None if isinstance(v, float) and not math.isfinite(v) else v
             self._write(json.dumps(rec))
         else:
-            self._write(",".join(_csv_cell(values.get(c)) for c in LOG_COLUMNS))
+            cells = self._cells
+            for i, c in enumerate(LOG_COLUMNS):
+                cells[i] = _csv_cell(values.get(c))
+            self._write_cells(cells)
         self.rows += 1
+
+    def _write_cells(self, cells: Sequence[str]) -> None:
+        if self._fh is None:
+            raise DriverConfigError(f"drive log {self.path} is closed")
+        self._csv.writerow(cells)
+        self._fh.flush()
 
     def summary(self, summary: dict[str, Any]) -> None:
         """Write the end-of-run summary (last line)."""
@@ -483,8 +513,6 @@ def _csv_cell(v: Any) -> str:
         return ""
     if isinstance(v, float):
         return "" if not math.isfinite(v) else f"{v:.9g}"
-    if isinstance(v, str):
-        return v.replace(",", ";")
     return str(v)
 
 
@@ -512,16 +540,18 @@ def read_drive_log(path: str | os.PathLike[str]) -> tuple[dict, list[dict[str, A
             else:
                 rows.append(rec)
         return header, rows, summary
-    cols: list[str] | None = None
+    table: list[str] = []
     for ln in lines:
         if ln.startswith("# header "):
             header = json.loads(ln[len("# header ") :])
         elif ln.startswith("# summary "):
             summary = json.loads(ln[len("# summary ") :])
-        elif cols is None:
-            cols = ln.split(",")
         elif ln:
-            cells = ln.split(",")
+            table.append(ln)
+    reader = csv.reader(table)
+    cols = next(reader, None)
+    if cols is not None:
+        for cells in reader:
             rec: dict[str, Any] = {}
             for c, v in zip(cols, cells, strict=True):
                 if c in ("phase", "event"):
@@ -656,9 +686,10 @@ class Driver:
         cfg = self.config
         dlog = DriveLog(self.log_path) if self.log_path is not None else None
         self._dlog = dlog
-        self._timing: dict[str, list[float]] = {
-            k: [] for k in ("period", "lateness", "sensor_wait", "compute", "send", "busy")
-        }
+        # preallocated for the whole run (no per-cycle allocation; the newest are kept beyond)
+        self._timing = TimingRecorder(
+            _TIMING_NAMES, capacity=int(self._max_duration() / cfg.dt_s) + 1000
+        )
         self._missed = 0
         self._skipped = 0
         self._track_forces: list[float] = []
@@ -673,6 +704,7 @@ class Driver:
             self._connect_sensor()
             self._connect_robot()
             q0 = self._check_start_pose()
+            freeze_gc()  # set-up done: no full garbage collection during the loop
             reason, detail = self._loop(q0)
         except (SafetyViolation, _Stop) as exc:
             reason, detail = _reason_for(exc)
@@ -691,7 +723,12 @@ class Driver:
             detail=detail,
             cycles=self._cycles,
             stop_sent=stop_sent,
-            timing=TimingReport.from_samples(cfg.dt_s, self._timing, self._missed, self._skipped),
+            timing=TimingReport.from_samples(
+                cfg.dt_s,
+                {k: self._timing.values(k) for k in _TIMING_NAMES},
+                self._missed,
+                self._skipped,
+            ),
             track=self._track_stats(),
             sensor=dataclasses.asdict(self.sensor.stats),
             robot=_link_stats(self.robot),
@@ -773,8 +810,8 @@ class Driver:
                     raise
         if not cfg.dry_run:
             robot.check_motion_allowed()
-        if hasattr(robot, "timeout_s"):  # from now on no call may block beyond a cycle
-            robot.timeout_s = cfg.reply_timeout_s or cfg.dt_s
+        if hasattr(robot, "timeout_s"):  # from now on no call may block beyond the budget
+            robot.timeout_s = cfg.reply_budget_s
 
     def _check_start_pose(self) -> np.ndarray:
         cfg = self.config
@@ -1083,10 +1120,7 @@ class Driver:
         row["busy_ms"] = (t_end - t_wake) * 1e3
         row["flags"] = int(flags)
         self._cycles = int(row["cycle"])
-        for k in self._timing:
-            v = row.get(f"{k}_ms")
-            if v is not None and math.isfinite(v):
-                self._timing[k].append(v)
+        self._timing.record(*(row.get(k, math.nan) for k in _TIMING_COLUMNS))
         if self._dlog is not None:
             self._dlog.row(row)
         return missed

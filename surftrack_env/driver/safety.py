@@ -194,7 +194,8 @@ class SafetyLimits:
         sensor_stale_cycles: cycles in a row without a new force record before a stop (≥ 1).
         sensor_loss_window: cycles over which the loss fraction is counted (≥ 1).
         sensor_loss_fraction: largest fraction of that window allowed without a new record.
-        max_state_age_s: oldest joint state accepted [s] (the VAL3 streams at ~50 Hz).
+        max_state_age_s: oldest joint state accepted [s]: one 20 ms period of the VAL3's
+            ~50 Hz stream plus the 50 ms link budget (docs/driver.md, "Link-timing policy").
         joint_limit_margin_rad: targets must stay this far inside the joint limits [rad]
             (the controller clamps at 0.02 rad; this re-check uses half of it by default).
         max_joint_speed_fraction: joint speed limit as a fraction of v_max (controller: 0.25).
@@ -208,7 +209,7 @@ class SafetyLimits:
     sensor_stale_cycles: int = 5
     sensor_loss_window: int = 100
     sensor_loss_fraction: float = 0.2
-    max_state_age_s: float = 0.1
+    max_state_age_s: float = 0.07
     joint_limit_margin_rad: float = 0.01
     max_joint_speed_fraction: float = 0.3
     max_tracking_error_mm: float = 3.0
