@@ -231,11 +231,13 @@ def test_drive_log_round_trip(tmp_path):
         lg.header({"schema": "surftrack-drive-log/1"})
         lg.row({"cycle": 1, "t_s": 0.01, "phase": "approach", "force_n": 1.5, "flags": 0})
         lg.row({"cycle": 2, "t_s": 0.02, "phase": "track", "force_n": math.nan, "flags": 5})
+        lg.row({"cycle": 3, "phase": "track", "event": 'stop: "a", b', "flags": 1})
         # no summary: a crash leaves the rows readable
         header, rows, summary = read_drive_log(tmp_path / name)
         assert header["schema"] == "surftrack-drive-log/1" and summary is None
-        assert [r["cycle"] for r in rows] == [1, 2] and rows[0]["force_n"] == 1.5
+        assert [r["cycle"] for r in rows] == [1, 2, 3] and rows[0]["force_n"] == 1.5
         assert rows[1]["force_n"] is None and rows[1]["flags"] == 5
+        assert rows[2]["event"] == 'stop: "a", b'  # quoted by csv, not mangled
         lg.summary({"reason": "completed"})
         lg.close()
         assert read_drive_log(tmp_path / name)[2] == {"reason": "completed"}
@@ -434,6 +436,41 @@ def test_fault_stalled_robot_state_stops(profile, tmp_path):
     res, _, received, _ = _fault_run(profile, tmp_path, inject)
     assert res.reason in (StopReason.ROBOT_STATE_STALE, StopReason.ROBOT_TIMEOUT), res.detail
     assert res.stop_sent and _stop_was_sent(received)
+
+
+def test_fault_late_replies_within_the_budget_are_absorbed(profile, tmp_path):
+    """Every 20th reply 30 ms late (a loaded PC or a slow link): the run goes on, the late cycles
+    drop their missed ticks instead of bursting, and no point is sent meanwhile."""
+
+    def inject(cell, driver):
+        cell.robot_server.faults = RobotFaults(reply_delay_s=0.03, delay_every=20)
+        threading.Timer(1.5, driver.request_stop).start()
+
+    res, rows, received, _ = _fault_run(profile, tmp_path, inject)
+    assert res.reason is StopReason.INTERRUPTED, res.detail  # ran on until asked to stop
+    assert res.stop_sent and _stop_was_sent(received)
+    late = [r for r in rows if r["send_ms"] is not None and r["send_ms"] >= 30.0]
+    assert len(late) >= 3
+    assert res.timing.skipped_ticks >= 2 * len(late)  # ≥ 2 ticks dropped per 30 ms reply
+    track = [r["force_n"] for r in rows if r["phase"] == "track"]
+    assert np.all(np.abs(np.array(track[-50:]) - 15.0) < 1.0)  # still tracking
+
+
+def test_fault_reply_later_than_the_budget_stops(profile, tmp_path):
+    """A reply later than the budget: the link is closed (the controller stops the arm on a lost
+    socket), the loop stops on that point, and nothing is sent after it."""
+
+    def inject(cell, driver):
+        cell.robot_server.faults = RobotFaults(reply_delay_s=2.0)
+
+    res, rows, received, _ = _fault_run(profile, tmp_path, inject, reply_timeout_s=None)
+    assert res.reason is StopReason.ROBOT_TIMEOUT, res.detail
+    assert not res.stop_sent and not _stop_was_sent(received)  # the link is closed
+    last = rows[-1]
+    assert last["flags"] & CycleFlag.STOP and last["event"] == "robot_timeout"
+    # it waited the whole 50 ms budget for that point, not the 2 s delay
+    assert 50.0 <= last["busy_ms"] < 2000.0
+    assert received[-1].sequence >= 0  # the late point was the last thing sent
 
 
 def test_force_limit_retracts_then_stops(profile, tmp_path):

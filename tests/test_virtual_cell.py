@@ -4,6 +4,7 @@ server options it relies on (external clock, source filtering, drift-free motion
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import subprocess
@@ -16,6 +17,7 @@ from _driver_fixtures import short_profile, virtual_cell
 
 from surftrack_env.controller import ControllerGains
 from surftrack_env.devices import KinematicRobot, NetFTServer, SimpleMessageServer
+from surftrack_env.devices.val3 import PointRecord
 from surftrack_env.driver import simple_message as sm
 from surftrack_env.driver.errors import DriverConfigError, RobotReplyError
 from surftrack_env.driver.robot_client import SimpleMessageRobotLink
@@ -136,6 +138,41 @@ def test_motion_queue_runs_a_10ms_stream_without_lag():
         assert srv.points_received[-1].joints_rad[0] == pytest.approx(9.0)  # recorded too
 
 
+def test_point_record_is_a_bounded_ring():
+    rec = PointRecord(3)
+    for i in range(5):
+        rec.append(sm.JointTrajPt(i, (0.1 * i,) * 6, 0.5, 0.01))
+    assert len(rec) == 3 and rec.total == 5
+    assert [p.sequence for p in rec] == [2, 3, 4]  # the oldest overwritten
+    assert rec[-1].joints_rad[:6] == pytest.approx((0.4,) * 6) and rec[0].duration_s == pytest.approx(0.01)
+    assert [p.sequence for p in rec[1:]] == [3, 4]
+    with pytest.raises(IndexError):
+        rec[3]
+    rec.clear()
+    assert len(rec) == 0 and list(PointRecord(0)) == []
+
+
+def test_robot_server_keeps_no_python_object_per_point():
+    """What made the virtual cell's full garbage collections grow over a run: the server must not
+    keep one tracked object per point it receives."""
+    with (
+        SimpleMessageServer(robot=KinematicRobot(), queue_size=2000, lifetime_s=10) as srv,
+        SimpleMessageRobotLink(
+            "127.0.0.1", srv.motion_address[1], srv.state_address[1], timeout_s=0.5
+        ) as link,
+    ):
+        link.send_joint_target(np.zeros(6), 0.5, 0.001)
+        gc.collect()
+        before = len(gc.get_objects())
+        for i in range(1000):
+            link.send_joint_target(np.full(6, 1e-5 * i), 0.5, 0.001)
+        assert _wait_until(lambda: srv.counters["executed"] == 1001)
+        gc.collect()
+        grown = len(gc.get_objects()) - before
+    assert len(srv.points_received) == 1001
+    assert grown < 200, grown  # KinematicRobot keeps its own command list: not the server's
+
+
 # =============================================================================================
 # the virtual cell in real time
 
@@ -157,7 +194,9 @@ def test_virtual_cell_streams_in_real_time(profile):
         # close to 100 Hz it keeps under load is a benchmark figure (cell.timing()), not a test
         assert 0 < ticks <= 110 * dt, ticks
         assert abs(records - ticks) <= 3, (records, ticks)  # one record per tick
-        assert set(cell.timing()) >= {"lateness_p50_ms"}
+        assert set(cell.timing()) >= {"lateness_p99.9_ms", "lateness_max_ms", "busy_p99.9_ms"}
+        assert cell.lateness_ms().size == cell.timing()["ticks"] > 0
+    assert gc.get_freeze_count() > 0  # the heap was frozen once the world was built
 
 
 def test_virtual_cell_bias_and_robot_motion(profile):
