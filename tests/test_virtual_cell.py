@@ -144,7 +144,9 @@ def test_point_record_is_a_bounded_ring():
         rec.append(sm.JointTrajPt(i, (0.1 * i,) * 6, 0.5, 0.01))
     assert len(rec) == 3 and rec.total == 5
     assert [p.sequence for p in rec] == [2, 3, 4]  # the oldest overwritten
-    assert rec[-1].joints_rad[:6] == pytest.approx((0.4,) * 6) and rec[0].duration_s == pytest.approx(0.01)
+    assert rec[-1].joints_rad[:6] == pytest.approx((0.4,) * 6) and rec[
+        0
+    ].duration_s == pytest.approx(0.01)
     assert [p.sequence for p in rec[1:]] == [3, 4]
     with pytest.raises(IndexError):
         rec[3]
