@@ -350,6 +350,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{ct.get('overruns')}, ticks {ct.get('ticks')}"
         )
         print(f"  virtual cell tick busy [ms]:     {_fmt(ct, 'busy_')}")
+        print(
+            f"  virtual cell gc: {ct.get('gc_collections')} collections "
+            f"({ct.get('gc_full_collections')} full), longest {ct.get('gc_max_pause_ms', 0):.2f} ms"
+        )
         print(f"  bare 10 ms sleep loop [ms]:      {_fmt(bt)}, ticks {bt.get('ticks')}")
         for k in ("p99.9", "max"):
             c, b = ct.get(f"lateness_{k}_ms", math.nan), bt.get(k, math.nan)

@@ -32,7 +32,7 @@ from surftrack_env.profiles import Profile, SegmentBuilder
 
 LIFETIME_S = 60.0
 # The test box is 2 cores shared with other jobs (at times 100 % busy): the timing rules get more
-# slack than the driver's defaults (reply timeout one cycle = 10 ms, joint state ≤ 100 ms old,
+# slack than the driver's defaults (the 50 ms link budget for a reply, joint state ≤ 70 ms old,
 # 5 overruns in a row), so a scheduler stall of a few tens of ms does not stop a run. The fault
 # tests inject faults far beyond these.
 TEST_REPLY_TIMEOUT_S = 0.1

@@ -54,6 +54,8 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
+import gc
 import json
 import logging
 import math
@@ -252,6 +254,9 @@ class VirtualCell:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._timing = TimingRecorder(("lateness", "busy"))
+        self._gc_count = [0, 0, 0]  # collections per generation while serving
+        self._gc_max_s = 0.0
+        self._gc_t0: float | None = None
         self.ticks = 0
         """Physics ticks run."""
         self.overruns = 0
@@ -271,6 +276,7 @@ class VirtualCell:
         self.robot_server.start()
         if self.freeze_gc:
             freeze_gc()
+        gc.callbacks.append(self._gc_watch)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="VirtualCell-physics", daemon=True)
         self._thread.start()
@@ -283,6 +289,8 @@ class VirtualCell:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
+        with contextlib.suppress(ValueError):
+            gc.callbacks.remove(self._gc_watch)
         self.robot_server.close()
         self.sensor_server.close()
         self.cell.close()
@@ -314,7 +322,9 @@ class VirtualCell:
     def timing(self) -> dict[str, float]:
         """Tick timing [ms] and counters: ``lateness`` (wake-up after the tick's deadline) and
         ``busy`` (wake-up to the end of the tick's work: release, sensor record, physics) as
-        p50, p99, p99.9 and max over the newest 2¹⁸ ticks; ``ticks``, ``overruns``."""
+        p50, p99, p99.9 and max over the newest 2¹⁸ ticks; ``ticks``, ``overruns``; the garbage
+        collections in this process since :meth:`start` (``gc_collections``,
+        ``gc_full_collections``) and the longest one, ``gc_max_pause_ms``."""
         if self._timing.count == 0:
             return {"ticks": 0}
         out: dict[str, float] = {"ticks": self.ticks}
@@ -322,7 +332,19 @@ class VirtualCell:
             for k, v in self._timing.percentiles(name).items():
                 out[f"{name}_{k}_ms"] = v
         out["overruns"] = self.overruns
+        out["gc_collections"] = sum(self._gc_count)
+        out["gc_full_collections"] = self._gc_count[2]
+        out["gc_max_pause_ms"] = self._gc_max_s * 1e3
         return out
+
+    def _gc_watch(self, phase: str, info: dict[str, int]) -> None:
+        """gc callback: count collections and keep the longest pause (any thread's)."""
+        if phase == "start":
+            self._gc_t0 = time.perf_counter()
+        elif self._gc_t0 is not None:
+            self._gc_max_s = max(self._gc_max_s, time.perf_counter() - self._gc_t0)
+            self._gc_count[info.get("generation", 0)] += 1
+            self._gc_t0 = None
 
     def lateness_ms(self) -> np.ndarray:
         """Every kept tick's lateness after its deadline [ms], oldest first."""
