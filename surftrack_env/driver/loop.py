@@ -204,6 +204,9 @@ class DriveConfig:
         bias_check_s, max_bias_residual_n: after the bias, |F| averaged over this long must be
             below this [s, N].
         sensor_grace_s: longest wait for a force record newer than the last one used [s].
+        state_grace_s: when the joint state looks older than ``max_state_age_s``, the longest
+            wait for a newer one before the stop [s] (the loop's own process may have been
+            descheduled while the link's reader thread held fresher states).
         reply_timeout_s: robot link timeout during the loop [s]: how late a reply may be
             (default: the link budget, :data:`LINK_BUDGET_CYCLES` cycles).
         connect_timeout_s: timeout while connecting and reading the first state [s].
@@ -235,6 +238,7 @@ class DriveConfig:
     bias_check_s: float = 0.1
     max_bias_residual_n: float = 1.0
     sensor_grace_s: float = 0.002
+    state_grace_s: float = 0.01
     reply_timeout_s: float | None = None
     connect_timeout_s: float = 1.0
     velocity_fraction: float = 0.3
@@ -280,6 +284,7 @@ class DriveConfig:
             "filter_settle_s",
             "bias_check_s",
             "sensor_grace_s",
+            "state_grace_s",
             "spin_s",
         ):
             pos(name, allow_zero=True)
@@ -889,6 +894,8 @@ class Driver:
         dry = cfg.dry_run
         vf = cfg.velocity_fraction
         max_dur = self._max_duration()
+        state_limit = self.limits.max_state_age_s
+        refresh = getattr(robot, "wait_joint_state_newer", None)
 
         phase = "approach"
         end_reason, end_detail = StopReason.COMPLETED, "profile finished"
@@ -949,8 +956,13 @@ class Driver:
                 )
                 flags |= mon.check_sensor(fresh, f_S, rec.status, n)
                 js = robot.read_joint_state()
-                q_meas = np.asarray(js.q_rad, dtype=float)
                 age = time.monotonic() - js.stamp_s
+                if age > state_limit and refresh is not None:
+                    # this process may have been descheduled itself: let the link's reader hand
+                    # over what arrived meanwhile before the state is judged stale
+                    js = refresh(js.stamp_s, cfg.state_grace_s)
+                    age = time.monotonic() - js.stamp_s
+                q_meas = np.asarray(js.q_rad, dtype=float)
                 row["state_age_ms"] = age * 1e3
                 row.update({f"q_meas_{i + 1}": float(v) for i, v in enumerate(q_meas)})
                 mon.check_state_age(age, n)

@@ -121,6 +121,13 @@ class RobotLink(abc.ABC):
     def read_joint_state(self) -> JointState:
         """The newest measured joint state (waits for the first one up to the link timeout)."""
 
+    def wait_joint_state_newer(self, stamp_s: float, timeout_s: float) -> JointState:
+        """The newest joint state once one received after ``stamp_s`` (``time.monotonic()``
+        [s]) is there, or after ``timeout_s`` [s] whatever its age. For a loop that was itself
+        descheduled: the link's reader may hold states that arrived meanwhile. Default: no
+        waiting, :meth:`read_joint_state`."""
+        return self.read_joint_state()
+
     @abc.abstractmethod
     def read_status(self) -> RobotStatus:
         """The newest controller status (waits for the first one up to the link timeout)."""
@@ -392,6 +399,23 @@ class SimpleMessageRobotLink(RobotLink):
             "joint state",
             lambda: (self._joint, self._joint.stamp_s if self._joint else -math.inf),
         )
+
+    def wait_joint_state_newer(self, stamp_s: float, timeout_s: float) -> JointState:
+        """See :meth:`RobotLink.wait_joint_state_newer` (waits on the reader thread, releasing
+        the GIL to it). Same errors as :meth:`read_joint_state`."""
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        with self._cv:
+            while True:
+                if self._error is not None:
+                    raise self._error
+                js = self._joint
+                if js is not None and js.stamp_s > stamp_s:
+                    return js
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._cv.wait(remaining)
+        return self.read_joint_state()
 
     def read_status(self) -> RobotStatus:
         """The newest controller status (same errors as :meth:`read_joint_state`)."""
