@@ -441,6 +441,24 @@ def test_robot_fault_state_stall_is_a_timeout(rserver):
         assert lk.read_joint_state().q_rad.shape == (6,)
 
 
+def test_wait_joint_state_newer_hands_over_the_next_state(rserver):
+    with _link(rserver, timeout_s=0.5, state_timeout_s=0.5) as lk:
+        js = lk.read_joint_state()
+        newer = lk.wait_joint_state_newer(js.stamp_s, 1.0)
+        assert newer.stamp_s > js.stamp_s and newer.sequence != js.sequence
+        rserver.faults = RobotFaults(state_stalled=True)
+
+        def all_received():
+            return lk.stats.joint_states == rserver.counters["joint_msgs"]
+
+        assert _wait_until(all_received)
+        time.sleep(0.02)  # a message being built as the fault was set
+        assert _wait_until(all_received)
+        last = lk.read_joint_state()
+        # nothing newer comes: after the wait, the newest one whatever its age (still fresh here)
+        assert lk.wait_joint_state_newer(last.stamp_s, 0.02).stamp_s == last.stamp_s
+
+
 def test_robot_fault_estop_is_a_safety_stop(rserver):
     rserver.faults = RobotFaults(e_stopped=True)
     with _link(rserver) as lk:
