@@ -61,9 +61,17 @@ def _env() -> dict[str, str]:
 # the bare loop and the load
 
 
-def bare_loop(out: Path, spin_s: float) -> int:
+def bare_loop(out: Path, spin_s: float, rt_priority: int = 0) -> int:
     """A 10 ms ``sleep_until`` loop until SIGINT/SIGTERM; writes its lateness stats to ``out``."""
-    from surftrack_env.driver.realtime import TimingRecorder, freeze_gc, sleep_until
+    from surftrack_env.driver.realtime import (
+        TimingRecorder,
+        freeze_gc,
+        set_realtime_priority,
+        sleep_until,
+    )
+
+    if rt_priority:
+        set_realtime_priority(rt_priority)
 
     stop = {"now": False}
 
@@ -184,13 +192,17 @@ def reference(profile: Any, gains: str, schedule: Path | None, seeds: int) -> di
 # one profile: cell + bare loop, N drives per gain source
 
 
-def _drive(ports: dict, profile: str, schedule: Path | None, log: Path) -> dict[str, Any]:
+def _drive(
+    ports: dict, profile: str, schedule: Path | None, log: Path, rt_priority: int
+) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "surftrack_env.driver.cli", "--profile", profile]
     cmd += ["--host", ports["host"], "--sensor-port", str(ports["sensor"])]
     cmd += ["--motion-port", str(ports["motion"]), "--state-port", str(ports["state"])]
     cmd += ["--yes", "--json", "--log", str(log), "--log-level", "WARNING"]
     if schedule is not None:
         cmd += ["--schedule", str(schedule)]
+    if rt_priority:
+        cmd += ["--rt-priority", str(rt_priority)]
     t0 = time.monotonic()
     p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=900)
     wall = time.monotonic() - t0
@@ -219,21 +231,24 @@ def soak_profile(name: str, args: argparse.Namespace, tmp: Path) -> dict[str, An
     cell_cmd = [sys.executable, "-m", "surftrack_env.devices.virtual_cell", "--profile", name]
     cell_cmd += ["--free-ports", "--reset-on-disconnect", "--ports-file", str(ports_file)]
     cell_cmd += ["--log-level", "WARNING", "--seed", str(args.seed)]
+    bare_cmd = [sys.executable, __file__, "--bare-loop", str(tmp / f"{name}_bare.json")]
+    bare_cmd += ["--spin", str(args.spin)]
+    if args.rt_priority:
+        cell_cmd += ["--rt-priority", str(args.rt_priority)]
+        bare_cmd += ["--rt-priority", str(args.rt_priority)]
     cell = subprocess.Popen(
         cell_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env()
     )
     bare_out = tmp / f"{name}_bare.json"
-    bare = subprocess.Popen(
-        [sys.executable, __file__, "--bare-loop", str(bare_out), "--spin", str(args.spin)],
-        env=_env(),
-    )
+    bare = subprocess.Popen(bare_cmd, env=_env())
     runs: list[dict[str, Any]] = []
     try:
         ports = json.loads(cell.stdout.readline())
         for i in range(args.runs):  # interleaved: paper, schedule, paper, …
             for gains in args.gains:
                 sched = scheds[gains]
-                res = _drive(ports, name, sched, tmp / f"{name}_{gains}_{i}.csv")
+                log = tmp / f"{name}_{gains}_{i}.csv"
+                res = _drive(ports, name, sched, log, args.rt_priority)
                 res["gains"], res["index"] = gains, i
                 var = res.get("track", {}).get("var_n2", math.nan)
                 res["variance_ratio"] = var / refs[gains]["var_n2"]
@@ -289,13 +304,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="the virtual cell's sensor seed")
     ap.add_argument("--spin", type=float, default=0.0003, help="bare loop spin [s] (the cell's)")
     ap.add_argument("--load-procs", type=int, default=0, help="CPU-bound load processes")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority for the cell, the driver and the bare loop (0 = normal)",
+    )
     ap.add_argument("--load-cmd", default=None, help="shell command run as the load")
     ap.add_argument("--json", type=Path, default=None, help="write every number here")
     ap.add_argument("--bare-loop", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--burn", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.bare_loop is not None:
-        return bare_loop(args.bare_loop, args.spin)
+        return bare_loop(args.bare_loop, args.spin, args.rt_priority)
     if args.burn:
         return burn()
     sched: dict[str, Path] = {}

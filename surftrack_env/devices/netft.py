@@ -31,6 +31,7 @@ from ..driver.errors import DriverConfigError, ProtocolError
 from ..driver.rdt import (
     DEFAULT_COUNTS_PER_N,
     DEFAULT_COUNTS_PER_NM,
+    RDT_PORT,
     RECORD_SIZE,
     U32_MAX,
     RdtCommand,
@@ -44,8 +45,8 @@ __all__ = ["NETFT_PORT", "NetFTServer", "SensorFaults", "WrenchSource"]
 
 log = logging.getLogger(__name__)
 
-NETFT_PORT = 49152
-"""The UDP port of a real Net F/T / OptoForce DAQ (every standard client talks to it)."""
+NETFT_PORT = RDT_PORT
+"""The UDP port of a real Net F/T / OptoForce DAQ, 49152 (every standard client talks to it)."""
 
 _POLL_S = 0.02  # how often blocked server threads look at their stop flag [s]
 

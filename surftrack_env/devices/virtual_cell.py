@@ -71,7 +71,7 @@ import numpy as np
 
 from ..driver.errors import DriverConfigError
 from ..driver.rdt import cutoff_for_filter_code
-from ..driver.realtime import TimingRecorder, freeze_gc, sleep_until
+from ..driver.realtime import TimingRecorder, freeze_gc, set_realtime_priority, sleep_until
 from ..profiles import Profile, get_profile
 from .netft import NETFT_PORT, NetFTServer
 from .val3 import MOTION_PORT, STATE_PORT, SimpleMessageServer
@@ -511,6 +511,13 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="workpiece origin {P} in the robot base frame [m] (default 0.46 0.05 0.30)",
     )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        help="run the tick loop and the servers under SCHED_FIFO at this priority (1-99; "
+        "0 = normal scheduling), as the driver's --rt-priority",
+    )
     p.add_argument("--log-level", default="INFO", help="logging level")
     return p
 
@@ -575,6 +582,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
+    if args.rt_priority:
+        set_realtime_priority(args.rt_priority)  # before start(): its threads inherit it
     try:
         cell.start()
     except OSError as exc:

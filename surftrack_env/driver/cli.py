@@ -40,6 +40,7 @@ from .errors import DriverConfigError
 from .gains import FixedGains, GainSource, PolicyGains, ScheduleGains
 from .loop import DEFAULT_P_B_WORKPIECE_M, DriveConfig, Driver
 from .rdt import RDT_PORT
+from .realtime import set_realtime_priority
 from .robot_client import SimpleMessageRobotLink
 from .safety import SafetyLimits, StopReason, WorkspaceBox
 from .sensor_client import NetFTClient
@@ -314,17 +315,6 @@ def _confirm(args: argparse.Namespace) -> bool:
     return answer.strip().lower() == "yes"
 
 
-def _realtime(priority: int) -> None:
-    """Put this thread (and the threads it starts) under SCHED_FIFO, or warn why not."""
-    import os
-
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, min(99, priority))))
-        log.info("running under SCHED_FIFO priority %d", priority)
-    except (AttributeError, OSError, ValueError) as exc:
-        log.warning("cannot use SCHED_FIFO priority %d (%s): normal scheduling", priority, exc)
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``surftrack-drive``."""
     args = _parser().parse_args(argv)
@@ -352,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
             raise KeyboardInterrupt
 
     if args.rt_priority:
-        _realtime(args.rt_priority)
+        set_realtime_priority(args.rt_priority)
     previous = signal.signal(signal.SIGINT, _on_sigint)
     try:
         result = driver.run()

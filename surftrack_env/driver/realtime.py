@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-__all__ = ["TimingRecorder", "freeze_gc", "sleep_until"]
+__all__ = ["TimingRecorder", "freeze_gc", "set_realtime_priority", "sleep_until"]
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +37,22 @@ def sleep_until(deadline_s: float, spin_s: float = 0.0005) -> None:
             time.sleep(remaining - spin_s)
         else:
             time.sleep(0)
+
+
+def set_realtime_priority(priority: int) -> bool:
+    """Put the calling thread (and the threads it starts afterwards) under ``SCHED_FIFO`` at
+    ``priority`` (1..99), as on a control PC; returns whether it took (a warning says why not:
+    no permission, not Linux). The loops sleep between ticks, so they take no more CPU than
+    before, only first."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, min(99, priority))))
+    except (AttributeError, OSError, ValueError) as exc:
+        log.warning("cannot use SCHED_FIFO priority %d (%s): normal scheduling", priority, exc)
+        return False
+    log.info("running under SCHED_FIFO priority %d", priority)
+    return True
 
 
 def freeze_gc() -> int:
