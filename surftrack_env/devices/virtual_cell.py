@@ -4,7 +4,7 @@ A :class:`VirtualCell` serves, on loopback by default,
 
 * a **force sensor** — :class:`~.val3.NetFTServer` (ATI Net F/T RDT over UDP, as the OptoForce
   / OnRobot DAQ) fed by the simulated sensor: the :class:`~surftrack_env.sensor.ForceSensorModel`
-  output (noise, offset and drift, the DAQ's 15 Hz filter, 0.1 N resolution) of the cell's true
+  output (per-axis noise, offset and drift, the DAQ's 15 Hz filter, its counts) of the cell's true
   tool wrench. The server runs with ``filtering="source"`` (the model filters; the server only
   records the filter code a client sets and the cell switches the model's filter to it) and
   ``clock="external"`` (one record per physics tick, sent when that tick's measurement is due);
@@ -14,8 +14,10 @@ A :class:`VirtualCell` serves, on loopback by default,
   simple_message over TCP: motion port with JOINT_TRAJ_PT service requests, state port with
   JOINT_POSITION at 50 Hz and STATUS at 10 Hz) whose robot object, :class:`VirtualRobot`, drives
   the simulated TX90 (:class:`~surftrack_env.sim.external.ExternallyDrivenCell`: the simulated
-  cell's physics — :class:`~surftrack_env.sim.robot.SimRobot` servo, workpiece contact planes,
-  friction — without its controller).
+  cell's physics — :class:`~surftrack_env.sim.robot.SimRobot` servo and, by default, the
+  as-printed part behind the sensor's compliance (``--realism ideal``: the CAD part and
+  PyBullet's contact) with the series stiffness of the profile's experiment (``--settings``) —
+  without its controller).
 
 Real time: one physics thread paced by ``time.perf_counter`` deadlines steps ``substeps`` (10)
 physics steps per 10 ms tick. The tick is computed one period ahead and *released* at its
@@ -72,6 +74,7 @@ import numpy as np
 from ..driver.errors import DriverConfigError
 from ..driver.rdt import cutoff_for_filter_code
 from ..driver.realtime import TimingRecorder, freeze_gc, set_realtime_priority, sleep_until
+from ..experiments import EXPERIMENTS
 from ..profiles import Profile, get_profile
 from .netft import NETFT_PORT, NetFTServer
 from .val3 import MOTION_PORT, STATE_PORT, SimpleMessageServer
@@ -163,6 +166,8 @@ class VirtualCell:
     Args:
         profile: the workpiece's CAD profile.
         config: the :class:`~surftrack_env.sim.cell.CellConfig` (default: the calibrated cell).
+        force_d_n: the force the part is worked at [N] (the as-printed part's Hertz patch width);
+            default: the experiment's (exp2's for the profile "exp2", exp1's otherwise).
         host: address to bind (loopback by default).
         sensor_port, motion_port, state_port: ports to bind; 0 = a free one (see :attr:`ports`).
         seed: seed of the sensor model's noise and offset.
@@ -183,6 +188,7 @@ class VirtualCell:
         self,
         profile: Profile,
         config: Any = None,
+        force_d_n: float | None = None,
         *,
         host: str = "127.0.0.1",
         sensor_port: int = 0,
@@ -216,7 +222,9 @@ class VirtualCell:
             robot=replace(cfg.robot, cmd_latency_cycles=max(0, lat - 1), state_latency_cycles=0),
         )
         self.profile = profile
-        self.cell = ExternallyDrivenCell(profile, phys_cfg)
+        if force_d_n is None:
+            force_d_n = EXPERIMENTS["exp2" if profile.name == "exp2" else "exp1"].force_d_n
+        self.cell = ExternallyDrivenCell(profile, phys_cfg, controller={"force_d_n": force_d_n})
         self.seed = seed
         self.dt_s = cfg.dt_s
         self.sensor_latency_cycles = cfg.sensor_latency_cycles
@@ -466,6 +474,18 @@ def _parser() -> argparse.ArgumentParser:
         "with the bound ports, then runs until Ctrl-C / SIGTERM or --duration.",
     )
     p.add_argument("--profile", default="exp1", help="exp1 | exp2 | heldout:<i> | CSV path")
+    p.add_argument(
+        "--settings",
+        default="auto",
+        choices=("auto", "exp1", "exp2"),
+        help="experiment whose series stiffness the cell has (auto: exp2 for exp2, else exp1)",
+    )
+    p.add_argument(
+        "--realism",
+        default="as_printed",
+        choices=("as_printed", "ideal"),
+        help="the as-printed cell (default) or the ideal one (docs/physics.md)",
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
     p.add_argument(
         "--sensor-port",
@@ -530,14 +550,22 @@ def _port(given: int | None, standard: int, free: bool) -> int:
 
 
 def build_cell_config(args: argparse.Namespace) -> Any:
-    """The CellConfig of the CLI options (defaults: the calibrated cell)."""
+    """The CellConfig of the CLI options (defaults: the calibrated as-printed cell, with the
+    series stiffness of the experiment of ``--settings``)."""
     from ..sim.cell import CellConfig
 
-    cfg = CellConfig()
+    settings = args.settings
+    if settings == "auto":
+        settings = "exp2" if args.profile == "exp2" else "exp1"
+    if args.realism == "ideal":
+        cfg = CellConfig.ideal()
+        contact = cfg.contact
+    else:
+        cfg = CellConfig()
+        contact = replace(cfg.contact, stiffness_n_mm=EXPERIMENTS[settings].series_stiffness_n_mm)
     robot = cfg.robot
     if args.cmd_latency_cycles is not None:
         robot = replace(robot, cmd_latency_cycles=args.cmd_latency_cycles)
-    contact = cfg.contact
     if args.stiffness_n_mm is not None:
         contact = replace(contact, stiffness_n_mm=args.stiffness_n_mm)
     if args.friction is not None:
