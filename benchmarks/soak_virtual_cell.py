@@ -153,12 +153,15 @@ def reference(profile: Any, gains: str, schedule: Path | None, seeds: int) -> di
     runs = []
     if gains == "paper":
         from surftrack_env.controller import ControllerGains
-        from surftrack_env.sim.cell import PolishingCell
+        from surftrack_env.sim.cell import CellConfig, PolishingCell
 
         method, eps, fd = PAPER[profile.name]
         g = getattr(ControllerGains, method)(eps=eps)
         for s in range(seeds):
-            cell = PolishingCell(profile, gains=g, controller={"force_d_n": fd, "dx_mm": DX_MM})
+            cfg = CellConfig.for_experiment("exp2" if profile.name == "exp2" else "exp1")
+            cell = PolishingCell(
+                profile, cfg, gains=g, controller={"force_d_n": fd, "dx_mm": DX_MM}
+            )
             try:
                 cell.reset(seed=s)
                 runs.append(_track_var(cell.run(), profile))

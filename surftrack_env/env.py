@@ -269,15 +269,10 @@ class SurfTrackEnv(gym.Env):
     def _cell_config(
         o: dict[str, Any], force_d_n: float, realism: str, settings: str
     ) -> tuple[CellConfig, dict[str, Any]]:
-        if realism == "ideal":
-            base = CellConfig.ideal()
-            k0 = base.contact.stiffness_n_mm
-        else:
-            base = CellConfig()
-            k0 = EXPERIMENTS[settings].series_stiffness_n_mm
+        base = CellConfig.for_experiment(settings, realism)
         contact = replace(
             base.contact,
-            stiffness_n_mm=float(o.get("stiffness_n_mm", k0)),
+            stiffness_n_mm=float(o.get("stiffness_n_mm", base.contact.stiffness_n_mm)),
             damping_n_s_mm=float(o.get("damping_n_s_mm", base.contact.damping_n_s_mm)),
             friction=float(o.get("friction", base.contact.friction)),
         )

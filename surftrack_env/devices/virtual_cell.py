@@ -208,7 +208,7 @@ class VirtualCell:
         from ..sim.cell import CellConfig
         from ..sim.external import ExternallyDrivenCell
 
-        cfg = config or CellConfig()
+        cfg = config or CellConfig.for_experiment("exp2" if profile.name == "exp2" else "exp1")
         self.config = cfg
         lat = cfg.robot.cmd_latency_cycles
         if lat < 1:
@@ -557,12 +557,8 @@ def build_cell_config(args: argparse.Namespace) -> Any:
     settings = args.settings
     if settings == "auto":
         settings = "exp2" if args.profile == "exp2" else "exp1"
-    if args.realism == "ideal":
-        cfg = CellConfig.ideal()
-        contact = cfg.contact
-    else:
-        cfg = CellConfig()
-        contact = replace(cfg.contact, stiffness_n_mm=EXPERIMENTS[settings].series_stiffness_n_mm)
+    cfg = CellConfig.for_experiment(settings, args.realism)
+    contact = cfg.contact
     robot = cfg.robot
     if args.cmd_latency_cycles is not None:
         robot = replace(robot, cmd_latency_cycles=args.cmd_latency_cycles)

@@ -159,6 +159,24 @@ class CellConfig:
         kw.update(overrides)
         return cls(**kw)
 
+    @classmethod
+    def for_experiment(cls, name: str, realism: str = "as_printed", **overrides: Any) -> CellConfig:
+        """The cell of the paper's experiment `name` ("exp1" or "exp2"): as-printed, with that
+        experiment's calibrated series stiffness (surftrack_env/experiments.py); ideal: the ideal
+        cell (one stiffness for both)."""
+        from ..experiments import experiment
+
+        exp = experiment(name)
+        if realism == "ideal":
+            return cls.ideal(**overrides)
+        if realism != "as_printed":
+            raise SimConfigError(f"realism must be one of {REALISMS}, got {realism!r}")
+        base = cls(**overrides)
+        if "contact" in overrides:
+            return base
+        contact = dataclasses.replace(base.contact, stiffness_n_mm=exp.series_stiffness_n_mm)
+        return dataclasses.replace(base, contact=contact)
+
     @property
     def substeps(self) -> int:
         """Physics steps per control cycle."""
