@@ -147,9 +147,9 @@ class CompliantContact:
             # h(x_b) = F_t − s μ N = 0. Moving the ball along −s·t lowers s·h, so the root lies
             # on that side; it is bracketed within MAX_SLIP_MM (the ball cannot jump) and found by
             # bisection (robust where roughness makes h non-smooth).
-            tx = nz if nz > 0.0 else 1e-9
-            direction = -s if tx > 0.0 else s  # along x
-            lo, hi = xb, xb + direction * self.MAX_SLIP_MM
+            # the envelope is a graph z(x): its tangent t = (nz, −nx) has t_x = nz > 0, so moving
+            # along −s·t is moving along x by −s
+            lo, hi = xb, xb - s * self.MAX_SLIP_MM
             f_hi = self._force_at(hi, vx_mm, vz_mm)
             mu_hi = self.mu0 * self.friction_scale(hi)
             if s * (f_hi[3] - s * mu_hi * f_hi[2]) > 0.0:

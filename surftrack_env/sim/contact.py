@@ -85,21 +85,19 @@ class ComplianceConfig:
         1 / k_n = nᵀ C (n + μ t_f) + 1 / k_series,
 
     so it follows from the normal's angle to the tool axis (φ), the tool length and the friction
-    force (docs/physics.md derives it). Units in the names.
+    force (docs/physics.md). :class:`~surftrack_env.sim.compliant.CompliantContact` uses it.
+    Units in the names.
     """
 
     axial_n_mm: float = 200.0 / 0.3
     lateral_n_mm: float = 200.0 / 1.7
     tilt_nm_rad: float = 10.0 / math.radians(2.5)
-    #: sliding speed [mm/s] above which the friction direction is taken from the motion
-    slide_speed_mm_s: float = 0.05
 
     def __post_init__(self) -> None:
         for name, lo, hi in (
             ("axial_n_mm", 1.0, 1e6),
             ("lateral_n_mm", 1.0, 1e6),
             ("tilt_nm_rad", 1.0, 1e7),
-            ("slide_speed_mm_s", 0.0, 100.0),
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and lo <= v <= hi):
@@ -108,30 +106,6 @@ class ComplianceConfig:
     def lateral_compliance_mm_n(self, lever_mm: float) -> float:
         """Compliance of the ball centre across the tool axis [mm/N]: shear plus tilt × L²."""
         return 1.0 / self.lateral_n_mm + lever_mm * lever_mm * 1e-3 / self.tilt_nm_rad
-
-    def normal_stiffness_n_mm(
-        self,
-        nx: float,
-        nz: float,
-        tfx: float,
-        tfz: float,
-        mu: float,
-        lever_mm: float,
-        series_n_mm: float,
-    ) -> float:
-        """k_n [N/mm] for the unit contact normal (nx, nz) and the unit friction direction
-        (tfx, tfz) (direction of the friction force on the tool; (0, 0) when not sliding), both in
-        the base frame's x–z with the tool vertical, friction coefficient `mu`, lever `lever_mm`,
-        series stiffness `series_n_mm` [N/mm].
-
-        With a strongly self-energising friction direction the sum could approach zero; it is
-        floored at the series compliance's 10 % (k_n ≤ 10 k_series).
-        """
-        c_lat = self.lateral_compliance_mm_n(lever_mm)
-        c_ax = 1.0 / self.axial_n_mm
-        c_s = 1.0 / series_n_mm
-        g = nx * c_lat * (nx + mu * tfx) + nz * c_ax * (nz + mu * tfz) + c_s
-        return 1.0 / max(g, 0.1 * c_s)
 
 
 @dataclass(frozen=True, slots=True)
