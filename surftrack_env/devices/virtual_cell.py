@@ -521,7 +521,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--ports-file", type=Path, default=None, help="also write the ports as JSON")
     p.add_argument("--cmd-latency-cycles", type=int, default=None, help="robot link latency")
     p.add_argument("--sensor-latency-cycles", type=int, default=None, help="sensor latency")
-    p.add_argument("--stiffness-n-mm", type=float, default=None, help="contact stiffness [N/mm]")
+    p.add_argument(
+        "--stiffness-n-mm",
+        type=float,
+        default=None,
+        help="series stiffness [N/mm] (as-printed: besides the sensor; ideal: the whole contact)",
+    )
     p.add_argument("--friction", type=float, default=None, help="Coulomb friction of the part")
     p.add_argument(
         "--workpiece",
