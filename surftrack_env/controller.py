@@ -88,10 +88,12 @@ previous command (default off).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import FrozenInstanceError, dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
+
+from .kernels import control as _k
 
 __all__ = [
     "ControllerConfig",
@@ -102,6 +104,7 @@ __all__ = [
     "rotation_log",
 ]
 
+_F64 = np.dtype(np.float64)
 _StateFeedback = Literal["commanded", "measured", "mixed"]
 _ContactPoint = Literal["ball_normal", "tool_centre"]
 _ForceFrame = Literal["tool", "task"]
@@ -126,17 +129,12 @@ class KinematicsLike(Protocol):
 
     def tool_pose(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
-    def joint_increment(
-        self, q_rad: np.ndarray, twist_B: np.ndarray, dt_s: float, damping: float | None = None
-    ) -> np.ndarray: ...
-
     def sensor_rotation_in_tool(self) -> np.ndarray: ...
 
-    def limit_increment(
-        self, dq_rad: np.ndarray, dt_s: float, speed_fraction: float
-    ) -> np.ndarray: ...
-
-    def clamp_to_limits(self, q_rad: np.ndarray, margin_rad: float) -> np.ndarray: ...
+    def tool_pose_jacobian(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(p_B_m (3,), R_B_tool (3, 3), J (6, 6))``: J maps Δθ to the tool twist
+        ``[v; ω]`` in base axes at the tool origin (eq. (26))."""
+        ...
 
 
 @runtime_checkable
@@ -146,6 +144,10 @@ class ProfileLike(Protocol):
     def phi_at(self, x_mm: float) -> float: ...
 
     def contact_x_for_centre(self, x_centre_mm: float, ball_radius_mm: float) -> float: ...
+
+    def phi_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def contact_table(self, ball_radius_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
 
 # --------------------------------------------------------------------------------------------------
@@ -408,12 +410,20 @@ class ControllerConfig:
 # --------------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
+def _scalar(i: int, doc: str) -> property:
+    return property(lambda self: float(self._o[i]), doc=doc)
+
+
+def _flag(i: int, doc: str) -> property:
+    return property(lambda self: bool(self._o[i] != 0.0), doc=doc)
+
+
 class CycleResult:
     """One control cycle: the command and every intermediate of eqs. (3)–(28), for logging.
 
-    Positions in {P} [mm] (z up), velocities [mm/s] in the task frame (z into the workpiece) unless
-    said otherwise, angles [rad], forces [N].
+    A read-only view of the kernel's output row (made once per cycle, no copies). Positions in
+    {P} [mm] (z up), velocities [mm/s] in the task frame (z into the workpiece) unless said
+    otherwise, angles [rad], forces [N].
 
     Attributes:
         q_cmd_rad: (6,) θ_d, eq. (28) — send this to the robot. Read-only.
@@ -434,33 +444,73 @@ class CycleResult:
         integral_clamped, speed_clamped, joint_velocity_scaled, joint_limit_clamped: saturations.
     """
 
-    q_cmd_rad: np.ndarray
-    cycle: int
-    x_c_mm: float
-    z_c_mm: float
-    x_d_mm: float
-    m_x_mm: float
-    phi_rad: float
-    dphi_rad: float
-    prior_sign: int
-    force_n_n: float
-    dforce_n: float
-    v_pid: float
-    v_integral: float
-    v_refer: float
-    v_feed: float
-    v_pri: float
-    v_control: float
-    v_x: float
-    v_z: float
-    v_d_B_mm_s: np.ndarray
-    w_d: np.ndarray
-    alpha_rad: float
-    tracking_error_rad: float
-    integral_clamped: bool
-    speed_clamped: bool
-    joint_velocity_scaled: bool
-    joint_limit_clamped: bool
+    __slots__ = ("_o", "q_cmd_rad")
+
+    def __init__(self, q_cmd_rad: np.ndarray, out: np.ndarray) -> None:
+        q_cmd_rad.setflags(write=False)
+        object.__setattr__(self, "_o", out)  # private: read through the properties only
+        object.__setattr__(self, "q_cmd_rad", q_cmd_rad)
+
+    @property
+    def v_d_B_mm_s(self) -> np.ndarray:
+        """(3,) v_d in {B} after the speed clamp [mm/s] (a copy)."""
+        return self._o[_k.O_VD : _k.O_VD + 3].copy()
+
+    @property
+    def w_d(self) -> np.ndarray:
+        """(3,) w_d, eq. (25), in {B} [rad/s] (a copy)."""
+        return self._o[_k.O_WD : _k.O_WD + 3].copy()
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise FrozenInstanceError(f"CycleResult is read-only: cannot set {name!r}")
+
+    cycle = property(lambda self: int(self._o[_k.O_CYCLE]), doc="n, 1 for the first step")
+    x_c_mm = _scalar(_k.O_X_C, "ball-centre x of θ_c's FK in {P} [mm]")
+    z_c_mm = _scalar(_k.O_Z_C, "ball-centre z of θ_c's FK in {P} [mm]")
+    x_d_mm = _scalar(_k.O_X_D, "x_d(n), eq. (14) [mm]")
+    m_x_mm = _scalar(_k.O_M_X, "contact point x where φ is evaluated [mm]")
+    phi_rad = _scalar(_k.O_PHI, "φ(m_x), eq. (2) [rad]")
+    dphi_rad = _scalar(_k.O_DPHI, "Δφ = φ − φ_prev [rad]")
+    prior_sign = property(lambda self: int(self._o[_k.O_SIGN]), doc="sgn(−Δφ), eq. (19)")
+    force_n_n = _scalar(_k.O_FN, "F_n, eq. (4) [N]")
+    dforce_n = _scalar(_k.O_DF, "ΔF = F_d − F_n [N]")
+    v_pid = _scalar(_k.O_V_PID, "eq. (13) [mm/s]")
+    v_integral = _scalar(_k.O_V_INT, "the (clamped) integral term of eq. (13) [mm/s]")
+    v_refer = _scalar(_k.O_V_REFER, "eq. (16) [mm/s]")
+    v_feed = _scalar(_k.O_V_FEED, "eq. (17) [mm/s]")
+    v_pri = _scalar(_k.O_V_PRI, "eq. (18) [mm/s]")
+    v_control = _scalar(_k.O_V_CONTROL, "eq. (19) [mm/s]")
+    v_x = _scalar(_k.O_V_X, "eq. (20), before the speed clamp [mm/s]")
+    v_z = _scalar(_k.O_V_Z, "eq. (20), before the speed clamp [mm/s]")
+    alpha_rad = _scalar(_k.O_ALPHA, "α, eq. (23) [rad]")
+    tracking_error_rad = _scalar(_k.O_TRACK, "max |q_meas − θ_d(n−1)| [rad]")
+    integral_clamped = _flag(_k.O_INT_CLAMPED, "the anti-windup clamp acted")
+    speed_clamped = _flag(_k.O_SPEED_CLAMPED, "|v_d| was clamped")
+    joint_velocity_scaled = _flag(_k.O_JV_SCALED, "Δθ was scaled to the joint speeds")
+    joint_limit_clamped = _flag(_k.O_LIM_CLAMPED, "θ_d was clamped to the joint limits")
+
+    #: the record's field names, in order
+    FIELDS: tuple[str, ...] = (
+        "q_cmd_rad", "cycle", "x_c_mm", "z_c_mm", "x_d_mm", "m_x_mm", "phi_rad", "dphi_rad",
+        "prior_sign", "force_n_n", "dforce_n", "v_pid", "v_integral", "v_refer", "v_feed",
+        "v_pri", "v_control", "v_x", "v_z", "v_d_B_mm_s", "w_d", "alpha_rad",
+        "tracking_error_rad", "integral_clamped", "speed_clamped", "joint_velocity_scaled",
+        "joint_limit_clamped",
+    )  # fmt: skip
+
+    def as_dict(self) -> dict[str, object]:
+        """Every field by name (arrays as copies)."""
+        return {
+            n: (v.copy() if isinstance(v, np.ndarray) else v)
+            for n in self.FIELDS
+            for v in (getattr(self, n),)
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"CycleResult(cycle={self.cycle}, x_d_mm={self.x_d_mm:.4f}, "
+            f"force_n_n={self.force_n_n:.4f}, q_cmd_rad={self.q_cmd_rad.tolist()})"
+        )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -468,52 +518,12 @@ class CycleResult:
 # --------------------------------------------------------------------------------------------------
 
 
-def _rotation_log_entries(
-    a00: float,
-    a01: float,
-    a02: float,
-    a10: float,
-    a11: float,
-    a12: float,
-    a20: float,
-    a21: float,
-    a22: float,
-) -> tuple[float, float, float, float]:
-    """Rotation vector (α n) and α of a rotation matrix given by its entries; never NaN."""
-    c = 0.5 * (a00 + a11 + a22 - 1.0)
-    c = 1.0 if c > 1.0 else (-1.0 if c < -1.0 else c)
-    sx = a21 - a12
-    sy = a02 - a20
-    sz = a10 - a01
-    s = 0.5 * math.sqrt(sx * sx + sy * sy + sz * sz)  # sin α ≥ 0
-    alpha = math.atan2(s, c)
-    if c > -0.99:  # α < 172°: axis from the skew part, n = skew / l with l = 2 sin α
-        k = 0.5 * (1.0 + alpha * alpha / 6.0) if s < 1e-8 else alpha / (2.0 * s)
-        return k * sx, k * sy, k * sz, alpha
-    # Near π the skew part vanishes: n nᵀ = (sym(A) − c I) / (1 − c); sign from the skew part.
-    one_c = 1.0 - c
-    d = (a00, a11, a22)
-    i = max(range(3), key=d.__getitem__)
-    ni = math.sqrt(max((d[i] - c) / one_c, 0.0))
-    sym = (
-        (a00, 0.5 * (a01 + a10), 0.5 * (a02 + a20)),
-        (0.5 * (a01 + a10), a11, 0.5 * (a12 + a21)),
-        (0.5 * (a02 + a20), 0.5 * (a12 + a21), a22),
-    )
-    n = [sym[i][j] / (one_c * ni) for j in range(3)]
-    n[i] = ni
-    if n[0] * sx + n[1] * sy + n[2] * sz < 0.0:
-        n = [-v for v in n]
-    return alpha * n[0], alpha * n[1], alpha * n[2], alpha
-
-
 def rotation_log(R: np.ndarray) -> tuple[np.ndarray, float]:
     """Axis–angle of a rotation matrix, eqs. (23)(24): returns (α n (3,), α) with α ∈ [0, π].
 
     Robust at α → 0 (rotation vector = skew part / 2) and near α = π (axis from the symmetric part).
     """
-    a = np.asarray(R, dtype=float).tolist()
-    wx, wy, wz, alpha = _rotation_log_entries(*a[0], *a[1], *a[2])
+    wx, wy, wz, alpha = _k.rotation_log(np.ascontiguousarray(R, dtype=float))
     return np.array([wx, wy, wz]), alpha
 
 
@@ -556,25 +566,16 @@ class PriorVelocityController:
         self._kin = kinematics
         self._profile = profile
         self._cfg = config
-        self.set_gains(gains)
+        if not isinstance(gains, ControllerGains):
+            raise ControllerError(f"gains must be a ControllerGains, got {type(gains).__name__}")
         self._force_d_n = config.force_d_n
         self._dx_mm = config.dx_mm
 
-        # constants as plain floats (the cycle runs on floats: numpy on 3-vectors costs µs per call)
-        self._dt = config.dt_s
-        self._inv_dt = 1.0 / config.dt_s
-        self._pw = [float(v) for v in config.p_B_workpiece_m]
-        self._R_task = [float(v) for v in config.R_B_task.ravel()]
-        self._mode = config.state_feedback
-        self._ball_normal = config.contact_point == "ball_normal"
-        self._task_force = config.force_frame == "task"
-        self._term_sum = config.integral_form == "term_sum"
         try:
             tsr = np.asarray(kinematics.sensor_rotation_in_tool(), dtype=float)
         except ValueError as exc:
             raise ControllerError(f"kinematics.sensor_rotation_in_tool() failed: {exc}") from exc
         self._R_tool_sensor = _rotation("kinematics.sensor_rotation_in_tool()", tsr, tol=1e-5)
-        self._tsr = [float(v) for v in self._R_tool_sensor.ravel()]
         q_min = np.asarray(kinematics.q_min_rad, dtype=float)
         q_max = np.asarray(kinematics.q_max_rad, dtype=float)
         v_max = np.asarray(kinematics.v_max_rad_s, dtype=float)
@@ -583,35 +584,78 @@ class PriorVelocityController:
                 "kinematics.q_min_rad, q_max_rad, v_max_rad_s must have shape (6,)"
             )
         margin = config.joint_limit_margin_rad
-        self._q_lo = [float(v) + margin for v in q_min]
-        self._q_hi = [float(v) - margin for v in q_max]
-        if any(lo >= hi for lo, hi in zip(self._q_lo, self._q_hi, strict=True)):
+        self._q_lo = q_min + margin
+        self._q_hi = q_max - margin
+        if np.any(self._q_lo >= self._q_hi):
             raise ControllerError(
                 "ControllerConfig.joint_limit_margin_rad leaves no joint range: it must be below"
                 " half of the smallest joint range"
             )
-        self._dq_max = [config.joint_speed_fraction * float(v) * config.dt_s for v in v_max]
-        if any(not (d > 0.0 and math.isfinite(d)) for d in self._dq_max):
+        self._dq_max = config.joint_speed_fraction * v_max * config.dt_s
+        if not np.all(np.isfinite(self._dq_max) & (self._dq_max > 0.0)):
             raise ControllerError("kinematics.v_max_rad_s must be positive and finite")
+        try:
+            self._phi_table = tuple(
+                np.ascontiguousarray(a, dtype=float) for a in profile.phi_table()
+            )
+            self._contact_table = tuple(
+                np.ascontiguousarray(a, dtype=float)
+                for a in profile.contact_table(config.ball_radius_mm)
+            )
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise ControllerError(
+                f"profile lookup failed: the profile must tabulate φ and the ball's contact map"
+                f" (phi_table(), contact_table(r)): {exc}"
+            ) from exc
+        for name, (x, y, sl) in (("phi", self._phi_table), ("contact", self._contact_table)):
+            if not (
+                x.ndim == 1
+                and x.size >= 2
+                and y.shape == x.shape
+                and sl.shape == (x.size - 1,)
+                and np.all(np.diff(x) > 0)
+                and np.all(np.isfinite(y))
+                and np.all(np.isfinite(sl))
+            ):
+                raise ControllerError(
+                    f"profile lookup failed: the {name} table needs increasing knots and finite"
+                    " values"
+                )
 
-        self._max_track = config.max_tracking_error_rad
-        self._r_ball = config.ball_radius_mm
-        self._int_lim = config.integral_limit_mm_s
-        self._db = config.dphi_deadband_rad
-        self._v_max = config.max_tool_speed_mm_s
-        self._damping = config.damping
-        self._jfrac = config.joint_speed_fraction
-        self._margin = config.joint_limit_margin_rad
+        # the kernel's parameter vector (kernels/control.py); gains are written by set_gains
+        par = np.zeros(_k.N_PAR)
+        par[_k.P_DT] = config.dt_s
+        par[_k.P_R] = config.ball_radius_mm
+        par[_k.P_INT_LIM] = config.integral_limit_mm_s
+        par[_k.P_V_MAX] = config.max_tool_speed_mm_s
+        par[_k.P_DEADBAND] = config.dphi_deadband_rad
+        par[_k.P_MAX_TRACK] = config.max_tracking_error_rad
+        par[_k.P_MODE] = {"commanded": _k.MODE_COMMANDED, "measured": _k.MODE_MEASURED}.get(
+            config.state_feedback, _k.MODE_MIXED
+        )
+        par[_k.P_BALL_NORMAL] = config.contact_point == "ball_normal"
+        par[_k.P_TASK_FORCE] = config.force_frame == "task"
+        par[_k.P_TERM_SUM] = config.integral_form == "term_sum"
+        par[_k.P_DAMPING] = -1.0 if config.damping is None else config.damping
+        par[_k.P_SIGMA] = float(getattr(kinematics, "sigma_threshold", 0.04))
+        par[_k.P_LAMBDA] = float(getattr(kinematics, "lambda_max", 0.04))
+        par[_k.P_PW_X] = config.p_B_workpiece_m[0]
+        par[_k.P_PW_Z] = config.p_B_workpiece_m[2]
+        par[_k.P_FD] = self._force_d_n
+        par[_k.P_DX] = self._dx_mm
+        self._par = par
+        self.set_gains(gains)
+
+        # a serial-chain kinematics (TX90Kinematics) lets the kernel do FK and the Jacobian itself
+        chain = getattr(kinematics, "chain", None)
+        self._chain = tuple(chain("tool")) if callable(chain) else None
+        self._consts: tuple[np.ndarray, ...] = ()
 
         self._ready = False
-        self._cycle = 0
-        self._theta_cmd: np.ndarray | None = None
-        self._R_d: list[float] = []
-        self._x_d = 0.0
-        self._err_sum = 0.0
-        self._int_term = 0.0
-        self._dF_prev = 0.0
-        self._phi_prev = 0.0
+        self._state = np.zeros(_k.N_STATE)
+        self._theta = np.zeros(6)  # θ_d(n−1), the kernel's input (writable)
+        self._theta_cmd: np.ndarray | None = None  # its read-only face
+        self._R_d = np.eye(3)
 
     # ---- parameters that may change between cycles -------------------------------------------
 
@@ -629,10 +673,11 @@ class PriorVelocityController:
         if not isinstance(gains, ControllerGains):
             raise ControllerError(f"gains must be a ControllerGains, got {type(gains).__name__}")
         self._gains = gains
-        self._eps = gains.eps
-        self._kp = gains.kp
-        self._ki = gains.ki
-        self._kd = gains.kd
+        par = self._par
+        par[_k.P_EPS] = gains.eps
+        par[_k.P_KP] = gains.kp
+        par[_k.P_KI] = gains.ki
+        par[_k.P_KD] = gains.kd
 
     @property
     def force_d_n(self) -> float:
@@ -642,6 +687,7 @@ class PriorVelocityController:
     @force_d_n.setter
     def force_d_n(self, value: float) -> None:
         self._force_d_n = _positive("force_d_n", value)
+        self._par[_k.P_FD] = self._force_d_n
 
     @property
     def dx_mm(self) -> float:
@@ -651,18 +697,19 @@ class PriorVelocityController:
     @dx_mm.setter
     def dx_mm(self, value: float) -> None:
         self._dx_mm = _nonneg("dx_mm", value)
+        self._par[_k.P_DX] = self._dx_mm
 
     # ---- state --------------------------------------------------------------------------------
 
     @property
     def cycle(self) -> int:
         """Number of steps since the last reset."""
-        return self._cycle
+        return int(self._state[_k.S_CYCLE])
 
     @property
     def x_d_mm(self) -> float:
         """Current x_d in {P} [mm]."""
-        return self._x_d
+        return float(self._state[_k.S_XD])
 
     @property
     def q_cmd_rad(self) -> np.ndarray:
@@ -676,34 +723,21 @@ class PriorVelocityController:
         """Desired tool orientation R_d in {B} (eq. (15)), fixed at reset when not configured."""
         if not self._ready:
             raise ControllerError("the controller has no state yet: call reset(q_rad) first")
-        return np.array(self._R_d).reshape(3, 3)
+        return self._R_d.copy()
 
     @staticmethod
-    def _check_q(name: str, q: object) -> tuple[np.ndarray, list[float]]:
-        """Validated (6,) float64 joint vector and its entries as floats."""
-        if not isinstance(q, np.ndarray) or q.dtype != np.float64:
+    def _check_q(name: str, q: object) -> np.ndarray:
+        """A (6,) float64 C-contiguous joint vector (finiteness is the kernel's check)."""
+        if not (type(q) is np.ndarray and q.dtype == _F64 and q.flags.c_contiguous):
             try:
-                q = np.asarray(q, dtype=float)
+                q = np.ascontiguousarray(q, dtype=float)
             except (TypeError, ValueError):
                 raise ControllerError(
                     f"{name} must be a (6,) array of joint angles [rad]"
                 ) from None
         if q.shape != (6,):
             raise ControllerError(f"{name} must have shape (6,) [rad], got shape {q.shape}")
-        ql = q.tolist()
-        if not math.isfinite(ql[0] + ql[1] + ql[2] + ql[3] + ql[4] + ql[5]):
-            raise ControllerError(f"{name} must contain only finite joint angles, got {ql}")
-        return q, ql
-
-    def _tool_pose(self, q: np.ndarray) -> tuple[list[float], list[float]]:
-        try:
-            p, R = self._kin.tool_pose(q)
-        except ValueError as exc:
-            raise ControllerError(f"kinematics.tool_pose failed: {exc}") from exc
-        pl = np.asarray(p, dtype=float).tolist()
-        if len(pl) != 3:
-            raise ControllerError(f"kinematics.tool_pose returned a position of length {len(pl)}")
-        return pl, np.asarray(R, dtype=float).ravel().tolist()
+        return q
 
     def reset(self, q_rad: np.ndarray, x_start_mm: float | None = None) -> None:
         """Start a new run at joint state ``q_rad`` (6,) [rad].
@@ -714,7 +748,9 @@ class PriorVelocityController:
         least ``joint_limit_margin_rad`` inside the joint limits (the first clamp would jerk the
         arm) or when eq. (4) in tool axes does not apply to R_d (``force_frame="tool"``).
         """
-        q = self._check_q("q_rad", q_rad)[0].copy()
+        q = self._check_q("q_rad", q_rad).copy()
+        if not np.all(np.isfinite(q)):
+            raise ControllerError(f"q_rad must contain only finite joint angles, got {q.tolist()}")
         for i, v in enumerate(q.tolist()):
             if not self._q_lo[i] <= v <= self._q_hi[i]:
                 raise ControllerError(
@@ -722,15 +758,16 @@ class PriorVelocityController:
                     f" [{self._q_lo[i]:.6g}, {self._q_hi[i]:.6g}]"
                     " (the joint limits less joint_limit_margin_rad)"
                 )
-        p, R = self._tool_pose(q)
-        if self._cfg.R_B_tool_desired is not None:
-            R_d = self._cfg.R_B_tool_desired.ravel().tolist()
-        else:
-            R_d = R
-        if not self._task_force:
+        try:
+            p, R = self._kin.tool_pose(q)
+        except ValueError as exc:
+            raise ControllerError(f"kinematics.tool_pose failed: {exc}") from exc
+        R_d = np.array(
+            R if self._cfg.R_B_tool_desired is None else self._cfg.R_B_tool_desired, dtype=float
+        )
+        if self._cfg.force_frame == "tool":
             # angle between R_d and R_B_task (their tool/task axes must coincide for eq. (4))
-            Rt = self._R_task
-            tr = sum(Rt[3 * k + i] * R_d[3 * k + i] for i in range(3) for k in range(3))
+            tr = float(np.sum(self._cfg.R_B_task * R_d))
             ang = math.acos(max(-1.0, min(1.0, 0.5 * (tr - 1.0))))
             if ang > self._cfg.tool_alignment_tol_rad:
                 raise ControllerError(
@@ -740,24 +777,28 @@ class PriorVelocityController:
                     " Use force_frame='task', or align R_B_tool_desired / the start pose."
                 )
         if x_start_mm is None:
-            x0 = (p[0] - self._pw[0]) * 1000.0
+            x0 = (float(p[0]) - float(self._cfg.p_B_workpiece_m[0])) * 1000.0
         else:
             x0 = _finite_float("x_start_mm", x_start_mm, "in mm")
         q.flags.writeable = False
-        self._theta_cmd = q
+        self._theta = self._theta_cmd = q
         self._R_d = R_d
-        self._x_d = x0
-        self._err_sum = 0.0
-        self._int_term = 0.0
-        self._dF_prev = 0.0
-        self._phi_prev = 0.0
-        self._cycle = 0
+        self._consts = (
+            self._R_tool_sensor, self._cfg.R_B_task, R_d, self._q_lo, self._q_hi, self._dq_max,
+            *self._phi_table, *self._contact_table,
+        )  # fmt: skip
+        self._state[:] = 0.0
+        self._state[_k.S_XD] = x0
+        self._par[_k.P_FD] = self._force_d_n
+        self._par[_k.P_DX] = self._dx_mm
         self._ready = True
 
     # ---- one cycle ----------------------------------------------------------------------------
 
     def step(self, q_meas_rad: np.ndarray, force_S_n: np.ndarray) -> CycleResult:
         """One control cycle: joint state and sensor wrench in, joint target θ_d out.
+
+        The arithmetic of eqs. (3)–(28) is :func:`surftrack_env.kernels.control.cycle`.
 
         Args:
             q_meas_rad: (6,) measured joint angles [rad] (used for θ_c as ``state_feedback`` says,
@@ -770,227 +811,58 @@ class PriorVelocityController:
         """
         if not self._ready:
             raise ControllerError("call reset(q_rad) before step()")
-        qm, ql = self._check_q("q_meas_rad", q_meas_rad)
+        qm = self._check_q("q_meas_rad", q_meas_rad)
         f = force_S_n
-        if not isinstance(f, np.ndarray):
+        if not (type(f) is np.ndarray and f.dtype == _F64 and f.flags.c_contiguous):
             try:
-                f = np.asarray(f, dtype=float)
+                f = np.ascontiguousarray(f, dtype=float)
             except (TypeError, ValueError):
                 raise ControllerError("force_S_n must be a (3,) or (6,) array [N]") from None
         if f.shape != (3,) and f.shape != (6,):
             raise ControllerError(
                 f"force_S_n must have shape (3,) or (6,) [N, N·m], got shape {f.shape}"
             )
-        fl = f.tolist()
-        try:
-            fsx = float(fl[0])
-            fsy = float(fl[1])
-            fsz = float(fl[2])
-        except (TypeError, ValueError):
-            raise ControllerError("force_S_n must contain real numbers [N]") from None
-        if not (math.isfinite(fsx + fsy + fsz) and (len(fl) == 3 or math.isfinite(sum(fl[3:])))):
-            raise ControllerError(f"force_S_n must contain only finite values, got {fl}")
-
-        theta_prev: np.ndarray = self._theta_cmd  # type: ignore[assignment]  (set by reset)
-        tl = theta_prev.tolist()
-        track = 0.0
-        for i in range(6):
-            e = abs(ql[i] - tl[i])
-            if e > track:
-                track = e
-        if track > self._max_track:
-            raise ControllerError(
-                f"max |q_meas_rad - q_cmd(n-1)| = {track:.4g} rad exceeds max_tracking_error_rad ="
-                f" {self._max_track:g}: the robot is not following the commands"
-            )
-
-        # 1. θ_c
-        mode = self._mode
-        if mode == "commanded":
-            theta_c = theta_prev
-            fk_q = theta_prev
-        elif mode == "measured":
-            theta_c = qm
-            fk_q = qm
-        else:  # mixed
-            theta_c = theta_prev
-            fk_q = qm
-
-        # 2. FK → ball centre in {P} [mm], R_c; contact point; φ; Δφ
-        p, Rc = self._tool_pose(fk_q)
-        pw = self._pw
-        x_c = (p[0] - pw[0]) * 1000.0
-        z_c = (p[2] - pw[2]) * 1000.0
-        try:
-            if self._ball_normal:
-                m_x = float(self._profile.contact_x_for_centre(x_c, self._r_ball))
-            else:
-                m_x = x_c
-            phi = float(self._profile.phi_at(m_x))
-        except ValueError as exc:
-            raise ControllerError(
-                f"profile lookup failed at tool x = {x_c:.4f} mm in {{P}}: {exc}"
-            ) from exc
-        if not (math.isfinite(m_x) and math.isfinite(phi)):
-            raise ControllerError(f"profile returned non-finite m_x/phi at tool x = {x_c:.4f} mm")
-        first = self._cycle == 0
-        dphi = 0.0 if first else phi - self._phi_prev
-        sphi = math.sin(phi)
-        cphi = math.cos(phi)
-
-        # 3. eq. (3) ᵀF = ᵀ_S R ˢF; eq. (4) F_n; ΔF
-        t = self._tsr
-        ftx = t[0] * fsx + t[1] * fsy + t[2] * fsz
-        fty = t[3] * fsx + t[4] * fsy + t[5] * fsz
-        ftz = t[6] * fsx + t[7] * fsy + t[8] * fsz
-        if self._task_force:  # re-express in task axes: R_B_taskᵀ R_c ᵀF
-            fbx = Rc[0] * ftx + Rc[1] * fty + Rc[2] * ftz
-            fby = Rc[3] * ftx + Rc[4] * fty + Rc[5] * ftz
-            fbz = Rc[6] * ftx + Rc[7] * fty + Rc[8] * ftz
-            Rt = self._R_task
-            ftx = Rt[0] * fbx + Rt[3] * fby + Rt[6] * fbz
-            ftz = Rt[2] * fbx + Rt[5] * fby + Rt[8] * fbz
-        f_n = -ftx * sphi - ftz * cphi
-        dF = self._force_d_n - f_n
-
-        # 4. eq. (13) with anti-windup; no derivative kick on the first cycle
-        dF_prev = dF if first else self._dF_prev
-        ki = self._ki
-        lim = self._int_lim
-        int_clamped = False
-        if self._term_sum:
-            it = self._int_term + ki * dF
-            if it > lim:
-                it, int_clamped = lim, True
-            elif it < -lim:
-                it, int_clamped = -lim, True
-            self._int_term = it
-            v_int = it
+        theta_prev = self._theta
+        theta_d = np.empty(6)
+        out = np.empty(_k.N_OUT)
+        if self._chain is not None:  # the TX90's chain: FK and Jacobian inside the kernel
+            code = _k.cycle_chain(
+                theta_prev, qm, f, self._state, self._par, *self._consts, *self._chain, theta_d,
+                out,
+            )  # fmt: skip
         else:
-            es = self._err_sum + dF
-            if ki > 0.0:
-                bound = lim / ki
-                if es > bound:
-                    es, int_clamped = bound, True
-                elif es < -bound:
-                    es, int_clamped = -bound, True
-            self._err_sum = es
-            v_int = ki * es
-        v_pid = self._kp * dF + v_int + self._kd * (dF - dF_prev) * self._inv_dt
+            code = self._cycle_generic(theta_prev, qm, f, theta_d, out)
+        if code == _k.ERR_INPUT:
+            bad = "q_meas_rad" if not np.all(np.isfinite(qm)) else "force_S_n"
+            value = qm if bad == "q_meas_rad" else f
+            raise ControllerError(f"{bad} must contain only finite values, got {value.tolist()}")
+        if code == _k.ERR_TRACKING:
+            raise ControllerError(
+                f"max |q_meas_rad - q_cmd(n-1)| = {out[_k.O_TRACK]:.4g} rad exceeds"
+                f" max_tracking_error_rad = {self._cfg.max_tracking_error_rad:g}: the robot is not"
+                " following the commands"
+            )
+        if code != _k.OK:
+            raise ControllerError(
+                "joint increment is not finite (singular Jacobian or a non-finite profile lookup)"
+            )
+        res = CycleResult(theta_d, out)
+        self._theta = self._theta_cmd = res.q_cmd_rad
+        return res
 
-        # 5. eqs. (14)–(19)
-        x_d = self._x_d + self._dx_mm
-        v_refer = (x_d - x_c) * self._inv_dt
-        v_feed = v_refer * cphi
-        v_pri = v_refer * abs(sphi)
-        db = self._db
-        sgn = 1 if -dphi > db else (-1 if -dphi < -db else 0)
-        eps = self._eps
-        v_control = (1.0 - eps) * v_pid + eps * sgn * v_pri
-
-        # 6. eqs. (20)(21), task frame → {B}, speed clamp
-        v_x = v_control * sphi + v_feed * cphi
-        v_z = v_control * cphi - v_feed * sphi
-        Rt = self._R_task
-        vbx = Rt[0] * v_x + Rt[2] * v_z
-        vby = Rt[3] * v_x + Rt[5] * v_z
-        vbz = Rt[6] * v_x + Rt[8] * v_z
-        speed = math.sqrt(vbx * vbx + vby * vby + vbz * vbz)
-        speed_clamped = speed > self._v_max
-        if speed_clamped:
-            k = self._v_max / speed
-            vbx *= k
-            vby *= k
-            vbz *= k
-
-        # 7. eqs. (22)–(25): R_error = R_d R_cᵀ (entries a_ij = row_i(R_d) · row_j(R_c))
-        d = self._R_d
-        r0 = d[0:3]
-        r1 = d[3:6]
-        r2 = d[6:9]
-        c0 = Rc[0:3]
-        c1 = Rc[3:6]
-        c2 = Rc[6:9]
-        wx, wy, wz, alpha = _rotation_log_entries(
-            r0[0] * c0[0] + r0[1] * c0[1] + r0[2] * c0[2],
-            r0[0] * c1[0] + r0[1] * c1[1] + r0[2] * c1[2],
-            r0[0] * c2[0] + r0[1] * c2[1] + r0[2] * c2[2],
-            r1[0] * c0[0] + r1[1] * c0[1] + r1[2] * c0[2],
-            r1[0] * c1[0] + r1[1] * c1[1] + r1[2] * c1[2],
-            r1[0] * c2[0] + r1[1] * c2[1] + r1[2] * c2[2],
-            r2[0] * c0[0] + r2[1] * c0[1] + r2[2] * c0[2],
-            r2[0] * c1[0] + r2[1] * c1[1] + r2[2] * c1[2],
-            r2[0] * c2[0] + r2[1] * c2[1] + r2[2] * c2[2],
-        )
-        inv_dt = self._inv_dt
-        wx *= inv_dt
-        wy *= inv_dt
-        wz *= inv_dt
-
-        # 8. eqs. (26)–(28)
-        twist = np.array((vbx * 1e-3, vby * 1e-3, vbz * 1e-3, wx, wy, wz))
+    def _cycle_generic(
+        self, theta_prev: np.ndarray, qm: np.ndarray, f: np.ndarray, theta_d: np.ndarray,
+        out: np.ndarray,
+    ) -> int:  # fmt: skip
+        """The cycle with any :class:`KinematicsLike` (its ``tool_pose_jacobian``)."""
+        kin = self._kin.tool_pose_jacobian
+        mode = self._cfg.state_feedback
         try:
-            dq = self._kin.joint_increment(theta_c, twist, self._dt, self._damping)
+            p_c, R_c, J = kin(theta_prev if mode == "commanded" else qm)
+            if mode == "mixed":  # FK from q_meas, the increment at θ_c = θ_d(n−1)
+                J = kin(theta_prev)[2]
         except ValueError as exc:
-            raise ControllerError(f"kinematics.joint_increment failed: {exc}") from exc
-        dql = dq.tolist()
-        dqm = self._dq_max
-        ratio = 0.0
-        for i in range(6):
-            r = abs(dql[i]) / dqm[i]
-            if r > ratio:
-                ratio = r
-        if not math.isfinite(ratio):
-            raise ControllerError(f"joint increment is not finite: {dql}")
-        jv_scaled = ratio > 1.0
-        if jv_scaled:
-            dq = self._kin.limit_increment(dq, self._dt, self._jfrac)
-        theta_d = theta_c + dq
-        tdl = theta_d.tolist()
-        lo = self._q_lo
-        hi = self._q_hi
-        lim_clamped = False
-        for i in range(6):
-            if tdl[i] < lo[i] or tdl[i] > hi[i]:
-                lim_clamped = True
-                break
-        if lim_clamped:
-            theta_d = np.array(self._kin.clamp_to_limits(theta_d, self._margin), dtype=float)
-        theta_d.flags.writeable = False
-
-        # state update
-        self._theta_cmd = theta_d
-        self._x_d = x_d
-        self._dF_prev = dF
-        self._phi_prev = phi
-        self._cycle += 1
-
-        return CycleResult(
-            theta_d,
-            self._cycle,
-            x_c,
-            z_c,
-            x_d,
-            m_x,
-            phi,
-            dphi,
-            sgn,
-            f_n,
-            dF,
-            v_pid,
-            v_int,
-            v_refer,
-            v_feed,
-            v_pri,
-            v_control,
-            v_x,
-            v_z,
-            np.array((vbx, vby, vbz)),
-            np.array((wx, wy, wz)),
-            alpha,
-            track,
-            int_clamped,
-            speed_clamped,
-            jv_scaled,
-            lim_clamped,
+            raise ControllerError(f"kinematics.tool_pose_jacobian failed: {exc}") from exc
+        return _k.cycle(
+            theta_prev, qm, f, p_c, R_c, J, self._state, self._par, *self._consts, theta_d, out
         )

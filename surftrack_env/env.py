@@ -57,6 +57,7 @@ from gymnasium import spaces
 
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS
+from .kernels.stats import interval_stats
 from .observation import OBS_DIM, build_observation
 from .profiles import Profile, ProfileError, ProfileGenerator, get_profile
 from .sim.cell import REALISMS, CellConfig, Phase, PolishingCell
@@ -243,6 +244,7 @@ class SurfTrackEnv(gym.Env):
             "sensor_noise_scale",
             "physics_hz",
             "solver_iterations",
+            "batch_substeps",
             "state_feedback",
             "contact_point",
             "approach_gap_mm",
@@ -294,6 +296,7 @@ class SurfTrackEnv(gym.Env):
             base.world,
             physics_hz=float(o.get("physics_hz", base.world.physics_hz)),
             solver_iterations=int(o.get("solver_iterations", base.world.solver_iterations)),
+            batch_substeps=bool(o.get("batch_substeps", base.world.batch_substeps)),
         )
         cfg = replace(
             base,
@@ -420,8 +423,9 @@ class SurfTrackEnv(gym.Env):
                 cell.step_cycle()
             truncated = True
         fw = forces[:n] if n else forces[:1]
+        f_mean, f_var, _, _, _, msd = interval_stats(fw, fd)
         cap = self.force_cost_cap
-        r_force = -min(float(np.mean(((fw - fd) / (0.02 * fd)) ** 2)), cap) if n else 0.0
+        r_force = -min(msd / (0.02 * fd) ** 2, cap) if n else 0.0
         da = a - self._action
         r_smooth = -self.smooth_weight * float(da @ da)
         r_term = 0.0
@@ -439,8 +443,8 @@ class SurfTrackEnv(gym.Env):
             "kp": gains.kp,
             "ki": gains.ki,
             "kd": gains.kd,
-            "force_mean_n": float(np.mean(fw)),
-            "force_var_n2": float(np.var(fw)),
+            "force_mean_n": f_mean,
+            "force_var_n2": f_var,
         }
         if terminated:
             info["termination_reason"] = reason

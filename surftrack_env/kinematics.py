@@ -30,6 +30,8 @@ from typing import Literal
 import numpy as np
 import pinocchio as pin
 
+from .kernels import chain as _chain
+
 __all__ = ["KinematicsError", "TX90Kinematics"]
 
 logger = logging.getLogger(__name__)
@@ -147,6 +149,49 @@ class TX90Kinematics:
         self._R_tool_sensor.setflags(write=False)
         self._reach = self._reach_geometry()
         self._half_range_rad = 0.5 * float(np.min(self.q_max_rad - self.q_min_rad))
+        self._chain_joints = self._joint_chain()
+        self._chain_tool = self._frame_in_last_link(self._tool_id)
+        self._chain_sensor = self._frame_in_last_link(self._sensor_id)
+
+    # ------------------------------------------------------------------ compiled chain
+    def _joint_chain(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(R_j, p_j, axis) of the 6 joints for :mod:`surftrack_env.kernels.chain`."""
+        model = self._model
+        R_j = np.empty((6, 3, 3))
+        p_j = np.empty((6, 3))
+        axis = np.empty((6, 3))
+        unit = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
+        for i in range(6):
+            j = model.joints[i + 1]
+            name = j.shortname()
+            if name.startswith("JointModelR") and name[-1] in unit and len(name) == 12:
+                axis[i] = unit[name[-1]]
+            elif name == "JointModelRevoluteUnaligned":
+                axis[i] = np.asarray(j.extract().axis, dtype=float)
+            else:
+                raise KinematicsError(
+                    f"joint {model.names[i + 1]!r} is a {name}; the TX90 chain needs revolute joints"
+                )
+            if model.parents[i + 1] != i:
+                raise KinematicsError("the joints must form one serial chain, in q order")
+            R_j[i] = model.jointPlacements[i + 1].rotation
+            p_j[i] = model.jointPlacements[i + 1].translation
+        return R_j, p_j, axis
+
+    def _frame_in_last_link(self, fid: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(R_f, p_f) of a frame carried by the last joint, or None."""
+        frame = self._model.frames[fid]
+        if frame.parentJoint != 6:
+            return None
+        return np.array(frame.placement.rotation), np.array(frame.placement.translation)
+
+    def chain(self, frame: str = "tool") -> tuple[np.ndarray, ...]:
+        """The arrays ``(R_j, p_j, axis, R_f, p_f)`` of :mod:`surftrack_env.kernels.chain` for
+        the ``"tool"`` or the ``"sensor"`` frame (both on the last link)."""
+        f = {"tool": self._chain_tool, "sensor": self._chain_sensor}.get(frame)
+        if f is None:
+            raise KinematicsError(f"frame {frame!r} is not a frame of the last link's chain")
+        return (*self._chain_joints, *f)
 
     # ------------------------------------------------------------------ validation helpers
     def _frame_id(self, frame: str) -> int:
@@ -218,8 +263,21 @@ class TX90Kinematics:
 
     def tool_pose(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pose ``(p_B_m, R_B_tool)`` of the tool frame (ball centre) in {B}."""
-        M = self._placement(self._q(q_rad), self._tool_id)
-        return M.translation.copy(), M.rotation.copy()
+        q = self._q(q_rad)
+        if self._chain_tool is None:
+            M = self._placement(q, self._tool_id)
+            return M.translation.copy(), M.rotation.copy()
+        return _chain.frame_pose(q, *self._chain_joints, *self._chain_tool)
+
+    def tool_pose_jacobian(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(p_B_m, R_B_tool, J)``: the tool pose and its Jacobian (6, 6), LOCAL_WORLD_ALIGNED
+        (as :meth:`jacobian`), in one compiled pass. `q_rad` is not validated: the per-cycle path
+        of callers that have checked it (the controller)."""
+        if self._chain_tool is None:
+            M = self._placement(np.asarray(q_rad, dtype=float), self._tool_id)
+            J = self._tool_jacobian_lwa(np.asarray(q_rad, dtype=float))
+            return M.translation.copy(), M.rotation.copy(), J
+        return _chain.pose_jacobian(q_rad, *self._chain_joints, *self._chain_tool)
 
     def sensor_rotation_in_tool(self) -> np.ndarray:
         """Constant rotation ᵀ_S R = R_B_toolᵀ R_B_sensor (maps sensor-frame vectors to the tool
@@ -302,8 +360,20 @@ class TX90Kinematics:
                 ) from None
             if not (math.isfinite(damping) and damping >= 0.0):
                 raise KinematicsError(f"damping must be finite and >= 0, got {damping!r}")
-        U, s, Vt = np.linalg.svd(self._tool_jacobian_lwa(q))
-        return Vt.T @ (self._dls_gains(s, damping) * (U.T @ v)) * dt
+        if self._chain_tool is None:
+            U, s, Vt = np.linalg.svd(self._tool_jacobian_lwa(q))
+            return Vt.T @ (self._dls_gains(s, damping) * (U.T @ v)) * dt
+        lam = -1.0 if damping is None else damping
+        return _chain.joint_increment(
+            q,
+            v,
+            dt,
+            lam,
+            self.sigma_threshold,
+            self.lambda_max,
+            *self._chain_joints,
+            *self._chain_tool,
+        )
 
     def min_singular_value(self, q_rad: np.ndarray) -> float:
         """Smallest singular value of the tool Jacobian (LOCAL_WORLD_ALIGNED); 0 at a singularity.

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from .kernels.stats import interval_stats
 from .profiles import Profile
 
 OBS_DIM = 21
@@ -46,19 +47,20 @@ def build_observation(
         force_d_n: set-point F_d [N]; dx_mm: feed per cycle Δx [mm].
         ball_radius_mm: tool ball radius [mm].
     """
-    fw = np.asarray(forces_n, dtype=float)
+    fw = np.ascontiguousarray(forces_n, dtype=float).reshape(-1)
     if fw.size == 0:
         raise ValueError("forces_n needs at least one force sample")
+    mean, var, f_max, f_min, f_last, _ = interval_stats(fw, 0.0)
     fd = float(force_d_n)
     r = ball_radius_mm
     m_x = float(profile.contact_x_for_centre(x_c_mm, r))
     span = max(profile.contact_end_mm - profile.contact_start_mm, 1e-6)
     obs = np.zeros(OBS_DIM, dtype=np.float32)
-    obs[0] = (fw.mean() - fd) / fd
-    obs[1] = fw.std() / fd
-    obs[2] = (fw.max() - fd) / fd
-    obs[3] = (fw.min() - fd) / fd
-    obs[4] = (fw[-1] - fd) / fd
+    obs[0] = (mean - fd) / fd
+    obs[1] = math.sqrt(var) / fd
+    obs[2] = (f_max - fd) / fd
+    obs[3] = (f_min - fd) / fd
+    obs[4] = (f_last - fd) / fd
     obs[5] = (x_c_mm - profile.contact_start_mm) / span
     obs[6] = min(max(z_c_mm - float(profile.centre_height_at(x_c_mm, r)), -10.0), 10.0)
     obs[7] = math.sin(float(profile.phi_at(m_x)))

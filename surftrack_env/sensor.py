@@ -46,8 +46,11 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.signal import butter, lfilter, lfilter_zi
 
-STATUS_OK = 0
-STATUS_SATURATED = 0x0001
+from .kernels import sensor as _ks
+
+_F64 = np.dtype(np.float64)
+STATUS_OK = _ks.STATUS_OK
+STATUS_SATURATED = _ks.STATUS_SATURATED
 
 
 class SensorConfigError(ValueError):
@@ -131,13 +134,15 @@ class ForceSensorModel:
         c = self.config
         if c.filter_cutoff_hz is not None:
             b, a = butter(c.filter_order, c.filter_cutoff_hz, fs=c.rate_hz)
-            self._b, self._a = b, a
-            self._zi_unit = lfilter_zi(b, a)  # steady-state for a unit step
+            self._b, self._a = np.ascontiguousarray(b), np.ascontiguousarray(a)
+            self._zi_unit = np.ascontiguousarray(lfilter_zi(b, a))  # steady state, unit step
             impulse = lfilter(b, a, np.r_[1.0, np.zeros(511)])
             self.filter_noise_gain = float(np.sqrt(np.sum(impulse**2)))
-        else:
-            self._b = self._a = self._zi_unit = None
+        else:  # a pass-through "filter" of order 0
+            self._b = self._a = np.ones(1)
+            self._zi_unit = np.zeros(0)
             self.filter_noise_gain = 1.0
+        self._z = np.zeros((self._b.size - 1, 6))
         noise = np.array([c.noise_force_n] * 2 + [c.noise_force_z_n] + [c.noise_torque_nm] * 3)
         if c.noise_at_output:
             noise = noise / self.filter_noise_gain
@@ -158,24 +163,13 @@ class ForceSensorModel:
                 self._rng.uniform(-c.bias_torque_nm, c.bias_torque_nm, 3),
             ]
         )
-        self._zi: np.ndarray | None = None
+        self._settled = False  # the filter starts settled on the first sample
         self._k = self._BLOCK  # force a fresh noise block from the (possibly new) generator
         self._tare = np.zeros(6)
         self.status = STATUS_OK
         self.last = np.zeros(6)
 
     _BLOCK = 1024  # random numbers are drawn in blocks: per-call draws cost more than the model
-
-    def _raw(self, wrench_true_S: np.ndarray) -> np.ndarray:
-        if self._k >= self._BLOCK:
-            self._noise = self._rng.standard_normal((self._BLOCK, 9))
-            self._noise[:, :6] *= self._scale_noise
-            self._noise[:, 6:] *= self._drift_step
-            self._k = 0
-        row = self._noise[self._k]
-        self._k += 1
-        self._bias[:3] += row[6:]
-        return wrench_true_S + self._bias + row[:6]
 
     def sample(self, wrench_true_S: np.ndarray) -> np.ndarray:
         """One DAQ output sample.
@@ -185,31 +179,38 @@ class ForceSensorModel:
                 the tool, in the sensor frame {S}.
 
         Returns:
-            (6,) measured wrench in {S} after noise, bias, filter, tare, saturation and resolution.
-            `self.status` holds the RDT-style status word of this sample.
+            (6,) measured wrench in {S} after noise, bias, filter, tare, saturation and resolution
+            (:func:`surftrack_env.kernels.sensor.sample`). `self.status` holds the RDT-style
+            status word of this sample.
         """
-        raw = self._raw(np.asarray(wrench_true_S, dtype=float))
-        if self._b is not None:
-            if self._zi is None:  # start settled on the first value (the DAQ has been running)
-                self._zi = self._zi_unit[:, None] * raw[None, :]
-            # Direct form II transposed, one step for the 6 channels (scipy designs, we step:
-            # lfilter's per-call overhead is ~20 µs, this is ~3 µs).
-            b, a, z = self._b, self._a, self._zi
-            filt = b[0] * raw + z[0]
-            n = len(b) - 1
-            for i in range(n - 1):
-                z[i] = b[i + 1] * raw - a[i + 1] * filt + z[i + 1]
-            z[n - 1] = b[n] * raw - a[n] * filt
-        else:
-            filt = raw
-        out = filt - self._tare
-        rng_ = self._range
-        if (out > rng_).any() or (out < -rng_).any():
-            self.status = STATUS_SATURATED
-            out = np.clip(out, -rng_, rng_)
-        else:
-            self.status = STATUS_OK
-        out = np.round(out / self._res) * self._res
+        w = wrench_true_S
+        if not (type(w) is np.ndarray and w.dtype == _F64 and w.flags.c_contiguous):
+            w = np.ascontiguousarray(w, dtype=float)
+        if w.shape != (6,):
+            raise ValueError(f"wrench_true_S must have shape (6,), got {w.shape}")
+        if self._k >= self._BLOCK:
+            self._noise = self._rng.standard_normal((self._BLOCK, 9))
+            self._noise[:, :6] *= self._scale_noise
+            self._noise[:, 6:] *= self._drift_step
+            self._k = 0
+        out = np.empty(6)
+        self.status = _ks.sample(
+            w,
+            self._noise,
+            self._k,
+            self._bias,
+            self._b,
+            self._a,
+            self._z,
+            self._zi_unit,
+            not self._settled,
+            self._tare,
+            self._range,
+            self._res,
+            out,
+        )
+        self._k += 1
+        self._settled = True
         self.last = out
         return out
 

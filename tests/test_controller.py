@@ -431,6 +431,9 @@ class ToyCartesianKinematics:
     def joint_increment(self, q, twist_B, dt_s, damping=None):
         return np.asarray(twist_B, dtype=float) * dt_s
 
+    def tool_pose_jacobian(self, q):
+        return np.array(q[:3], dtype=float), R_DOWN.copy(), np.eye(6)
+
     def sensor_rotation_in_tool(self):
         return np.eye(3)
 
@@ -571,7 +574,7 @@ def test_gains_and_setpoints_changed_between_cycles_take_effect_next_step(kin, q
 
 
 def _result_values(r: CycleResult) -> list:
-    return [np.asarray(getattr(r, f.name)).tolist() for f in dataclasses.fields(r)]
+    return [np.asarray(getattr(r, name)).tolist() for name in CycleResult.FIELDS]
 
 
 def test_reset_restores_the_initial_state(kin, q0) -> None:
@@ -699,16 +702,21 @@ def test_bad_step_and_reset_inputs(kin, q0) -> None:
 
 def test_profile_errors_become_controller_errors(kin, q0) -> None:
     class Broken:
-        def phi_at(self, x_mm):
+        def phi_table(self):
             raise ValueError("outside the CAD")
 
-        def contact_x_for_centre(self, x, r):
-            return x
+        def contact_table(self, r):
+            return np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.array([1.0])
 
-    ctrl = make(kin, Broken())
-    ctrl.reset(q0)
-    with pytest.raises(ControllerError, match="profile lookup failed"):
-        ctrl.step(q0, np.zeros(3))
+    with pytest.raises(ControllerError, match=r"profile lookup failed.*outside the CAD"):
+        make(kin, Broken())
+
+    class Unsorted(Broken):
+        def phi_table(self):
+            return np.array([1.0, 0.0]), np.zeros(2), np.zeros(1)
+
+    with pytest.raises(ControllerError, match="increasing knots"):
+        make(kin, Unsorted())
 
 
 def test_closed_loop_on_a_spring_contact_tracks_the_force(kin, q0) -> None:

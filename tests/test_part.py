@@ -114,7 +114,7 @@ def _ramp_contact(phi_deg: float, mu: float, series: float = 20.0) -> CompliantC
         c_ax_mm_n=1.0 / comp.axial_n_mm,
         series_n_mm=series,
         friction=mu,
-        friction_scale=lambda _x: 1.0,
+        friction_scale=1.0,
         damping_n_s_mm=0.0,
         dt_s=0.01,
     )

@@ -64,7 +64,7 @@ class _Linear:
     ``np.interp``.
     """
 
-    __slots__ = ("_s", "_sl", "_x", "_xl", "_y", "_yl", "extrapolate", "x", "y")
+    __slots__ = ("_s", "_sl", "_x", "_xl", "_y", "_yl", "extrapolate", "slopes", "x", "y")
 
     def __init__(self, x: np.ndarray, y: np.ndarray, extrapolate: bool = False) -> None:
         self.x = np.asarray(x, dtype=np.float64)
@@ -72,7 +72,8 @@ class _Linear:
         self.extrapolate = extrapolate
         self._xl = self.x.tolist()
         self._yl = self.y.tolist()
-        self._s = (np.diff(self.y) / np.diff(self.x)).tolist()
+        self.slopes = np.diff(self.y) / np.diff(self.x)
+        self._s = self.slopes.tolist()
         self._sl = (self._s[0], self._s[-1])
 
     def __call__(self, x: Any) -> float | np.ndarray:
@@ -368,6 +369,17 @@ class Profile:
         off = _Offset(m=_Linear(cx, m), cz=_Linear(cx, cz))
         self._offsets[ball_radius_mm] = off
         return off
+
+    def phi_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """φ as a clamped piecewise-linear table: (knots x [mm], φ [rad], slopes [rad/mm]) — what
+        :meth:`phi_at` interpolates, for compiled code."""
+        return self._phi.x, self._phi.y, self._phi.slopes
+
+    def contact_table(self, ball_radius_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ball-centre x → contact x map of :meth:`contact_x_for_centre` as a clamped
+        piecewise-linear table: (centre x [mm], contact x [mm], slopes)."""
+        m = self._offset(ball_radius_mm).m
+        return m.x, m.y, m.slopes
 
     def contact_x_for_centre(self, x_centre_mm: Any, ball_radius_mm: float) -> float | np.ndarray:
         """x [mm] of the contact point m for a ball whose centre is at ``x_centre_mm``.

@@ -30,10 +30,8 @@ enter the statistics.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -60,9 +58,10 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True, slots=True)
-class CycleRecord:
+class CycleRecord(NamedTuple):
     """One control cycle of :class:`PolishingCell` (a row of :data:`LOG_FIELDS`, in that order).
+
+    Immutable (a named tuple: made every 10 ms, so it is cheap to make).
 
     Attributes:
         t_s: time at the end of the cycle since the reset [s].
@@ -102,18 +101,21 @@ class CycleRecord:
     contact_k_n_mm: float
 
     def as_row(self) -> tuple[float, ...]:
-        """The record as a tuple in :data:`LOG_FIELDS` order (the phase as its integer)."""
-        return tuple(getattr(self, name) for name in LOG_FIELDS)
+        """The record as a plain tuple in :data:`LOG_FIELDS` order (the phase as its integer)."""
+        return tuple(self)
 
-    def __getitem__(self, name: str) -> Any:
-        """``record["force_meas_n"]``: the field by name (for callers of the former dict)."""
-        if name not in LOG_FIELDS:
-            raise KeyError(f"unknown cycle field {name!r}; fields: {', '.join(LOG_FIELDS)}")
-        return getattr(self, name)
+    def __getitem__(self, key: Any) -> Any:  # type: ignore[override]
+        """``record["force_meas_n"]``: the field by name (for callers of the former dict); an
+        integer or a slice indexes the tuple."""
+        if isinstance(key, str):
+            if key not in LOG_FIELDS:
+                raise KeyError(f"unknown cycle field {key!r}; fields: {', '.join(LOG_FIELDS)}")
+            return getattr(self, key)
+        return tuple.__getitem__(self, key)
 
 
 #: Column names of the per-cycle log, in :class:`CycleRecord` order.
-LOG_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(CycleRecord))
+LOG_FIELDS: tuple[str, ...] = CycleRecord._fields
 
 
 class CycleLog:
@@ -291,13 +293,14 @@ class PolishingCell(Plant):
         cfg = self.config
         q_meas = self.robot.read_q()
         f_meas_S = self._sensor_q[0]
-        if self.episode.phase is Phase.RETRACT:
+        episode = self.episode
+        if episode.phase is Phase.RETRACT:
             twist = np.array([0.0, 0.0, cfg.retract_speed_mm_s * 1e-3, 0.0, 0.0, 0.0])
             q_prev = self.controller.q_cmd_rad if self.last_result is None else self._q_cmd
-            q_cmd = q_prev + self.kin.joint_increment(q_prev, twist, cfg.dt_s)
+            q_cmd = q_prev + self.kin.joint_increment(q_prev, twist, self._dt_s)
             res = self.last_result
         else:
-            res = self.controller.step(q_meas, f_meas_S[:3])
+            res = self.controller.step(q_meas, f_meas_S)
             q_cmd = res.q_cmd_rad
             self.last_result = res
         self._q_cmd = q_cmd
@@ -305,10 +308,10 @@ class PolishingCell(Plant):
         sample = self.sensor.sample(wrench)
         self._sensor_q.append(sample)
         self._sensor_q.pop(0)
-        self.t_s += cfg.dt_s
-        was = self.episode.phase
+        self.t_s += self._dt_s
+        was = episode.phase
         try:
-            phase = self.episode.update(self.t_s, res.force_n_n, self.controller.x_d_mm)
+            phase = episode.update(self.t_s, res.force_n_n, self.controller.x_d_mm)
         except ApproachTimeoutError as exc:
             raise SimConfigError(
                 f"{exc} at the contact start of {self.profile.name!r}; check approach_gap_mm"

@@ -21,7 +21,8 @@ cannot represent a sensor that is 6× softer across the tool than along it, whos
 therefore depends on the surface angle and on the direction of friction, nor a stick state that
 loads the lateral compliance. The force is solved here once per control cycle from the true joint
 state (as the ideal cell's contact force was read once per cycle) and applied back to the arm in
-PyBullet, so the servo carries the load. The quasi-static model leaves out the tool's own mass on
+PyBullet, so the servo carries the load. The arithmetic is :mod:`surftrack_env.kernels.contact`
+(compiled); this class validates, owns the state and reports. The quasi-static model leaves out the tool's own mass on
 the sensor (1.2 kg on ≈ 5 N/mm laterally: a ≈ 10 Hz mode, excited only by abrupt force changes).
 """
 
@@ -30,6 +31,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from ..kernels import contact as _kc
 from .part import BallEnvelope
 
 __all__ = ["CompliantContact", "ContactState"]
@@ -60,8 +64,11 @@ class ContactState:
     k_n_mm: float
     sliding: bool
 
-
-_NO_CONTACT = ContactState(0.0, 0.0, 0.0, math.nan, math.nan, 0.0, 1.0, math.nan, 0.0, False)
+    @classmethod
+    def from_row(cls, row: np.ndarray) -> ContactState:
+        """From the kernel's output row (:mod:`surftrack_env.kernels.contact` ``R_*``)."""
+        v = row.tolist()
+        return cls(*v[: _kc.R_SLIDING], bool(v[_kc.R_SLIDING]))
 
 
 class CompliantContact:
@@ -73,7 +80,8 @@ class CompliantContact:
         c_ax_mm_n: compliance along the tool axis [mm/N].
         series_n_mm: remaining stiffness along the contact normal [N/mm].
         friction: μ₀.
-        friction_scale: callable x [mm] → μ(x)/μ₀ of the part.
+        friction_scale: μ(x)/μ₀ of the part on the envelope's grid (an array of its length), or a
+            constant.
         damping_n_s_mm: viscous damping along the normal [N·s/mm].
         dt_s: update period [s].
     """
@@ -88,111 +96,105 @@ class CompliantContact:
         c_ax_mm_n: float,
         series_n_mm: float,
         friction: float,
-        friction_scale,
+        friction_scale: np.ndarray | float,
         damping_n_s_mm: float,
         dt_s: float,
     ) -> None:
+        vals = {
+            "c_lat_mm_n": c_lat_mm_n,
+            "c_ax_mm_n": c_ax_mm_n,
+            "series_n_mm": series_n_mm,
+            "dt_s": dt_s,
+        }
+        for name, v in vals.items():
+            if not (math.isfinite(float(v)) and float(v) > 0.0):
+                raise ValueError(f"CompliantContact: {name} must be finite and > 0, got {v!r}")
+        for name, v in (("friction", friction), ("damping_n_s_mm", damping_n_s_mm)):
+            if not (math.isfinite(float(v)) and float(v) >= 0.0):
+                raise ValueError(f"CompliantContact: {name} must be finite and >= 0, got {v!r}")
+        n = envelope.centre_z_mm.size
+        fric = np.broadcast_to(np.asarray(friction_scale, dtype=float), (n,))
+        if not np.all(np.isfinite(fric) & (fric >= 0.0)):
+            raise ValueError("CompliantContact: friction_scale must be finite and >= 0")
         self.envelope = envelope
         self.c_lat = float(c_lat_mm_n)
         self.c_ax = float(c_ax_mm_n)
         self.c_ser = 1.0 / float(series_n_mm)
         self.mu0 = float(friction)
-        self.friction_scale = friction_scale
         self.damping = float(damping_n_s_mm)
         self.dt_s = float(dt_s)
+        self._env = np.ascontiguousarray(envelope.centre_z_mm, dtype=float)
+        self._fric = np.ascontiguousarray(fric)
+        par = np.zeros(_kc.N_PAR)
+        par[_kc.C_LAT] = self.c_lat
+        par[_kc.C_AX] = self.c_ax
+        par[_kc.C_SER] = self.c_ser
+        par[_kc.C_MU0] = self.mu0
+        par[_kc.C_DAMP] = self.damping
+        par[_kc.C_DT] = self.dt_s
+        par[_kc.C_RADIUS] = envelope.radius_mm
+        par[_kc.C_MAX_SLIP] = self.MAX_SLIP_MM
+        par[_kc.C_X0] = envelope.x0_mm
+        par[_kc.C_H] = envelope.h_mm
+        self._par = par
+        self._st = np.zeros(2)
+        #: the newest update's output row (kernels/contact.py ``R_*``)
+        self.row = np.zeros(_kc.N_OUT)
         self.reset()
 
     def reset(self) -> None:
         """Ball off the part, no stored deflection."""
-        self._xb: float | None = None
-        self._dn_prev = 0.0
-        self.state = _NO_CONTACT
+        self._st[:] = (np.nan, 0.0)
+        self.row[:] = 0.0
+        self.row[[_kc.R_PX, _kc.R_PZ, _kc.R_XB]] = np.nan
+        self.row[_kc.R_NZ] = 1.0
 
-    # K u for the ball at x_b; returns (Fx, Fz, N, Ft, nx, nz, zb, ux, uz, cxx, cxz, czz)
-    def _force_at(self, xb: float, vx: float, vz: float) -> tuple[float, ...]:
-        zb, de = self.envelope.centre_height(xb)
-        inv = 1.0 / math.sqrt(1.0 + de * de)
-        nx, nz = -de * inv, inv
-        ux, uz = xb - vx, zb - vz
-        cs = self.c_ser
-        cxx = self.c_lat + cs * nx * nx
-        cxz = cs * nx * nz
-        czz = self.c_ax + cs * nz * nz
-        det = cxx * czz - cxz * cxz
-        fx = (czz * ux - cxz * uz) / det
-        fz = (cxx * uz - cxz * ux) / det
-        normal = fx * nx + fz * nz
-        tang = fx * nz - fz * nx  # along t = (nz, −nx)
-        return fx, fz, normal, tang, nx, nz, zb, cxx, cxz, czz
+    @property
+    def state(self) -> ContactState:
+        """The newest update's contact."""
+        return ContactState.from_row(self.row)
+
+    @property
+    def normal_n(self) -> float:
+        """The newest update's normal force [N] (0: no contact)."""
+        return float(self.row[_kc.R_NORMAL])
 
     def update(self, vx_mm: float, vz_mm: float) -> ContactState:
         """Contact for the undeflected ball centre at (vx, vz) in {P} [mm]; advances the state."""
-        env = self.envelope
-        e, _ = env.centre_height(vx_mm)
-        if vz_mm >= e:  # the undeflected ball is clear of the part: no load, no stored deflection
-            self._xb = None
-            self._dn_prev = 0.0
-            self.state = _NO_CONTACT
-            return self.state
-        xb = vx_mm if self._xb is None else self._xb
-        fx, fz, normal, tang, nx, nz, zb, cxx, cxz, czz = self._force_at(xb, vx_mm, vz_mm)
-        if normal <= 0.0:  # stored deflection would pull: the ball re-seats under the tool
-            xb = vx_mm
-            fx, fz, normal, tang, nx, nz, zb, cxx, cxz, czz = self._force_at(xb, vx_mm, vz_mm)
-        mu = self.mu0 * self.friction_scale(xb)
-        sliding = abs(tang) > mu * normal
-        if sliding:
-            s = 1.0 if tang > 0.0 else -1.0
-            # Slide along the envelope until the tangential force is back on the cone:
-            # h(x_b) = F_t − s μ N = 0. Moving the ball along −s·t lowers s·h, so the root lies
-            # on that side; it is bracketed within MAX_SLIP_MM (the ball cannot jump) and found by
-            # bisection (robust where roughness makes h non-smooth).
-            # the envelope is a graph z(x): its tangent t = (nz, −nx) has t_x = nz > 0, so moving
-            # along −s·t is moving along x by −s
-            lo, hi = xb, xb - s * self.MAX_SLIP_MM
-            f_hi = self._force_at(hi, vx_mm, vz_mm)
-            mu_hi = self.mu0 * self.friction_scale(hi)
-            if s * (f_hi[3] - s * mu_hi * f_hi[2]) > 0.0:
-                xb = hi  # still outside the cone at the bracket's end: slide the whole way
-            else:
-                for _ in range(40):
-                    mid = 0.5 * (lo + hi)
-                    fm = self._force_at(mid, vx_mm, vz_mm)
-                    mu_m = self.mu0 * self.friction_scale(mid)
-                    if s * (fm[3] - s * mu_m * fm[2]) > 0.0:
-                        lo = mid
-                    else:
-                        hi = mid
-                    if abs(hi - lo) < 1e-7:
-                        break
-                xb = 0.5 * (lo + hi)
-            fx, fz, normal, tang, nx, nz, zb, cxx, cxz, czz = self._force_at(xb, vx_mm, vz_mm)
-            mu = self.mu0 * self.friction_scale(xb)
-            tfx, tfz = s * nz, -s * nx  # friction on the tool: along s·t
-        else:
-            tfx = tfz = 0.0
-        if normal <= 0.0:
-            self._xb = None
-            self._dn_prev = 0.0
-            self.state = _NO_CONTACT
-            return self.state
-        self._xb = xb
-        # viscous term along the normal from the normal deflection rate
-        dn = (xb - vx_mm) * nx + (zb - vz_mm) * nz
-        damp = self.damping * (dn - self._dn_prev) / self.dt_s
-        self._dn_prev = dn
-        if damp < -normal:
-            damp = -normal  # the damper cannot pull the ball onto the part
-        fx += damp * nx
-        fz += damp * nz
-        normal += damp
-        # incremental normal stiffness in this friction state: 1 / nᵀ C (n + μ t_f)
-        g = nx * (cxx * (nx + mu * tfx) + cxz * (nz + mu * tfz)) + nz * (
-            cxz * (nx + mu * tfx) + czz * (nz + mu * tfz)
-        )
-        k_n = 1.0 / g if g > 1e-12 else math.inf
-        r = env.radius_mm
-        self.state = ContactState(
-            fx, fz, normal, xb - r * nx, zb - r * nz, nx, nz, xb, k_n, sliding
-        )
+        vx, vz = float(vx_mm), float(vz_mm)
+        if not (math.isfinite(vx) and math.isfinite(vz)):
+            raise ValueError(f"CompliantContact.update: non-finite ball centre ({vx}, {vz}) mm")
+        _kc.update(self._env, self._fric, self._par, self._st, vx, vz, self.row)
         return self.state
+
+    def step_from_joints(
+        self,
+        q_rad: np.ndarray,
+        chains: tuple[np.ndarray, ...],
+        p_B_workpiece_m: np.ndarray,
+        tool_weight_n: float,
+        com_S_m: np.ndarray,
+        wrench_S: np.ndarray,
+        p_ball_B_m: np.ndarray,
+        f_ext_B: np.ndarray,
+    ) -> None:
+        """The per-cycle path: FK of the ball from the true joints, :meth:`update`, and the
+        wrench on the tool in {S} (contact + tool weight) into `wrench_S`; the FK ball centre in
+        {B} into `p_ball_B_m`; the contact force on the tool and the touched point in {B} [N, m]
+        into `f_ext_B` (6,). `chains` = the joints' (R_j, p_j, axis) then the tool's and the
+        sensor's (R_f, p_f) (:meth:`~surftrack_env.kinematics.TX90Kinematics.chain`)."""
+        _kc.step(
+            q_rad,
+            *chains,
+            p_B_workpiece_m,
+            self._env,
+            self._fric,
+            self._par,
+            self._st,
+            tool_weight_n,
+            com_S_m,
+            self.row,
+            wrench_S,
+            p_ball_B_m,
+            f_ext_B,
+        )

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from ..kernels import contact as _kc
 from ..profiles import Profile
 from .contact import ContactFeature
 
@@ -241,21 +242,10 @@ class BallEnvelope:
         self.x_mm = x
         self.centre_z_mm = env
         self.slope = np.gradient(env, h)
-        self._e = env.tolist()
-        self._n = n
 
     def centre_height(self, x_centre_mm: float) -> tuple[float, float]:
         """(E, dE/dx) at the ball-centre x [mm] (linear interpolation; clamped at the ends)."""
-        u = (x_centre_mm - self.x0_mm) / self.h_mm
-        i = int(u)
-        if i < 0:
-            i, u = 0, 0.0
-        elif i >= self._n - 1:
-            i, u = self._n - 2, float(self._n - 1)
-        e = self._e
-        w = u - i
-        e0, e1 = e[i], e[i + 1]
-        return e0 + w * (e1 - e0), (e1 - e0) / self.h_mm
+        return _kc.centre_height(self.centre_z_mm, self.x0_mm, self.h_mm, float(x_centre_mm))
 
     def feature(self, cx_mm: float, cz_mm: float) -> ContactFeature:
         """The contact of a ball centred at (cx, cz): the point of the surface it touches, the
@@ -368,12 +358,11 @@ class AsPrintedPart:
         self.z_mm = np.interp(x, xr, zr)
         self.friction_scale = np.maximum(np.interp(x, xr, fric), 0.5)
         self.envelope = BallEnvelope(x, self.z_mm, R, corners=(cxr, czr) if cx.size else None)
-        self._fric = self.friction_scale.tolist()
 
     def friction_scale_at(self, x_mm: float) -> float:
         """μ(x)/μ₀ at the contact x [mm] (nearest grid point)."""
-        i = round((x_mm - self.envelope.x0_mm) / self.envelope.h_mm)
-        return self._fric[min(max(i, 0), len(self._fric) - 1)]
+        env = self.envelope
+        return _kc.friction_scale(self.friction_scale, env.x0_mm, env.h_mm, float(x_mm))
 
     def deviation_from_cad(self) -> np.ndarray:
         """As-printed minus CAD height at the grid x [mm] (layer steps included)."""

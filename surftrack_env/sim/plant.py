@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ..controller import ControllerConfig
+from ..kernels import contact as _kc
 from ..kinematics import KinematicsError, TX90Kinematics
 from ..profiles import Profile
 from ..sensor import ForceSensorModel, SensorConfig
@@ -214,6 +215,7 @@ class Plant:
         part_contact_force_n: float = DEFAULT_FORCE_D_N,
     ) -> None:
         self.config = config or CellConfig()
+        self._dt_s = self.config.dt_s  # the control period [s] (read every cycle)
         self.profile = profile
         self.kin = kinematics or TX90Kinematics()
         self.ball_radius_mm = float(ball_radius_mm)
@@ -298,7 +300,10 @@ class Plant:
         """Rebuild the world deterministically, the arm at rest at :attr:`q_start`, and a fresh,
         untared sensor model seeded with `seed` (taring is the caller's, as the DAQ's bias)."""
         cfg = self.config
-        self.world.reset()
+        # as-printed: one engine call per control period (the contact force is held over it);
+        # ideal: the contact planes are engine contacts, read per step, one call per step
+        batch = self.part is not None and cfg.world.batch_substeps
+        self.world.reset(engine_substeps=cfg.substeps if batch else 1)
         self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
         self.workpiece = Workpiece(
             self.world,
@@ -316,7 +321,7 @@ class Plant:
                 c_ax_mm_n=1.0 / comp.axial_n_mm,
                 series_n_mm=cfg.contact.stiffness_n_mm,
                 friction=cfg.contact.friction,
-                friction_scale=self.part.friction_scale_at,
+                friction_scale=self.part.friction_scale,
                 damping_n_s_mm=cfg.contact.damping_n_s_mm,
                 dt_s=cfg.dt_s,
             )
@@ -325,6 +330,12 @@ class Plant:
         self.robot.reset(self.q_start)
         self._q_true = self.q_start.copy()
         self._f_ext_B = None
+        # the as-printed per-cycle path's fixed inputs (kernels/contact.py)
+        self._chains = (*self.kin.chain("tool"), *self.kin.chain("sensor")[3:])
+        self._p_B_workpiece = np.array(cfg.p_B_workpiece_m, dtype=float)
+        self._tool_weight_n = self._tool_mass_kg * cfg.world.gravity_m_s2
+        self._p_ball_B = np.zeros(3)
+        self._f_ext_buf = np.zeros(6)
         self.t_s = 0.0
         self.force_true_n = 0.0
         self.n_contacts = 0
@@ -334,7 +345,7 @@ class Plant:
         """The contact's current normal stiffness [N/mm] (as-printed: the compliant contact's
         tangent stiffness; ideal: the configured constant)."""
         if self.contact_model is not None:
-            return self.contact_model.state.k_n_mm
+            return float(self.contact_model.row[_kc.R_KN])
         return self.config.contact.stiffness_n_mm
 
     def true_wrench_S(self) -> tuple[np.ndarray, float, int]:
@@ -344,6 +355,26 @@ class Plant:
         the weight of the tool below the sensor; the tool's inertia is neglected (accelerations of
         a 1.2 mm/s feed are ~1e-3 m/s², 1e-3 N on 1.2 kg).
         """
+        if self.contact_model is not None:  # as-printed: the compliant contact's force
+            row = self.contact_model.row
+            w = np.empty(6)
+            on = row[_kc.R_NORMAL] > 0.0
+            o = self._p_B_workpiece
+            _kc.tool_wrench_S(
+                self._q_true,
+                *self._chains[:3],
+                *self._chains[5:],
+                np.array(
+                    (o[0] + row[_kc.R_PX] * 1e-3, self._p_ball_B[1], o[2] + row[_kc.R_PZ] * 1e-3)
+                )
+                if on
+                else np.zeros(3),
+                np.array((row[_kc.R_FX], 0.0, row[_kc.R_FZ])) if on else np.zeros(3),
+                self._tool_weight_n,
+                self._tool_com_S_m,
+                w,
+            )
+            return w, float(row[_kc.R_NORMAL]) if on else 0.0, 1 if on else 0
         get = self.world.client.getContactPoints
         body = self.robot.body
         p_S, R_S = self.kin.frame_pose(self._q_true, "ft_sensor")
@@ -351,19 +382,6 @@ class Plant:
         fx = fy = fz = tx = ty = tz = 0.0
         fn_sum = 0.0
         n = 0
-        if self.contact_model is not None:  # as-printed: the compliant contact's force
-            st = self.contact_model.state
-            if st.normal_n > 0.0:
-                n, fn_sum = 1, st.normal_n
-                o = self.config.p_B_workpiece_m
-                ax, az = st.fx_n, st.fz_n
-                rx = o[0] + st.px_mm * 1e-3 - sx
-                rz = o[2] + st.pz_mm * 1e-3 - sz
-                ry = self._ball_y_m - sy
-                fx, fz = ax, az
-                tx = ry * az
-                ty = rz * ax - rx * az
-                tz = -ry * ax
         for box in self.workpiece.boxes:
             for pt in get(bodyA=body, bodyB=box):
                 fn = pt[9]
@@ -406,34 +424,41 @@ class Plant:
             (wrench on the tool in {S} [N, N·m], true normal force [N], contact count).
         """
         self.robot.send(q_target_rad)
-        if self.contact_model is None:
+        cm = self.contact_model
+        if cm is None:
             p_ball, _ = self.kin.tool_pose(self._q_true)
             self.workpiece.update_contacts(p_ball, self.ball_radius_mm)
             self.world.step(self.config.substeps)
-        else:  # the arm carries last cycle's contact force while it moves
-            self.world.step(self.config.substeps, self._f_ext_B)
+            self.robot.sample_state()
+            self._q_true = self.robot.latest_q
+            wrench, fn_true, n_c = self.true_wrench_S()
+            self.force_true_n, self.n_contacts = fn_true, n_c
+            return wrench, fn_true, n_c
+        # as-printed: the arm carries last cycle's contact force while it moves
+        self.world.step(self.config.substeps, self._f_ext_B)
         self.robot.sample_state()
-        self._q_true = self.robot.latest_q
-        if self.contact_model is not None:
-            p_ball, _ = self.kin.tool_pose(self._q_true)
-            o = self.config.p_B_workpiece_m
-            self._ball_y_m = float(p_ball[1])
-            st = self.contact_model.update(
-                (float(p_ball[0]) - o[0]) * 1e3, (float(p_ball[2]) - o[2]) * 1e3
-            )
-            self._f_ext_B = (
-                None
-                if st.normal_n <= 0.0
-                else (
-                    self.robot.body,
-                    self.robot.ball_link,
-                    (st.fx_n, 0.0, st.fz_n),
-                    (o[0] + st.px_mm * 1e-3, self._ball_y_m, o[2] + st.pz_mm * 1e-3),
-                )
-            )
-        wrench, fn_true, n_c = self.true_wrench_S()
-        self.force_true_n, self.n_contacts = fn_true, n_c
-        return wrench, fn_true, n_c
+        q = self._q_true = self.robot.latest_q
+        wrench = np.empty(6)
+        cm.step_from_joints(
+            q,
+            self._chains,
+            self._p_B_workpiece,
+            self._tool_weight_n,
+            self._tool_com_S_m,
+            wrench,
+            self._p_ball_B,
+            self._f_ext_buf,
+        )
+        fn = float(cm.row[_kc.R_NORMAL])
+        if fn > 0.0:
+            fe = self._f_ext_buf.tolist()
+            self._f_ext_B = (self.robot.body, self.robot.ball_link, fe[:3], fe[3:])
+            n_c = 1
+        else:
+            self._f_ext_B = None
+            n_c = 0
+        self.force_true_n, self.n_contacts = fn, n_c
+        return wrench, fn, n_c
 
     @property
     def q_true_rad(self) -> np.ndarray:

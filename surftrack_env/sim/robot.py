@@ -17,6 +17,7 @@ contact force in PyBullet 3.2.7 (pybullet_notes.md); merged, the ball sphere bel
 from __future__ import annotations
 
 import collections
+import operator
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,8 @@ from .world import SimConfigError, World, quiet_c_stdout
 
 URDF_NAME = "tx90_polish.urdf"
 TOOL_LINKS_BELOW_SENSOR = ("tool_clamp", "spindle", "tool_ball")
+
+_POSITION = operator.itemgetter(0)  # a joint state's position
 
 
 @dataclass(frozen=True)
@@ -135,9 +138,10 @@ class SimRobot:
         )
         for j in range(-1, c.getNumJoints(self.body)):
             c.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0)
-        self._forces = list(self.efforts * self.config.effort_scale)
+        self._forces = list(self.efforts * self.config.effort_scale * world.motor_force_scale)
         self._pg = [self.config.position_gain] * 6
         self._vg = [self.config.velocity_gain] * 6
+        self._cid = c._client  # the raw client id for the per-cycle calls
         self._cmd_q: collections.deque[np.ndarray] = collections.deque()
         self._state_q: collections.deque[np.ndarray] = collections.deque()
 
@@ -148,40 +152,51 @@ class SimRobot:
         for j, qj in zip(self.joints, q, strict=True):
             c.resetJointState(self.body, j, float(qj), 0.0)
         self._apply_target(q)
-        self._cmd_q = collections.deque([q.copy()] * self.config.cmd_latency_cycles)
-        self._state_q = collections.deque([q.copy()] * (self.config.state_latency_cycles + 1))
+        q = q.copy()
+        q.flags.writeable = False
+        self._cmd_q = collections.deque([q] * self.config.cmd_latency_cycles)
+        self._state_q = collections.deque([q] * (self.config.state_latency_cycles + 1))
 
     def _apply_target(self, q: np.ndarray) -> None:
-        self.world.client.setJointMotorControlArray(
+        p.setJointMotorControlArray(  # raw call: bullet_client's wrapper costs ~1 µs a call
             self.body,
             self.joints,
             p.POSITION_CONTROL,
-            targetPositions=list(q),
+            targetPositions=q.tolist(),
             forces=self._forces,
             positionGains=self._pg,
             velocityGains=self._vg,
+            physicsClientId=self._cid,
         )
 
     def send(self, q_target_rad: np.ndarray) -> None:
         """Queue a joint target; the one that has travelled through the link reaches the servo."""
-        self._cmd_q.append(np.array(q_target_rad, dtype=float))
+        q = np.asarray(q_target_rad, dtype=float)
+        if q.flags.writeable:  # keep our own, immutable copy of what was sent
+            q = q.copy()
+            q.flags.writeable = False
+        self._cmd_q.append(q)
         self._apply_target(self._cmd_q.popleft())
 
     def true_q(self) -> np.ndarray:
         """Joint angles now [rad] (simulator truth, not what the controller sees)."""
-        states = self.world.client.getJointStates(self.body, self.joints)
-        return np.array([s[0] for s in states])
+        states = p.getJointStates(self.body, self.joints, physicsClientId=self._cid)
+        return np.array(list(map(_POSITION, states)))
 
     def sample_state(self) -> None:
         """Record the joint angles at the end of a control cycle (enter the state link)."""
-        self._state_q.append(self.true_q())
+        q = self.true_q()
+        q.setflags(write=False)
+        self._state_q.append(q)
         self._state_q.popleft()
 
     @property
     def latest_q(self) -> np.ndarray:
-        """The joint angles sampled at the end of the last cycle [rad] (truth, no latency)."""
+        """The joint angles sampled at the end of the last cycle [rad] (truth, no latency).
+        Read-only."""
         return self._state_q[-1]
 
     def read_q(self) -> np.ndarray:
-        """Joint angles as the controller reads them: `state_latency_cycles` old [rad]."""
-        return self._state_q[0].copy()
+        """Joint angles as the controller reads them: `state_latency_cycles` old [rad].
+        Read-only."""
+        return self._state_q[0]

@@ -52,11 +52,17 @@ class WorldConfig:
         solver_iterations: constraint solver iterations per step (Bullet default 50; 20 gives the
             same force statistics to 4 decimals on exp1 at 35 % less physics time).
         gravity_m_s2: gravity along −z of {B}.
+        batch_substeps: where the cell holds its inputs over a control period (the as-printed
+            cell: servo targets and the contact force), run the period's physics steps in one
+            engine call (PyBullet's ``numSubSteps``) instead of one call per step: the same
+            physics (joint angles within 1e-10 rad in tracking; benchmarks/physics_settings.py),
+            one Python round trip instead of ``physics_hz / control_hz``.
     """
 
     physics_hz: float = 1000.0
     solver_iterations: int = 20
     gravity_m_s2: float = 9.81
+    batch_substeps: bool = True
 
     def __post_init__(self) -> None:
         if not (100.0 <= self.physics_hz <= 20000.0):
@@ -86,37 +92,62 @@ class World:
         self.dt_s = 1.0 / self.config.physics_hz
         self.reset()
 
-    def reset(self) -> None:
-        """Empty the world and apply the engine settings (deterministic rebuild)."""
+    def reset(self, engine_substeps: int = 1) -> None:
+        """Empty the world and apply the engine settings (deterministic rebuild).
+
+        Args:
+            engine_substeps: physics steps the engine runs inside one :meth:`step` call (PyBullet's
+                ``numSubSteps``; 1 = one step per call). With n > 1 one call advances n·dt with
+                an external force held over all n steps (Bullet clears applied forces once, after
+                the call), so a control period costs one Python round trip instead of n.
+        """
+        n = int(engine_substeps)
+        if not 1 <= n <= 100:
+            raise SimConfigError(f"engine_substeps must be in [1, 100], got {engine_substeps!r}")
+        self.engine_substeps = n
         c = self.client
         c.resetSimulation()
         c.setPhysicsEngineParameter(
-            fixedTimeStep=self.dt_s,
+            fixedTimeStep=self.dt_s * n,
             numSolverIterations=self.config.solver_iterations,
             deterministicOverlappingPairs=1,
-            numSubSteps=0,
+            numSubSteps=n if n > 1 else 0,
         )
         c.setGravity(0.0, 0.0, -self.config.gravity_m_s2)
         if self.gui:
             c.configureDebugVisualizer(c.COV_ENABLE_GUI, 0)
 
+    @property
+    def motor_force_scale(self) -> float:
+        """Factor on a motor's force limit so that it is the same torque at any
+        ``engine_substeps``: PyBullet turns the limit into an impulse over the whole call's time
+        step (``fixedTimeStep``), not over one engine substep (measured: with the limit / n, n
+        engine substeps track n single steps to 3e-6 rad in a saturated start and 1e-10 rad in
+        tracking; without it the motors are n× stronger while saturated)."""
+        return 1.0 / self.engine_substeps
+
     def step(self, n: int = 1, external_force: tuple | None = None) -> None:
         """Advance the physics by `n` steps of `dt_s`.
 
         Args:
-            n: physics steps.
+            n: physics steps; with ``engine_substeps`` > 1 a multiple of it.
             external_force: (body, link, force_N (3,), point_m (3,)), both in the world frame,
-                applied during every step (PyBullet clears external forces after each step).
+                applied during every step (PyBullet clears external forces after each call).
         """
         cid = self.client._client  # raw call: bullet_client's per-call wrapper costs ~1 µs
+        calls, rem = divmod(n, self.engine_substeps)
+        if rem:
+            raise SimConfigError(
+                f"step({n}) is not a multiple of engine_substeps = {self.engine_substeps}"
+            )
         if external_force is None:
-            for _ in range(n):
+            for _ in range(calls):
                 p.stepSimulation(physicsClientId=cid)
             return
         body, link, force, point = external_force
         apply = p.applyExternalForce
         frame = p.WORLD_FRAME
-        for _ in range(n):
+        for _ in range(calls):
             apply(body, link, force, point, frame, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
 
