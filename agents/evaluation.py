@@ -43,6 +43,7 @@ import numpy as np
 
 from surftrack_env.profiles import (
     HELDOUT_SEEDS,
+    HELDOUT_WAVE_SEEDS,
     VALIDATION_SEEDS,
     Profile,
     ProfileError,
@@ -99,7 +100,9 @@ def profile_choices() -> str:
     return (
         f"{', '.join(builtin_names())}, heldout (all {len(HELDOUT_SEEDS)}), "
         f"heldout:0..{len(HELDOUT_SEEDS) - 1}, validation (all {len(VALIDATION_SEEDS)}), "
-        f"validation:0..{len(VALIDATION_SEEDS) - 1}, or a path to a profile .csv"
+        f"validation:0..{len(VALIDATION_SEEDS) - 1}, heldout_wave (all "
+        f"{len(HELDOUT_WAVE_SEEDS)}: the held-out wave family), "
+        f"heldout_wave:0..{len(HELDOUT_WAVE_SEEDS) - 1}, or a path to a profile .csv"
     )
 
 
@@ -118,7 +121,7 @@ def resolve_profiles(specs: Iterable[str]) -> list[Profile]:
         for tok in (t.strip() for t in str(group).split(",")):
             if not tok:
                 continue
-            if tok in ("heldout", "validation"):
+            if tok in ("heldout", "validation", "heldout_wave"):
                 profs = load_profile_set(tok)  # type: ignore[arg-type]
             else:
                 try:

@@ -629,11 +629,11 @@ def check_profile_use(spec: Any, purpose: str) -> None:
     Raises:
         HyperparameterError: the spec names or copies a reserved profile.
     """
-    from surftrack_env.profiles import Profile, ProfileError, get_profile
+    from surftrack_env.profiles import HELDOUT_SETS, Profile, ProfileError, get_profile
 
-    forbidden = ("heldout",) if purpose == "eval" else ("heldout", "validation")
+    forbidden = HELDOUT_SETS if purpose == "eval" else (*HELDOUT_SETS, "validation")
     if isinstance(spec, str):
-        if spec == "generator":
+        if spec.partition(":")[0] == "generator":  # the env checks the families
             return
         kind = spec.partition(":")[0]
         if kind in forbidden:
@@ -641,7 +641,7 @@ def check_profile_use(spec: Any, purpose: str) -> None:
                 f"profile {spec!r} is in the {kind} set, which {purpose} must never use "
                 + (
                     "(the held-out set is for the final evaluation only)"
-                    if kind == "heldout"
+                    if kind in HELDOUT_SETS
                     else "(validation profiles select the best model; train on 'generator')"
                 )
             )

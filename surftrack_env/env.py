@@ -58,7 +58,7 @@ from gymnasium import spaces
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS
 from .observation import OBS_DIM, build_observation
-from .profiles import Profile, ProfileError, ProfileGenerator, get_profile
+from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .sim.cell import REALISMS, CellConfig, Phase, PolishingCell
 from .sim.robot import RobotConfig
 from .tuning import ACTION_MODES, TuningLimits, TuningSpace
@@ -99,7 +99,10 @@ class SurfTrackEnv(gym.Env):
     Args:
         profile: ``"exp1"``, ``"exp2"``, ``"heldout:<i>"``, ``"validation:<i>"``, a CSV path, a
             :class:`Profile`, or ``"generator"`` (a new training profile per reset, never a
-            held-out or validation one).
+            held-out or validation one; lines and arcs) — ``"generator:spline,blend"`` draws from
+            the named generator families, ``"generator:all"`` from every training family
+            (:data:`~surftrack_env.profiles.TRAINING_FAMILIES`; the held-out ``wave`` family is
+            refused).
         settings: the paper's settings for F_d, the base gains and (as-printed cell) the series
             stiffness: ``"auto"`` (exp2's for the profile "exp2", exp1's otherwise), ``"exp1"`` or
             ``"exp2"`` (surftrack_env/experiments.py).
@@ -219,8 +222,16 @@ class SurfTrackEnv(gym.Env):
         self._fixed_profile: Profile | None = None
         if isinstance(profile, Profile):
             self._fixed_profile = profile
-        elif profile == "generator":
-            self._generator = ProfileGenerator()
+        elif str(profile).partition(":")[0] == "generator":
+            fams = str(profile).partition(":")[2]
+            if fams == "all":
+                families: tuple[str, ...] = TRAINING_FAMILIES
+            else:
+                families = tuple(f for f in fams.split(",") if f.strip()) or ("segments",)
+            try:
+                self._generator = ProfileGenerator(training_families=families)
+            except ProfileError as exc:
+                raise EnvError(f"profile {profile!r}: {exc}") from exc
         else:
             try:
                 self._fixed_profile = get_profile(str(profile))

@@ -474,7 +474,7 @@ def test_sample_training_skips_reserved_checksums(monkeypatch):
 def test_sample_training_never_reserved():
     g = ProfileGenerator()
     reserved = g.reserved_sha256()
-    assert len(reserved) == len(HELDOUT_SEEDS) + len(VALIDATION_SEEDS)
+    assert len(reserved) == sum(len(r) for r in prof_mod.reserved_seeds())
     rng = np.random.default_rng(0)
     for _ in range(20):
         p = g.sample_training(rng)
@@ -533,8 +533,8 @@ def test_set_checksum_mismatch_raises(tmp_path, monkeypatch):
 def test_write_sets_to_folder(tmp_path):
     cfg = GeneratorConfig()
     paths = prof_mod.write_sets(root=tmp_path, config=cfg)
-    assert [p.name for p in paths] == ["manifest.json", "manifest.json"]
-    for set_name in ("heldout", "validation"):
+    assert [p.name for p in paths] == ["manifest.json"] * len(prof_mod.set_names())
+    for set_name in prof_mod.set_names():
         mine = json.loads((tmp_path / set_name / "manifest.json").read_text())
         committed = json.loads((prof_mod._set_dir(set_name) / "manifest.json").read_text())
         assert [e["sha256"] for e in mine["profiles"]] == [

@@ -81,7 +81,7 @@ Modules
 ``geometry`` (:class:`Profile`, :class:`Region`, interpolation, the physical polyline, the
 checksum) · ``io`` (CSV through :mod:`csv`, the JSON sidecar schema) · ``builder``
 (:class:`SegmentBuilder`, the built-ins) · ``generator`` (:class:`GeneratorConfig`,
-:class:`ProfileGenerator`) · ``sets`` (the committed sets, manifests, :func:`get_profile`) ·
+:class:`ProfileGenerator`) · ``freeform`` (the spline, blend and held-out wave families) · ``sets`` (the committed sets, manifests, :func:`get_profile`) ·
 ``cli`` (``python -m surftrack_env.profiles``). Everything public is importable from here.
 """
 
@@ -89,22 +89,32 @@ from __future__ import annotations
 
 from .builder import SegmentBuilder, builtin_names
 from .cli import main
+from .freeform import FAMILIES, HELDOUT_FAMILIES, TRAINING_FAMILIES, check_families
 from .generator import GeneratorConfig, ProfileGenerator
 from .geometry import BALL_RADIUS_MM, SAMPLE_SPACING_MM, Profile, ProfileError, Region
 from .io import read_profile_csv, write_profile_csv
 from .sets import (
     HELDOUT_SEEDS,
+    HELDOUT_SETS,
+    HELDOUT_WAVE_SEEDS,
     VALIDATION_SEEDS,
     committed_checksums,
     get_profile,
     load_profile_set,
+    reserved_seeds,
+    set_names,
     write_sets,
 )
 
 __all__ = [
     "BALL_RADIUS_MM",
+    "FAMILIES",
+    "HELDOUT_FAMILIES",
     "HELDOUT_SEEDS",
+    "HELDOUT_SETS",
+    "HELDOUT_WAVE_SEEDS",
     "SAMPLE_SPACING_MM",
+    "TRAINING_FAMILIES",
     "VALIDATION_SEEDS",
     "GeneratorConfig",
     "Profile",
@@ -113,11 +123,14 @@ __all__ = [
     "Region",
     "SegmentBuilder",
     "builtin_names",
+    "check_families",
     "committed_checksums",
     "get_profile",
     "load_profile_set",
     "main",
     "read_profile_csv",
+    "reserved_seeds",
+    "set_names",
     "write_profile_csv",
     "write_sets",
 ]

@@ -1,5 +1,6 @@
 """The seeded profile generator: :class:`GeneratorConfig` (bounds, units in the names) and
-:class:`ProfileGenerator` (deterministic per seed; training draws avoid the committed sets).
+:class:`ProfileGenerator` (deterministic per seed and family; training draws avoid the committed
+sets and never draw a held-out family, :data:`HELDOUT_FAMILIES`).
 """
 
 from __future__ import annotations
@@ -13,9 +14,27 @@ from typing import Any
 import numpy as np
 
 from .builder import SegmentBuilder
+from .freeform import (
+    FAMILIES,
+    HELDOUT_FAMILIES,
+    TRAINING_FAMILIES,
+    check_families,
+    draw_frame,
+    draw_freeform,
+    draw_layer,
+    family_rng,
+)
 from .geometry import BALL_RADIUS_MM, SAMPLE_SPACING_MM, Profile, ProfileError
 
 logger = logging.getLogger(__name__)
+
+__all__ = [
+    "FAMILIES",
+    "HELDOUT_FAMILIES",
+    "TRAINING_FAMILIES",
+    "GeneratorConfig",
+    "ProfileGenerator",
+]
 
 
 @dataclass(frozen=True)
@@ -152,30 +171,60 @@ class GeneratorConfig:
 
 
 class ProfileGenerator:
-    """Seeded generator of realistic profiles: flats, ramps, convex and concave arcs, layers.
+    """Seeded generator of realistic profiles in four families (:data:`FAMILIES`).
 
-    ``generate(seed)`` is deterministic per seed and configuration (it only uses
-    ``Generator.random()`` of NumPy's PCG64, whose stream NumPy keeps stable). Every profile starts
-    at (0, 0) on a straight stretch that covers the approach window and ends on one that covers the
-    separation window; arcs in between are labelled as regions.
+    - ``"segments"``: flats, ramps, convex and concave arcs (G1), the family of the committed
+      held-out and validation sets;
+    - ``"spline"``, ``"blend"``, ``"wave"``: free-form (:mod:`.freeform`); ``"wave"`` is held out
+      (:data:`HELDOUT_FAMILIES`): :meth:`sample_training` never draws it.
+
+    ``generate(seed, family=...)`` is deterministic per seed, family and configuration (it only
+    uses ``Generator.random()`` of NumPy's PCG64, whose stream NumPy keeps stable). Every profile
+    starts at (0, 0) on a straight stretch that covers the approach window and ends on one that
+    covers the separation window; curved stretches in between are labelled as regions.
+
+    Args:
+        config: the bounds (default :class:`GeneratorConfig`).
+        training_families: the families :meth:`sample_training` draws from, uniformly (default
+            ``("segments",)``: the training stream of every earlier run, unchanged); any of
+            :data:`TRAINING_FAMILIES`, never a held-out one.
+
+    Raises:
+        ProfileError: an unknown or held-out training family.
     """
 
-    def __init__(self, config: GeneratorConfig | None = None) -> None:
+    def __init__(
+        self,
+        config: GeneratorConfig | None = None,
+        training_families: tuple[str, ...] = ("segments",),
+    ) -> None:
         self.config = config if config is not None else GeneratorConfig()
+        self.training_families = check_families(training_families, "training")
         self._reserved_sha: frozenset[str] | None = None
 
     # -- one profile -----------------------------------------------------------------------------
 
-    def generate(self, seed: int, name: str | None = None) -> Profile:
-        """The profile of ``seed`` (an int ≥ 0); ``name`` defaults to "gen:<seed>"."""
+    def generate(self, seed: int, name: str | None = None, family: str = "segments") -> Profile:
+        """The profile of ``seed`` (an int ≥ 0) in ``family``; ``name`` defaults to "gen:<seed>"
+        (segments) or "gen:<family>:<seed>"."""
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ProfileError(f"seed must be a non-negative int, got {seed!r}")
-        rng = np.random.default_rng(int(seed))
+        check_families((family,), "any")
+        if name is None:
+            name = f"gen:{seed}" if family == "segments" else f"gen:{family}:{seed}"
+        rng = family_rng(int(seed), family)
         for _ in range(500):
-            prof = self._draw(rng, int(seed), name if name is not None else f"gen:{seed}")
+            if family == "segments":
+                prof = self._draw(rng, int(seed), name)
+            else:
+                prof = draw_freeform(self.config, rng, family, int(seed), name)
+                if prof is not None and not self._within_bounds(prof):
+                    prof = None
             if prof is not None:
                 return prof
-        raise RuntimeError(f"ProfileGenerator: no valid profile for seed {seed} in 500 draws")
+        raise RuntimeError(
+            f"ProfileGenerator: no valid {family} profile for seed {seed} in 500 draws"
+        )
 
     def _draw(self, rng: np.random.Generator, seed: int, name: str) -> Profile | None:
         c = self.config
@@ -191,14 +240,9 @@ class ProfileGenerator:
         max_phi = math.radians(c.max_slope_deg)
         min_turn = math.radians(c.min_turn_deg)
         zmax = c.max_abs_height_mm
-        length = sp * round(uni(c.length_mm) / sp)
-        length = min(max(length, c.length_mm[0]), c.length_mm[1])
-        cs = round(uni(c.contact_start_margin_mm), 1)
-        w_app = round(uni(c.approach_window_mm), 1)
-        ce = round(length - uni(c.contact_end_margin_mm), 1)
-        w_sep = round(uni(c.separation_window_mm), 1)
-        lead = cs + w_app + uni(c.lead_in_extra_mm)
-        tail = (length - ce) + w_sep + uni(c.lead_in_extra_mm)
+        frame = draw_frame(c, u)
+        length, cs, ce = frame.length, frame.cs, frame.ce
+        lead, tail = frame.lead, frame.tail
         phi0 = 0.0 if u() < 0.5 else (2 * u() - 1) * 0.7 * max_phi
         b = SegmentBuilder(phi0_rad=phi0)
         b.line(lead)
@@ -241,17 +285,13 @@ class ProfileGenerator:
             if seg > 1e-6:
                 b.line(seg)
         b.line(length - b.x_mm)
-        layer = 0.0
-        if u() < c.p_layered:
-            layer = c.layer_heights_mm[
-                min(int(u() * len(c.layer_heights_mm)), len(c.layer_heights_mm) - 1)
-            ]
+        layer = draw_layer(c, u)
         try:
             prof = b.build(
                 name,
                 contact_start_mm=cs,
                 contact_end_mm=ce,
-                trim_windows_mm=((cs, round(cs + w_app, 1)), (round(ce - w_sep, 1), ce)),
+                trim_windows_mm=frame.trims(),
                 layer_height_mm=layer,
                 description=f"ProfileGenerator seed {seed}: {b.describe()}",
                 spacing_mm=sp,
@@ -281,19 +321,28 @@ class ProfileGenerator:
         return self._reserved_sha
 
     def sample_training(self, rng: np.random.Generator) -> Profile:
-        """A training profile from a seed drawn with ``rng``, named "train:<seed>".
+        """A training profile from a seed drawn with ``rng``, named "train:<seed>" (segments) or
+        "train:<family>:<seed>".
 
-        The seed is never in HELDOUT_SEEDS or VALIDATION_SEEDS, and a profile whose sha256 is in
-        either committed set is never returned (it is redrawn).
+        The family is one of :attr:`training_families` (drawn with ``rng`` only when there are
+        several, so a segments-only generator gives the stream it always gave), never a held-out
+        family. The seed is never one of a committed set's seeds, and a profile whose sha256 is
+        in a committed set is never returned (it is redrawn).
         """
-        from .sets import HELDOUT_SEEDS, VALIDATION_SEEDS
+        from .sets import reserved_seeds
 
         reserved = self.reserved_sha256()
+        seeds = reserved_seeds()
+        fams = self.training_families
         for _ in range(1000):
             seed = int(rng.integers(0, 2**62))
-            if seed in HELDOUT_SEEDS or seed in VALIDATION_SEEDS:
+            family = fams[int(rng.integers(0, len(fams)))] if len(fams) > 1 else fams[0]
+            if family in HELDOUT_FAMILIES:  # unreachable (checked at construction); kept explicit
+                raise ProfileError(f"training drew the held-out family {family!r}")
+            if any(seed in r for r in seeds):
                 continue
-            prof = self.generate(seed, name=f"train:{seed}")
+            name = f"train:{seed}" if family == "segments" else f"train:{family}:{seed}"
+            prof = self.generate(seed, name=name, family=family)
             if prof.sha256 in reserved:
                 continue
             return prof

@@ -25,13 +25,35 @@ logger = logging.getLogger(__name__)
 HELDOUT_SEEDS = range(1_000_000, 1_000_024)
 #: Seeds whose profiles form the committed validation set; never drawn for training.
 VALIDATION_SEEDS = range(2_000_000, 2_000_012)
+#: Seeds of the held-out *family* set ``heldout_wave``: wave profiles (a family training never
+#: draws, :data:`~.freeform.HELDOUT_FAMILIES`); never drawn for training either.
+HELDOUT_WAVE_SEEDS = range(3_000_000, 3_000_008)
 
-_SET_SEEDS: dict[str, range] = {"heldout": HELDOUT_SEEDS, "validation": VALIDATION_SEEDS}
+_SET_SEEDS: dict[str, range] = {
+    "heldout": HELDOUT_SEEDS,
+    "validation": VALIDATION_SEEDS,
+    "heldout_wave": HELDOUT_WAVE_SEEDS,
+}
+#: The generator family of each set (the segments family unless named here).
+_SET_FAMILY: dict[str, str] = {"heldout_wave": "wave"}
+#: Sets that only the final evaluation may use (never training, never model selection).
+HELDOUT_SETS: tuple[str, ...] = ("heldout", "heldout_wave")
 _MANIFEST_FORMAT = "surftrack-profile-set/1"
 
 
+def set_names() -> tuple[str, ...]:
+    """Names of the committed profile sets."""
+    return tuple(_SET_SEEDS)
+
+
+def reserved_seeds() -> tuple[range, ...]:
+    """The generator seeds of every committed set (training never draws them)."""
+    return tuple(_SET_SEEDS.values())
+
+
 def get_profile(spec: str) -> Profile:
-    """A profile by spec: "exp1", "exp2", "heldout:<i>", "validation:<i>" or a CSV path.
+    """A profile by spec: "exp1", "exp2", "heldout:<i>", "validation:<i>", "heldout_wave:<i>"
+    or a CSV path.
 
     Built-ins and sets are cached; profiles are immutable, so sharing them is safe.
 
@@ -59,7 +81,7 @@ def get_profile(spec: str) -> Profile:
     raise ProfileError(
         f"unknown profile {spec!r}; valid: {', '.join(builtin_names())}, "
         f"heldout:0..{len(HELDOUT_SEEDS) - 1}, validation:0..{len(VALIDATION_SEEDS) - 1}, "
-        "or a path to a .csv file"
+        f"heldout_wave:0..{len(HELDOUT_WAVE_SEEDS) - 1}, or a path to a .csv file"
     )
 
 
@@ -103,7 +125,7 @@ def committed_checksums() -> frozenset[str]:
     return frozenset(shas)
 
 
-def load_profile_set(name: Literal["heldout", "validation"]) -> list[Profile]:
+def load_profile_set(name: Literal["heldout", "validation", "heldout_wave"]) -> list[Profile]:
     """Load a committed profile set, verifying each profile's sha256 against the manifest.
 
     Raises:
@@ -131,20 +153,39 @@ def _load_set_cached(name: str) -> tuple[Profile, ...]:
     return tuple(out)
 
 
-def write_sets(root: Path | None = None, config: GeneratorConfig | None = None) -> list[Path]:
-    """Generate and write the held-out and validation sets (CSV + sidecar + manifest.json).
+def write_sets(
+    root: Path | None = None,
+    config: GeneratorConfig | None = None,
+    sets: tuple[str, ...] | None = None,
+) -> list[Path]:
+    """Generate and write the committed sets (CSV + sidecar + manifest.json).
+
+    Args:
+        root: folder holding one sub-folder per set (default ``assets/profiles``).
+        config: generator bounds (default :class:`GeneratorConfig`).
+        sets: the sets to write (default all, :func:`set_names`); the files of a set are
+            byte-identical whenever the generator reproduces it.
 
     Returns the manifest paths. Each file is written atomically; the manifest last.
+
+    Raises:
+        ProfileError: an unknown set name.
     """
     gen = ProfileGenerator(config)
     written = []
-    for set_name, seeds in _SET_SEEDS.items():
+    for set_name in sets if sets is not None else set_names():
+        if set_name not in _SET_SEEDS:
+            raise ProfileError(f"unknown profile set {set_name!r}; valid: {', '.join(_SET_SEEDS)}")
+        seeds = _SET_SEEDS[set_name]
+        family = _SET_FAMILY.get(set_name, "segments")
         folder = (root / set_name) if root is not None else _set_dir(set_name)
         entries = []
         for i, seed in enumerate(seeds):
             pname = f"{set_name}_{i:02d}"
             # each profile of a set is one fixed printed part: its part seed is the set seed
-            prof = dataclasses.replace(gen.generate(seed, name=pname), part_seed=seed)
+            prof = dataclasses.replace(
+                gen.generate(seed, name=pname, family=family), part_seed=seed
+            )
             prof.to_csv(folder / f"{pname}.csv")
             entries.append(
                 {
@@ -161,6 +202,8 @@ def write_sets(root: Path | None = None, config: GeneratorConfig | None = None) 
             "format": _MANIFEST_FORMAT,
             "set": set_name,
             "seeds": [seeds.start, seeds.stop],
+            # the family only where it is not the segments family (older manifests stay as they are)
+            **({"family": family} if family != "segments" else {}),
             "generator_config": gen.config.to_dict(),
             "sha256_note": "Profile.sha256: 6-decimal text of x, z, contact, trims, layer height",
             "profiles": entries,
