@@ -49,6 +49,28 @@ def short_flat_profile(name: str = "short22", length_mm: float = 22.0) -> Profil
     )
 
 
+#: Env kwargs of the CMA-ES tests: 4× the paper's feed, so a tiny search takes seconds.
+FAST_ENV: dict[str, Any] = {"dx_mm": 0.048}
+
+
+def episode_var(tuner: Any, profile: Profile, seed: int, env_kwargs: dict | None = None) -> float:
+    """Track-phase variance of F_n [N²] of one episode of `tuner` (agents/metrics.py), run as
+    evaluate.py runs it."""
+    import gymnasium as gym
+
+    import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
+    from agents.metrics import episode_metrics
+    from agents.rollout import make_env_kwargs, run_episode
+
+    kw = FAST_ENV if env_kwargs is None else env_kwargs
+    env = gym.make("SurfTrack-v0", **make_env_kwargs(kw, tuner, profile))
+    try:
+        res = run_episode(env, tuner, seed)
+    finally:
+        env.close()
+    return episode_metrics(res.log, profile, res.force_d_n).var_n2
+
+
 def result_rows(out_dir: Path) -> list[dict[str, Any]]:
     """The rows of an evaluation's ``results.json``."""
     return json.loads((Path(out_dir) / "results.json").read_text())["rows"]

@@ -1,0 +1,496 @@
+"""CMA-ES over controller parameters, scored by the paper's normal-force variance.
+
+The shared machinery of ``train/optimize_schedule.py`` (a per-profile gain schedule,
+:mod:`agents.schedule_opt`) and ``train/optimize_rule.py`` (the curvature rule,
+:mod:`agents.rule_opt`):
+
+- :func:`score_episode`: one episode of a candidate controller (a gain schedule or a gain rule,
+  passed as its JSON document so that it travels to a worker process) on one profile and seed, run
+  exactly as ``evaluate.py`` runs it (:func:`agents.rollout.run_episode` with the tuner's env
+  kwargs) and reduced by :func:`agents.metrics.episode_metrics` to the track-phase variance of
+  the measured normal force;
+- :func:`penalised_variance`: the episode's cost [N²]: that variance, or for a safety
+  termination (or an episode without counted samples) ``F_d² · (2 − coverage)``, more than any
+  tracked variance and smaller the further the episode went;
+- :class:`EpisodePool`: episodes in this process (``jobs=1``) or a ``spawn`` pool (one env per
+  profile and worker, kept between generations);
+- :func:`run_cma`: the ask–evaluate–tell loop of the ``cma`` package in normalised coordinates
+  (every parameter in [−1, 1], ``bounds`` handled by ``cma``), a checkpoint after every
+  generation (the ``cma`` state is pickled with its random generator, so a resumed run continues
+  the same search), a progress bar (tqdm), and Ctrl-C: the generation in flight is dropped, the
+  last checkpoint and whatever the caller saved per generation stay.
+
+Units: variances in N², forces in N; the CMA coordinates are dimensionless.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import multiprocessing as mp
+import pickle
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from surftrack_env.profiles import Profile
+from surftrack_env.util import atomic_path, atomic_write_text, to_jsonable
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CmaError",
+    "CmaSettings",
+    "CmaState",
+    "EpisodePool",
+    "EpisodeScore",
+    "EpisodeTask",
+    "add_cma_arguments",
+    "append_jsonl",
+    "build_tuner",
+    "penalised_variance",
+    "run_cma",
+    "score_episode",
+    "settings_from_args",
+]
+
+CHECKPOINT_FORMAT = "surftrack-cma-checkpoint/1"
+TUNER_KINDS = ("schedule", "rule")
+_ENV_CACHE_SIZE = 8
+
+
+class CmaError(ValueError):
+    """Bad input to a CMA-ES search (settings, a checkpoint that belongs to another search)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# one episode
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode to score.
+
+    Attributes:
+        profile: the profile (its part seed fixes the printed part).
+        env_kwargs: the user's ``SurfTrack-v0`` kwargs (not ``profile``/``action_mode``).
+        kind: ``"schedule"`` (a ``surftrack-gain-schedule/1`` document) or ``"rule"`` (a
+            ``surftrack-gain-rule/1`` document).
+        doc: the controller's JSON document.
+        seed: the episode seed (sensor noise; the cell's draws when randomised).
+    """
+
+    profile: Profile
+    env_kwargs: Mapping[str, Any]
+    kind: str
+    doc: Mapping[str, Any]
+    seed: int
+
+
+@dataclass(frozen=True)
+class EpisodeScore:
+    """What an episode scored (the statistics of :func:`agents.metrics.episode_metrics`).
+
+    Attributes:
+        var_n2: track-phase variance of the measured F_n [N²] (None without counted samples).
+        mean_n: its mean [N].
+        terminated: ended by a safety termination.
+        coverage: tracked fraction of the contact range.
+        force_d_n: F_d of the episode [N].
+        seed: the episode seed.
+    """
+
+    var_n2: float | None
+    mean_n: float | None
+    terminated: bool
+    coverage: float
+    force_d_n: float
+    seed: int
+
+    @property
+    def cost_n2(self) -> float:
+        """:func:`penalised_variance` of this episode [N²]."""
+        return penalised_variance(self)
+
+
+def penalised_variance(s: EpisodeScore) -> float:
+    """The cost of one episode [N²]: the variance, or ``F_d²·(2 − coverage)`` when the episode
+    ended in a safety termination or counted no sample (worse than any tracked variance)."""
+    if s.terminated or s.var_n2 is None or not math.isfinite(s.var_n2):
+        return float(s.force_d_n) ** 2 * (2.0 - float(s.coverage))
+    return float(s.var_n2)
+
+
+def build_tuner(kind: str, doc: Mapping[str, Any]) -> Any:
+    """The tuner of a controller document (``kind`` in :data:`TUNER_KINDS`).
+
+    Raises:
+        CmaError: an unknown kind; ScheduleError/RuleError: a malformed document.
+    """
+    if kind == "schedule":
+        from .schedule import GainSchedule, ScheduleTuner
+
+        return ScheduleTuner(GainSchedule.from_dict(dict(doc)))
+    if kind == "rule":
+        from .rule import GainRule, RuleTuner
+
+        return RuleTuner(GainRule.from_dict(dict(doc)))
+    raise CmaError(f"unknown controller kind {kind!r}; valid: {', '.join(TUNER_KINDS)}")
+
+
+_ENVS: OrderedDict[str, Any] = OrderedDict()
+
+
+def _env_for(kwargs: dict[str, Any]) -> Any:
+    """A cached env for these kwargs (one per profile and settings; least recently used out)."""
+    prof = kwargs["profile"]
+    key = repr((prof.sha256, sorted((k, repr(v)) for k, v in kwargs.items() if k != "profile")))
+    env = _ENVS.get(key)
+    if env is None:
+        import gymnasium as gym
+
+        import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
+
+        env = gym.make("SurfTrack-v0", **kwargs)
+        _ENVS[key] = env
+        while len(_ENVS) > _ENV_CACHE_SIZE:
+            _ENVS.popitem(last=False)[1].close()
+    _ENVS.move_to_end(key)
+    return env
+
+
+def score_episode(task: EpisodeTask) -> EpisodeScore:
+    """Run one episode of the task's controller and score it (see the module docstring)."""
+    from .metrics import episode_metrics
+    from .rollout import make_env_kwargs, run_episode
+
+    tuner = build_tuner(task.kind, task.doc)
+    kwargs = make_env_kwargs(dict(task.env_kwargs), tuner, task.profile)
+    env = _env_for(kwargs)
+    res = run_episode(env, tuner, int(task.seed))
+    m = episode_metrics(res.log, task.profile, res.force_d_n)
+    return EpisodeScore(
+        var_n2=m.var_n2,
+        mean_n=m.mean_n,
+        terminated=bool(res.terminated),
+        coverage=float(m.coverage),
+        force_d_n=float(res.force_d_n),
+        seed=int(task.seed),
+    )
+
+
+def _worker_init() -> None:
+    import signal
+
+    # Ctrl-C is the parent's: it drops the generation and stops the workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+class EpisodePool:
+    """Scores episodes in this process (``jobs=1``) or in ``jobs`` spawned worker processes.
+
+    Use as a context manager; :meth:`map` keeps the order of the tasks.
+    """
+
+    def __init__(self, jobs: int = 1) -> None:
+        if not (isinstance(jobs, int) and jobs >= 1):
+            raise CmaError(f"jobs must be an integer ≥ 1, got {jobs!r}")
+        self.jobs = jobs
+        self._pool: ProcessPoolExecutor | None = None
+        self.n_episodes = 0
+
+    def __enter__(self) -> EpisodePool:
+        if self.jobs > 1:
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init
+            )
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if self._pool is None:
+            return
+        if exc_type is None:
+            self._pool.shutdown(wait=True)
+            return
+        procs = list(getattr(self._pool, "_processes", {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:  # the processes this pool started, so that Ctrl-C returns at once
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=5)
+
+    def map(self, tasks: Sequence[EpisodeTask]) -> list[EpisodeScore]:
+        """Scores of ``tasks``, in order."""
+        self.n_episodes += len(tasks)
+        if self._pool is None:
+            return [score_episode(t) for t in tasks]
+        # one task per profile and seed in a chunk keeps each worker on its cached envs
+        return list(self._pool.map(score_episode, tasks, chunksize=1))
+
+
+# ---------------------------------------------------------------------------------------------
+# CMA-ES
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CmaSettings:
+    """Settings of one search.
+
+    Attributes:
+        budget: candidate evaluations at most (rounded up to whole generations).
+        popsize: candidates per generation (None: ``cma``'s default 4 + ⌊3 ln n⌋).
+        sigma0: initial step size in the normalised coordinates (each parameter spans [−1, 1]).
+        seed: ``cma``'s random seed (≥ 1: 0 would mean "from the clock").
+    """
+
+    budget: int
+    popsize: int | None = None
+    sigma0: float = 0.25
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.budget, int) and self.budget >= 1):
+            raise CmaError(
+                f"budget must be an integer ≥ 1 (candidate evaluations), got {self.budget!r}"
+            )
+        if self.popsize is not None and not (isinstance(self.popsize, int) and self.popsize >= 2):
+            raise CmaError(f"popsize must be an integer ≥ 2 or None, got {self.popsize!r}")
+        if not (isinstance(self.sigma0, int | float) and 0.0 < self.sigma0 <= 2.0):
+            raise CmaError(
+                f"sigma0 must be in (0, 2] (normalised coordinates), got {self.sigma0!r}"
+            )
+        if not (isinstance(self.seed, int) and self.seed >= 1):
+            raise CmaError(f"the CMA seed must be an integer ≥ 1, got {self.seed!r}")
+
+
+@dataclass
+class CmaState:
+    """A search after some generations (what the checkpoint holds).
+
+    Attributes:
+        es: the ``cma.CMAEvolutionStrategy``.
+        generation: completed generations; evals: candidates evaluated.
+        best_x: the best candidate evaluated so far (normalised coordinates); best_f: its cost.
+        best_generation: the generation it came from.
+        history: one dict per generation (``generation``, ``evals``, ``best_f``, ``gen_best_f``,
+            ``gen_median_f``, ``sigma``, ``wall_s``).
+        stop: ``cma``'s termination reasons (empty while it would continue).
+    """
+
+    es: Any
+    generation: int = 0
+    evals: int = 0
+    best_x: np.ndarray | None = None
+    best_f: float = math.inf
+    best_generation: int = 0
+    history: list[dict[str, Any]] = field(default_factory=list)
+    stop: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def mean_x(self) -> np.ndarray:
+        """The distribution mean (``cma``'s ``xfavorite``), normalised coordinates."""
+        return np.clip(np.asarray(self.es.result.xfavorite, dtype=float), -1.0, 1.0)
+
+
+def _save_checkpoint(path: Path, state: CmaState, key: Mapping[str, Any]) -> None:
+    doc = {"format": CHECKPOINT_FORMAT, "key": to_jsonable(dict(key)), "state": state}
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(pickle.dumps(doc))
+
+
+def _load_checkpoint(path: Path, key: Mapping[str, Any]) -> CmaState:
+    try:
+        doc = pickle.loads(path.read_bytes())
+    except Exception as exc:
+        raise CmaError(
+            f"{path}: cannot read the checkpoint ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(doc, dict) or doc.get("format") != CHECKPOINT_FORMAT:
+        raise CmaError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+    want = to_jsonable(dict(key))
+    if doc.get("key") != want:
+        diff = sorted(k for k in set(want) | set(doc["key"]) if want.get(k) != doc["key"].get(k))
+        raise CmaError(
+            f"{path} belongs to another search (differs in {', '.join(diff)}); resume with the "
+            "same settings, or use a new --out folder"
+        )
+    return doc["state"]
+
+
+def run_cma(
+    objective: Callable[[list[np.ndarray]], list[float]],
+    x0: np.ndarray,
+    settings: CmaSettings,
+    checkpoint: Path,
+    key: Mapping[str, Any],
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    on_generation: Callable[[CmaState, bool], None] | None = None,
+) -> CmaState:
+    """Minimise ``objective`` (candidates → costs) from ``x0`` by CMA-ES within [−1, 1]^n.
+
+    Args:
+        objective: the costs of a generation's candidates (normalised coordinates).
+        x0: the start (clipped to [−1, 1]).
+        settings: budget, population, step size, seed.
+        checkpoint: the pickle written after every generation.
+        key: what defines the search (profile, parametrisation, seeds…): a checkpoint with
+            another key is refused on resume.
+        resume: continue from ``checkpoint`` when it exists.
+        progress: show a progress bar (candidates evaluated).
+        on_generation: called after every generation with the state and whether the best
+            improved (the caller saves its best-so-far file there).
+
+    Returns:
+        The final state (``state.stop`` says why ``cma`` stopped, if it did before the budget).
+
+    Raises:
+        KeyboardInterrupt: passed on; the checkpoint holds the last completed generation.
+        CmaError: an unreadable or foreign checkpoint.
+    """
+    import cma
+
+    x0 = np.clip(np.asarray(x0, dtype=float).reshape(-1), -1.0, 1.0)
+    if checkpoint.exists() and resume:
+        state = _load_checkpoint(checkpoint, key)
+        log.info(
+            "resuming from %s: generation %d, %d evaluations, best %.6g",
+            checkpoint,
+            state.generation,
+            state.evals,
+            state.best_f,
+        )
+    else:
+        opts: dict[str, Any] = {"bounds": [-1.0, 1.0], "seed": settings.seed, "verbose": -9}
+        if settings.popsize is not None:
+            opts["popsize"] = settings.popsize
+        state = CmaState(es=cma.CMAEvolutionStrategy(x0.tolist(), settings.sigma0, opts))
+    es = state.es
+    from tqdm.auto import tqdm
+
+    bar = tqdm(
+        total=settings.budget,
+        initial=min(state.evals, settings.budget),
+        desc="cma-es",
+        unit="cand",
+        disable=not progress,
+    )
+    t0 = time.perf_counter()
+    try:
+        while state.evals < settings.budget:
+            stop = dict(es.stop())
+            if stop:
+                state.stop = to_jsonable(stop)
+                log.info("cma-es stopped after %d generations: %s", state.generation, stop)
+                break
+            xs = [np.clip(np.asarray(x, dtype=float), -1.0, 1.0) for x in es.ask()]
+            fs = [float(f) for f in objective(xs)]
+            es.tell(xs, fs)
+            state.generation += 1
+            state.evals += len(xs)
+            i = int(np.argmin(fs))
+            improved = fs[i] < state.best_f
+            if improved:
+                state.best_x, state.best_f, state.best_generation = xs[i], fs[i], state.generation
+            state.history.append(
+                {
+                    "generation": state.generation,
+                    "evals": state.evals,
+                    "best_f": state.best_f,
+                    "gen_best_f": fs[i],
+                    "gen_median_f": float(np.median(fs)),
+                    "sigma": float(es.sigma),
+                    "wall_s": time.perf_counter() - t0,
+                }
+            )
+            _save_checkpoint(checkpoint, state, key)
+            if on_generation is not None:
+                on_generation(state, improved)
+            bar.update(len(xs))
+            bar.set_postfix_str(f"gen {state.generation} best {state.best_f:.4g}", refresh=False)
+    finally:
+        bar.close()
+    return state
+
+
+# ---------------------------------------------------------------------------------------------
+# shared command-line options and files
+# ---------------------------------------------------------------------------------------------
+
+
+def add_cma_arguments(p: argparse.ArgumentParser, default_budget: int) -> None:
+    """The options both optimisation commands share."""
+    g = p.add_argument_group("CMA-ES")
+    g.add_argument(
+        "--budget",
+        type=int,
+        default=default_budget,
+        help="candidate evaluations at most (each runs every episode of the objective)",
+    )
+    g.add_argument("--popsize", type=int, default=None, help="candidates per generation")
+    g.add_argument(
+        "--sigma0", type=float, default=0.25, help="initial step (parameters in [-1, 1])"
+    )
+    g.add_argument("--cma-seed", type=int, default=1, help="CMA-ES random seed (≥ 1)")
+    g.add_argument("--jobs", type=int, default=1, help="episode worker processes")
+    g.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pkl")
+    g.add_argument(
+        "--env-kwargs",
+        action="append",
+        metavar="K:V",
+        help="SurfTrack-v0 kwarg, value as YAML, e.g. 'realism:ideal' (repeatable)",
+    )
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def settings_from_args(args: argparse.Namespace) -> CmaSettings:
+    """:class:`CmaSettings` of the parsed options."""
+    return CmaSettings(
+        budget=args.budget, popsize=args.popsize, sigma0=args.sigma0, seed=args.cma_seed
+    )
+
+
+def append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
+    """Append one JSON line (the per-generation progress file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a", encoding="utf-8") as fh:
+        fh.write(json.dumps(to_jsonable(dict(record)), allow_nan=False) + "\n")
+
+
+def write_json(path: Path, doc: Mapping[str, Any]) -> None:
+    """Write a JSON document atomically."""
+    atomic_write_text(path, json.dumps(to_jsonable(dict(doc)), indent=2, allow_nan=False) + "\n")
+
+
+def scores_summary(scores: Sequence[EpisodeScore]) -> dict[str, Any]:
+    """Per-seed variances, costs and their mean, terminations (for result files)."""
+    costs = [s.cost_n2 for s in scores]
+    return {
+        "seeds": [s.seed for s in scores],
+        "var_n2": [s.var_n2 for s in scores],
+        "mean_n": [s.mean_n for s in scores],
+        "cost_n2": costs,
+        "mean_cost_n2": float(np.mean(costs)) if costs else None,
+        "terminated": sum(s.terminated for s in scores),
+    }
+
+
+def to_dict(obj: Any) -> dict[str, Any]:
+    """A dataclass as a JSON-able dict."""
+    return to_jsonable(dataclasses.asdict(obj))

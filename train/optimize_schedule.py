@@ -1,0 +1,124 @@
+"""``optimize_schedule.py``: a per-profile gain schedule by CMA-ES (the headroom of a schedule).
+
+Examples::
+
+    # ε and the K_p, K_i, K_d multipliers at 12 knots on exp1, 2 seeds per candidate
+    python train/optimize_schedule.py --profile exp1 --knots 12 --budget 300 --seeds 2 \\
+        --jobs 2 --out runs/cma_exp1
+    python train/optimize_schedule.py --profile exp1 --out runs/cma_exp1 --resume   # after Ctrl-C
+    # evaluate it as a controller beside the fixed ε's
+    python train/evaluate.py --profiles exp1 --grid 0:0.6:0.05 \\
+        --schedule runs/cma_exp1/schedule.json --seeds 3 --seed-offset 1000
+
+Writes into ``--out``: ``schedule.json`` + ``schedule.csv`` (a ``surftrack-gain-schedule/1``
+file, as ``surftrack-export`` writes: ``evaluate.py --schedule`` and ``surftrack-drive --schedule``
+load it), ``result.json`` (start, search, the out-of-sample check on ``--test-seeds``),
+``progress.jsonl``, ``checkpoint.pkl``. See agents/schedule_opt.py. Exit status: 0 done, 2 bad
+input, 130 interrupted (the best schedule so far and the checkpoint stay).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shlex
+import sys
+from pathlib import Path
+
+from agents.baselines import GridError, parse_values
+from agents.cma_search import CmaError, add_cma_arguments, settings_from_args
+from agents.schedule_opt import GAINS, ScheduleOptConfig, ScheduleOptError, optimize_schedule
+from surftrack_env.env import EnvError
+from surftrack_env.util import ConfigValueError, parse_key_values
+
+log = logging.getLogger("surftrack.optimize_schedule")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(
+        prog="optimize_schedule.py",
+        description="Optimise ε and the gain multipliers at knots along x for one profile by "
+        "CMA-ES (objective: mean track-phase variance of F_n over --seeds episodes).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--profile", required=True, help="exp1, exp2, heldout:<i>, … or a CSV path")
+    p.add_argument("--knots", type=int, default=12, help="knots over the contact range (10–20)")
+    p.add_argument(
+        "--free", default=",".join(GAINS), help=f"gains to optimise, among {','.join(GAINS)}"
+    )
+    p.add_argument("--seeds", type=int, default=2, help="episode seeds per candidate (0..N-1)")
+    p.add_argument("--test-seeds", type=int, default=3, help="out-of-sample seeds for the report")
+    p.add_argument("--test-seed-offset", type=int, default=1000, help="first test seed")
+    p.add_argument(
+        "--start-grid", default="0:0.6:0.1", help="fixed ε values to start from (best one)"
+    )
+    p.add_argument("--start-eps", type=float, default=None, help="start here (skips the grid)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (runs/cma_<profile>)")
+    add_cma_arguments(p, default_budget=300)
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> ScheduleOptConfig:
+    """The :class:`ScheduleOptConfig` of the parsed options (raises on bad input)."""
+    if args.seeds < 1 or args.test_seeds < 0:
+        raise ScheduleOptError("--seeds must be ≥ 1 and --test-seeds ≥ 0")
+    free = tuple(g.strip() for g in args.free.split(",") if g.strip())
+    return ScheduleOptConfig(
+        profile=args.profile,
+        n_knots=args.knots,
+        free=free,
+        seeds=tuple(range(args.seeds)),
+        test_seeds=tuple(args.test_seed_offset + i for i in range(args.test_seeds)),
+        start_grid=tuple(parse_values(args.start_grid, "--start-grid")),
+        start_eps=args.start_eps,
+        settings=settings_from_args(args),
+        env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True),
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    command = shlex.join(["python", "train/optimize_schedule.py", *argv])
+    from agents.export import slug
+
+    out = args.out or Path("runs") / f"cma_{slug(args.profile)}"
+    try:
+        cfg = config_from_args(args)
+        res = optimize_schedule(
+            cfg,
+            out,
+            jobs=args.jobs,
+            progress=not args.no_progress,
+            resume=args.resume,
+            command=command,
+        )
+    except (ScheduleOptError, CmaError, GridError, ConfigValueError, EnvError) as exc:
+        print(f"optimize_schedule.py: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: the best schedule so far is {out / 'schedule.json'}; continue with "
+            "--resume",
+            file=sys.stderr,
+        )
+        return 130
+    t = res.get("test") or {}
+    if t:
+        print(
+            f"start ε {res['start']['eps']:g}; test seeds {t['seeds']}: best fixed ε "
+            f"{t['best_fixed_eps']['mean_cost_n2']:.5g} N², schedule "
+            f"{t['schedule']['mean_cost_n2']:.5g} N² (× {t['schedule']['ratio_to_best_fixed_eps']:.3f})"
+        )
+    print(out / "schedule.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
