@@ -10,7 +10,8 @@ Text form (``--controller``), see :data:`SPEC_FORMS`:
 - ``eps=0.12`` or ``eps=0.1,kp=0.8,ki=1,kd=1`` — fixed gains (multipliers of the paper's gains);
 - ``model:PATH`` (alias ``sb3:PATH``) — an SB3 run folder or ``.zip``;
 - ``schedule:PATH`` — an exported gain schedule (``agents.schedule.GainSchedule.load``);
-- ``onnx:PATH`` — an exported ONNX policy (``agents.onnx_policy.OnnxPolicyTuner.load``).
+- ``onnx:PATH`` — an exported ONNX policy (``agents.onnx_policy.OnnxPolicyTuner.load``);
+- ``rule:PATH`` — a curvature rule (``agents.rule.RuleTuner.load``, ``train/optimize_rule.py``).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ SPEC_FORMS = (
     "model:<run folder or .zip>  (alias sb3:)",
     "schedule:<exported gain schedule>",
     "onnx:<exported ONNX policy>",
+    "rule:<curvature rule, train/optimize_rule.py>",
 )
 
 _LEARNED = {
@@ -53,6 +55,7 @@ _LEARNED = {
         "agents/schedule.py",
     ),
     "onnx": ("agents.onnx_policy", ("OnnxPolicyTuner",), "--onnx", "agents/onnx_policy.py"),
+    "rule": ("agents.rule", ("RuleTuner",), "--rule", "agents/rule.py"),
 }
 
 
@@ -65,7 +68,7 @@ class ControllerSpec:
     """A controller to evaluate.
 
     Attributes:
-        kind: ``"fixed"``, ``"sb3"``, ``"schedule"`` or ``"onnx"``.
+        kind: ``"fixed"``, ``"sb3"``, ``"schedule"``, ``"onnx"`` or ``"rule"``.
         point: the fixed setting (kind "fixed").
         path: the model/schedule/policy file (learned kinds).
         role: ``"baseline"``, ``"grid"``, ``"best_eps"``, ``"best_gains"`` or ``"learned"``.
@@ -119,7 +122,7 @@ def parse_controller(text: str) -> ControllerSpec:
     s = str(text).strip()
     valid = "valid controllers: " + "; ".join(SPEC_FORMS)
     kind, sep, rest = s.partition(":")
-    if sep and kind in ("model", "sb3", "schedule", "onnx"):
+    if sep and kind in ("model", "sb3", "schedule", "onnx", "rule"):
         if not rest:
             raise ControllerSpecError(f"controller {text!r} needs a path after ':'; {valid}")
         return ControllerSpec(

@@ -82,10 +82,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--schedule", action="append", metavar="PATH", help="exported gain schedule")
     g.add_argument("--onnx", action="append", metavar="PATH", help="exported ONNX policy")
     g.add_argument(
+        "--rule", action="append", metavar="PATH", help="curvature rule (train/optimize_rule.py)"
+    )
+    g.add_argument(
         "--controller",
         action="append",
         metavar="SPEC",
-        help="any controller: eps=0.1[,kp=0.8,ki=1,kd=1] | model:PATH | schedule:PATH | onnx:PATH",
+        help="any controller: eps=0.1[,kp=0.8,ki=1,kd=1] | model:PATH | schedule:PATH | "
+        "onnx:PATH | rule:PATH",
     )
     g.add_argument("--seeds", type=int, default=3, help="seeds per profile (0..N-1 + offset)")
     g.add_argument("--seed-offset", type=int, default=0, help="first seed")
@@ -133,6 +137,7 @@ def build_config(args: argparse.Namespace):
         [f"model:{m}" for m in args.model or []]
         + [f"schedule:{s}" for s in args.schedule or []]
         + [f"onnx:{o}" for o in args.onnx or []]
+        + [f"rule:{r}" for r in args.rule or []]
     )
     for text in (args.controller or []) + learned_text:
         spec = parse_controller(text)
@@ -194,7 +199,7 @@ def _print_list() -> None:
     print("controllers:")
     for f in SPEC_FORMS:
         print("  ", f)
-    print("   (shorthands: --eps LIST, --model PATH, --schedule PATH, --onnx PATH)")
+    print("   (shorthands: --eps LIST, --model PATH, --schedule PATH, --onnx PATH, --rule PATH)")
 
 
 def _summary(res, cfg) -> str:

@@ -15,7 +15,8 @@ Examples::
 
 Gains: ``--schedule`` (a ``surftrack-gain-schedule/1`` JSON, looked up at x_d every cycle),
 ``--onnx`` (an exported policy with its sidecar; decides every ``decision_interval`` cycles on
-the env's observation), or fixed ``--eps/--kp/--ki/--kd`` (default: the paper's gains of
+the env's observation), ``--rule`` (a ``surftrack-gain-rule/1`` curvature rule, deciding on the
+same observation's CAD features), or fixed ``--eps/--kp/--ki/--kd`` (default: the paper's gains of
 ``--settings``, ε 0.12 for exp1, 0.15 for exp2).
 
 Exit status: 0 the profile was completed (or the dry run ran its time), 1 the run was stopped
@@ -84,6 +85,9 @@ def _parser() -> argparse.ArgumentParser:
     src = s.add_mutually_exclusive_group()
     src.add_argument("--schedule", type=Path, default=None, help="gain schedule JSON")
     src.add_argument("--onnx", type=Path, default=None, help="exported ONNX policy (+ .json)")
+    src.add_argument(
+        "--rule", type=Path, default=None, help="curvature rule JSON (train/optimize_rule.py)"
+    )
     s.add_argument("--eps", type=float, default=None, help="fixed ε (default: the paper's)")
     s.add_argument("--kp", type=float, default=None, help="fixed K_p [(mm/s)/N]")
     s.add_argument("--ki", type=float, default=None, help="fixed K_i [(mm/s)/N per cycle]")
@@ -94,7 +98,9 @@ def _parser() -> argparse.ArgumentParser:
         default="auto",
         help="the paper's F_d and base gains (auto: exp2 for the profile exp2, else exp1)",
     )
-    s.add_argument("--decision-interval", type=int, default=None, help="ONNX: cycles per decision")
+    s.add_argument(
+        "--decision-interval", type=int, default=None, help="ONNX/rule: cycles per decision"
+    )
     r = p.add_argument_group("run")
     r.add_argument("--force-d", type=float, default=None, help="desired normal force F_d [N]")
     r.add_argument("--dx", type=float, default=0.012, help="feed per 10 ms cycle [mm]")
@@ -159,9 +165,9 @@ def _gain_source(
 ) -> tuple[GainSource, float | None, float | None]:
     """The gain source and the F_d [N] / Δx [mm] it was made for (``None`` = any)."""
     fixed_given = any(v is not None for v in (args.eps, args.kp, args.ki, args.kd))
-    if (args.schedule or args.onnx) and fixed_given:
+    if (args.schedule or args.onnx or args.rule) and fixed_given:
         raise UsageError(
-            "--eps/--kp/--ki/--kd are fixed gains: do not combine with a schedule/onnx"
+            "--eps/--kp/--ki/--kd are fixed gains: do not combine with a schedule/onnx/rule"
         )
     if args.schedule is not None:
         try:
@@ -195,6 +201,26 @@ def _gain_source(
             None,
         )
     base = ControllerGains.paper_exp2() if settings == "exp2" else ControllerGains.paper_exp1()
+    if args.rule is not None:
+        try:
+            from agents.rule import GainRule, RulePolicy
+        except ImportError as exc:  # pragma: no cover - the package ships agents/
+            raise UsageError(f"--rule needs agents.rule: {exc}") from exc
+        try:
+            rule = GainRule.load(args.rule)
+        except ValueError as exc:
+            raise UsageError(f"rule {args.rule}: {exc}") from exc
+        # the rule's outputs are ε and multipliers of the experiment's base gains; it reads
+        # only the CAD features of the observation the driver builds
+        return (
+            PolicyGains(
+                RulePolicy(rule, base),
+                decision_interval=args.decision_interval,
+                name=f"rule:{args.rule}",
+            ),
+            None,
+            None,
+        )
     try:
         gains = ControllerGains(
             eps=PAPER_EPS[settings] if args.eps is None else args.eps,

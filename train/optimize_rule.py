@@ -1,0 +1,154 @@
+"""``optimize_rule.py``: the curvature rule — ε and the gains as a small function of the CAD
+features the policy sees — optimised once over the generator's training profiles by CMA-ES.
+
+Examples::
+
+    # ε and K_p from |κ·r| now and ahead (6 parameters), 8 training parts, 1 seed each
+    python train/optimize_rule.py --profiles 8 --budget 200 --jobs 2 --out runs/rule
+    python train/optimize_rule.py --out runs/rule --resume                    # after Ctrl-C
+    # more form: signed curvature ahead and the slope, all four outputs
+    python train/optimize_rule.py --features abs_kappa,abs_kappa_ahead,kappa_ahead,abs_sin_phi \\
+        --free eps,kp_scale,ki_scale,kd_scale --out runs/rule_full
+    # evaluate it on the held-out parts beside the fixed ε's; drive the cell with it
+    python train/evaluate.py --profiles exp1,exp2,heldout --grid 0:0.6:0.05 \\
+        --rule runs/rule/rule.json --seeds 3
+    surftrack-drive --profile exp1 --rule runs/rule/rule.json ...
+
+Writes into ``--out``: ``rule.json`` (``surftrack-gain-rule/1``, agents/rule.py),
+``result.json`` (training profiles, start, search, the check on ``--test-profiles`` fresh training
+draws), ``progress.jsonl``, ``checkpoint.pkl``. The held-out and validation sets are never used.
+Exit status: 0 done, 2 bad input, 130 interrupted (the best rule so far and the checkpoint stay).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shlex
+import sys
+from pathlib import Path
+
+from agents.baselines import GridError, parse_values
+from agents.cma_search import CmaError, add_cma_arguments, settings_from_args
+from agents.rule import FEATURES, OUTPUTS, RuleError
+from agents.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
+from surftrack_env.env import EnvError
+from surftrack_env.profiles import TRAINING_FAMILIES, GeneratorConfig, ProfileError
+from surftrack_env.util import ConfigValueError, parse_key_values
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(
+        prog="optimize_rule.py",
+        description="Optimise a clipped linear rule (ε and gain multipliers from the CAD "
+        "features of the observation) over the generator's training profiles by CMA-ES "
+        "(objective: mean ln(variance of F_n / F_d²)).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--profiles", type=int, default=8, help="training profiles (generator draws)")
+    p.add_argument(
+        "--test-profiles", type=int, default=4, help="the next draws, for the out-of-sample check"
+    )
+    p.add_argument(
+        "--families", default=",".join(TRAINING_FAMILIES), help="generator families to draw from"
+    )
+    p.add_argument("--profile-seed", type=int, default=0, help="seed of the draw stream")
+    p.add_argument(
+        "--generator",
+        action="append",
+        metavar="K:V",
+        help="GeneratorConfig bound, e.g. 'length_mm:[80, 120]' (repeatable)",
+    )
+    p.add_argument("--seeds", type=int, default=1, help="episode seeds per profile (0..N-1)")
+    p.add_argument("--test-seeds", type=int, default=1, help="episode seeds per test profile")
+    p.add_argument("--test-seed-offset", type=int, default=1000, help="first test seed")
+    p.add_argument(
+        "--features",
+        default=",".join(DEFAULT_FEATURES),
+        help=f"the rule's features, among {','.join(FEATURES)}",
+    )
+    p.add_argument(
+        "--free",
+        default=",".join(DEFAULT_FREE),
+        help=f"outputs to optimise, among {','.join(OUTPUTS)}",
+    )
+    p.add_argument("--start-grid", default="0:0.6:0.1", help="fixed ε values to start from")
+    p.add_argument("--start-eps", type=float, default=None, help="start here (skips the grid)")
+    p.add_argument("--out", type=Path, default=Path("runs/rule"), help="output folder")
+    add_cma_arguments(p, default_budget=200)
+    return p
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+def config_from_args(args: argparse.Namespace) -> RuleOptConfig:
+    """The :class:`RuleOptConfig` of the parsed options (raises on bad input)."""
+    if args.seeds < 1 or args.test_seeds < 1:
+        raise RuleError("--seeds", "--seeds and --test-seeds must be ≥ 1")
+    gen = parse_key_values(args.generator, "--generator")
+    try:
+        gcfg = GeneratorConfig.from_dict({**GeneratorConfig().to_dict(), **gen})
+    except TypeError as exc:
+        raise ProfileError(f"--generator: {exc}") from None
+    return RuleOptConfig(
+        n_profiles=args.profiles,
+        n_test_profiles=args.test_profiles,
+        families=_names(args.families),
+        profile_seed=args.profile_seed,
+        seeds=tuple(range(args.seeds)),
+        test_seeds=tuple(args.test_seed_offset + i for i in range(args.test_seeds)),
+        features=_names(args.features),
+        free=_names(args.free),
+        start_grid=tuple(parse_values(args.start_grid, "--start-grid")),
+        start_eps=args.start_eps,
+        settings=settings_from_args(args),
+        env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True),
+        generator=gcfg,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    command = shlex.join(["python", "train/optimize_rule.py", *argv])
+    try:
+        cfg = config_from_args(args)
+        res = optimize_rule(
+            cfg,
+            args.out,
+            jobs=args.jobs,
+            progress=not args.no_progress,
+            resume=args.resume,
+            command=command,
+        )
+    except (RuleError, ProfileError, CmaError, GridError, ConfigValueError, EnvError) as exc:
+        print(f"optimize_rule.py: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: the best rule so far is {args.out / 'rule.json'}; continue with "
+            "--resume",
+            file=sys.stderr,
+        )
+        return 130
+    t = res.get("test") or {}
+    if t:
+        print(
+            f"start ε {res['start']['eps']:g}; {len(res['test_profiles'])} test profiles: rule × "
+            f"{t['rule']['geo_mean_ratio_to_best_fixed_eps']:.3f} of the best single fixed ε "
+            "(geo-mean variance)"
+        )
+    print(args.out / "rule.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
