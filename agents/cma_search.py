@@ -284,8 +284,9 @@ class CmaState:
     Attributes:
         es: the ``cma.CMAEvolutionStrategy``.
         generation: completed generations; evals: candidates evaluated.
-        best_x: the best candidate evaluated so far (normalised coordinates); best_f: its cost.
-        best_generation: the generation it came from.
+        best_x: the best candidate evaluated so far (normalised coordinates; the start when its
+            cost was given and nothing beat it); best_f: its cost.
+        best_generation: the generation it came from (0: the start).
         history: one dict per generation (``generation``, ``evals``, ``best_f``, ``gen_best_f``,
             ``gen_median_f``, ``sigma``, ``wall_s``).
         stop: ``cma``'s termination reasons (empty while it would continue).
@@ -341,6 +342,7 @@ def run_cma(
     resume: bool = False,
     progress: bool = True,
     on_generation: Callable[[CmaState, bool], None] | None = None,
+    f0: float | None = None,
 ) -> CmaState:
     """Minimise ``objective`` (candidates → costs) from ``x0`` by CMA-ES within [−1, 1]^n.
 
@@ -355,6 +357,8 @@ def run_cma(
         progress: show a progress bar (candidates evaluated).
         on_generation: called after every generation with the state and whether the best
             improved (the caller saves its best-so-far file there).
+        f0: the cost of ``x0`` when known: the start is then the best so far (generation 0)
+            until a candidate beats it, so the result is never worse than the start.
 
     Returns:
         The final state (``state.stop`` says why ``cma`` stopped, if it did before the budget).
@@ -380,6 +384,8 @@ def run_cma(
         if settings.popsize is not None:
             opts["popsize"] = settings.popsize
         state = CmaState(es=cma.CMAEvolutionStrategy(x0.tolist(), settings.sigma0, opts))
+        if f0 is not None:
+            state.best_x, state.best_f = x0.copy(), float(f0)
     es = state.es
     from tqdm.auto import tqdm
 

@@ -21,7 +21,8 @@ order 1, so a coefficient of the full width moves the output across its whole ra
 that are not free keep ``fixed`` (ε: the start; multipliers: 1). The search starts from the best
 single fixed ε of ``start_grid`` on the same episodes (all coefficients 0).
 
-Files in the output folder: ``rule.json`` (the best rule so far), ``checkpoint.pkl``,
+Files in the output folder: ``rule.json`` (the best rule so far: the constant best fixed ε
+until a candidate beats it), ``checkpoint.pkl``,
 ``progress.jsonl``, ``result.json``.
 """
 
@@ -428,6 +429,18 @@ def _search(
         result["cma"] = {**state.history[-1], "best_generation": state.best_generation}
         write_json(result_path, result)
 
+    x0 = space.params({"eps": eps0})
+    if not (resume and (out_dir / "checkpoint.pkl").exists()):  # best so far until beaten
+        space.rule(
+            x0,
+            command=command,
+            objective=OBJECTIVE,
+            mean_log_cost=result["start"]["mean_log_cost"],
+            generation=0,
+            training_profiles=prof_doc,
+            seeds=list(cfg.seeds),
+            env_kwargs=env_kwargs,
+        ).save(rule_path)
     state = run_cma(
         objective,
         space.params({"eps": eps0}),
@@ -437,6 +450,7 @@ def _search(
         resume=resume,
         progress=progress,
         on_generation=save_best,
+        f0=result["start"]["mean_log_cost"],
     )
     if test and state.best_x is not None:
         docs = [_constant(cfg, eps0), space.rule(state.best_x).to_dict()]

@@ -17,8 +17,8 @@ seeds, and parametrises each free gain at each knot in [−1, 1] over its declar
 result reports the schedule (the best candidate, and CMA-ES's mean), and the best fixed ε, on
 ``test_seeds`` that the search never saw.
 
-Files in the output folder: ``schedule.json`` + ``schedule.csv`` (the best candidate so far,
-rewritten whenever it improves), ``checkpoint.pkl`` (per generation), ``progress.jsonl`` (one
+Files in the output folder: ``schedule.json`` + ``schedule.csv`` (the best so far: the start —
+the constant best fixed ε — until a candidate beats it, rewritten whenever one does), ``checkpoint.pkl`` (per generation), ``progress.jsonl`` (one
 line per generation), ``result.json`` (written at the start, per generation and at the end).
 """
 
@@ -454,6 +454,16 @@ def optimize_schedule(
                 result["start"] = _start(cfg, space, objective)
             write_json(result_path, result)
             x0 = space.params({"eps": result["start"]["eps"]})
+            if not (resume and ckpt.exists()):  # the best so far, until a candidate beats it
+                space.schedule(
+                    x0,
+                    command=command,
+                    objective=OBJECTIVE,
+                    cost_n2=result["start"]["cost_n2"],
+                    generation=0,
+                    seeds=list(cfg.seeds),
+                    env_kwargs=env_kwargs,
+                ).save(sched_path)
             log.info(
                 "start: fixed ε %.3g, cost %.5g N² (%d parameters, %d knots)",
                 result["start"]["eps"],
@@ -470,6 +480,7 @@ def optimize_schedule(
                 resume=resume,
                 progress=progress,
                 on_generation=save_best,
+                f0=result["start"]["cost_n2"],
             )
             result["cma"] = {
                 "generations": state.generation,

@@ -106,6 +106,18 @@ def test_run_cma_minimises_and_resumes(tmp_path: Path):
             resume=True,
             progress=False,
         )
+    # a start that no candidate beats stays the best (the result is never worse than the start)
+    kept = run_cma(
+        f,
+        x0,
+        CmaSettings(budget=12, popsize=6, seed=3),
+        tmp_path / "c.pkl",
+        key,
+        progress=False,
+        f0=-1.0,
+    )
+    assert kept.best_f == -1.0 and kept.best_generation == 0
+    np.testing.assert_array_equal(kept.best_x, x0)
     for bad in ({"budget": 0}, {"budget": 5, "popsize": 1}, {"budget": 5, "seed": 0}):
         with pytest.raises(CmaError):
             CmaSettings(**bad)
@@ -210,6 +222,7 @@ def test_optimize_schedule_writes_a_schedule_that_replays_its_score(sched_run, s
     sched = GainSchedule.load(out / "schedule.json", profile=prof)
     assert len(sched) == 4 and sched.action_mode == "eps_gains"
     assert sched.source["cost_n2"] == pytest.approx(res["cma"]["best_cost_n2"], rel=1e-12)
+    assert res["cma"]["best_cost_n2"] <= res["start"]["cost_n2"]  # never worse than the start
     # the saved file is the very controller that was scored: its variance on the optimisation
     # seed is the search's best cost, and on the test seed the reported out-of-sample one
     tuner = ScheduleTuner(sched)
