@@ -306,3 +306,49 @@ def test_parallel_episodes_give_the_same_search(short_csv, tmp_path, sched_run):
     assert par["start"] == serial["start"]
     assert par["cma"]["best_cost_n2"] == serial["cma"]["best_cost_n2"]
     assert par["test"]["schedule"] == serial["test"]["schedule"]
+
+
+def test_ctrl_c_keeps_the_best_so_far_and_resumes(short_csv, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import REPO, wait_for
+
+    out = tmp_path / "run"
+    args = [
+        *("--profile", str(short_csv), "--knots", "4", "--seeds", "1", "--test-seeds", "1"),
+        *("--start-grid", "0.3", "--popsize", "4", "--env-kwargs", "dx_mm:0.048"),
+        *("--out", str(out), "--no-progress"),
+    ]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    cmd = [sys.executable, str(REPO / "train" / "optimize_schedule.py"), *args]
+    proc = subprocess.Popen([*cmd, "--budget", "400"], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        progress = out / "progress.jsonl"
+        wait_for(
+            lambda: progress.exists() and progress.read_text().count("\n") >= 1, 60, "a generation"
+        )
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "--resume" in err
+    res = json.loads((out / "result.json").read_text())
+    assert res["status"] == "interrupted"
+    done = len(progress.read_text().splitlines())
+    sched = GainSchedule.load(out / "schedule.json")
+    assert sched.source["generation"] <= done
+    r = subprocess.run(
+        [*cmd, "--budget", str(4 * (done + 1)), "--resume"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "result.json").read_text())
+    assert res["status"] == "finished" and res["cma"]["generations"] == done + 1
