@@ -26,6 +26,7 @@ Units: variances in N², forces in N; the CMA coordinates are dimensionless.
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import json
 import logging
@@ -58,10 +59,14 @@ __all__ = [
     "add_cma_arguments",
     "append_jsonl",
     "build_tuner",
+    "close_envs",
     "penalised_variance",
     "run_cma",
     "score_episode",
+    "scores_summary",
     "settings_from_args",
+    "to_dict",
+    "write_json",
 ]
 
 CHECKPOINT_FORMAT = "surftrack-cma-checkpoint/1"
@@ -152,6 +157,16 @@ def build_tuner(kind: str, doc: Mapping[str, Any]) -> Any:
 _ENVS: OrderedDict[str, Any] = OrderedDict()
 
 
+def close_envs() -> None:
+    """Close the envs this process keeps for :func:`score_episode` (also run at exit, while
+    PyBullet can still disconnect cleanly)."""
+    while _ENVS:
+        _ENVS.popitem()[1].close()
+
+
+atexit.register(close_envs)
+
+
 def _env_for(kwargs: dict[str, Any]) -> Any:
     """A cached env for these kwargs (one per profile and settings; least recently used out)."""
     prof = kwargs["profile"]
@@ -220,6 +235,7 @@ class EpisodePool:
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         if self._pool is None:
+            close_envs()
             return
         if exc_type is None:
             self._pool.shutdown(wait=True)
