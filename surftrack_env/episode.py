@@ -16,6 +16,10 @@ Rules (times in s since the start of the approach, forces in N, x in mm in {P}):
 * ``RETRACT`` (lift-off, the caller moves the tool up): → ``DONE`` ``retract_s`` after the
   retract began.
 
+Outside these rules a caller may end an episode early: :meth:`EpisodeSequencer.retract` (a stop
+request or a force limit in ``APPROACH``/``TRACK``: lift off now) and
+:meth:`EpisodeSequencer.finish` (end at once, no lift-off: a dry run that never touched).
+
 Labelling convention (one for every log): a cycle is labelled with the phase **after** its
 update, i.e. the value :meth:`~EpisodeSequencer.update` returns. The cycle on which the feed
 starts is the first ``TRACK`` cycle; the one on which x_d reaches the contact end is the first
@@ -181,4 +185,17 @@ class EpisodeSequencer:
                 self._phase = Phase.DONE
         else:
             raise RuntimeError("episode finished: call reset()")
+        return self._phase
+
+    def retract(self, t_s: float) -> Phase:
+        """End the approach or the track now, at `t_s` [s]: → ``RETRACT`` (the lift-off runs its
+        ``retract_s``); a no-op in ``RETRACT`` or ``DONE``. Returns the phase."""
+        if self._phase is Phase.APPROACH or self._phase is Phase.TRACK:
+            self._phase = Phase.RETRACT
+            self._t_retract = t_s
+        return self._phase
+
+    def finish(self) -> Phase:
+        """End the episode at once (→ ``DONE``, no lift-off). Returns the phase."""
+        self._phase = Phase.DONE
         return self._phase

@@ -87,6 +87,18 @@ def test_track_retract_done_and_reset():
     assert seq.phase is Phase.APPROACH and seq.t_contact_s is None
 
 
+def test_an_early_retract_lifts_off_then_finishes():
+    seq = _seq(retract_s=0.25)
+    _run(seq, [FD] * 3)
+    assert seq.phase is Phase.APPROACH
+    assert seq.retract(0.5) is Phase.RETRACT  # e.g. a force limit during the approach
+    assert seq.retract(0.625) is Phase.RETRACT  # a second request changes nothing
+    assert [seq.update(t, 0.0, 0.0) for t in (0.625, 0.75)] == [Phase.RETRACT, Phase.DONE]
+    assert seq.retract(1.0) is Phase.DONE
+    seq.reset()
+    assert seq.finish() is Phase.DONE and seq.done  # ended at once (a dry run)
+
+
 @pytest.mark.parametrize(
     "kw",
     [
