@@ -1,4 +1,5 @@
-"""Small shared helpers: one atomic write, one JSON/YAML sanitiser, one ``key:value`` parser.
+"""Small shared helpers: one atomic write, one JSON/YAML sanitiser, one ``key:value`` parser, one
+check of a configured number.
 
 - :func:`atomic_path` / :func:`atomic_write_bytes` / :func:`atomic_write_text`: every file the
   project writes (run folders, reports, exported policies, plots, logs) goes through these, so a
@@ -7,7 +8,9 @@
 - :func:`load_yaml`, :func:`parse_value`, :func:`parse_key_values`: YAML typing for files and for
   command-line ``key:value`` items (``train.py --hyperparams/--env-kwargs``,
   ``evaluate.py --env-kwargs``), with numbers in exponent notation (``1e-4``) read as floats as
-  YAML 1.2 does (PyYAML's YAML 1.1 would read them as strings).
+  YAML 1.2 does (PyYAML's YAML 1.1 would read them as strings);
+- :func:`positive_number`: the check of a configured quantity (finite, > 0 or ≥ 0), raising the
+  caller's error type with the caller's name of the field.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import numbers
 import os
 import re
 import tempfile
@@ -33,6 +37,7 @@ __all__ = [
     "load_yaml",
     "parse_key_values",
     "parse_value",
+    "positive_number",
     "to_jsonable",
 ]
 
@@ -198,3 +203,28 @@ def parse_key_values(
             val = {**out[key], **val}
         out[key] = val
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# configured numbers
+# ---------------------------------------------------------------------------------------------
+
+
+def positive_number(
+    name: str,
+    value: Any,
+    *,
+    allow_zero: bool = False,
+    error: type[Exception] = ValueError,
+) -> float:
+    """`value` as a float when it is a finite real number > 0 (≥ 0 with `allow_zero`).
+
+    Raises:
+        error: "`name` must be a finite number > 0, got `value`" (``≥ 0`` with `allow_zero`);
+            a string or None is not a number.
+    """
+    v = float(value) if isinstance(value, numbers.Real) else math.nan
+    if not (math.isfinite(v) and (v >= 0 if allow_zero else v > 0)):
+        bound = "≥ 0" if allow_zero else "> 0"
+        raise error(f"{name} must be a finite number {bound}, got {value!r}")
+    return v

@@ -42,6 +42,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..util import positive_number
 from .errors import DriverConfigError, SafetyStop
 
 __all__ = [
@@ -119,15 +120,9 @@ class SafetyViolation(SafetyStop):
 
 
 def _finite_positive(name: str, value: float, *, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = math.nan
-    ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
-    if not ok:
-        bound = "≥ 0" if allow_zero else "> 0"
-        raise DriverConfigError(f"{name} must be a finite number {bound}, got {value!r}")
-    return v
+    """``value`` as a float if finite and > 0 (≥ 0 with ``allow_zero``), else
+    :class:`~.errors.DriverConfigError` naming ``name``."""
+    return positive_number(name, value, allow_zero=allow_zero, error=DriverConfigError)
 
 
 @dataclass(frozen=True, slots=True)
