@@ -176,6 +176,25 @@ def check_log(path: Path, result: DriveResult) -> list[dict[str, Any]]:
     return rows
 
 
+def sim_log(
+    profile: Profile,
+    gains: ControllerGains,
+    force_d_n: float = 15.0,
+    dx_mm: float = 0.012,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
+    """The whole log of one episode of the in-process simulator (the env's cell) with fixed
+    gains."""
+    from surftrack_env.sim.cell import PolishingCell
+
+    cell = PolishingCell(profile, gains=gains, controller={"force_d_n": force_d_n, "dx_mm": dx_mm})
+    try:
+        cell.reset(seed=seed)
+        return cell.run()
+    finally:
+        cell.close()
+
+
 def sim_track_stats(
     profile: Profile,
     gains: ControllerGains,
@@ -183,22 +202,35 @@ def sim_track_stats(
     dx_mm: float = 0.012,
     seed: int = 0,
 ) -> dict[str, float]:
-    """F_n statistics of the in-process simulator (the env's cell) with fixed gains: track
-    cycles outside the trim windows, as ``DriveResult.track``."""
-    from surftrack_env.sim.cell import PolishingCell
+    """F_n statistics of the in-process simulator with fixed gains over the samples
+    ``agents.metrics`` counts (track cycles outside the trim windows), as ``DriveResult.track``."""
+    from agents.metrics import track_mask
 
-    cell = PolishingCell(profile, gains=gains, controller={"force_d_n": force_d_n, "dx_mm": dx_mm})
-    try:
-        cell.reset(seed=seed)
-        log = cell.run()
-    finally:
-        cell.close()
-    x = log["x_d_mm"]
-    keep = log["phase"] == 1
-    for lo, hi in profile.trim_windows_mm:
-        keep &= ~((x >= lo) & (x <= hi))
-    f = log["force_meas_n"][keep]
+    log = sim_log(profile, gains, force_d_n, dx_mm, seed)
+    f = log["force_meas_n"][track_mask(log, profile)]
     return {"n": int(f.size), "mean_n": float(f.mean()), "var_n2": float(f.var())}
+
+
+def check_transition_labels(
+    phase: np.ndarray, x_d_mm: np.ndarray, profile: Profile, dx_mm: float = 0.012
+) -> None:
+    """The one labelling convention (``surftrack_env.episode``: a cycle is labelled with the
+    phase after its update) in a log's ``phase`` (Phase integers) and ``x_d_mm`` columns: the
+    phases in order; the first TRACK cycle is the one on which the feed starts (it ran with
+    Δx = 0, the next one advances x_d by Δx); the first RETRACT cycle is the one on which x_d
+    reaches the contact end; a completed run's last cycle is DONE."""
+    from surftrack_env.episode import Phase
+
+    phase = np.asarray(phase)
+    assert np.all(np.diff(phase) >= 0), "phases out of order"
+    assert phase[0] == Phase.APPROACH and phase[-1] == Phase.DONE
+    assert np.count_nonzero(phase == Phase.DONE) == 1
+    first_track = int(np.argmax(phase == Phase.TRACK))
+    assert x_d_mm[first_track] == x_d_mm[first_track - 1]  # no feed yet in that cycle
+    assert abs(x_d_mm[first_track + 1] - x_d_mm[first_track] - dx_mm) < 1e-6
+    first_retract = int(np.argmax(phase == Phase.RETRACT))
+    end = profile.contact_end_mm
+    assert x_d_mm[first_retract - 1] < end <= x_d_mm[first_retract] + 1e-6
 
 
 def workspace_limits(profile: Profile, **kw: Any) -> SafetyLimits:

@@ -18,20 +18,25 @@ from _driver_fixtures import (
     GAINS,
     check_commands,
     check_log,
+    check_transition_labels,
     make_driver,
     make_schedule,
     run_driver,
     short_profile,
+    sim_log,
     sim_track_stats,
     virtual_cell,
     workspace_limits,
     write_dummy_policy,
 )
 
+from agents.metrics import track_mask
+from agents.rows import tuned_track_mask
 from surftrack_env.controller import ControllerGains
 from surftrack_env.devices import RobotFaults, SensorFaults
 from surftrack_env.driver.errors import DriverConfigError, SafetyStop
 from surftrack_env.driver.gains import FixedGains, PolicyGains, ScheduleGains
+from surftrack_env.driver.log import drive_log_columns
 from surftrack_env.driver.loop import (
     DEFAULT_P_B_WORKPIECE_M,
     LOG_COLUMNS,
@@ -283,18 +288,27 @@ def test_e2e_fixed_gains_tracks_like_the_simulator(profile, tmp_path):
         n_points = check_commands(cell, driver.limits)
     assert res.completed, (res.reason, res.detail)
     assert res.stop_sent and n_points == res.cycles
-    sim = sim_track_stats(profile, GAINS)
+    sim = sim_log(profile, GAINS)
+    sim_f = sim["force_meas_n"][track_mask(sim, profile)]
     t = res.track
-    assert t["n"] == pytest.approx(sim["n"], abs=3)
+    assert t["n"] == pytest.approx(sim_f.size, abs=3)
     assert abs(t["mean_n"] - 15.0) < 0.3
-    ratio = t["var_n2"] / sim["var_n2"]
+    ratio = t["var_n2"] / float(np.var(sim_f))
     print(
-        f"\nvirtual cell var {t['var_n2']:.5f} N², simulator {sim['var_n2']:.5f} N², ratio {ratio:.2f}"
+        f"\nvirtual cell var {t['var_n2']:.5f} N², simulator {np.var(sim_f):.5f} N², ratio {ratio:.2f}"
     )
     print(res.timing.format())
     assert 1 / VAR_FACTOR_SHORT <= ratio <= VAR_FACTOR_SHORT
     rows = check_log(log_path, res)
-    assert {r["phase"] for r in rows} == {"approach", "track", "retract"}
+    assert {r["phase"] for r in rows} == {"approach", "track", "retract", "done"}
+    # one labelling convention: the drive log and the simulated cell's log of the same run label
+    # the transition cycles alike, and agents.metrics counts in the drive log what the driver did
+    drive = drive_log_columns(rows)
+    check_transition_labels(drive["phase"], drive["x_d_mm"], profile)
+    check_transition_labels(sim["phase"], sim["x_d_mm"], profile)
+    counted = track_mask(drive, profile)
+    assert np.count_nonzero(counted) == t["n"]
+    assert drive["force_n"][counted].mean() == pytest.approx(t["mean_n"], abs=1e-6)
     z = [r["tool_z_mm"] for r in rows if r["phase"] == "retract"]
     assert z[-1] - z[0] == pytest.approx(10.0 * 0.3, abs=0.3)  # straight up at 10 mm/s, 0.3 s
     # cycle timing is reported (benchmarks/driver_cycle.py measures it), not asserted here
@@ -313,7 +327,10 @@ def test_e2e_gain_schedule_is_looked_up_at_x(profile, tmp_path):
     assert abs(res.track["mean_n"] - 15.0) < 0.3
     rows = check_log(log_path, res)
     track = [r for r in rows if r["phase"] == "track"]
-    for r in track[:: max(1, len(track) // 20)]:
+    # the first track cycle ran with Δx = 0 (the feed starts after it): looked up at its x_d
+    g = sched.at(track[0]["x_d_mm"])
+    assert track[0]["eps"] == pytest.approx(g.eps, rel=1e-6)
+    for r in track[1 :: max(1, len(track) // 20)]:
         # the gains of a cycle were looked up at x_d(n-1) = x_d(n) - Δx
         g = sched.at(r["x_d_mm"] - 0.012)
         assert r["eps"] == pytest.approx(g.eps, rel=1e-6) and r["kp"] == pytest.approx(
@@ -340,7 +357,12 @@ def test_e2e_onnx_policy_decides_every_interval(profile, tmp_path):
     n_track = sum(r["phase"] == "track" for r in rows)
     assert len(decisions) == 1 + n_track // 25
     assert all(b - a == 25 for a, b in itertools.pairwise(decisions))
-    eps = {round(r["eps"], 3) for r in rows if r["phase"] == "track"}
+    # the first decision is on the first track cycle (the feed starts after it, as in the env):
+    # that cycle ran with the initial gains (ε = 0), every later one with the policy's
+    tuned = tuned_track_mask(drive_log_columns(rows)["phase"])
+    first = next(r for r in rows if r["phase"] == "track")
+    assert first["cycle"] == decisions[0] and first["eps"] == 0.0 and not tuned[first["cycle"] - 1]
+    eps = {round(r["eps"], 3) for r, t in zip(rows, tuned, strict=True) if t}
     assert all(0.08 < e < 0.16 for e in eps)  # the policy's ε, within the declared limits
     assert abs(res.track["mean_n"] - 15.0) < 0.5
 
@@ -481,7 +503,7 @@ def test_force_limit_retracts_then_stops(profile, tmp_path):
     assert res.stop_sent and _stop_was_sent(received)
     trip = next(i for i, r in enumerate(rows) if r["flags"] & CycleFlag.FORCE_LIMIT)
     after = rows[trip:]
-    assert {r["phase"] for r in after} <= {"retract", "approach", "track"}
+    assert {r["phase"] for r in after} <= {"retract", "approach", "track", "done"}
     z = [r["tool_z_mm"] for r in after if r["phase"] == "retract"]
     assert len(z) >= 25 and np.all(np.diff(z) > 0)  # up every cycle
     assert abs(rows[-1]["fz_n"]) < 1.0  # the tool came free

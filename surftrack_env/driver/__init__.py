@@ -12,7 +12,15 @@ Layout (wire format separate from session):
 * :mod:`.safety` — :class:`~.safety.SafetyMonitor`, its limits and the typed stop reasons
   (:class:`~.safety.SafetyViolation`, a :class:`~.errors.SafetyStop`; :class:`~.safety.StopReason`).
 * :mod:`.gains` — where the gains come from: fixed, a gain schedule, an ONNX policy.
-* :mod:`.loop` — :class:`~.loop.Driver`, the 10 ms control loop on real links, and its log.
+* :mod:`.config` — :class:`~.config.DriveConfig`, what a run is (set-point, episode rules, link
+  timing, start-pose checks).
+* :mod:`.loop` — :class:`~.loop.Driver`: connect, check the start pose, the 10 ms ticks, stop and
+  close (every run-level name is importable from here).
+* :mod:`.stages` — one cycle's stages (inputs → requests to end → command → send → phase and
+  tuner, through :class:`surftrack_env.episode.EpisodeSequencer`).
+* :mod:`.log` — the per-cycle drive log (CSV through :mod:`csv`, or JSON lines) and its reader;
+  :mod:`.timing` — the run's :class:`~.timing.TimingReport`; :mod:`.realtime` — deadline
+  sleep, the frozen heap, preallocated timing samples.
 * :mod:`.cli` — ``surftrack-drive``.
 
 The device side (the Net F/T and VAL3 emulators with fault injection, and

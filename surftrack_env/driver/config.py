@@ -1,0 +1,199 @@
+"""What the driver runs: :class:`DriveConfig`, the link budget, and the cell's fixed geometry.
+
+:class:`DriveConfig` holds the paper's setting (F_d, Δx, Δt), the episode's rules (handed to
+:class:`~surftrack_env.episode.EpisodeSequencer` through :meth:`DriveConfig.episode_config`), the
+sensor and robot set-up, the link timing (docs/driver.md, "Link-timing policy") and the
+start-pose checks. Units in the names (mm, s, N, rad).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..episode import EpisodeConfig
+from ..profiles import Profile
+from ..util import positive_number
+from .errors import DriverConfigError
+
+__all__ = [
+    "DEFAULT_P_B_WORKPIECE_M",
+    "LINK_BUDGET_CYCLES",
+    "R_B_TOOL_DOWN",
+    "DriveConfig",
+]
+
+LINK_BUDGET_CYCLES = 5
+"""The link budget in control cycles (50 ms at 10 ms): how late a reply may be, how many late
+cycles in a row are absorbed (the CS9 UDP driver's anchor: it stops when the PC lags more than 5
+cycles). See docs/driver.md, "Link-timing policy"."""
+DEFAULT_P_B_WORKPIECE_M = (0.46, 0.05, 0.30)
+"""Workpiece origin {P} in the base frame [m]: the simulated cell's default placement
+(``CellConfig.p_B_workpiece_m``, checked equal by a test; the driver does not import the sim)."""
+R_B_TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
+"""The tool's orientation during a run in {B}: tool z down, tool x = base x (the cell's R_d)."""
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """What the driver runs (defaults: the paper's setting and the simulated cell's sequence).
+
+    Attributes:
+        force_d_n: desired normal force F_d [N] (> 0).
+        dx_mm: feed per cycle Δx [mm] (> 0; paper 0.012 = 1.2 mm/s).
+        dt_s: control period Δt [s] (paper 0.010).
+        p_B_workpiece_m: origin of {P} in the base frame [m].
+        ball_radius_mm: tool ball radius [mm].
+        controller_overrides: further :class:`~surftrack_env.controller.ControllerConfig` fields
+            (``state_feedback`` is always ``"commanded"``).
+        settle_s, settle_band, settle_timeout_s, approach_timeout_s, contact_fraction: the
+            approach rules of :class:`~surftrack_env.episode.EpisodeConfig` (``settle_band`` is
+            its ``settle_band_fraction``, ``contact_fraction`` its ``touchdown_fraction``)
+            [s, fraction of F_d].
+        retract_speed_mm_s, retract_s: lift-off speed [mm/s] and duration [s].
+        sensor_period_ms, sensor_filter_code: DAQ speed [ms] and filter code (4 = 15 Hz).
+        filter_settle_s: wait after setting the filter, before the bias [s].
+        bias_check_s, max_bias_residual_n: after the bias, |F| averaged over this long must be
+            below this [s, N].
+        sensor_grace_s: longest wait for a force record newer than the last one used [s].
+        state_grace_s: when the joint state looks older than ``max_state_age_s``, the longest
+            wait for a newer one before the stop [s] (the loop's own process may have been
+            descheduled while the link's reader thread held fresher states).
+        reply_timeout_s: robot link timeout during the loop [s]: how late a reply may be
+            (default: the link budget, :data:`LINK_BUDGET_CYCLES` cycles).
+        connect_timeout_s: timeout while connecting and reading the first state [s].
+        velocity_fraction: JOINT_TRAJ_PT velocity field (fraction of the joints' max speed the
+            controller may use; the safety monitor's limit by default).
+        start_tolerance_x_mm, max_start_gap_mm, tool_vertical_tol_rad: start-pose checks.
+        spin_s: busy-wait before each tick [s].
+        max_duration_s: hard limit on the loop [s]; ``None`` = from the profile
+            (:meth:`run_limit_s`), 5 s in a dry run.
+        dry_run: compute and log, send no motion command (see :mod:`.loop`).
+    """
+
+    force_d_n: float = 15.0
+    dx_mm: float = 0.012
+    dt_s: float = 0.010
+    p_B_workpiece_m: tuple[float, float, float] = DEFAULT_P_B_WORKPIECE_M
+    ball_radius_mm: float = 7.0
+    controller_overrides: dict[str, Any] = field(default_factory=dict)
+    settle_s: float = 0.5
+    settle_band: float = 0.05
+    settle_timeout_s: float = 5.0
+    approach_timeout_s: float = 3.0
+    contact_fraction: float = 0.5
+    retract_speed_mm_s: float = 10.0
+    retract_s: float = 0.3
+    sensor_period_ms: int = 10
+    sensor_filter_code: int = 4
+    filter_settle_s: float = 0.1
+    bias_check_s: float = 0.1
+    max_bias_residual_n: float = 1.0
+    sensor_grace_s: float = 0.002
+    state_grace_s: float = 0.01
+    reply_timeout_s: float | None = None
+    connect_timeout_s: float = 1.0
+    velocity_fraction: float = 0.3
+    start_tolerance_x_mm: float = 1.0
+    max_start_gap_mm: float = 10.0
+    tool_vertical_tol_rad: float = 0.035
+    spin_s: float = 0.0005
+    max_duration_s: float | None = None
+    dry_run: bool = False
+
+    def __post_init__(self) -> None:
+        positive = (
+            "force_d_n",
+            "dx_mm",
+            "dt_s",
+            "ball_radius_mm",
+            "settle_timeout_s",
+            "approach_timeout_s",
+            "retract_speed_mm_s",
+            "max_bias_residual_n",
+            "connect_timeout_s",
+            "start_tolerance_x_mm",
+            "max_start_gap_mm",
+            "tool_vertical_tol_rad",
+        )
+        non_negative = (
+            "settle_s",
+            "retract_s",
+            "filter_settle_s",
+            "bias_check_s",
+            "sensor_grace_s",
+            "state_grace_s",
+            "spin_s",
+        )
+        optional = ("reply_timeout_s", "max_duration_s")
+        for names, allow_zero in ((positive, False), (non_negative, True), (optional, False)):
+            for name in names:
+                v = getattr(self, name)
+                if v is not None or name not in optional:
+                    positive_number(
+                        f"DriveConfig.{name}", v, allow_zero=allow_zero, error=DriverConfigError
+                    )
+        if not 0 < self.settle_band < 1 or not 0 < self.contact_fraction < 1:
+            raise DriverConfigError("settle_band and contact_fraction must be in (0, 1)")
+        if not 0 < self.velocity_fraction <= 1:
+            raise DriverConfigError(
+                f"velocity_fraction must be in (0, 1], got {self.velocity_fraction!r}"
+            )
+        if self.sensor_grace_s >= self.dt_s:
+            raise DriverConfigError("sensor_grace_s must be shorter than the cycle dt_s")
+        pw = tuple(float(v) for v in self.p_B_workpiece_m)
+        if len(pw) != 3 or not all(math.isfinite(v) for v in pw):
+            raise DriverConfigError(f"p_B_workpiece_m must be 3 finite values [m], got {pw}")
+        object.__setattr__(self, "p_B_workpiece_m", pw)
+        if "state_feedback" in self.controller_overrides:
+            raise DriverConfigError(
+                "the driver always uses state_feedback='commanded' (see controller.py); "
+                "remove it from controller_overrides"
+            )
+        for owned in ("p_B_workpiece_m", "dt_s", "force_d_n", "dx_mm", "ball_radius_mm"):
+            if owned in self.controller_overrides:
+                raise DriverConfigError(
+                    f"controller option {owned!r} is a DriveConfig field; set it there"
+                )
+
+    @property
+    def reply_budget_s(self) -> float:
+        """How late a motion reply may be [s]: ``reply_timeout_s``, else the link budget."""
+        return self.reply_timeout_s or LINK_BUDGET_CYCLES * self.dt_s
+
+    def run_limit_s(self, profile: Profile) -> float:
+        """The loop's hard time limit [s]: ``max_duration_s``; else 5 s in a dry run, else the
+        approach and settle timeouts + the track time (contact range and start tolerance at Δx
+        per Δt) + the retract + 5 s."""
+        if self.max_duration_s is not None:
+            return self.max_duration_s
+        if self.dry_run:
+            return 5.0
+        track_mm = profile.contact_end_mm - profile.contact_start_mm + self.start_tolerance_x_mm
+        track_s = track_mm / (self.dx_mm / self.dt_s)
+        return self.approach_timeout_s + self.settle_timeout_s + track_s + self.retract_s + 5.0
+
+    def episode_config(self, profile: Profile) -> EpisodeConfig:
+        """The sequencer's rules for a run on ``profile``. In a dry run the approach timeout is
+        the run's limit (:meth:`run_limit_s`): the run ends first, so the approach never times
+        out (the arm does not move)."""
+        return EpisodeConfig(
+            force_d_n=self.force_d_n,
+            contact_end_mm=profile.contact_end_mm,
+            settle_s=self.settle_s,
+            settle_timeout_s=self.settle_timeout_s,
+            approach_timeout_s=self.run_limit_s(profile)
+            if self.dry_run
+            else self.approach_timeout_s,
+            retract_s=self.retract_s,
+            touchdown_fraction=self.contact_fraction,
+            settle_band_fraction=self.settle_band,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able copy (for the log header)."""
+        return dataclasses.asdict(self)
