@@ -3,8 +3,9 @@
 **Gain schedule** (:func:`export_schedule`): the target profile's CAD is known ahead, so the
 deterministic policy is rolled out once in the simulator on it — ``gym.make("SurfTrack-v0",
 **training env_kwargs, profile=target, randomize=False)`` (plus the caller's overrides, e.g. the
-cell's F_d and Δx) — the gains it applied are read from ``env.unwrapped.episode_log()`` (track
-phase less its first row, which is the approach's last cycle: x_d_mm, eps, kp, ki, kd), reduced to a table on a regular x grid, optionally smoothed,
+cell's F_d and Δx) — the gains it applied are read from ``env.unwrapped.episode_log()`` (x_d_mm,
+eps, kp, ki, kd of the track cycles run under the policy's gains,
+:func:`agents.rows.tuned_track_mask`), reduced to a table on a regular x grid, optionally smoothed,
 bounded to the declared limits and written with :meth:`GainSchedule.save`. A roll-out that ends in
 a safety termination is refused: its schedule would stop mid-part.
 
@@ -47,7 +48,7 @@ from surftrack_env.util import atomic_write_bytes, atomic_write_text, to_jsonabl
 from .controllers import env_spaces
 from .onnx_policy import INPUT_NAME, MIN_OPSET, OUTPUT_NAME, SIDECAR_SCHEMA, OnnxPolicy, sha256_file
 from .rollout import run_episode
-from .rows import TRACK_PHASE
+from .rows import tuned_track_mask
 from .sb3_tuner import REQUIRED_ENV_KEYS, ModelLoadError, SB3Tuner, _read_config, load_sb3_tuner
 from .schedule import SMOOTHING_METHODS, GainSchedule
 
@@ -261,10 +262,7 @@ def export_schedule(
                 "would stop mid-part — check the model and the cell settings on this profile"
             )
         lg = res.log
-        track = lg["phase"] == TRACK_PHASE
-        # the first track row is the last cycle of the approach (the cell labels a cycle after
-        # running it): it ran with the reset gains and Δx = 0, before the policy's first decision
-        track[np.argmax(track)] = False
+        track = tuned_track_mask(lg["phase"])
         if np.count_nonzero(track) < 2:
             raise ExportError(f"the roll-out on {profile!r} has no tracking phase to tabulate")
         prof = base.profile

@@ -8,6 +8,8 @@ once.
 
 :data:`TRACK_PHASE` is the value of the log's ``phase`` column during tracking
 (:attr:`surftrack_env.episode.Phase.TRACK`); every statistic counts only those samples.
+:func:`tuned_track_mask` selects the track cycles that ran under a tuner's gains (what a gain
+schedule tabulates).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from surftrack_env.episode import Phase
 
@@ -26,10 +30,26 @@ __all__ = [
     "TRACK_PHASE",
     "EpisodeMetrics",
     "ResultRow",
+    "tuned_track_mask",
 ]
 
 #: ``log["phase"]`` of the track phase (approach 0, track 1, retract 2, done 3).
 TRACK_PHASE: Phase = Phase.TRACK
+
+
+def tuned_track_mask(phase: np.ndarray) -> np.ndarray:
+    """Boolean mask of the track cycles that ran with the feed on, under the tuner's gains:
+    every cycle labelled ``TRACK`` but the first.
+
+    By the one labelling convention (:mod:`surftrack_env.episode`: a cycle is labelled with the
+    phase after its update, in the simulated cell's log and the driver's alike) the first
+    ``TRACK`` cycle is the one on which the approach settled and the feed starts: it ran as the
+    approach did (Δx = 0, the approach's gains), before the tuner's first decision.
+    """
+    track = np.asarray(phase) == TRACK_PHASE
+    if track.any():
+        track[np.argmax(track)] = False
+    return track
 
 
 @dataclass(frozen=True)

@@ -137,6 +137,27 @@ def test_touchdown_uses_conservative_gains_then_the_initial_action(short_profile
     env.close()
 
 
+def test_the_first_track_cycle_ran_as_the_approach_did(short_profile):
+    """The labelling convention (the phase after the cycle's update): the cycle on which the feed
+    starts is the first TRACK one, with the approach's gains and Δx = 0; a gain schedule
+    tabulates only the cycles after it (agents.rows.tuned_track_mask)."""
+    from agents.rows import tuned_track_mask
+
+    env = SurfTrackEnv(profile=short_profile, initial_eps=0.12, approach_kp_scale=0.5)
+    env.reset(seed=0)
+    env.step(np.full(env.action_space.shape, -0.2, dtype=np.float32))
+    log = env.episode_log()
+    track = np.flatnonzero(log["phase"] == 1)
+    first = track[0]
+    assert log["kp"][first] == pytest.approx(1.88 * 0.5) and log["eps"][first] == 0.0
+    assert log["x_d_mm"][first] == log["x_d_mm"][first - 1]  # no feed in that cycle
+    tuned = tuned_track_mask(log["phase"])
+    assert np.array_equal(np.flatnonzero(tuned), track[1:])
+    g = env.cell.gains
+    assert np.allclose(log["eps"][tuned], g.eps) and np.allclose(log["kp"][tuned], g.kp)
+    env.close()
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
