@@ -11,6 +11,8 @@ speak exactly the same bytes.
   :class:`~.val3.KinematicRobot`.
 * :mod:`.virtual_cell` — ``surftrack-virtual-cell``: the PyBullet cell served behind both (the
   only module here that imports the simulator).
+* :mod:`.service` — :class:`~.service.ThreadedService`, the lifecycle the three share
+  (``start()``/``close()``, a stop event, joined threads, ``with``).
 """
 
 from __future__ import annotations

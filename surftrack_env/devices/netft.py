@@ -40,6 +40,7 @@ from ..driver.rdt import (
     decode_request,
     encode_record,
 )
+from .service import ThreadedService
 
 __all__ = ["NETFT_PORT", "NetFTServer", "SensorFaults", "WrenchSource"]
 
@@ -99,7 +100,7 @@ class SensorFaults:
             raise DriverConfigError(f"status_word must fit a u32, got {self.status_word}")
 
 
-class NetFTServer:
+class NetFTServer(ThreadedService):
     """Emulates an OptoForce / OnRobot HEX Ethernet DAQ (ATI Net F/T RDT over UDP).
 
     Obeys STOP, START (0x0002; 0x0003 buffered and 0x0004 multi-unit are served as plain START,
@@ -166,6 +167,7 @@ class NetFTServer:
         RdtRecord.from_wrench(
             1, 0, 0, (0.0,) * 6, counts_per_n=counts_per_n, counts_per_nm=counts_per_nm
         )
+        super().__init__()
         self._bind = bind
         self._source = source or _zero_wrench
         self.counts_per_n = float(counts_per_n)
@@ -175,8 +177,6 @@ class NetFTServer:
         self.lifetime_s = lifetime_s
         self._rng = random.Random(seed)
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._sock: socket.socket | None = None
         # Device state (guarded by _lock where read from other threads).
         self._period_ms = period_ms
@@ -197,37 +197,21 @@ class NetFTServer:
 
     def start(self) -> NetFTServer:
         """Bind and start the server thread (idempotent)."""
-        if self._thread is not None:
+        if self.started:
             return self
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(self._bind)
         sock.setblocking(False)
         self._sock = sock
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="NetFTServer", daemon=True)
-        self._thread.start()
+        self._start_threads((self._run, "NetFTServer"))
         return self
 
     def close(self) -> None:
         """Stop the thread and close the socket."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._stop_threads()
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-
-    def __enter__(self) -> NetFTServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @property
-    def running(self) -> bool:
-        """Whether the server thread is alive (``False`` after close or ``lifetime_s``)."""
-        return self._thread is not None and self._thread.is_alive()
 
     @property
     def address(self) -> tuple[str, int]:

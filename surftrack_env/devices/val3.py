@@ -18,13 +18,14 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import functools
 import logging
 import math
 import select
 import socket
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -48,6 +49,7 @@ from ..driver.simple_message import (
     TriState,
     encode_message,
 )
+from .service import ThreadedService
 
 __all__ = [
     "MOTION_PORT",
@@ -253,7 +255,7 @@ class _QueuedPoint:
     received_s: float  # time.monotonic() when it was queued
 
 
-class SimpleMessageServer:
+class SimpleMessageServer(ThreadedService):
     """The Stäubli VAL3 ROS-Industrial server side, over two TCP ports.
 
     * Motion port: JOINT_TRAJ_PT service requests, one reply each. A point is queued (10 slots,
@@ -338,9 +340,9 @@ class SimpleMessageServer:
         self.faults = faults or RobotFaults()
         self.lifetime_s = lifetime_s
         self.io_timeout_s = io_timeout_s
+        super().__init__()
         self._host = host
         self._ports = (motion_port, state_port)
-        self._stop = threading.Event()
         self._lock = threading.RLock()
         self._queue_cv = threading.Condition(self._lock)
         self._queue: collections.deque[_QueuedPoint] = collections.deque()
@@ -352,7 +354,6 @@ class SimpleMessageServer:
         self._error_code = 0
         self._conns: dict[str, socket.socket | None] = {"motion": None, "state": None}
         self._listeners: dict[str, socket.socket] = {}
-        self._threads: list[threading.Thread] = []
         self._state_garbage_sent = False
         self._requests = 0
         self._replies = 0
@@ -364,9 +365,8 @@ class SimpleMessageServer:
 
     def start(self) -> SimpleMessageServer:
         """Bind both ports and start the threads (idempotent)."""
-        if self._threads:
+        if self.started:
             return self
-        self._stop.clear()
         for name, port in zip(("motion", "state"), self._ports, strict=True):
             lst = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             lst.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -375,14 +375,11 @@ class SimpleMessageServer:
             lst.settimeout(_POLL_S)
             self._listeners[name] = lst
         self._deadline = math.inf if self.lifetime_s is None else time.monotonic() + self.lifetime_s
-        for target, name in (
-            (self._motion_loop, "SM-motion"),
-            (self._state_loop, "SM-state"),
+        self._start_threads(
+            (functools.partial(self._accept_loop, "motion", self._serve_motion), "SM-motion"),
+            (functools.partial(self._accept_loop, "state", self._serve_state), "SM-state"),
             (self._executor_loop, "SM-executor"),
-        ):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            t.start()
-            self._threads.append(t)
+        )
         return self
 
     def close(self) -> None:
@@ -391,28 +388,15 @@ class SimpleMessageServer:
         self._drop_session("server closing")
         with self._queue_cv:
             self._queue_cv.notify_all()
-        for t in self._threads:
-            t.join(timeout=2.0)
-        self._threads = []
+        self._stop_threads()
         for lst in self._listeners.values():
             lst.close()
         self._listeners = {}
-
-    def __enter__(self) -> SimpleMessageServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def _address(self, name: str) -> tuple[str, int]:
         if name not in self._listeners:
             raise DriverConfigError("SimpleMessageServer is not started; call start() or `with`")
         return self._listeners[name].getsockname()[:2]
-
-    @property
-    def running(self) -> bool:
-        """Whether the server threads are alive (``False`` after close or ``lifetime_s``)."""
-        return any(t.is_alive() for t in self._threads)
 
     @property
     def motion_address(self) -> tuple[str, int]:
@@ -547,13 +531,14 @@ class SimpleMessageServer:
             self._drop_session(f"{name} socket: {reason}")
         conn.close()
 
-    def _motion_loop(self) -> None:
+    def _accept_loop(self, name: str, serve: Callable[[socket.socket], str]) -> None:
+        """One socket's thread: accept a client, serve it until it goes, release it, again."""
         while self._running():
-            conn = self._accept("motion")
+            conn = self._accept(name)
             if conn is None:
                 return
-            reason = self._serve_motion(conn)
-            self._release("motion", conn, reason)
+            reason = serve(conn)
+            self._release(name, conn, reason)
 
     def _serve_motion(self, conn: socket.socket) -> str:
         framer = MessageFramer()
@@ -695,14 +680,6 @@ class SimpleMessageServer:
                     self.counters["robot_refusals"] += 1
                     self._error_code = 1
                     self._queue.clear()
-
-    def _state_loop(self) -> None:
-        while self._running():
-            conn = self._accept("state")
-            if conn is None:
-                return
-            reason = self._serve_state(conn)
-            self._release("state", conn, reason)
 
     def _serve_state(self, conn: socket.socket) -> str:
         joint_period = 1.0 / self.joint_rate_hz

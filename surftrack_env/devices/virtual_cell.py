@@ -77,6 +77,7 @@ from ..driver.realtime import TimingRecorder, freeze_gc, set_realtime_priority, 
 from ..experiments import EXPERIMENTS
 from ..profiles import Profile, get_profile
 from .netft import NETFT_PORT, NetFTServer
+from .service import ThreadedService
 from .val3 import MOTION_PORT, STATE_PORT, SimpleMessageServer
 
 __all__ = ["VirtualCell", "VirtualCellPorts", "VirtualRobot", "main"]
@@ -160,7 +161,7 @@ class VirtualCellPorts:
         }
 
 
-class VirtualCell:
+class VirtualCell(ThreadedService):
     """The simulated cell served over the real protocols in real time (module docstring).
 
     Args:
@@ -232,6 +233,7 @@ class VirtualCell:
         self.max_catchup_ticks = max_catchup_ticks
         self.reset_on_disconnect = reset_on_disconnect
         self.lifetime_s = lifetime_s
+        super().__init__()
         self.robot = VirtualRobot(self.cell.q_start)
         self._published = np.zeros(6)
         self._lock = threading.Lock()
@@ -259,8 +261,6 @@ class VirtualCell:
             record_limit=record_limit,
         )
         self.freeze_gc = freeze_gc
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._timing = TimingRecorder(("lateness", "busy"))
         self._gc_count = [0, 0, 0]  # collections per generation while serving
         self._gc_max_s = 0.0
@@ -277,7 +277,7 @@ class VirtualCell:
 
     def start(self) -> VirtualCell:
         """Build the world at the start pose, bind the servers and start the physics thread."""
-        if self._thread is not None:
+        if self.started:
             return self
         self._reset_world()
         self.sensor_server.start()
@@ -285,34 +285,18 @@ class VirtualCell:
         if self.freeze_gc:
             freeze_gc()
         gc.callbacks.append(self._gc_watch)
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="VirtualCell-physics", daemon=True)
-        self._thread.start()
+        self._start_threads((self._run, "VirtualCell-physics"))
         log.info("virtual cell on %s (profile %s)", self.ports, self.profile.name)
         return self
 
     def close(self) -> None:
         """Stop the physics thread and both servers (idempotent)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+        self._stop_threads()
         with contextlib.suppress(ValueError):
             gc.callbacks.remove(self._gc_watch)
         self.robot_server.close()
         self.sensor_server.close()
         self.cell.close()
-
-    def __enter__(self) -> VirtualCell:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @property
-    def running(self) -> bool:
-        """Whether the physics thread is alive."""
-        return self._thread is not None and self._thread.is_alive()
 
     @property
     def ports(self) -> VirtualCellPorts:
