@@ -10,17 +10,20 @@ check of a configured number.
   ``evaluate.py --env-kwargs``), with numbers in exponent notation (``1e-4``) read as floats as
   YAML 1.2 does (PyYAML's YAML 1.1 would read them as strings);
 - :func:`positive_number`: the check of a configured quantity (finite, > 0 or ≥ 0), raising the
-  caller's error type with the caller's name of the field.
+  caller's error type with the caller's name of the field;
+- :func:`configure_logging`: the command lines' log lines on stderr.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import math
 import numbers
 import os
 import re
+import sys
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -34,6 +37,7 @@ __all__ = [
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_text",
+    "configure_logging",
     "load_yaml",
     "parse_key_values",
     "parse_value",
@@ -228,3 +232,29 @@ def positive_number(
         bound = "≥ 0" if allow_zero else "> 0"
         raise error(f"{name} must be a finite number {bound}, got {value!r}")
     return v
+
+
+# ---------------------------------------------------------------------------------------------
+# logging of the command lines
+# ---------------------------------------------------------------------------------------------
+
+
+def configure_logging(
+    level: str | int = "INFO", *, timestamps: bool = True, datefmt: str | None = None
+) -> None:
+    """:func:`logging.basicConfig` on stderr with the project's line
+    ``[asctime ]LEVEL logger: message``.
+
+    Args:
+        level: a level name (any case; an unknown one means INFO) or number.
+        timestamps: start each line with the time (``datefmt``, default logging's).
+    """
+    if isinstance(level, str):
+        level = getattr(logging, level.upper(), logging.INFO)
+    fmt = "%(levelname)s %(name)s: %(message)s"
+    logging.basicConfig(
+        level=level,
+        format=f"%(asctime)s {fmt}" if timestamps else fmt,
+        datefmt=datefmt,
+        stream=sys.stderr,
+    )

@@ -222,10 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     failed, 2 bad input, 130 interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
+    from surftrack_env.util import configure_logging
+
+    configure_logging(logging.DEBUG if args.verbose else logging.INFO, timestamps=False)
     if args.list:
         _print_list()
         return 0

@@ -27,6 +27,7 @@ from agents.sb3_tuner import ModelLoadError
 from agents.schedule import SMOOTHING_METHODS, ScheduleError
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import ProfileError, get_profile
+from surftrack_env.util import configure_logging
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,10 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 2 bad input, 1 export failure)."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(logging.DEBUG if args.verbose else logging.INFO, timestamps=False)
     argv_used = sys.argv[1:] if argv is None else argv
     command = shlex.join(["surftrack-export", *argv_used])
     overrides = {

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.sb3_factory import ALGOS, TrainConfigError
-from surftrack_env.util import ConfigValueError, parse_key_values
+from surftrack_env.util import ConfigValueError, configure_logging, parse_key_values
 
 log = logging.getLogger("train")
 
@@ -148,11 +148,7 @@ def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:
 
 
 def _setup_logging(level: str, verbose: int) -> None:
-    logging.basicConfig(
-        level=getattr(logging, level.upper(), logging.INFO),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        datefmt="%H:%M:%S",
-    )
+    configure_logging(level, datefmt="%H:%M:%S")
     if verbose < 2:  # per-episode messages of the env (terminations) stay out of the console
         logging.getLogger("surftrack_env").setLevel(logging.WARNING)
 

@@ -76,6 +76,7 @@ from ..driver.rdt import cutoff_for_filter_code
 from ..driver.realtime import TimingRecorder, freeze_gc, set_realtime_priority, sleep_until
 from ..experiments import EXPERIMENTS
 from ..profiles import Profile, get_profile
+from ..util import configure_logging
 from .netft import NETFT_PORT, NetFTServer
 from .service import ThreadedService
 from .val3 import MOTION_PORT, STATE_PORT, SimpleMessageServer
@@ -566,11 +567,7 @@ def build_cell_config(args: argparse.Namespace) -> Any:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``surftrack-virtual-cell``."""
     args = _parser().parse_args(argv)
-    logging.basicConfig(
-        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    configure_logging(str(args.log_level))
     sys.setswitchinterval(0.0005)  # the physics thread shares the GIL with the server threads
     try:
         profile = get_profile(args.profile)

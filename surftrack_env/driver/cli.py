@@ -36,6 +36,7 @@ from typing import Any
 
 from ..controller import ControllerGains
 from ..profiles import Profile, ProfileError, get_profile
+from ..util import configure_logging
 from .errors import DriverConfigError
 from .gains import FixedGains, GainSource, PolicyGains, ScheduleGains
 from .loop import DEFAULT_P_B_WORKPIECE_M, DriveConfig, Driver
@@ -318,11 +319,7 @@ def _confirm(args: argparse.Namespace) -> bool:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``surftrack-drive``."""
     args = _parser().parse_args(argv)
-    logging.basicConfig(
-        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    configure_logging(str(args.log_level))
     try:
         driver = build_driver(args)
     except UsageError as exc:

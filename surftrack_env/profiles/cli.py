@@ -10,6 +10,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from ..util import configure_logging
 from .sets import _SET_SEEDS, get_profile, load_profile_set, write_sets
 
 logger = logging.getLogger(__name__)
@@ -26,7 +27,7 @@ def main(argv: Iterable[str] | None = None) -> int:
     g.add_argument("--verify", action="store_true", help="check the committed sets' checksums")
     g.add_argument("--show", metavar="SPEC", help="print a summary of a profile")
     args = ap.parse_args(list(argv) if argv is not None else None)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    configure_logging(logging.INFO, timestamps=False)
     if args.write_sets:
         for p in write_sets():
             logger.info("manifest %s", p)
