@@ -25,8 +25,8 @@ numpy and onnxruntime. A test checks ``sys.modules`` in a fresh interpreter.
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -37,6 +37,7 @@ import numpy as np
 
 from surftrack_env.controller import ControllerGains
 from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
+from surftrack_env.util import read_json
 
 log = logging.getLogger(__name__)
 
@@ -319,12 +320,7 @@ class OnnxPolicy:
         """Load ``path`` (.onnx) with its sidecar (default: same stem, ``.json``)."""
         path = Path(path)
         side = Path(sidecar) if sidecar is not None else path.with_suffix(".json")
-        try:
-            doc = json.loads(side.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise OnnxPolicyError("(sidecar)", f"cannot read {side}: {exc}") from None
-        except json.JSONDecodeError as exc:
-            raise OnnxPolicyError("(sidecar)", f"{side} is not valid JSON: {exc}") from None
+        doc = read_json(side, functools.partial(OnnxPolicyError, "(sidecar)"))
         try:
             return cls(path, doc, intra_op_threads=intra_op_threads)
         except OnnxPolicyError as exc:

@@ -35,6 +35,7 @@ Every gain in a schedule lies within the declared limits (:class:`~surftrack_env
 from __future__ import annotations
 
 import bisect
+import functools
 import json
 import logging
 import math
@@ -48,7 +49,7 @@ import numpy as np
 from surftrack_env.controller import ControllerGains
 from surftrack_env.profiles import Profile, get_profile
 from surftrack_env.tuning import ACTION_MODES, TuningLimits
-from surftrack_env.util import atomic_write_text
+from surftrack_env.util import atomic_write_text, read_json
 
 log = logging.getLogger(__name__)
 
@@ -517,12 +518,7 @@ class GainSchedule:
                 disagrees with the JSON table.
         """
         path = Path(path)
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ScheduleError("(file)", f"cannot read {path}: {exc}") from None
-        except json.JSONDecodeError as exc:
-            raise ScheduleError("(file)", f"{path} is not valid JSON: {exc}") from None
+        doc = read_json(path, functools.partial(ScheduleError, "(file)"))
         try:
             sched = cls.from_dict(doc)
         except ScheduleError as exc:

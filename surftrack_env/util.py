@@ -5,6 +5,7 @@ check of a configured number.
   project writes (run folders, reports, exported policies, plots, logs) goes through these, so a
   reader never sees a half-written file;
 - :func:`to_jsonable`: the one conversion of results and configurations to plain JSON/YAML types;
+  :func:`read_json`: a JSON document read with the caller's error for a missing or broken file;
 - :func:`load_yaml`, :func:`parse_value`, :func:`parse_key_values`: YAML typing for files and for
   command-line ``key:value`` items (``train.py --hyperparams/--env-kwargs``,
   ``evaluate.py --env-kwargs``), with numbers in exponent notation (``1e-4``) read as floats as
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import logging
 import math
 import numbers
@@ -25,7 +27,7 @@ import os
 import re
 import sys
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +44,7 @@ __all__ = [
     "parse_key_values",
     "parse_value",
     "positive_number",
+    "read_json",
     "to_jsonable",
 ]
 
@@ -133,6 +136,22 @@ def to_jsonable(v: Any) -> Any:
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return to_jsonable({f.name: getattr(v, f.name) for f in dataclasses.fields(v)})
     return str(v)
+
+
+def read_json(path: str | os.PathLike[str], fail: Callable[[str], Exception]) -> Any:
+    """The JSON document in `path` (UTF-8).
+
+    Raises:
+        Exception: ``fail(message)`` when the file cannot be read ("cannot read PATH: …") or is
+            not JSON ("PATH is not valid JSON: …").
+    """
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise fail(f"cannot read {p}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise fail(f"{p} is not valid JSON: {exc}") from None
 
 
 # ---------------------------------------------------------------------------------------------
