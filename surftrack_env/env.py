@@ -85,6 +85,12 @@ class EnvError(ValueError):
     """Invalid environment argument or action."""
 
 
+def _check_range(name: str, value: float, low: float, high: float, unit: str = "") -> None:
+    """EnvError naming the keyword unless ``low <= value <= high`` (NaN fails)."""
+    if not (low <= value <= high):
+        raise EnvError(f"{name} must be in [{low:g}, {high:g}]{unit}, got {value}")
+
+
 def paper_settings(name: str) -> tuple[float, ControllerGains]:
     """(F_d [N], base gains) of the paper's experiment `name` ('exp1' or 'exp2')."""
     if name not in EXPERIMENTS:
@@ -164,22 +170,16 @@ class SurfTrackEnv(gym.Env):
         if realism not in REALISMS:
             raise EnvError(f"realism must be one of {REALISMS}, got {realism!r}")
         self.realism = realism
-        if force_d_n is not None and not (0.5 <= force_d_n <= 100.0):
-            raise EnvError(f"force_d_n must be in [0.5, 100] N, got {force_d_n}")
-        if not (0.0 <= dx_mm <= 0.2):
-            raise EnvError(f"dx_mm must be in [0, 0.2] mm per cycle, got {dx_mm}")
-        if not (1.2 <= force_limit_factor <= 10.0):
-            raise EnvError(f"force_limit_factor must be in [1.2, 10], got {force_limit_factor}")
-        if not (0.01 <= contact_loss_s <= 10.0):
-            raise EnvError(f"contact_loss_s must be in [0.01, 10] s, got {contact_loss_s}")
-        if not (0.0 <= smooth_weight <= 100.0) or not (0.0 <= termination_penalty <= 1e6):
-            raise EnvError("smooth_weight must be in [0, 100] and termination_penalty in [0, 1e6]")
-        if not (1.0 <= force_cost_cap <= 1e6):
-            raise EnvError(f"force_cost_cap must be in [1, 1e6], got {force_cost_cap}")
-        if not (0.1 <= approach_kp_scale <= 1.0):
-            raise EnvError(f"approach_kp_scale must be in [0.1, 1], got {approach_kp_scale}")
-        if not (0.0 <= initial_eps <= 1.0):
-            raise EnvError(f"initial_eps must be in [0, 1], got {initial_eps}")
+        if force_d_n is not None:
+            _check_range("force_d_n", force_d_n, 0.5, 100.0, " N")
+        _check_range("dx_mm", dx_mm, 0.0, 0.2, " mm per cycle")
+        _check_range("force_limit_factor", force_limit_factor, 1.2, 10.0)
+        _check_range("contact_loss_s", contact_loss_s, 0.01, 10.0, " s")
+        _check_range("smooth_weight", smooth_weight, 0.0, 100.0)
+        _check_range("termination_penalty", termination_penalty, 0.0, 1e6)
+        _check_range("force_cost_cap", force_cost_cap, 1.0, 1e6)
+        _check_range("approach_kp_scale", approach_kp_scale, 0.1, 1.0)
+        _check_range("initial_eps", initial_eps, 0.0, 1.0)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise EnvError(f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}")
         self.profile_spec = profile
