@@ -173,26 +173,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         hyperparams = parse_key_values(args.hyperparams, "--hyperparams")
         env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
+        # what a training and a search read alike from the command line
+        shared = {
+            "hyperparams_file": args.conf_file,
+            "hyperparams": hyperparams,
+            "env_kwargs": env_kwargs,
+            "n_envs": args.n_envs,
+            "seed": args.seed,
+            "eval_profiles": args.eval_profiles,
+            "n_eval_episodes": args.n_eval_episodes,
+            "device": args.device,
+        }
         if args.optimize:
-            return _optimize(args, hyperparams, env_kwargs)
+            return _optimize(args, shared)
         from agents.training import TrainRequest, train
 
         result = train(
             TrainRequest(
                 algo=args.algo,
-                hyperparams_file=args.conf_file,
-                hyperparams=hyperparams,
-                env_kwargs=env_kwargs,
+                **shared,
                 n_timesteps=args.timesteps,
-                n_envs=args.n_envs,
-                seed=args.seed,
                 log_folder=args.log_folder,
                 resume=args.resume,
                 eval_freq=args.eval_freq,
-                n_eval_episodes=args.n_eval_episodes,
-                eval_profiles=args.eval_profiles,
                 save_freq=args.save_freq,
-                device=args.device,
                 progress_bar=not args.no_progress_bar,
                 verbose=args.verbose,
                 command=command,
@@ -209,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_INTERRUPTED if result.interrupted else 0
 
 
-def _optimize(args: argparse.Namespace, hyperparams: dict, env_kwargs: dict) -> int:
+def _optimize(args: argparse.Namespace, shared: dict[str, Any]) -> int:
     from agents.hpo import HPORequest, optimize
 
     if args.resume is not None:
@@ -218,10 +222,7 @@ def _optimize(args: argparse.Namespace, hyperparams: dict, env_kwargs: dict) -> 
         optimize(
             HPORequest(
                 algo=args.algo or "ppo",
-                hyperparams_file=args.conf_file,
-                hyperparams=hyperparams,
-                env_kwargs=env_kwargs,
-                n_envs=args.n_envs,
+                **shared,
                 n_trials=args.n_trials,
                 max_total_trials=args.max_total_trials,
                 trial_timesteps=args.trial_timesteps,
@@ -232,10 +233,6 @@ def _optimize(args: argparse.Namespace, hyperparams: dict, env_kwargs: dict) -> 
                 sampler=args.sampler,
                 pruner=args.pruner,
                 n_startup_trials=args.n_startup_trials,
-                eval_profiles=args.eval_profiles,
-                n_eval_episodes=args.n_eval_episodes,
-                seed=args.seed,
-                device=args.device,
             )
         )
     except KeyboardInterrupt:
