@@ -41,14 +41,13 @@ from .sb3_factory import (
     TrainConfigError,
     TrainSpec,
     build_model,
-    check_profile_use,
+    checked_env_kwargs,
     close_vec_env,
     dump_yaml,
     get_algo,
     load_hyperparams,
     make_eval_env,
     make_train_env,
-    resolve_env_kwargs,
     resolve_spec,
 )
 
@@ -260,11 +259,8 @@ def optimize(req: HPORequest) -> optuna.Study:
     base = resolve_spec(
         algo, block, req.hyperparams, req.env_kwargs, req.trial_timesteps, req.n_envs
     )
-    check_profile_use(base.env_kwargs.get("profile", "exp1"), "train")
-    env_kwargs = resolve_env_kwargs(base.env_kwargs)
     profiles = list(req.eval_profiles or DEFAULT_EVAL_PROFILES)
-    for prof in profiles:
-        check_profile_use(prof, "eval")
+    env_kwargs = checked_env_kwargs(base.env_kwargs, profiles)
     n_eval = req.n_eval_episodes or len(profiles)
     full_budget = int(block.get("n_timesteps", req.trial_timesteps))
     base_block = {**block, **req.hyperparams}

@@ -79,6 +79,7 @@ __all__ = [
     "atomic_write_text",
     "build_model",
     "check_profile_use",
+    "checked_env_kwargs",
     "close_vec_env",
     "default_hyperparams_path",
     "dump_yaml",
@@ -659,6 +660,24 @@ def check_profile_use(spec: Any, purpose: str) -> None:
                 f"profile {spec!r} is a copy of a {kind} profile (same sha256); {purpose} must "
                 "never use it"
             )
+
+
+def checked_env_kwargs(
+    env_kwargs: Mapping[str, Any], eval_profiles: Sequence[Any] = ()
+) -> dict[str, Any]:
+    """A training's env kwargs, checked before anything is built: the training profile may be
+    trained on and each of ``eval_profiles`` used for model selection
+    (:func:`check_profile_use`), and the env accepts the kwargs (:func:`resolve_env_kwargs`,
+    whose result is returned).
+
+    Raises:
+        HyperparameterError: a reserved profile, an unknown keyword or a refused value.
+    """
+    check_profile_use(env_kwargs.get("profile", "exp1"), "train")
+    out = resolve_env_kwargs(env_kwargs)
+    for prof in eval_profiles:
+        check_profile_use(prof, "eval")
+    return out
 
 
 def _env_factory(env_kwargs: dict[str, Any], in_subprocess: bool) -> Callable[[], gym.Env]:

@@ -54,14 +54,13 @@ from .sb3_factory import (
     TrainConfigError,
     TrainSpec,
     build_model,
-    check_profile_use,
+    checked_env_kwargs,
     close_vec_env,
     dump_yaml,
     get_algo,
     load_hyperparams,
     make_eval_env,
     make_train_env,
-    resolve_env_kwargs,
     resolve_spec,
 )
 
@@ -407,11 +406,7 @@ def _plan(req: TrainRequest) -> _Plan:
         )
         seed = int(req.seed if req.seed is not None else 0)
         profiles = list(req.eval_profiles or DEFAULT_EVAL_PROFILES)
-    check_profile_use(spec.env_kwargs.get("profile", "exp1"), "train")
-    spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
-    if req.eval_freq > 0:
-        for prof in profiles:
-            check_profile_use(prof, "eval")
+    spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles if req.eval_freq > 0 else ())
     return _Plan(algo, spec, seed, profiles, src)
 
 
