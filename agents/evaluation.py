@@ -139,19 +139,7 @@ def resolve_profiles(specs: Iterable[str]) -> list[Profile]:
         raise ProfileError(f"no profiles given; valid: {profile_choices()}")
     final = []
     for p, name in zip(out, numbered([p.name for p in out], "#"), strict=True):
-        if name != p.name:
-            p = Profile(
-                name=name,
-                x_mm=p.x_mm,
-                z_mm=p.z_mm,
-                contact_start_mm=p.contact_start_mm,
-                contact_end_mm=p.contact_end_mm,
-                trim_windows_mm=p.trim_windows_mm,
-                regions=p.regions,
-                layer_height_mm=p.layer_height_mm,
-                description=p.description,
-            )
-        final.append(p)
+        final.append(p if name == p.name else dataclasses.replace(p, name=name))
     return final
 
 

@@ -511,6 +511,22 @@ def test_model_file_companions(tmp_path) -> None:
     )
 
 
+def test_a_renamed_duplicate_profile_keeps_everything_but_its_name(tmp_path: Path) -> None:
+    import dataclasses
+
+    from agents.evaluation import resolve_profiles
+    from surftrack_env.profiles import get_profile
+
+    p = get_profile("exp1")
+    q = dataclasses.replace(p, z_mm=p.z_mm + 0.01)  # same name, other content
+    for folder, prof in (("a", p), ("b", q)):
+        (tmp_path / folder).mkdir()
+        prof.to_csv(tmp_path / folder / "x.csv")
+    out = resolve_profiles([str(tmp_path / "a" / "x.csv"), str(tmp_path / "b" / "x.csv")])
+    assert [o.name for o in out] == ["exp1", "exp1#2"]
+    assert out[1].part_seed == q.part_seed == 0 and out[1].sha256 == q.sha256
+
+
 def test_duplicate_names_are_numbered() -> None:
     from agents.evaluation import numbered
 
