@@ -37,7 +37,7 @@ import numpy as np
 
 from surftrack_env.controller import ControllerGains
 from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
-from surftrack_env.util import read_json
+from surftrack_env.util import json_field, read_json
 
 log = logging.getLogger(__name__)
 
@@ -106,14 +106,7 @@ class ObsNormalization:
 
 
 def _get(d: Any, key: str, types: type | tuple[type, ...], where: str) -> Any:
-    name = f"{where}.{key}" if where else key
-    if not isinstance(d, dict) or key not in d:
-        raise OnnxPolicyError(name, "required key is missing; re-export the policy")
-    v = d[key]
-    t = types if isinstance(types, tuple) else (types,)
-    if not isinstance(v, t) or (isinstance(v, bool) and bool not in t):
-        raise OnnxPolicyError(name, f"must be {' or '.join(x.__name__ for x in t)}, got {v!r}")
-    return v
+    return json_field(d, key, types, where, OnnxPolicyError, "re-export the policy")
 
 
 def _vector(d: dict, key: str, n: int, where: str) -> np.ndarray:

@@ -49,7 +49,7 @@ import numpy as np
 from surftrack_env.controller import ControllerGains
 from surftrack_env.profiles import Profile, get_profile
 from surftrack_env.tuning import ACTION_MODES, TuningLimits
-from surftrack_env.util import atomic_write_text, read_json
+from surftrack_env.util import atomic_write_text, json_field, read_json
 
 log = logging.getLogger(__name__)
 
@@ -566,14 +566,7 @@ class GainSchedule:
 
 
 def _req(d: dict, key: str, typ: type | tuple[type, ...], where: str = "") -> Any:
-    name = f"{where}.{key}" if where else key
-    if key not in d:
-        raise ScheduleError(name, "required key is missing; re-export the schedule")
-    v = d[key]
-    types = typ if isinstance(typ, tuple) else (typ,)
-    if not isinstance(v, types) or (isinstance(v, bool) and bool not in types):
-        raise ScheduleError(name, f"must be of type {getattr(typ, '__name__', typ)}, got {v!r}")
-    return v
+    return json_field(d, key, typ, where, ScheduleError, "re-export the schedule")
 
 
 def _numbers(values: list, name: str) -> np.ndarray:

@@ -5,7 +5,8 @@ check of a configured number.
   project writes (run folders, reports, exported policies, plots, logs) goes through these, so a
   reader never sees a half-written file;
 - :func:`to_jsonable`: the one conversion of results and configurations to plain JSON/YAML types;
-  :func:`read_json`: a JSON document read with the caller's error for a missing or broken file;
+  :func:`read_json`: a JSON document read with the caller's error for a missing or broken file,
+  :func:`json_field`: one typed key of it;
 - :func:`load_yaml`, :func:`parse_value`, :func:`parse_key_values`: YAML typing for files and for
   command-line ``key:value`` items (``train.py --hyperparams/--env-kwargs``,
   ``evaluate.py --env-kwargs``), with numbers in exponent notation (``1e-4``) read as floats as
@@ -40,6 +41,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "configure_logging",
+    "json_field",
     "load_yaml",
     "parse_key_values",
     "parse_value",
@@ -152,6 +154,35 @@ def read_json(path: str | os.PathLike[str], fail: Callable[[str], Exception]) ->
         raise fail(f"cannot read {p}: {exc}") from None
     except json.JSONDecodeError as exc:
         raise fail(f"{p} is not valid JSON: {exc}") from None
+
+
+def json_field(
+    doc: Any,
+    key: str,
+    types: type | tuple[type, ...],
+    where: str,
+    fail: Callable[[str, str], Exception],
+    fix: str,
+) -> Any:
+    """``doc[key]`` of one of `types` (a bool counts only where `types` names bool).
+
+    Args:
+        where: the path of `doc` in the document ("" at the top), for the field's name
+            ``where.key``.
+        fail: the caller's error, ``fail(field, detail)``.
+        fix: what to do when the key is missing (e.g. "re-export the schedule").
+
+    Raises:
+        Exception: ``fail(...)`` when `doc` is no mapping, lacks `key` or holds another type.
+    """
+    name = f"{where}.{key}" if where else key
+    if not isinstance(doc, Mapping) or key not in doc:
+        raise fail(name, f"required key is missing; {fix}")
+    v = doc[key]
+    t = types if isinstance(types, tuple) else (types,)
+    if not isinstance(v, t) or (isinstance(v, bool) and bool not in t):
+        raise fail(name, f"must be {' or '.join(x.__name__ for x in t)}, got {v!r}")
+    return v
 
 
 # ---------------------------------------------------------------------------------------------
