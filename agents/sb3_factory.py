@@ -662,17 +662,9 @@ def check_profile_use(spec: Any, purpose: str) -> None:
             )
 
 
-def checked_env_kwargs(
-    env_kwargs: Mapping[str, Any], eval_profiles: Sequence[Any] = ()
-) -> dict[str, Any]:
-    """A training's env kwargs, checked before anything is built: the training profile may be
-    trained on and each of ``eval_profiles`` used for model selection
-    (:func:`check_profile_use`), and the env accepts the kwargs (:func:`resolve_env_kwargs`,
-    whose result is returned).
-
-    Raises:
-        HyperparameterError: a reserved profile, an unknown keyword or a refused value.
-    """
+def checked_env_kwargs(env_kwargs: Mapping[str, Any], eval_profiles: Sequence[Any] = ()) -> dict:
+    """:func:`resolve_env_kwargs` of a training's env kwargs, after :func:`check_profile_use` of
+    its profile ("train") and before that of each of ``eval_profiles`` ("eval")."""
     check_profile_use(env_kwargs.get("profile", "exp1"), "train")
     out = resolve_env_kwargs(env_kwargs)
     for prof in eval_profiles:
