@@ -25,8 +25,8 @@ numpy and onnxruntime. A test checks ``sys.modules`` in a fresh interpreter.
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -37,6 +37,7 @@ import numpy as np
 
 from surftrack_env.controller import ControllerGains
 from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
+from surftrack_env.util import json_field, read_json
 
 log = logging.getLogger(__name__)
 
@@ -105,14 +106,7 @@ class ObsNormalization:
 
 
 def _get(d: Any, key: str, types: type | tuple[type, ...], where: str) -> Any:
-    name = f"{where}.{key}" if where else key
-    if not isinstance(d, dict) or key not in d:
-        raise OnnxPolicyError(name, "required key is missing; re-export the policy")
-    v = d[key]
-    t = types if isinstance(types, tuple) else (types,)
-    if not isinstance(v, t) or (isinstance(v, bool) and bool not in t):
-        raise OnnxPolicyError(name, f"must be {' or '.join(x.__name__ for x in t)}, got {v!r}")
-    return v
+    return json_field(d, key, types, where, OnnxPolicyError, "re-export the policy")
 
 
 def _vector(d: dict, key: str, n: int, where: str) -> np.ndarray:
@@ -319,12 +313,7 @@ class OnnxPolicy:
         """Load ``path`` (.onnx) with its sidecar (default: same stem, ``.json``)."""
         path = Path(path)
         side = Path(sidecar) if sidecar is not None else path.with_suffix(".json")
-        try:
-            doc = json.loads(side.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise OnnxPolicyError("(sidecar)", f"cannot read {side}: {exc}") from None
-        except json.JSONDecodeError as exc:
-            raise OnnxPolicyError("(sidecar)", f"{side} is not valid JSON: {exc}") from None
+        doc = read_json(side, functools.partial(OnnxPolicyError, "(sidecar)"))
         try:
             return cls(path, doc, intra_op_threads=intra_op_threads)
         except OnnxPolicyError as exc:

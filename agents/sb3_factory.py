@@ -79,6 +79,7 @@ __all__ = [
     "atomic_write_text",
     "build_model",
     "check_profile_use",
+    "checked_env_kwargs",
     "close_vec_env",
     "default_hyperparams_path",
     "dump_yaml",
@@ -659,6 +660,16 @@ def check_profile_use(spec: Any, purpose: str) -> None:
                 f"profile {spec!r} is a copy of a {kind} profile (same sha256); {purpose} must "
                 "never use it"
             )
+
+
+def checked_env_kwargs(env_kwargs: Mapping[str, Any], eval_profiles: Sequence[Any] = ()) -> dict:
+    """:func:`resolve_env_kwargs` of a training's env kwargs, after :func:`check_profile_use` of
+    its profile ("train") and before that of each of ``eval_profiles`` ("eval")."""
+    check_profile_use(env_kwargs.get("profile", "exp1"), "train")
+    out = resolve_env_kwargs(env_kwargs)
+    for prof in eval_profiles:
+        check_profile_use(prof, "eval")
+    return out
 
 
 def _env_factory(env_kwargs: dict[str, Any], in_subprocess: bool) -> Callable[[], gym.Env]:

@@ -1,24 +1,34 @@
-"""Small shared helpers: one atomic write, one JSON/YAML sanitiser, one ``key:value`` parser.
+"""Small shared helpers: one atomic write, one JSON/YAML sanitiser, one ``key:value`` parser, one
+check of a configured number.
 
 - :func:`atomic_path` / :func:`atomic_write_bytes` / :func:`atomic_write_text`: every file the
   project writes (run folders, reports, exported policies, plots, logs) goes through these, so a
   reader never sees a half-written file;
 - :func:`to_jsonable`: the one conversion of results and configurations to plain JSON/YAML types;
+  :func:`read_json`: a JSON document read with the caller's error for a missing or broken file,
+  :func:`json_field`: one typed key of it;
 - :func:`load_yaml`, :func:`parse_value`, :func:`parse_key_values`: YAML typing for files and for
   command-line ``key:value`` items (``train.py --hyperparams/--env-kwargs``,
   ``evaluate.py --env-kwargs``), with numbers in exponent notation (``1e-4``) read as floats as
-  YAML 1.2 does (PyYAML's YAML 1.1 would read them as strings).
+  YAML 1.2 does (PyYAML's YAML 1.1 would read them as strings);
+- :func:`positive_number`: the check of a configured quantity (finite, > 0 or ≥ 0), raising the
+  caller's error type with the caller's name of the field;
+- :func:`configure_logging`: the command lines' log lines on stderr.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
+import logging
 import math
+import numbers
 import os
 import re
+import sys
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +40,13 @@ __all__ = [
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_text",
+    "configure_logging",
+    "json_field",
     "load_yaml",
     "parse_key_values",
     "parse_value",
+    "positive_number",
+    "read_json",
     "to_jsonable",
 ]
 
@@ -126,6 +140,51 @@ def to_jsonable(v: Any) -> Any:
     return str(v)
 
 
+def read_json(path: str | os.PathLike[str], fail: Callable[[str], Exception]) -> Any:
+    """The JSON document in `path` (UTF-8).
+
+    Raises:
+        Exception: ``fail(message)`` when the file cannot be read ("cannot read PATH: …") or is
+            not JSON ("PATH is not valid JSON: …").
+    """
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise fail(f"cannot read {p}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise fail(f"{p} is not valid JSON: {exc}") from None
+
+
+def json_field(
+    doc: Any,
+    key: str,
+    types: type | tuple[type, ...],
+    where: str,
+    fail: Callable[[str, str], Exception],
+    fix: str,
+) -> Any:
+    """``doc[key]`` of one of `types` (a bool counts only where `types` names bool).
+
+    Args:
+        where: the path of `doc` in the document ("" at the top), for the field's name
+            ``where.key``.
+        fail: the caller's error, ``fail(field, detail)``.
+        fix: what to do when the key is missing (e.g. "re-export the schedule").
+
+    Raises:
+        Exception: ``fail(...)`` when `doc` is no mapping, lacks `key` or holds another type.
+    """
+    name = f"{where}.{key}" if where else key
+    if not isinstance(doc, Mapping) or key not in doc:
+        raise fail(name, f"required key is missing; {fix}")
+    v = doc[key]
+    t = types if isinstance(types, tuple) else (types,)
+    if not isinstance(v, t) or (isinstance(v, bool) and bool not in t):
+        raise fail(name, f"must be {' or '.join(x.__name__ for x in t)}, got {v!r}")
+    return v
+
+
 # ---------------------------------------------------------------------------------------------
 # YAML and key:value items
 # ---------------------------------------------------------------------------------------------
@@ -198,3 +257,54 @@ def parse_key_values(
             val = {**out[key], **val}
         out[key] = val
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# configured numbers
+# ---------------------------------------------------------------------------------------------
+
+
+def positive_number(
+    name: str,
+    value: Any,
+    *,
+    allow_zero: bool = False,
+    error: type[Exception] = ValueError,
+) -> float:
+    """`value` as a float when it is a finite real number > 0 (≥ 0 with `allow_zero`).
+
+    Raises:
+        error: "`name` must be a finite number > 0, got `value`" (``≥ 0`` with `allow_zero`);
+            a string or None is not a number.
+    """
+    v = float(value) if isinstance(value, numbers.Real) else math.nan
+    if not (math.isfinite(v) and (v >= 0 if allow_zero else v > 0)):
+        bound = "≥ 0" if allow_zero else "> 0"
+        raise error(f"{name} must be a finite number {bound}, got {value!r}")
+    return v
+
+
+# ---------------------------------------------------------------------------------------------
+# logging of the command lines
+# ---------------------------------------------------------------------------------------------
+
+
+def configure_logging(
+    level: str | int = "INFO", *, timestamps: bool = True, datefmt: str | None = None
+) -> None:
+    """:func:`logging.basicConfig` on stderr with the project's line
+    ``[asctime ]LEVEL logger: message``.
+
+    Args:
+        level: a level name (any case; an unknown one means INFO) or number.
+        timestamps: start each line with the time (``datefmt``, default logging's).
+    """
+    if isinstance(level, str):
+        level = getattr(logging, level.upper(), logging.INFO)
+    fmt = "%(levelname)s %(name)s: %(message)s"
+    logging.basicConfig(
+        level=level,
+        format=f"%(asctime)s {fmt}" if timestamps else fmt,
+        datefmt=datefmt,
+        stream=sys.stderr,
+    )
