@@ -310,7 +310,8 @@ def test_driver_decides_with_the_rule_on_the_virtual_cell(tmp_path):
     assert len(decisions) >= 3 and all(b - a == 25 for a, b in itertools.pairwise(decisions))
     # ε = 0.1 + 0.4·|κ·r|/0.5: 0.1 on the straights, up to κ·r = 7/30 on the 30 mm arcs (the
     # chord curvature of eq. (1) takes values in between where an arc ends mid-chord)
-    track = [r["eps"] for r in rows if r["phase"] == "track"]
+    # (the first TRACK cycle is the one the feed starts on: it still ran with the approach's gains)
+    track = [r["eps"] for r in rows if r["phase"] == "track"][1:]
     assert min(track) == pytest.approx(0.1, abs=1e-6)
     assert max(track) == pytest.approx(0.1 + 0.4 * (7 / 30) / 0.5, abs=2e-3)
     assert abs(res.track["mean_n"] - 15.0) < 0.5
