@@ -62,7 +62,7 @@ from .observation import OBS_DIM, build_observation
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .sim.cell import REALISMS, CellConfig, Phase, PolishingCell
 from .sim.robot import RobotConfig
-from .tuning import ACTION_MODES, TuningLimits, TuningSpace
+from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
 
 log = logging.getLogger(__name__)
 
@@ -399,11 +399,10 @@ class SurfTrackEnv(gym.Env):
         a = np.asarray(action, dtype=float).reshape(-1)
         if a.shape != self.action_space.shape:
             raise EnvError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise EnvError(f"action contains NaN/inf: {a.tolist()}")
-        if np.any(np.abs(a) > 1.0 + 1e-6):
-            raise EnvError(f"action must lie in [-1, 1] (the env rescales it), got {a.tolist()}")
-        gains = self.tuning.gains(np.clip(a, -1, 1))
+        try:  # TuningSpace checks finiteness and the [-1, 1] range
+            gains = self.tuning.gains(a)
+        except TuningError as exc:
+            raise EnvError(f"{exc} (the env rescales the action to the gains)") from exc
         self.cell.set_gains(gains)
         cell = self.cell
         fd = self.force_d_n

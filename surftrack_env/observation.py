@@ -55,21 +55,28 @@ def build_observation(
     r = ball_radius_mm
     m_x = float(profile.contact_x_for_centre(x_c_mm, r))
     span = max(profile.contact_end_mm - profile.contact_start_mm, 1e-6)
-    obs = np.zeros(OBS_DIM, dtype=np.float32)
-    obs[0] = (mean - fd) / fd
-    obs[1] = math.sqrt(var) / fd
-    obs[2] = (f_max - fd) / fd
-    obs[3] = (f_min - fd) / fd
-    obs[4] = (f_last - fd) / fd
-    obs[5] = (x_c_mm - profile.contact_start_mm) / span
-    obs[6] = min(max(z_c_mm - float(profile.centre_height_at(x_c_mm, r)), -10.0), 10.0)
-    obs[7] = math.sin(float(profile.phi_at(m_x)))
-    obs[8] = float(profile.curvature_at(m_x)) * r
-    for i, d in enumerate(PREVIEW_MM):
-        obs[9 + i] = math.sin(float(profile.phi_at(m_x + d)))
-        obs[12 + i] = float(profile.curvature_at(m_x + d)) * r
-    a = np.asarray(action, dtype=float).reshape(-1)
-    obs[15 : 15 + len(a)] = a
-    obs[19] = fd / 15.0
-    obs[20] = dx_mm / 0.012
+    phi = profile.phi_at
+    kappa = profile.curvature_at
+    ahead = [m_x + d for d in PREVIEW_MM]
+    a = np.asarray(action, dtype=float).reshape(-1).tolist()
+    if not 1 <= len(a) <= 4:
+        raise ValueError(f"action must have 1 to 4 entries, got {len(a)}")
+    values = [
+        (mean - fd) / fd,
+        math.sqrt(var) / fd,
+        (f_max - fd) / fd,
+        (f_min - fd) / fd,
+        (f_last - fd) / fd,
+        (x_c_mm - profile.contact_start_mm) / span,
+        min(max(z_c_mm - float(profile.centre_height_at(x_c_mm, r)), -10.0), 10.0),
+        math.sin(float(phi(m_x))),
+        float(kappa(m_x)) * r,
+        *(math.sin(float(phi(x))) for x in ahead),
+        *(float(kappa(x)) * r for x in ahead),
+        *a,
+        *([0.0] * (4 - len(a))),
+        fd / 15.0,
+        dx_mm / 0.012,
+    ]
+    obs = np.array(values, dtype=np.float32)
     return obs

@@ -90,6 +90,7 @@ class TuningSpace:
         )
         self._lo = np.array([r[0] for r in rows])
         self._hi = np.array([r[1] for r in rows])
+        self._lo_l, self._hi_l = self._lo.tolist(), self._hi.tolist()
 
     @property
     def dim(self) -> int:
@@ -98,28 +99,33 @@ class TuningSpace:
 
     def values(self, action: np.ndarray) -> np.ndarray:
         """Action in [−1, 1]^dim → [ε, (K_p×, K_i×, K_d×)] (validated, no silent clipping)."""
+        return np.array(self._values(action))
+
+    def _values(self, action: np.ndarray) -> list[float]:
+        # plain floats: numpy's per-call overhead on 1–4 numbers costs more than the arithmetic
         a = np.asarray(action, dtype=float).reshape(-1)
         if a.shape != (self.dim,):
             raise TuningError(
                 f"action must have shape ({self.dim},) in mode {self.mode!r}, "
                 f"got {np.asarray(action).shape}"
             )
-        if not np.all(np.isfinite(a)):
-            raise TuningError(f"action contains NaN or inf: {a.tolist()}")
-        if np.any(np.abs(a) > 1.0 + 1e-6):
-            raise TuningError(f"action must lie in [-1, 1], got {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
-        return self._lo + (a + 1.0) * 0.5 * (self._hi - self._lo)
+        al = a.tolist()
+        if not all(math.isfinite(v) for v in al):
+            raise TuningError(f"action contains NaN or inf: {al}")
+        if any(abs(v) > 1.0 + 1e-6 for v in al):
+            raise TuningError(f"action must lie in [-1, 1], got {al}")
+        return [
+            lo + (min(max(v, -1.0), 1.0) + 1.0) * 0.5 * (hi - lo)
+            for v, lo, hi in zip(al, self._lo_l, self._hi_l, strict=True)
+        ]
 
     def gains(self, action: np.ndarray) -> ControllerGains:
         """Action → absolute controller gains."""
-        v = self.values(action)
+        v = self._values(action)
         b = self.base
         if self.mode == "eps":
-            return ControllerGains(eps=float(v[0]), kp=b.kp, ki=b.ki, kd=b.kd)
-        return ControllerGains(
-            eps=float(v[0]), kp=b.kp * float(v[1]), ki=b.ki * float(v[2]), kd=b.kd * float(v[3])
-        )
+            return ControllerGains(eps=v[0], kp=b.kp, ki=b.ki, kd=b.kd)
+        return ControllerGains(eps=v[0], kp=b.kp * v[1], ki=b.ki * v[2], kd=b.kd * v[3])
 
     def action_for(self, gains: ControllerGains) -> np.ndarray:
         """Absolute gains → the action that gives them (TuningError if outside the limits)."""

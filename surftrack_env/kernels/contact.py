@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from . import njit
-from .chain import frame_pose, mv
+from .chain import frame_pose, mm, mv
 
 # parameters
 C_LAT, C_AX, C_SER, C_MU0, C_DAMP, C_DT, C_RADIUS, C_MAX_SLIP, C_X0, C_H = range(10)
@@ -31,6 +31,8 @@ R_FX, R_FZ, R_NORMAL, R_PX, R_PZ, R_NX, R_NZ, R_XB, R_KN, R_SLIDING = range(10)
 N_OUT = 10
 # state
 ST_XB, ST_DN_PREV = range(2)
+_EYE3 = np.eye(3)
+_ZERO3 = np.zeros(3)
 
 
 @njit
@@ -168,21 +170,17 @@ def update(
 
 @njit
 def tool_wrench_S(
-    q: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_fs: np.ndarray,
-    p_fs: np.ndarray,
+    p_S: np.ndarray,
+    R_S: np.ndarray,
     p_touch_B: np.ndarray,
     f_B: np.ndarray,
     tool_weight_n: float,
     com_S: np.ndarray,
     wrench: np.ndarray,
 ) -> None:
-    """Wrench on the tool in the sensor frame {S} [N, N·m]: the contact force `f_B` at the
-    touched point `p_touch_B` [m] (both in {B}) plus the tool's weight at its centre of mass."""
-    p_S, R_S = frame_pose(q, R_j, p_j, axis, R_fs, p_fs)
+    """Wrench on the tool in the sensor frame {S} [N, N·m], the sensor at (p_S [m], R_S) in {B}:
+    the contact force `f_B` at the touched point `p_touch_B` [m] (both in {B}) plus the tool's
+    weight at its centre of mass `com_S` (in {S})."""
     r = p_touch_B - p_S
     f = f_B.copy()
     t = np.empty(3)
@@ -223,7 +221,11 @@ def step(
     """One as-printed contact update from the true joints `q`: FK of the ball, the contact, the
     wrench in {S}. Fills `out` (contact, {P}), `wrench` (6,), `p_ball_B` (the FK ball centre) and
     `f_ext_B` (6,): the contact force on the tool and the touched point in {B} [N, m]."""
-    p_ball, _ = frame_pose(q, R_j, p_j, axis, R_ft, p_ft)
+    # one FK pass to the last link; the ball and the sensor are frames on it
+    p6, R6 = frame_pose(q, R_j, p_j, axis, _EYE3, _ZERO3)
+    p_ball = p6 + mv(R6, p_ft)
+    p_S = p6 + mv(R6, p_fs)
+    R_S = mm(R6, R_fs)
     p_ball_B[:] = p_ball
     o = p_B_workpiece
     update(env, fric, par, st, (p_ball[0] - o[0]) * 1e3, (p_ball[2] - o[2]) * 1e3, out)
@@ -237,4 +239,4 @@ def step(
         p_touch[2] = o[2] + out[R_PZ] * 1e-3
     f_ext_B[:3] = f_B
     f_ext_B[3:] = p_touch
-    tool_wrench_S(q, R_j, p_j, axis, R_fs, p_fs, p_touch, f_B, tool_weight_n, com_S, wrench)
+    tool_wrench_S(p_S, R_S, p_touch, f_B, tool_weight_n, com_S, wrench)

@@ -37,6 +37,7 @@ import numpy as np
 
 from ..controller import ControllerConfig, ControllerGains, PriorVelocityController
 from ..episode import PHASES, ApproachTimeoutError, EpisodeConfig, EpisodeSequencer, Phase
+from ..kernels import chain as _chain
 from ..kinematics import TX90Kinematics
 from ..profiles import Profile
 from .plant import _R_DOWN, REALISMS, SENSOR_HALF_HEIGHT_MM, CellConfig, Plant, ReachError
@@ -279,7 +280,7 @@ class PolishingCell(Plant):
     def measured_tool_position_B_m(self) -> np.ndarray:
         """Ball-centre position in {B} [m] from FK of the measured (delayed) joint angles, as a
         real cell knows it."""
-        return self.kin.tool_pose(self.robot.read_q())[0]
+        return _chain.frame_pose(self.robot.read_q(), *self._chains[:5])[0]
 
     def render_rgb(self) -> np.ndarray:
         """An RGB image of the cell looking at the tool (see :meth:`~.world.World.render_rgb`)."""
@@ -311,7 +312,7 @@ class PolishingCell(Plant):
         self.t_s += self._dt_s
         was = episode.phase
         try:
-            phase = episode.update(self.t_s, res.force_n_n, self.controller.x_d_mm)
+            phase = episode.update(self.t_s, res.force_n_n, res.x_d_mm)
         except ApproachTimeoutError as exc:
             raise SimConfigError(
                 f"{exc} at the contact start of {self.profile.name!r}; check approach_gap_mm"

@@ -360,10 +360,10 @@ class Plant:
             w = np.empty(6)
             on = row[_kc.R_NORMAL] > 0.0
             o = self._p_B_workpiece
+            p_S, R_S = self.kin.frame_pose(self._q_true, "ft_sensor")
             _kc.tool_wrench_S(
-                self._q_true,
-                *self._chains[:3],
-                *self._chains[5:],
+                p_S,
+                R_S,
                 np.array(
                     (o[0] + row[_kc.R_PX] * 1e-3, self._p_ball_B[1], o[2] + row[_kc.R_PZ] * 1e-3)
                 )
