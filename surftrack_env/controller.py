@@ -827,9 +827,8 @@ class PriorVelocityController:
         out = np.empty(_k.N_OUT)
         if self._chain is not None:  # the TX90's chain: FK and Jacobian inside the kernel
             code = _k.cycle_chain(
-                theta_prev, qm, f, self._state, self._par, *self._consts, *self._chain, theta_d,
-                out,
-            )  # fmt: skip
+                theta_prev, qm, f, self._state, self._par, self._consts, self._chain, theta_d, out
+            )
         else:
             code = self._cycle_generic(theta_prev, qm, f, theta_d, out)
         if code == _k.ERR_INPUT:
@@ -864,5 +863,5 @@ class PriorVelocityController:
         except ValueError as exc:
             raise ControllerError(f"kinematics.tool_pose_jacobian failed: {exc}") from exc
         return _k.cycle(
-            theta_prev, qm, f, p_c, R_c, J, self._state, self._par, *self._consts, theta_d, out
+            theta_prev, qm, f, p_c, R_c, J, self._state, self._par, self._consts, theta_d, out
         )

@@ -152,6 +152,9 @@ class TX90Kinematics:
         self._chain_joints = self._joint_chain()
         self._chain_tool = self._frame_in_last_link(self._tool_id)
         self._chain_sensor = self._frame_in_last_link(self._sensor_id)
+        self._tool_chain = (
+            (*self._chain_joints, *self._chain_tool) if self._chain_tool is not None else None
+        )
 
     # ------------------------------------------------------------------ compiled chain
     def _joint_chain(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -191,7 +194,7 @@ class TX90Kinematics:
         f = {"tool": self._chain_tool, "sensor": self._chain_sensor}.get(frame)
         if f is None:
             raise KinematicsError(f"frame {frame!r} is not a frame of the last link's chain")
-        return (*self._chain_joints, *f)
+        return (*self._chain_joints, *f)  # Chain
 
     # ------------------------------------------------------------------ validation helpers
     def _frame_id(self, frame: str) -> int:
@@ -267,7 +270,7 @@ class TX90Kinematics:
         if self._chain_tool is None:
             M = self._placement(q, self._tool_id)
             return M.translation.copy(), M.rotation.copy()
-        return _chain.frame_pose(q, *self._chain_joints, *self._chain_tool)
+        return _chain.frame_pose(q, self._tool_chain)
 
     def tool_pose_jacobian(self, q_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p_B_m, R_B_tool, J)``: the tool pose and its Jacobian (6, 6), LOCAL_WORLD_ALIGNED
@@ -277,7 +280,7 @@ class TX90Kinematics:
             M = self._placement(np.asarray(q_rad, dtype=float), self._tool_id)
             J = self._tool_jacobian_lwa(np.asarray(q_rad, dtype=float))
             return M.translation.copy(), M.rotation.copy(), J
-        return _chain.pose_jacobian(q_rad, *self._chain_joints, *self._chain_tool)
+        return _chain.pose_jacobian(q_rad, self._tool_chain)
 
     def sensor_rotation_in_tool(self) -> np.ndarray:
         """Constant rotation ᵀ_S R = R_B_toolᵀ R_B_sensor (maps sensor-frame vectors to the tool
@@ -371,8 +374,7 @@ class TX90Kinematics:
             lam,
             self.sigma_threshold,
             self.lambda_max,
-            *self._chain_joints,
-            *self._chain_tool,
+            self._tool_chain,
         )
 
     def min_singular_value(self, q_rad: np.ndarray) -> float:

@@ -25,12 +25,12 @@ def _random_q(kin: TX90Kinematics, n: int, seed: int = 0) -> np.ndarray:
 def test_chain_pose_and_jacobian_match_pinocchio(kin: TX90Kinematics) -> None:
     args = kin.chain("tool")
     for q in _random_q(kin, 50):
-        p, R, J = chain.pose_jacobian(q, *args)
+        p, R, J = chain.pose_jacobian(q, args)
         M = kin._placement(q, kin._tool_id)
         np.testing.assert_allclose(p, M.translation, atol=1e-12)
         np.testing.assert_allclose(R, M.rotation, atol=1e-12)
         np.testing.assert_allclose(J, kin.jacobian(q), atol=1e-12)
-    ps, Rs = chain.frame_pose(q, *kin.chain("sensor"))
+    ps, Rs = chain.frame_pose(q, kin.chain("sensor"))
     ref = kin.frame_pose(q, "ft_sensor")
     np.testing.assert_allclose(ps, ref[0], atol=1e-12)
     np.testing.assert_allclose(Rs, ref[1], atol=1e-12)

@@ -1,7 +1,7 @@
 """Serial-chain kinematics of the TX90 (SI units), compiled.
 
-A chain is given as arrays, read once from the Pinocchio model that ``kinematics.py`` builds from
-the URDF (:meth:`~surftrack_env.kinematics.TX90Kinematics.chain`):
+A chain is one tuple of arrays (:data:`Chain`), read once from the Pinocchio model that
+``kinematics.py`` builds from the URDF (:meth:`~surftrack_env.kinematics.TX90Kinematics.chain`):
 
 * ``R_j (6, 3, 3)``, ``p_j (6, 3)``: the placement of joint i in its parent's frame;
 * ``axis (6, 3)``: joint i's unit rotation axis in its own frame;
@@ -17,6 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 from . import njit
+
+#: (R_j (n, 3, 3), p_j (n, 3), axis (n, 3), R_f (3, 3), p_f (3,)): joint placements in their
+#: parents, joint axes, and one frame fixed to the last link
+Chain = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 @njit
@@ -69,11 +73,7 @@ def axis_rotation_into(a: np.ndarray, q: float, R: np.ndarray) -> None:
 @njit
 def forward_into(
     q: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_f: np.ndarray,
-    p_f: np.ndarray,
+    chain: Chain,
     origins: np.ndarray,
     axes_B: np.ndarray,
     p_out: np.ndarray,
@@ -84,6 +84,7 @@ def forward_into(
     Also fills ``origins[i]`` (joint i's origin in {B}) and ``axes_B[i]`` (its axis in {B}), the
     columns of the Jacobian: ⁰M_i = ⁰M_{i−1} · M_j(i) · Rot(axis_i, q_i).
     """
+    R_j, p_j, axis, R_f, p_f = chain
     R = np.eye(3)
     T = np.empty((3, 3))
     Rq = np.empty((3, 3))
@@ -105,32 +106,24 @@ def forward_into(
 @njit
 def frame_pose_into(
     q: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_f: np.ndarray,
-    p_f: np.ndarray,
+    chain: Chain,
     p_out: np.ndarray,
     R_out: np.ndarray,
 ) -> None:
     """Pose (p_out [m], R_out) in {B} of a frame on the last link."""
     n = q.shape[0]
-    forward_into(q, R_j, p_j, axis, R_f, p_f, np.empty((n, 3)), np.empty((n, 3)), p_out, R_out)
+    forward_into(q, chain, np.empty((n, 3)), np.empty((n, 3)), p_out, R_out)
 
 
 @njit
 def frame_pose(
     q: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_f: np.ndarray,
-    p_f: np.ndarray,
+    chain: Chain,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pose ``(p_B [m], R_B)`` of a frame on the last link."""
     p = np.empty(3)
     R = np.empty((3, 3))
-    frame_pose_into(q, R_j, p_j, axis, R_f, p_f, p, R)
+    frame_pose_into(q, chain, p, R)
     return p, R
 
 
@@ -229,29 +222,21 @@ def dls_increment(
 @njit
 def pose_jacobian(
     q: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_f: np.ndarray,
-    p_f: np.ndarray,
+    chain: Chain,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pose ``(p_B [m], R_B)`` of the frame and its Jacobian (6, n), LOCAL_WORLD_ALIGNED."""
     n = q.shape[0]
     p = np.empty(3)
     R = np.empty((3, 3))
     J = np.empty((6, n))
-    pose_jacobian_into(q, R_j, p_j, axis, R_f, p_f, p, R, J)
+    pose_jacobian_into(q, chain, p, R, J)
     return p, R, J
 
 
 @njit
 def pose_jacobian_into(
     q: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_f: np.ndarray,
-    p_f: np.ndarray,
+    chain: Chain,
     p_out: np.ndarray,
     R_out: np.ndarray,
     J_out: np.ndarray,
@@ -260,7 +245,7 @@ def pose_jacobian_into(
     n = q.shape[0]
     origins = np.empty((n, 3))
     axes_B = np.empty((n, 3))
-    forward_into(q, R_j, p_j, axis, R_f, p_f, origins, axes_B, p_out, R_out)
+    forward_into(q, chain, origins, axes_B, p_out, R_out)
     jacobian_into(p_out, origins, axes_B, J_out)
 
 
@@ -272,12 +257,8 @@ def joint_increment(
     damping: float,
     sigma_threshold: float,
     lambda_max: float,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_f: np.ndarray,
-    p_f: np.ndarray,
+    chain: Chain,
 ) -> np.ndarray:
     """Δθ [rad] that moves the frame (R_f, p_f) with `twist` ``[v (m/s); ω (rad/s)]`` for `dt`."""
-    _, _, J = pose_jacobian(q, R_j, p_j, axis, R_f, p_f)
+    _, _, J = pose_jacobian(q, chain)
     return dls_increment(J, twist, dt, damping, sigma_threshold, lambda_max)

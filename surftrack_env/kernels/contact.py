@@ -199,10 +199,7 @@ def tool_wrench_S(
 @njit
 def step(
     q: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_ft: np.ndarray,
+    joints: tuple,
     p_ft: np.ndarray,
     R_fs: np.ndarray,
     p_fs: np.ndarray,
@@ -219,10 +216,12 @@ def step(
     f_ext_B: np.ndarray,
 ) -> None:
     """One as-printed contact update from the true joints `q`: FK of the ball, the contact, the
-    wrench in {S}. Fills `out` (contact, {P}), `wrench` (6,), `p_ball_B` (the FK ball centre) and
+    wrench in {S}. `joints` = the chain's (R_j, p_j, axis) (:mod:`.chain`); the ball centre is at
+    `p_ft` and the sensor frame at (R_fs, p_fs) on the last link. Fills `out` (contact, {P}), `wrench` (6,), `p_ball_B` (the FK ball centre) and
     `f_ext_B` (6,): the contact force on the tool and the touched point in {B} [N, m]."""
     # one FK pass to the last link; the ball and the sensor are frames on it
-    p6, R6 = frame_pose(q, R_j, p_j, axis, _EYE3, _ZERO3)
+    R_j, p_j, axis = joints
+    p6, R6 = frame_pose(q, (R_j, p_j, axis, _EYE3, _ZERO3))
     p_ball = p6 + mv(R6, p_ft)
     p_S = p6 + mv(R6, p_fs)
     R_S = mm(R6, R_fs)

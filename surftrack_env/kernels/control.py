@@ -10,8 +10,9 @@ Array layouts (indices are the ``S_*``, ``P_*`` and ``O_*`` constants below):
 * ``par``: the gains and the configuration's numbers (modes as 0/1 flags);
 * ``out``: every intermediate of the cycle, in :class:`~surftrack_env.controller.CycleResult`'s
   order, then v_d (3) and w_d (3);
-* the profile as two piecewise-linear tables: φ at the eq. (1) nodes, and the ball-centre x → contact
-  x map of the ball's offset curve (each: knots, values, slopes; clamped at the ends).
+* ``consts``: the fixed arrays (:data:`Consts`), among them the profile as two piecewise-linear
+  tables: φ at the eq. (1) nodes, and the ball-centre x → contact x map of the ball's offset curve
+  (each: knots, values, slopes; clamped at the ends).
 """
 
 from __future__ import annotations
@@ -21,8 +22,11 @@ import math
 import numpy as np
 
 from . import njit
-from .chain import dls_increment, mm, mv, pose_jacobian_into
+from .chain import Chain, dls_increment, mm, mv, pose_jacobian_into
 
+#: the cycle's fixed arrays: ᵀ_S R, R_B_task, R_d, joint limits less the margin (lo, hi), the
+#: largest joint step per cycle, then the φ table and the contact-x table (knots, values, slopes)
+Consts = tuple
 # state
 S_XD, S_ERRSUM, S_INT, S_DF_PREV, S_PHI_PREV, S_CYCLE = range(6)
 N_STATE = 6
@@ -140,18 +144,7 @@ def cycle(
     J: np.ndarray,
     state: np.ndarray,
     par: np.ndarray,
-    R_tool_sensor: np.ndarray,
-    R_task: np.ndarray,
-    R_d: np.ndarray,
-    q_lo: np.ndarray,
-    q_hi: np.ndarray,
-    dq_max: np.ndarray,
-    phi_x: np.ndarray,
-    phi_y: np.ndarray,
-    phi_s: np.ndarray,
-    m_cx: np.ndarray,
-    m_y: np.ndarray,
-    m_s: np.ndarray,
+    consts: Consts,
     theta_d: np.ndarray,
     out: np.ndarray,
 ) -> int:
@@ -165,6 +158,7 @@ def cycle(
     measured joints strayed more than ``par[P_MAX_TRACK]`` from θ_d(n−1); ``ERR_INCREMENT``: the
     joint increment is not finite.
     """
+    R_tool_sensor, R_task, R_d, q_lo, q_hi, dq_max, phi_x, phi_y, phi_s, m_cx, m_y, m_s = consts
     n_j = theta_prev.shape[0]
     if not (np.all(np.isfinite(q_meas)) and np.all(np.isfinite(f_S))):
         return ERR_INPUT
@@ -304,23 +298,8 @@ def cycle_chain(
     f_S: np.ndarray,
     state: np.ndarray,
     par: np.ndarray,
-    R_tool_sensor: np.ndarray,
-    R_task: np.ndarray,
-    R_d: np.ndarray,
-    q_lo: np.ndarray,
-    q_hi: np.ndarray,
-    dq_max: np.ndarray,
-    phi_x: np.ndarray,
-    phi_y: np.ndarray,
-    phi_s: np.ndarray,
-    m_cx: np.ndarray,
-    m_y: np.ndarray,
-    m_s: np.ndarray,
-    R_j: np.ndarray,
-    p_j: np.ndarray,
-    axis: np.ndarray,
-    R_f: np.ndarray,
-    p_f: np.ndarray,
+    consts: Consts,
+    chain: Chain,
     theta_d: np.ndarray,
     out: np.ndarray,
 ) -> int:
@@ -331,10 +310,7 @@ def cycle_chain(
     p_c = np.empty(3)
     R_c = np.empty((3, 3))
     J = np.empty((6, fk_q.shape[0]))
-    pose_jacobian_into(fk_q, R_j, p_j, axis, R_f, p_f, p_c, R_c, J)
+    pose_jacobian_into(fk_q, chain, p_c, R_c, J)
     if mode == MODE_MIXED:  # FK from q_meas, the increment at θ_c = θ_d(n−1)
-        pose_jacobian_into(theta_prev, R_j, p_j, axis, R_f, p_f, np.empty(3), np.empty((3, 3)), J)
-    return cycle(
-        theta_prev, q_meas, f_S, p_c, R_c, J, state, par, R_tool_sensor, R_task, R_d, q_lo, q_hi,
-        dq_max, phi_x, phi_y, phi_s, m_cx, m_y, m_s, theta_d, out,
-    )  # fmt: skip
+        pose_jacobian_into(theta_prev, chain, np.empty(3), np.empty((3, 3)), J)
+    return cycle(theta_prev, q_meas, f_S, p_c, R_c, J, state, par, consts, theta_d, out)

@@ -280,7 +280,7 @@ class PolishingCell(Plant):
     def measured_tool_position_B_m(self) -> np.ndarray:
         """Ball-centre position in {B} [m] from FK of the measured (delayed) joint angles, as a
         real cell knows it."""
-        return _chain.frame_pose(self.robot.read_q(), *self._chains[:5])[0]
+        return _chain.frame_pose(self.robot.read_q(), self._tool_chain)[0]
 
     def render_rgb(self) -> np.ndarray:
         """An RGB image of the cell looking at the tool (see :meth:`~.world.World.render_rgb`)."""

@@ -181,7 +181,7 @@ class CompliantContact:
         """The per-cycle path: FK of the ball from the true joints, :meth:`update`, and the
         wrench on the tool in {S} (contact + tool weight) into `wrench_S`; the FK ball centre in
         {B} into `p_ball_B_m`; the contact force on the tool and the touched point in {B} [N, m]
-        into `f_ext_B` (6,). `chains` = the joints' (R_j, p_j, axis) then the tool's and the
+        into `f_ext_B` (6,). `chains` = ((R_j, p_j, axis), the ball centre p_f, then the
         sensor's (R_f, p_f) (:meth:`~surftrack_env.kinematics.TX90Kinematics.chain`)."""
         _kc.step(
             q_rad,

@@ -331,7 +331,9 @@ class Plant:
         self._q_true = self.q_start.copy()
         self._f_ext_B = None
         # the as-printed per-cycle path's fixed inputs (kernels/contact.py)
-        self._chains = (*self.kin.chain("tool"), *self.kin.chain("sensor")[3:])
+        self._tool_chain = self.kin.chain("tool")
+        R_j, p_j, axis, _, p_ball = self._tool_chain
+        self._chains = ((R_j, p_j, axis), p_ball, *self.kin.chain("sensor")[3:])
         self._p_B_workpiece = np.array(cfg.p_B_workpiece_m, dtype=float)
         self._tool_weight_n = self._tool_mass_kg * cfg.world.gravity_m_s2
         self._p_ball_B = np.zeros(3)
