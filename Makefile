@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	# CPU build of torch first, so nothing pulls a multi-GB CUDA wheel.
 	$(BIN)/python -m pip install --quiet "torch==2.13.0"
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	# compile the per-cycle kernels once (numba caches them on disk; ≈ 15 s)
+	$(BIN)/python -m surftrack_env.warmup
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -727,14 +727,23 @@ class PriorVelocityController:
 
     @staticmethod
     def _check_q(name: str, q: object) -> np.ndarray:
-        """A (6,) float64 C-contiguous joint vector (finiteness is the kernel's check)."""
-        if not (type(q) is np.ndarray and q.dtype == _F64 and q.flags.c_contiguous):
+        """A (6,) float64 C-contiguous, read-only joint vector (finiteness is the kernel's check).
+
+        Read-only as the robot's own samples are (the simulated robot's, θ_d's), so the kernel
+        always sees one array type (numba compiles one specialisation per type)."""
+        if not (
+            type(q) is np.ndarray
+            and q.dtype == _F64
+            and q.flags.c_contiguous
+            and not q.flags.writeable
+        ):
             try:
-                q = np.ascontiguousarray(q, dtype=float)
+                q = np.array(q, dtype=float)  # a copy: the caller's array is not touched
             except (TypeError, ValueError):
                 raise ControllerError(
                     f"{name} must be a (6,) array of joint angles [rad]"
                 ) from None
+            q.setflags(write=False)
         if q.shape != (6,):
             raise ControllerError(f"{name} must have shape (6,) [rad], got shape {q.shape}")
         return q
@@ -748,7 +757,7 @@ class PriorVelocityController:
         least ``joint_limit_margin_rad`` inside the joint limits (the first clamp would jerk the
         arm) or when eq. (4) in tool axes does not apply to R_d (``force_frame="tool"``).
         """
-        q = self._check_q("q_rad", q_rad).copy()
+        q = np.array(self._check_q("q_rad", q_rad))
         if not np.all(np.isfinite(q)):
             raise ControllerError(f"q_rad must contain only finite joint angles, got {q.tolist()}")
         for i, v in enumerate(q.tolist()):
@@ -813,9 +822,11 @@ class PriorVelocityController:
             raise ControllerError("call reset(q_rad) before step()")
         qm = self._check_q("q_meas_rad", q_meas_rad)
         f = force_S_n
-        if not (type(f) is np.ndarray and f.dtype == _F64 and f.flags.c_contiguous):
+        if not (
+            type(f) is np.ndarray and f.dtype == _F64 and f.flags.c_contiguous and f.flags.writeable
+        ):
             try:
-                f = np.ascontiguousarray(f, dtype=float)
+                f = np.array(f, dtype=float)  # writable, as the sensor model's samples are
             except (TypeError, ValueError):
                 raise ControllerError("force_S_n must be a (3,) or (6,) array [N]") from None
         if f.shape != (3,) and f.shape != (6,):

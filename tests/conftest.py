@@ -18,6 +18,15 @@ REPO = Path(__file__).resolve().parents[1]
 T = TypeVar("T")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile (or load) the per-cycle kernels before the first test, so that no process a test
+    starts with a deadline (a virtual cell, a training worker) spends seconds compiling."""
+    from surftrack_env.warmup import warm_up
+
+    warm_up()
+
+
 def wait_for(
     probe: Callable[[], T], timeout_s: float = 60.0, what: str = "condition", poll_s: float = 0.05
 ) -> T:
