@@ -24,8 +24,10 @@ def warm_up() -> float:
     from .profiles import SegmentBuilder
 
     t0 = time.perf_counter()
-    profile = SegmentBuilder().flat(8.0).build(
-        "warmup", contact_start_mm=2.5, contact_end_mm=4.0, trim_windows_mm=()
+    profile = (
+        SegmentBuilder()
+        .flat(8.0)
+        .build("warmup", contact_start_mm=2.5, contact_end_mm=4.0, trim_windows_mm=())
     )
     for realism in ("as_printed", "ideal"):
         env = SurfTrackEnv(profile=profile, realism=realism, action_mode="eps_gains")
