@@ -31,7 +31,6 @@ import dataclasses
 import json
 import logging
 import math
-import multiprocessing as mp
 import pickle
 import time
 from collections import OrderedDict
@@ -45,6 +44,8 @@ import numpy as np
 
 from surftrack_env.profiles import Profile
 from surftrack_env.util import atomic_path, atomic_write_text, to_jsonable
+
+from .pools import close_pool, spawn_pool
 
 log = logging.getLogger(__name__)
 
@@ -205,14 +206,6 @@ def score_episode(task: EpisodeTask) -> EpisodeScore:
     )
 
 
-def _worker_init() -> None:
-    import signal
-
-    # Ctrl-C is the parent's: it drops the generation and stops the workers
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-
-
 class EpisodePool:
     """Scores episodes in this process (``jobs=1``) or in ``jobs`` spawned worker processes.
 
@@ -228,25 +221,14 @@ class EpisodePool:
 
     def __enter__(self) -> EpisodePool:
         if self.jobs > 1:
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init
-            )
+            self._pool = spawn_pool(self.jobs)
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         if self._pool is None:
             close_envs()
             return
-        if exc_type is None:
-            self._pool.shutdown(wait=True)
-            return
-        procs = list(getattr(self._pool, "_processes", {}).values())
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:  # the processes this pool started, so that Ctrl-C returns at once
-            if p.is_alive():
-                p.terminate()
-        for p in procs:
-            p.join(timeout=5)
+        close_pool(self._pool, exc_type is not None)
 
     def map(self, tasks: Sequence[EpisodeTask]) -> list[EpisodeScore]:
         """Scores of ``tasks``, in order."""

@@ -30,7 +30,6 @@ import dataclasses
 import json
 import logging
 import math
-import multiprocessing as mp
 import re
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -56,6 +55,7 @@ from surftrack_env.util import atomic_path, to_jsonable
 from .baselines import GainPoint, best_point
 from .controllers import ControllerSpec, build_tuner
 from .metrics import episode_metrics, pct_change
+from .pools import close_pool, spawn_pool
 from .rollout import make_env_kwargs, run_episode
 from .rows import ROW_KEYS, TRACK_PHASE, ResultRow
 
@@ -407,14 +407,6 @@ _ENV_KEY: str | None = None
 _TUNERS: dict[tuple, Any] = {}
 
 
-def _worker_init() -> None:
-    import signal
-
-    # Ctrl-C is the parent's to handle: it cancels the queue and stops the workers
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-
-
 def _get_env(kwargs: dict[str, Any]) -> Any:
     global _ENV, _ENV_KEY
     prof = kwargs["profile"]
@@ -491,28 +483,13 @@ class Runner:
 
     def __enter__(self) -> Runner:
         if self.cfg.jobs > 1:
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.cfg.jobs,
-                mp_context=mp.get_context("spawn"),
-                initializer=_worker_init,
-            )
+            self._pool = spawn_pool(self.cfg.jobs)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if self._pool is None:
             return
-        if exc_type is None:
-            self._pool.shutdown(wait=True)
-            return
-        # interrupted or failed: drop the queue and stop the episodes still running (the
-        # processes this pool started), so that Ctrl-C returns at once
-        procs = list(getattr(self._pool, "_processes", {}).values())
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-        for p in procs:
-            p.join(timeout=5)
+        close_pool(self._pool, exc_type is not None)
 
     def _record(self, job: Job, result: JobResult) -> None:
         self.done[job.key] = result
