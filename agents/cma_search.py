@@ -32,10 +32,13 @@ import json
 import logging
 import math
 import pickle
+import shlex
+import sys
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from surftrack_env.profiles import Profile
-from surftrack_env.util import atomic_path, atomic_write_text, to_jsonable
+from surftrack_env.util import add_key_value_option, atomic_path, atomic_write_text, to_jsonable
 
 from .pools import close_pool, spawn_pool
 
@@ -59,12 +62,18 @@ __all__ = [
     "EpisodeTask",
     "add_cma_arguments",
     "append_jsonl",
+    "best_saver",
+    "best_start",
     "build_tuner",
     "close_envs",
+    "generation_recorder",
     "penalised_variance",
+    "recorded_run",
+    "restore_start",
     "run_cma",
     "score_episode",
     "scores_summary",
+    "search_main",
     "settings_from_args",
     "to_dict",
     "write_json",
@@ -453,11 +462,8 @@ def add_cma_arguments(p: argparse.ArgumentParser, default_budget: int) -> None:
     g.add_argument("--cma-seed", type=int, default=1, help="CMA-ES random seed (≥ 1)")
     g.add_argument("--jobs", type=int, default=1, help="episode worker processes")
     g.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pkl")
-    g.add_argument(
-        "--env-kwargs",
-        action="append",
-        metavar="K:V",
-        help="SurfTrack-v0 kwarg, value as YAML, e.g. 'realism:ideal' (repeatable)",
+    add_key_value_option(
+        g, "--env-kwargs", "SurfTrack-v0 kwarg, value as YAML, e.g. 'realism:ideal' (repeatable)"
     )
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -470,6 +476,53 @@ def settings_from_args(args: argparse.Namespace) -> CmaSettings:
     )
 
 
+def search_main(
+    prog: str,
+    parser: argparse.ArgumentParser,
+    argv: list[str] | None,
+    config: Callable[[argparse.Namespace], Any],
+    optimize: Callable[..., dict[str, Any]],
+    out_of: Callable[[argparse.Namespace], Path],
+    errors: tuple[type[Exception], ...],
+    best_file: str,
+) -> tuple[int, Path, dict[str, Any] | None]:
+    """The body both optimisation commands share: parse ``argv``, set up logging, run
+    ``optimize(config(args), out, …)`` and map bad input (``errors``) to exit status 2, Ctrl-C
+    to 130 (saying where the best so far, ``best_file``, is).
+
+    Returns:
+        (exit status, the output folder, the result document or None when it failed).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    command = shlex.join(["python", f"train/{prog}", *argv])
+    out = out_of(args)
+    try:
+        res = optimize(
+            config(args),
+            out,
+            jobs=args.jobs,
+            progress=not args.no_progress,
+            resume=args.resume,
+            command=command,
+        )
+    except errors as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2, out, None
+    except KeyboardInterrupt:
+        what = best_file.removesuffix(".json")
+        print(
+            f"\ninterrupted: the best {what} so far is {out / best_file}; continue with --resume",
+            file=sys.stderr,
+        )
+        return 130, out, None
+    return 0, out, res
+
+
 def append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
     """Append one JSON line (the per-generation progress file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -480,6 +533,81 @@ def append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
 def write_json(path: Path, doc: Mapping[str, Any]) -> None:
     """Write a JSON document atomically."""
     atomic_write_text(path, json.dumps(to_jsonable(dict(doc)), indent=2, allow_nan=False) + "\n")
+
+
+def best_start(
+    start_eps: float | None,
+    start_grid: Sequence[float],
+    costs_of: Callable[[list[float]], list[float]],
+    cost_key: str,
+    note: str,
+) -> dict[str, Any]:
+    """The start of a search: the best fixed ε of ``start_grid`` (or ``start_eps`` alone), its
+    cost under ``cost_key`` and the whole grid (``costs_of`` gives the costs of a list of ε)."""
+    grid = [start_eps] if start_eps is not None else list(start_grid)
+    costs = costs_of(grid)
+    i = int(np.argmin(costs))
+    return {
+        "eps": float(grid[i]),
+        cost_key: costs[i],
+        "grid": [{"eps": float(e), cost_key: c} for e, c in zip(grid, costs, strict=True)],
+        "note": note,
+    }
+
+
+def restore_start(result: dict[str, Any], result_path: Path, resume: bool) -> None:
+    """On ``resume``, take the start of the run being continued from its ``result.json``."""
+    if resume and result_path.exists():
+        result["start"] = json.loads(result_path.read_text()).get("start")
+
+
+def best_saver(
+    make: Callable[..., Any], path: Path, cost_key: str, command: str, objective: str, **source: Any
+) -> Callable[[np.ndarray, float, int], None]:
+    """``save(x, cost, generation)``: write ``make(x, **provenance)`` (a rule or a schedule) to
+    ``path``, the provenance being the command, the objective, the cost under ``cost_key``, the
+    generation and ``source``."""
+
+    def save(x: np.ndarray, cost: float, generation: int) -> None:
+        prov = {"command": command, "objective": objective, cost_key: cost}
+        make(x, **prov, generation=generation, **source).save(path)
+
+    return save
+
+
+def generation_recorder(
+    save: Callable[[np.ndarray, float, int], None],
+    result: dict[str, Any],
+    progress_path: Path,
+    result_path: Path,
+) -> Callable[[CmaState, bool], None]:
+    """The ``on_generation`` of :func:`run_cma`: ``save`` the best when it improved, append the
+    generation to ``progress.jsonl`` and rewrite ``result.json``."""
+
+    def on_generation(state: CmaState, improved: bool) -> None:
+        if improved:
+            save(state.best_x, state.best_f, state.best_generation)
+        h = state.history[-1]
+        append_jsonl(progress_path, h)
+        result["cma"] = {**h, "best_generation": state.best_generation}
+        write_json(result_path, result)
+
+    return on_generation
+
+
+@contextmanager
+def recorded_run(result: dict[str, Any], result_path: Path, t0: float) -> Iterator[None]:
+    """Mark ``result`` finished when the block returns, interrupted on Ctrl-C (re-raised), and
+    write it with its wall time (since ``perf_counter()`` ``t0``) whatever happens."""
+    try:
+        yield
+        result["status"] = "finished"
+    except KeyboardInterrupt:
+        result["status"] = "interrupted"
+        raise
+    finally:
+        result["wall_s"] = time.perf_counter() - t0
+        write_json(result_path, result)
 
 
 def scores_summary(scores: Sequence[EpisodeScore]) -> dict[str, Any]:

@@ -28,7 +28,6 @@ until a candidate beats it), ``checkpoint.pkl``,
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
@@ -48,7 +47,11 @@ from .cma_search import (
     EpisodePool,
     EpisodeScore,
     EpisodeTask,
-    append_jsonl,
+    best_saver,
+    best_start,
+    generation_recorder,
+    recorded_run,
+    restore_start,
     run_cma,
     to_dict,
     write_json,
@@ -335,39 +338,30 @@ def optimize_rule(
         },
         "files": {"rule": rule_path.name, "checkpoint": ckpt.name, "progress": progress_path.name},
     }
-    if resume and result_path.exists():
-        result["start"] = json.loads(result_path.read_text()).get("start")
+    restore_start(result, result_path, resume)
 
-    with EpisodePool(jobs) as pool:
-        try:
-            state = _search(
-                cfg,
-                pool,
-                train,
-                test,
-                env_kwargs,
-                result,
-                out_dir,
-                resume,
-                progress,
-                command,
-                prof_doc,
-            )
-            result["cma"] = {
-                "generations": state.generation,
-                "evals": state.evals,
-                "episodes": state.evals * len(train) * len(cfg.seeds),
-                "best_mean_log_cost": state.best_f,
-                "best_generation": state.best_generation,
-                "stop": state.stop,
-            }
-            result["status"] = "finished"
-        except KeyboardInterrupt:
-            result["status"] = "interrupted"
-            raise
-        finally:
-            result["wall_s"] = time.perf_counter() - t0
-            write_json(result_path, result)
+    with EpisodePool(jobs) as pool, recorded_run(result, result_path, t0):
+        state = _search(
+            cfg,
+            pool,
+            train,
+            test,
+            env_kwargs,
+            result,
+            out_dir,
+            resume,
+            progress,
+            command,
+            prof_doc,
+        )
+        result["cma"] = {
+            "generations": state.generation,
+            "evals": state.evals,
+            "episodes": state.evals * len(train) * len(cfg.seeds),
+            "best_mean_log_cost": state.best_f,
+            "best_generation": state.best_generation,
+            "stop": state.stop,
+        }
     return result
 
 
@@ -386,19 +380,19 @@ def _search(
 ) -> CmaState:
     """The start grid, the search and the out-of-sample check; fills ``result``."""
     rule_path, result_path = out_dir / "rule.json", out_dir / "result.json"
+
+    def mean_log_costs(docs: list[dict[str, Any]]) -> list[float]:
+        per = _evaluate(pool, docs, train, cfg.seeds, env_kwargs)
+        return [float(np.mean([_log_cost(s) for s in sc])) for sc in per]
+
     if result.get("start") is None:
-        grid = [cfg.start_eps] if cfg.start_eps is not None else list(cfg.start_grid)
-        per = _evaluate(pool, [_constant(cfg, e) for e in grid], train, cfg.seeds, env_kwargs)
-        costs = [float(np.mean([_log_cost(s) for s in sc])) for sc in per]
-        i = int(np.argmin(costs))
-        result["start"] = {
-            "eps": float(grid[i]),
-            "mean_log_cost": costs[i],
-            "grid": [
-                {"eps": float(e), "mean_log_cost": c} for e, c in zip(grid, costs, strict=True)
-            ],
-            "note": "one fixed ε (paper gains) for every training profile, as a constant rule",
-        }
+        result["start"] = best_start(
+            cfg.start_eps,
+            cfg.start_grid,
+            lambda grid: mean_log_costs([_constant(cfg, e) for e in grid]),
+            "mean_log_cost",
+            "one fixed ε (paper gains) for every training profile, as a constant rule",
+        )
     write_json(result_path, result)
     eps0 = float(result["start"]["eps"])
     space = _space(cfg, eps0)
@@ -410,37 +404,22 @@ def _search(
     )
 
     def objective(xs: list[np.ndarray]) -> list[float]:
-        per = _evaluate(pool, [space.rule(x).to_dict() for x in xs], train, cfg.seeds, env_kwargs)
-        return [float(np.mean([_log_cost(s) for s in sc])) for sc in per]
+        return mean_log_costs([space.rule(x).to_dict() for x in xs])
 
-    def save_best(state: CmaState, improved: bool) -> None:
-        if improved:
-            space.rule(
-                state.best_x,
-                command=command,
-                objective=OBJECTIVE,
-                mean_log_cost=state.best_f,
-                generation=state.best_generation,
-                training_profiles=prof_doc,
-                seeds=list(cfg.seeds),
-                env_kwargs=env_kwargs,
-            ).save(rule_path)
-        append_jsonl(out_dir / "progress.jsonl", state.history[-1])
-        result["cma"] = {**state.history[-1], "best_generation": state.best_generation}
-        write_json(result_path, result)
+    save_rule = best_saver(
+        space.rule,
+        rule_path,
+        "mean_log_cost",
+        command,
+        OBJECTIVE,
+        training_profiles=prof_doc,
+        seeds=list(cfg.seeds),
+        env_kwargs=env_kwargs,
+    )
 
     x0 = space.params({"eps": eps0})
     if not (resume and (out_dir / "checkpoint.pkl").exists()):  # best so far until beaten
-        space.rule(
-            x0,
-            command=command,
-            objective=OBJECTIVE,
-            mean_log_cost=result["start"]["mean_log_cost"],
-            generation=0,
-            training_profiles=prof_doc,
-            seeds=list(cfg.seeds),
-            env_kwargs=env_kwargs,
-        ).save(rule_path)
+        save_rule(x0, result["start"]["mean_log_cost"], 0)
     state = run_cma(
         objective,
         space.params({"eps": eps0}),
@@ -449,7 +428,9 @@ def _search(
         cfg.key(),
         resume=resume,
         progress=progress,
-        on_generation=save_best,
+        on_generation=generation_recorder(
+            save_rule, result, out_dir / "progress.jsonl", result_path
+        ),
         f0=result["start"]["mean_log_cost"],
     )
     if test and state.best_x is not None:

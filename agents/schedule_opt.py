@@ -46,7 +46,11 @@ from .cma_search import (
     EpisodePool,
     EpisodeScore,
     EpisodeTask,
-    append_jsonl,
+    best_saver,
+    best_start,
+    generation_recorder,
+    recorded_run,
+    restore_start,
     run_cma,
     scores_summary,
     to_dict,
@@ -81,6 +85,16 @@ OBJECTIVE = (
 
 class ScheduleOptError(ValueError):
     """Bad input to the schedule optimisation (knots, gains, profile, seeds, env kwargs)."""
+
+
+def _check_knots(n: Any) -> int:
+    """``n`` if it is a valid number of knots (an integer in :data:`KNOTS_RANGE`)."""
+    lo, hi = KNOTS_RANGE
+    if isinstance(n, bool) or not isinstance(n, int) or not lo <= n <= hi:
+        raise ScheduleOptError(
+            f"--knots must be an integer in [{lo}, {hi}] (10–20 is the intended range), got {n!r}"
+        )
+    return n
 
 
 @dataclass(frozen=True)
@@ -145,13 +159,7 @@ class KnotSpace:
     fixed: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        lo, hi = KNOTS_RANGE
-        n = self.n_knots
-        if isinstance(n, bool) or not isinstance(n, int) or not lo <= n <= hi:
-            raise ScheduleOptError(
-                f"--knots must be an integer in [{lo}, {hi}] (10–20 is the intended range), "
-                f"got {n!r}"
-            )
+        n = _check_knots(self.n_knots)
         span = self.profile.contact_end_mm - self.profile.contact_start_mm
         step = self.cell.decision_interval * self.cell.dx_mm
         if span / (n - 1) < step:
@@ -297,13 +305,7 @@ class ScheduleOptConfig:
 
     def check(self) -> Profile:
         """Validate what can be checked without simulating; return the profile."""
-        lo_k, hi_k = KNOTS_RANGE
-        n = self.n_knots
-        if isinstance(n, bool) or not isinstance(n, int) or not lo_k <= n <= hi_k:
-            raise ScheduleOptError(
-                f"--knots must be an integer in [{lo_k}, {hi_k}] (10–20 is the intended range), "
-                f"got {n!r}"
-            )
+        _check_knots(self.n_knots)
         if not self.free or any(g not in GAINS for g in self.free):
             raise ScheduleOptError(
                 f"--free must name gains among {', '.join(GAINS)}, got {','.join(self.free)!r}"
@@ -425,95 +427,69 @@ def optimize_schedule(
         },
     }
     result_path = out_dir / "result.json"
-    if resume and result_path.exists():
-        old = json.loads(result_path.read_text())
-        result["start"] = old.get("start")
-    with EpisodePool(jobs) as pool:
+    restore_start(result, result_path, resume)
+    with EpisodePool(jobs) as pool, recorded_run(result, result_path, t0):
 
         def objective(xs: list[np.ndarray]) -> list[float]:
             return _costs(pool.map(_tasks(space, env_kwargs, xs, cfg.seeds)), len(xs))
 
-        def save_best(state: CmaState, improved: bool) -> None:
-            if improved:
-                space.schedule(
-                    state.best_x,
-                    command=command,
-                    objective=OBJECTIVE,
-                    cost_n2=state.best_f,
-                    generation=state.best_generation,
-                    seeds=list(cfg.seeds),
-                    env_kwargs=env_kwargs,
-                ).save(sched_path)
-            h = state.history[-1]
-            append_jsonl(progress_path, h)
-            result["cma"] = {**h, "best_generation": state.best_generation}
-            write_json(result_path, result)
+        save_schedule = best_saver(
+            space.schedule,
+            sched_path,
+            "cost_n2",
+            command,
+            OBJECTIVE,
+            seeds=list(cfg.seeds),
+            env_kwargs=env_kwargs,
+        )
 
-        try:
-            if result.get("start") is None:
-                result["start"] = _start(cfg, space, objective)
-            write_json(result_path, result)
-            x0 = space.params({"eps": result["start"]["eps"]})
-            if not (resume and ckpt.exists()):  # the best so far, until a candidate beats it
-                space.schedule(
-                    x0,
-                    command=command,
-                    objective=OBJECTIVE,
-                    cost_n2=result["start"]["cost_n2"],
-                    generation=0,
-                    seeds=list(cfg.seeds),
-                    env_kwargs=env_kwargs,
-                ).save(sched_path)
-            log.info(
-                "start: fixed ε %.3g, cost %.5g N² (%d parameters, %d knots)",
-                result["start"]["eps"],
-                result["start"]["cost_n2"],
-                space.dim,
-                cfg.n_knots,
-            )
-            state = run_cma(
-                objective,
-                x0,
-                cfg.settings,
-                ckpt,
-                cfg.key(prof),
-                resume=resume,
-                progress=progress,
-                on_generation=save_best,
-                f0=result["start"]["cost_n2"],
-            )
-            result["cma"] = {
-                "generations": state.generation,
-                "evals": state.evals,
-                "episodes": state.evals * len(cfg.seeds),
-                "best_cost_n2": state.best_f,
-                "best_generation": state.best_generation,
-                "sigma": float(state.es.sigma),
-                "stop": state.stop,
-            }
-            result["test"] = _test(cfg, space, env_kwargs, state, result["start"]["eps"], pool)
-            result["status"] = "finished"
-        except KeyboardInterrupt:
-            result["status"] = "interrupted"
-            raise
-        finally:
-            result["wall_s"] = time.perf_counter() - t0
-            write_json(result_path, result)
+        if result.get("start") is None:
+            result["start"] = _start(cfg, space, objective)
+        write_json(result_path, result)
+        x0 = space.params({"eps": result["start"]["eps"]})
+        if not (resume and ckpt.exists()):  # the best so far, until a candidate beats it
+            save_schedule(x0, result["start"]["cost_n2"], 0)
+        log.info(
+            "start: fixed ε %.3g, cost %.5g N² (%d parameters, %d knots)",
+            result["start"]["eps"],
+            result["start"]["cost_n2"],
+            space.dim,
+            cfg.n_knots,
+        )
+        state = run_cma(
+            objective,
+            x0,
+            cfg.settings,
+            ckpt,
+            cfg.key(prof),
+            resume=resume,
+            progress=progress,
+            on_generation=generation_recorder(save_schedule, result, progress_path, result_path),
+            f0=result["start"]["cost_n2"],
+        )
+        result["cma"] = {
+            "generations": state.generation,
+            "evals": state.evals,
+            "episodes": state.evals * len(cfg.seeds),
+            "best_cost_n2": state.best_f,
+            "best_generation": state.best_generation,
+            "sigma": float(state.es.sigma),
+            "stop": state.stop,
+        }
+        result["test"] = _test(cfg, space, env_kwargs, state, result["start"]["eps"], pool)
     return result
 
 
 def _start(cfg: ScheduleOptConfig, space: KnotSpace, objective: Any) -> dict[str, Any]:
     """The best fixed ε (paper gains) of the grid on the optimisation seeds, as constant
     schedules (the same controller path as the candidates)."""
-    grid = [cfg.start_eps] if cfg.start_eps is not None else list(cfg.start_grid)
-    costs = objective([space.params({"eps": e}) for e in grid])
-    i = int(np.argmin(costs))
-    return {
-        "eps": float(grid[i]),
-        "cost_n2": costs[i],
-        "grid": [{"eps": float(e), "cost_n2": c} for e, c in zip(grid, costs, strict=True)],
-        "note": "fixed ε with the paper's gains, evaluated on the optimisation seeds",
-    }
+    return best_start(
+        cfg.start_eps,
+        cfg.start_grid,
+        lambda grid: objective([space.params({"eps": e}) for e in grid]),
+        "cost_n2",
+        "fixed ε with the paper's gains, evaluated on the optimisation seeds",
+    )
 
 
 def _test(

@@ -37,6 +37,7 @@ import yaml
 
 __all__ = [
     "ConfigValueError",
+    "add_key_value_option",
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -222,6 +223,12 @@ def parse_value(text: str) -> Any:
         ConfigValueError: invalid YAML.
     """
     return load_yaml(text, where=f"value {text!r}")
+
+
+def add_key_value_option(parser: Any, flag: str, help: str) -> None:
+    """Add a repeatable ``key:value`` option ``flag`` (metavar ``K:V``) to an argparse parser or
+    argument group; read its items with :func:`parse_key_values`."""
+    parser.add_argument(flag, action="append", metavar="K:V", help=help)
 
 
 def parse_key_values(

@@ -23,18 +23,16 @@ Exit status: 0 done, 2 bad input, 130 interrupted (the best rule so far and the 
 from __future__ import annotations
 
 import argparse
-import logging
-import shlex
 import sys
 from pathlib import Path
 
 from agents.baselines import GridError, parse_values
-from agents.cma_search import CmaError, add_cma_arguments, settings_from_args
+from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
 from agents.rule import FEATURES, OUTPUTS, RuleError
 from agents.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import TRAINING_FAMILIES, GeneratorConfig, ProfileError
-from surftrack_env.util import ConfigValueError, parse_key_values
+from surftrack_env.util import ConfigValueError, add_key_value_option, parse_key_values
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,11 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--families", default=",".join(TRAINING_FAMILIES), help="generator families to draw from"
     )
     p.add_argument("--profile-seed", type=int, default=0, help="seed of the draw stream")
-    p.add_argument(
-        "--generator",
-        action="append",
-        metavar="K:V",
-        help="GeneratorConfig bound, e.g. 'length_mm:[80, 120]' (repeatable)",
+    add_key_value_option(
+        p, "--generator", "GeneratorConfig bound, e.g. 'length_mm:[80, 120]' (repeatable)"
     )
     p.add_argument("--seeds", type=int, default=1, help="episode seeds per profile (0..N-1)")
     p.add_argument("--test-seeds", type=int, default=1, help="episode seeds per test profile")
@@ -112,33 +107,18 @@ def config_from_args(args: argparse.Namespace) -> RuleOptConfig:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
+    status, out, res = search_main(
+        "optimize_rule.py",
+        build_parser(),
+        argv,
+        config_from_args,
+        optimize_rule,
+        lambda args: args.out,
+        (RuleError, ProfileError, CmaError, GridError, ConfigValueError, EnvError),
+        "rule.json",
     )
-    command = shlex.join(["python", "train/optimize_rule.py", *argv])
-    try:
-        cfg = config_from_args(args)
-        res = optimize_rule(
-            cfg,
-            args.out,
-            jobs=args.jobs,
-            progress=not args.no_progress,
-            resume=args.resume,
-            command=command,
-        )
-    except (RuleError, ProfileError, CmaError, GridError, ConfigValueError, EnvError) as exc:
-        print(f"optimize_rule.py: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: the best rule so far is {args.out / 'rule.json'}; continue with "
-            "--resume",
-            file=sys.stderr,
-        )
-        return 130
+    if res is None:
+        return status
     t = res.get("test") or {}
     if t:
         print(
@@ -146,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{t['rule']['geo_mean_ratio_to_best_fixed_eps']:.3f} of the best single fixed ε "
             "(geo-mean variance)"
         )
-    print(args.out / "rule.json")
+    print(out / "rule.json")
     return 0
 
 

@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import shlex
 import sys
 from pathlib import Path
 
 from agents.baselines import GridError, parse_values
-from agents.cma_search import CmaError, add_cma_arguments, settings_from_args
+from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
 from agents.schedule_opt import GAINS, ScheduleOptConfig, ScheduleOptError, optimize_schedule
 from surftrack_env.env import EnvError
 from surftrack_env.util import ConfigValueError, parse_key_values
@@ -77,38 +76,26 @@ def config_from_args(args: argparse.Namespace) -> ScheduleOptConfig:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
-    command = shlex.join(["python", "train/optimize_schedule.py", *argv])
+def _out(args: argparse.Namespace) -> Path:
     from agents.export import slug
 
-    out = args.out or Path("runs") / f"cma_{slug(args.profile)}"
-    try:
-        cfg = config_from_args(args)
-        res = optimize_schedule(
-            cfg,
-            out,
-            jobs=args.jobs,
-            progress=not args.no_progress,
-            resume=args.resume,
-            command=command,
-        )
-    except (ScheduleOptError, CmaError, GridError, ConfigValueError, EnvError) as exc:
-        print(f"optimize_schedule.py: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: the best schedule so far is {out / 'schedule.json'}; continue with "
-            "--resume",
-            file=sys.stderr,
-        )
-        return 130
+    return args.out or Path("runs") / f"cma_{slug(args.profile)}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    status, out, res = search_main(
+        "optimize_schedule.py",
+        build_parser(),
+        argv,
+        config_from_args,
+        optimize_schedule,
+        _out,
+        (ScheduleOptError, CmaError, GridError, ConfigValueError, EnvError),
+        "schedule.json",
+    )
+    if res is None:
+        return status
     t = res.get("test") or {}
     if t:
         print(
