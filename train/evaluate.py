@@ -35,6 +35,8 @@ DEFAULT_EPS = "0,0.12,0.15,0.5"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
+    from surftrack_env.util import add_key_value_option
+
     p = argparse.ArgumentParser(
         prog="surftrack-evaluate",
         description=(
@@ -93,11 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g.add_argument("--seeds", type=int, default=3, help="seeds per profile (0..N-1 + offset)")
     g.add_argument("--seed-offset", type=int, default=0, help="first seed")
-    g.add_argument(
+    add_key_value_option(
+        g,
         "--env-kwargs",
-        action="append",
-        metavar="K:V",
-        help="SurfTrack-v0 kwarg, value as YAML, e.g. 'cell:{stiffness_n_mm: 18}' (repeatable)",
+        "SurfTrack-v0 kwarg, value as YAML, e.g. 'cell:{stiffness_n_mm: 18}' (repeatable)",
     )
     r = p.add_argument_group("how")
     r.add_argument(
