@@ -2,8 +2,8 @@
 # train/train.py and by `python -m rl_zoo3.train --algo ppo --env SurfTrack-v0 -conf <this file>`.
 # Numbers in exponent notation need a dot or !!float for plain PyYAML (zoo): 0.0003, not 3e-4.
 SurfTrack-v0:
-  # ≈ 18 min wall with 2 envs on 2 free CPU cores (≈ 105 env steps/s + 5 evaluations of
-  # ≈ 25 s), ≈ 26 min when other simulations share the cores; see docs/training.md.
+  # ≈ 7 min wall with 2 envs on 2 CPU cores (≈ 290 decisions/s + 5 evaluations), the whole
+  # main job (make run) ≈ 13 min; see docs/training.md.
   n_timesteps: 100000
   policy: MlpPolicy
   n_envs: 2
