@@ -71,18 +71,23 @@ def test_dls_damps_near_a_singularity() -> None:
     assert np.all(np.isfinite(chain.dls_increment(singular, v, 0.01, -1.0, 0.04, 0.04)))
 
 
+#: a sensor without noise, bias or drift (the datasheet's filter, range and counts)
+QUIET = dict.fromkeys(
+    (
+        "noise_force_n",
+        "noise_force_z_n",
+        "noise_torque_nm",
+        "bias_force_n",
+        "bias_torque_nm",
+        "drift_force_n_per_sqrt_s",
+    ),
+    0.0,
+)
+
+
 def test_sensor_filter_matches_scipy_lfilter() -> None:
     """No noise, bias or counts: the compiled filter is scipy's lfilter started settled."""
-    cfg = SensorConfig(
-        noise_force_n=0.0,
-        noise_force_z_n=0.0,
-        noise_torque_nm=0.0,
-        bias_force_n=0.0,
-        bias_torque_nm=0.0,
-        drift_force_n_per_sqrt_s=0.0,
-        resolution_force_n=1e-12,
-        resolution_torque_nm=1e-12,
-    )
+    cfg = SensorConfig(**QUIET, resolution_force_n=1e-12, resolution_torque_nm=1e-12)
     sensor = ForceSensorModel(cfg, rng=np.random.default_rng(0))
     rng = np.random.default_rng(4)
     x = rng.normal(size=(200, 6)) + np.array([10.0, -5.0, 15.0, 0.5, -0.5, 1.0])  # in range
@@ -94,15 +99,7 @@ def test_sensor_filter_matches_scipy_lfilter() -> None:
 
 
 def test_sensor_counts_and_saturation() -> None:
-    cfg = SensorConfig(
-        noise_force_n=0.0,
-        noise_force_z_n=0.0,
-        noise_torque_nm=0.0,
-        bias_force_n=0.0,
-        bias_torque_nm=0.0,
-        drift_force_n_per_sqrt_s=0.0,
-        filter_cutoff_hz=None,
-    )
+    cfg = SensorConfig(**QUIET, filter_cutoff_hz=None)
     sensor = ForceSensorModel(cfg, rng=np.random.default_rng(0))
     out = sensor.sample(np.array([1.23456, -0.00004, 250.0, 0.0, 0.0, 0.0]))
     assert sensor.status == STATUS_SATURATED
