@@ -48,6 +48,7 @@ out-of-range values raise :class:`EnvError` naming the parameter).
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -61,7 +62,6 @@ from .kernels.stats import interval_stats
 from .observation import OBS_DIM, build_observation
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .sim.cell import REALISMS, CellConfig, Phase, PolishingCell
-from .sim.robot import RobotConfig
 from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
 
 log = logging.getLogger(__name__)
@@ -283,18 +283,16 @@ class SurfTrackEnv(gym.Env):
         o: dict[str, Any], force_d_n: float, realism: str, settings: str
     ) -> tuple[CellConfig, dict[str, Any]]:
         base = CellConfig.for_experiment(settings, realism)
-        contact = replace(
-            base.contact,
-            stiffness_n_mm=float(o.get("stiffness_n_mm", base.contact.stiffness_n_mm)),
-            damping_n_s_mm=float(o.get("damping_n_s_mm", base.contact.damping_n_s_mm)),
-            friction=float(o.get("friction", base.contact.friction)),
+
+        def overridden(cfg: Any, **casts: Callable[[Any], Any]) -> Any:
+            """`cfg` with each named field taken from the overrides `o` when given (cast)."""
+            return replace(cfg, **{k: cast(o.get(k, getattr(cfg, k))) for k, cast in casts.items()})
+
+        contact = overridden(
+            base.contact, stiffness_n_mm=float, damping_n_s_mm=float, friction=float
         )
-        robot = RobotConfig(
-            position_gain=float(o.get("position_gain", base.robot.position_gain)),
-            cmd_latency_cycles=int(o.get("cmd_latency_cycles", base.robot.cmd_latency_cycles)),
-            state_latency_cycles=int(
-                o.get("state_latency_cycles", base.robot.state_latency_cycles)
-            ),
+        robot = overridden(
+            base.robot, position_gain=float, cmd_latency_cycles=int, state_latency_cycles=int
         )
         s = base.sensor
         ns = float(o.get("sensor_noise_scale", 1.0))
@@ -303,12 +301,7 @@ class SurfTrackEnv(gym.Env):
         sensor = replace(
             s.scaled_noise(ns), filter_cutoff_hz=o.get("filter_cutoff_hz", s.filter_cutoff_hz)
         )
-        world = replace(
-            base.world,
-            physics_hz=float(o.get("physics_hz", base.world.physics_hz)),
-            solver_iterations=int(o.get("solver_iterations", base.world.solver_iterations)),
-            batch_substeps=bool(o.get("batch_substeps", base.world.batch_substeps)),
-        )
+        world = overridden(base.world, physics_hz=float, solver_iterations=int, batch_substeps=bool)
         cfg = replace(
             base,
             world=world,
