@@ -498,14 +498,6 @@ class CycleResult:
         "joint_limit_clamped",
     )  # fmt: skip
 
-    def as_dict(self) -> dict[str, object]:
-        """Every field by name (arrays as copies)."""
-        return {
-            n: (v.copy() if isinstance(v, np.ndarray) else v)
-            for n in self.FIELDS
-            for v in (getattr(self, n),)
-        }
-
     def __repr__(self) -> str:
         return (
             f"CycleResult(cycle={self.cycle}, x_d_mm={self.x_d_mm:.4f}, "

@@ -317,18 +317,6 @@ class TX90Kinematics:
             self._model, self._data, q, self._tool_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
 
-    def _dls_gains(self, s: np.ndarray, damping: float | None) -> np.ndarray:
-        """σ_i/(σ_i² + λ²) for the singular values ``s`` (descending), 0 where both vanish."""
-        if damping is None:
-            s_min, eps = s[-1], self.sigma_threshold
-            if s_min >= eps:
-                return 1.0 / s  # exact inverse far from singularities
-            lam2 = (1.0 - (s_min / eps) ** 2) * self.lambda_max**2
-        else:
-            lam2 = damping * damping
-        denom = s * s + lam2
-        return np.divide(s, denom, out=np.zeros_like(s), where=denom > 0.0)
-
     def joint_increment(
         self,
         q_rad: np.ndarray,
@@ -363,10 +351,11 @@ class TX90Kinematics:
                 ) from None
             if not (math.isfinite(damping) and damping >= 0.0):
                 raise KinematicsError(f"damping must be finite and >= 0, got {damping!r}")
-        if self._chain_tool is None:
-            U, s, Vt = np.linalg.svd(self._tool_jacobian_lwa(q))
-            return Vt.T @ (self._dls_gains(s, damping) * (U.T @ v)) * dt
         lam = -1.0 if damping is None else damping
+        if self._chain_tool is None:  # a tool frame off the last link: Pinocchio's Jacobian
+            return _chain.dls_increment(
+                self._tool_jacobian_lwa(q), v, dt, lam, self.sigma_threshold, self.lambda_max
+            )
         return _chain.joint_increment(
             q,
             v,

@@ -233,10 +233,19 @@ def test_joint_increment_bounded_near_wrist_singularity(kin: TX90Kinematics, q5:
 
 
 def test_dls_gain_is_continuous_at_threshold(kin: TX90Kinematics) -> None:
+    """σ_min just below and just above ε: the damped and the exact inverse agree."""
+    from surftrack_env.kernels.chain import dls_increment
+
     eps = kin.sigma_threshold
-    s_lo = np.array([1.0, 0.5, eps * (1 - 1e-9)])
-    s_hi = np.array([1.0, 0.5, eps * (1 + 1e-9)])
-    np.testing.assert_allclose(kin._dls_gains(s_lo, None), kin._dls_gains(s_hi, None), rtol=1e-6)
+    rng = np.random.default_rng(5)
+    U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    v = U[:, -1] + 0.1 * U[:, 0]  # mostly along the smallest singular direction
+    out = []
+    for s_min in (eps * (1 - 1e-9), eps * (1 + 1e-9)):
+        J = U @ np.diag([1.0, 0.8, 0.6, 0.5, 0.3, s_min]) @ V.T
+        out.append(dls_increment(J, v, 1.0, -1.0, eps, kin.lambda_max))
+    np.testing.assert_allclose(out[0], out[1], rtol=1e-6)
 
 
 # --------------------------------------------------------------------------- limits

@@ -357,26 +357,15 @@ class Plant:
         the weight of the tool below the sensor; the tool's inertia is neglected (accelerations of
         a 1.2 mm/s feed are ~1e-3 m/s², 1e-3 N on 1.2 kg).
         """
-        if self.contact_model is not None:  # as-printed: the compliant contact's force
-            row = self.contact_model.row
+        if self.contact_model is not None:  # as-printed: the last contact update's force
             w = np.empty(6)
-            on = row[_kc.R_NORMAL] > 0.0
-            o = self._p_B_workpiece
             p_S, R_S = self.kin.frame_pose(self._q_true, "ft_sensor")
+            fe = self._f_ext_buf  # force on the tool, touched point ({B}); zeros off the part
             _kc.tool_wrench_S(
-                p_S,
-                R_S,
-                np.array(
-                    (o[0] + row[_kc.R_PX] * 1e-3, self._p_ball_B[1], o[2] + row[_kc.R_PZ] * 1e-3)
-                )
-                if on
-                else np.zeros(3),
-                np.array((row[_kc.R_FX], 0.0, row[_kc.R_FZ])) if on else np.zeros(3),
-                self._tool_weight_n,
-                self._tool_com_S_m,
-                w,
+                p_S, R_S, fe[3:].copy(), fe[:3].copy(), self._tool_weight_n, self._tool_com_S_m, w
             )
-            return w, float(row[_kc.R_NORMAL]) if on else 0.0, 1 if on else 0
+            fn = self.contact_model.normal_n
+            return w, fn, 1 if fn > 0.0 else 0
         get = self.world.client.getContactPoints
         body = self.robot.body
         p_S, R_S = self.kin.frame_pose(self._q_true, "ft_sensor")
