@@ -414,6 +414,64 @@ def test_robot_fault_reply_stall_times_out_and_closes_the_link(rserver, robot):
     assert _wait_until(lambda: rserver.counters["session_drops"] >= 1)
 
 
+class _StallingClock:
+    """``time`` for the robot link whose ``monotonic`` jumps ahead by ``jump_s`` once real time
+    passes ``arm()`` + ``after_s``: what the link sees when its process is descheduled (a PC
+    stall) while it waits for a reply — the wait wakes long after its deadline."""
+
+    def __init__(self, jump_s: float, after_s: float) -> None:
+        self.jump_s, self.after_s = jump_s, after_s
+        self._armed_at: float | None = None
+        self._offset = 0.0
+
+    def arm(self) -> None:
+        self._armed_at = time.monotonic()
+
+    def monotonic(self) -> float:
+        now = time.monotonic()
+        if self._armed_at is not None and now >= self._armed_at + self.after_s:
+            self._offset, self._armed_at = self.jump_s, None
+        return now + self._offset
+
+    def __getattr__(self, name):
+        return getattr(time, name)
+
+
+@pytest.mark.parametrize("late_controller", [False, True])
+def test_robot_reply_wait_overslept_by_this_process_gets_one_grace(
+    rserver, monkeypatch, late_controller
+):
+    """A reply wait that this process overslept (descheduled 80 ms past its 8 ms budget) gets one
+    grace after waking: a reply that comes within it is taken; a controller later than that still
+    times out and the link closes."""
+    from surftrack_env.driver import robot_client
+
+    clock = _StallingClock(jump_s=0.08, after_s=0.004)
+    monkeypatch.setattr(robot_client, "time", clock)
+    rserver.faults = RobotFaults(reply_delay_s=0.3 if late_controller else 0.015)
+    with _link(rserver, timeout_s=0.5, state_timeout_s=5.0, stall_grace_s=0.05) as lk:
+        lk.read_joint_state()
+        lk.timeout_s = 0.008
+        clock.arm()
+        if late_controller:
+            with pytest.raises(RobotTimeout, match="no reply"):
+                lk.send_joint_target(np.zeros(6), 0.5, 0.01)
+            assert not lk.connected
+        else:
+            assert lk.send_joint_target(np.zeros(6), 0.5, 0.01) == 0
+            assert lk.connected
+        assert lk.stats.stall_graces == 1
+
+
+def test_robot_reply_later_than_the_budget_without_a_stall_is_a_timeout(rserver):
+    """No stall of this process, a reply 40 ms late on a 10 ms budget: a timeout, no grace."""
+    rserver.faults = RobotFaults(reply_delay_s=0.04)
+    with _link(rserver, timeout_s=0.01) as lk:
+        with pytest.raises(RobotTimeout, match="no reply"):
+            lk.send_joint_target(np.zeros(6), 0.5, 0.01)
+        assert lk.stats.stall_graces == 0
+
+
 def test_robot_fault_reply_garbage_loses_the_link(rserver, link):
     rserver.faults = RobotFaults(reply_garbage=True)
     with pytest.raises(RobotConnectionLost, match="corrupt"):

@@ -60,6 +60,9 @@ __all__ = ["JointState", "LinkStats", "RobotLink", "SimpleMessageRobotLink"]
 log = logging.getLogger(__name__)
 
 _POLL_S = 0.02  # how often the state thread looks at its stop flag [s]
+#: A reply deadline noticed later than this [s] means this process was descheduled: a blocking
+#: receive with a timeout wakes within ≈ 0.1–1 ms of it otherwise (loopback, 2-core VM under load).
+STALL_THRESHOLD_S = 0.005
 _I32_MAX = 2**31 - 1
 _T = TypeVar("_T")
 
@@ -87,6 +90,8 @@ class LinkStats:
         bad_messages: state frames skipped because their content was invalid.
         requests: service requests sent on the motion socket.
         failures: FAILURE (or invalid) replies received.
+        stall_graces: reply waits that this process itself overslept past ``timeout_s`` (it was
+            descheduled) and that were given ``stall_grace_s`` more after waking.
     """
 
     joint_states: int = 0
@@ -94,6 +99,7 @@ class LinkStats:
     bad_messages: int = 0
     requests: int = 0
     failures: int = 0
+    stall_graces: int = 0
 
 
 class RobotLink(abc.ABC):
@@ -188,6 +194,11 @@ class SimpleMessageRobotLink(RobotLink):
         n_joints: joints used of the 10 simple_message slots.
         check_status: refuse to send a point (:class:`~.errors.SafetyStop`) when the newest
             status forbids motion.
+        stall_grace_s: a reply wait whose deadline this process noticed more than
+            :data:`STALL_THRESHOLD_S` late — it was itself descheduled, so the wait did not
+            really last ``timeout_s`` — gets this long after waking, once, for a reply that
+            arrived meanwhile (or is about to: the controller may have stalled with it) [s];
+            0 disables it. Default one 10 ms cycle, as the loop's ``state_grace_s``.
     """
 
     def __init__(
@@ -200,6 +211,7 @@ class SimpleMessageRobotLink(RobotLink):
         state_timeout_s: float | None = None,
         n_joints: int = 6,
         check_status: bool = True,
+        stall_grace_s: float = 0.01,
     ) -> None:
         if not 1 <= n_joints <= MAX_JOINTS:
             raise DriverConfigError(f"n_joints must be 1..{MAX_JOINTS}, got {n_joints}")
@@ -214,6 +226,9 @@ class SimpleMessageRobotLink(RobotLink):
         )
         self.n_joints = n_joints
         self.check_status = check_status
+        if not (math.isfinite(stall_grace_s) and 0.0 <= stall_grace_s <= 1.0):
+            raise DriverConfigError(f"stall_grace_s must be in [0, 1] s, got {stall_grace_s!r}")
+        self.stall_grace_s = float(stall_grace_s)
         self._motion: socket.socket | None = None
         self._state: socket.socket | None = None
         self._thread: threading.Thread | None = None
@@ -447,8 +462,28 @@ class SimpleMessageRobotLink(RobotLink):
                 self._fail(err)
                 raise err from exc
             deadline = time.monotonic() + self.timeout_s
+            graced = False
             while True:
-                remaining = deadline - time.monotonic()
+                now = time.monotonic()
+                remaining = deadline - now
+                overslept_s = -remaining
+                if overslept_s > STALL_THRESHOLD_S and not graced and self.stall_grace_s > 0:
+                    # Noticed the deadline late: this process was descheduled (the PC stalled),
+                    # so the wait did not last timeout_s. One grace after waking: a reply sent
+                    # meanwhile is in the buffer; one from a controller that stalled with us
+                    # comes within it. A controller that is really late still times out.
+                    graced = True
+                    deadline = now + self.stall_grace_s
+                    remaining = self.stall_grace_s
+                    with self._cv:
+                        self._stats["stall_graces"] += 1
+                    log.warning(
+                        "reply wait for JOINT_TRAJ_PT %d overslept by %.1f ms (this process "
+                        "was descheduled): %.0f ms grace",
+                        sequence,
+                        overslept_s * 1e3,
+                        self.stall_grace_s * 1e3,
+                    )
                 if remaining <= 0:
                     err = RobotConnectionLost(
                         f"no reply to JOINT_TRAJ_PT {sequence} within {self.timeout_s} s; "
