@@ -250,6 +250,22 @@ def test_virtual_cell_resets_after_a_session(profile):
         )
 
 
+def test_virtual_cell_next_session_starts_at_the_start_pose(profile):
+    """A client that reconnects at once after a session ended (as the soak's next run does)
+    is not served until the world is back at the start pose: its first state is the start."""
+    with virtual_cell(profile, reset_on_disconnect=True) as cell:
+        p = cell.ports
+        with SimpleMessageRobotLink(p.host, p.motion, p.state, timeout_s=0.5) as link:
+            q = link.read_joint_state().q_rad.copy()
+            q[0] += 0.004
+            link.send_joint_target(q, 0.3, 0.01)
+            assert _wait_until(lambda: abs(cell.robot.get_joint_positions()[0] - q[0]) < 2e-4)
+        with SimpleMessageRobotLink(p.host, p.motion, p.state, timeout_s=0.5) as link:
+            first = link.read_joint_state().q_rad
+        assert cell.resets == 1
+        np.testing.assert_allclose(first, cell.q_start, atol=1e-4)
+
+
 def test_public_pynetft_client_reads_the_virtual_cell(profile):
     pynetft = pytest.importorskip("pynetft")
     cal = pynetft.Calibration(

@@ -358,6 +358,13 @@ class SimpleMessageServer(ThreadedService):
         self._requests = 0
         self._replies = 0
         self.counters: collections.Counter[str] = collections.Counter()
+        self.on_session_end: Callable[[], None] | None = None
+        """Called once per ended session, after the arm was stopped and before either socket
+        can accept a new client (the virtual cell resets its world there)."""
+        self.accept_gate = threading.Event()
+        """Set while new clients may be accepted; whoever clears it (e.g. ``on_session_end``)
+        sets it again once the cell is ready for the next session."""
+        self.accept_gate.set()
         """requests, success, failure, stops, session_drops, bad_frames, joint_msgs, status_msgs,
         executed, robot_refusals."""
 
@@ -500,6 +507,8 @@ class SimpleMessageServer(ThreadedService):
         log.info("SimpleMessageServer session dropped: %s; stopping the arm", reason)
         self._stop_motion()
         self.counters["session_drops"] += 1
+        if self.on_session_end is not None:
+            self.on_session_end()
         for c in conns:
             with contextlib.suppress(OSError):
                 c.shutdown(socket.SHUT_RDWR)
@@ -509,12 +518,18 @@ class SimpleMessageServer(ThreadedService):
     def _accept(self, name: str) -> socket.socket | None:
         lst = self._listeners[name]
         while self._running():
+            if not self.accept_gate.wait(_POLL_S):
+                continue  # the cell is getting ready for the next session
             try:
                 conn, addr = lst.accept()
             except TimeoutError:
                 continue
             except OSError:
                 return None
+            while not self.accept_gate.wait(_POLL_S):  # a session ended meanwhile
+                if not self._running():
+                    conn.close()
+                    return None
             conn.settimeout(self.io_timeout_s)
             if name == "motion":
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

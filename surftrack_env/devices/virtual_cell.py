@@ -261,6 +261,9 @@ class VirtualCell(ThreadedService):
             lifetime_s=lifetime_s,
             record_limit=record_limit,
         )
+        self._reset_pending = threading.Event()
+        if reset_on_disconnect:
+            self.robot_server.on_session_end = self._request_reset
         self.freeze_gc = freeze_gc
         self._timing = TimingRecorder(("lateness", "busy"))
         self._gc_count = [0, 0, 0]  # collections per generation while serving
@@ -349,6 +352,12 @@ class VirtualCell(ThreadedService):
         with self._lock:
             return self._published.copy()
 
+    def _request_reset(self) -> None:
+        """A session ended (robot server thread): hold new clients until the physics thread has
+        put the world back at the start pose, so the next session never sees the old pose."""
+        self.robot_server.accept_gate.clear()
+        self._reset_pending.set()
+
     def _reset_world(self) -> None:
         cell = self.cell
         cell.reset(seed=self.seed)
@@ -360,7 +369,6 @@ class VirtualCell(ThreadedService):
             self._published = first.wrench_meas_S.copy()
         self._held = first
         self.latest = first
-        self._drops_seen = self.robot_server.counters["session_drops"]
 
     def _maybe_follow_sensor_settings(self) -> int:
         """Follow the filter code a client set; return records per tick decimation."""
@@ -406,18 +414,16 @@ class VirtualCell(ThreadedService):
                 every = self._maybe_follow_sensor_settings()
                 if self.ticks % every == 0:
                     self.sensor_server.publish()
-                # 2. a session ended: back to the start pose if asked
-                drops = self.robot_server.counters["session_drops"]
-                if (
-                    self.reset_on_disconnect
-                    and drops != self._drops_seen
-                    and not self.robot_server.connected
-                ):
+                # 2. a session ended: back to the start pose if asked (the robot server
+                #    accepts no new client until this is done)
+                if self._reset_pending.is_set():
                     log.info("client session ended: resetting the cell to the start pose")
                     self._reset_world()
                     if self.freeze_gc:
                         freeze_gc()
                     self.resets += 1
+                    self._reset_pending.clear()
+                    self.robot_server.accept_gate.set()
                     t0, k = time.perf_counter() + dt, 0
                     continue
                 # 3. simulate the next period with the newest target
