@@ -87,6 +87,7 @@ __all__ = [
     "load_hyperparams",
     "load_yaml",
     "make_eval_env",
+    "make_part_eval_env",
     "make_train_env",
     "parse_key_values",
     "parse_literal",
@@ -690,13 +691,17 @@ def make_train_env(
     seed: int,
     normalize_kwargs: Mapping[str, Any] | None = None,
     vecnormalize_path: str | os.PathLike[str] | None = None,
+    vecnormalize_training: bool = True,
 ) -> VecEnv:
     """Training envs: ``SubprocVecEnv`` when ``n_envs > 1`` (one env per process), else
     ``DummyVecEnv``; each env Monitor-wrapped and seeded ``seed + rank`` at its first reset.
 
     Args:
         normalize_kwargs: VecNormalize kwargs, or None for no normalisation.
-        vecnormalize_path: statistics to continue from (resume); requires ``normalize_kwargs``.
+        vecnormalize_path: statistics to continue from (resume, fine-tuning); requires
+            ``normalize_kwargs``.
+        vecnormalize_training: whether loaded statistics keep updating (a fine-tuning run
+            freezes them by default).
     """
     kw = dict(env_kwargs)
     if n_envs > 1:
@@ -706,7 +711,7 @@ def make_train_env(
     venv.seed(seed)
     if vecnormalize_path is not None:
         venv = VecNormalize.load(str(vecnormalize_path), venv)
-        venv.training = True
+        venv.training = bool(vecnormalize_training)
     elif normalize_kwargs is not None:
         venv = VecNormalize(venv, **normalize_kwargs)
     return venv
@@ -756,6 +761,32 @@ def make_eval_env(
     for prof in profiles:
         check_profile_use(prof, "eval")
         kw = {**env_kwargs, "profile": prof, "randomize": False}
+        envs.append(_env_factory(kw, False))
+    venv: VecEnv = DummyVecEnv(envs)
+    venv.seed(seed)
+    if normalize_kwargs is not None:
+        kw = {k: v for k, v in normalize_kwargs.items() if k != "training"}
+        venv = VecNormalize(venv, training=False, **{**kw, "norm_reward": False})
+    return venv
+
+
+def make_part_eval_env(
+    env_kwargs: Mapping[str, Any],
+    profile: Any,
+    part_seeds: Sequence[int],
+    seed: int,
+    normalize_kwargs: Mapping[str, Any] | None = None,
+) -> VecEnv:
+    """Evaluation envs of a fine-tuning run (in this process): one per printed part of
+    ``part_seeds``, all on ``profile``, without domain randomisation (the cell's nominal
+    parameters, only the part differs), so ``n_eval_episodes = len(part_seeds)`` runs each part
+    once. The profile is the fine-tuning run's own (held-out ones included, see
+    :mod:`agents.finetune`). Normalised as :func:`make_eval_env`.
+    """
+    envs = []
+    for ps in part_seeds:
+        cell = {**dict(env_kwargs.get("cell") or {}), "part_seed": int(ps)}
+        kw = {**env_kwargs, "profile": profile, "randomize": False, "cell": cell}
         envs.append(_env_factory(kw, False))
     venv: VecEnv = DummyVecEnv(envs)
     venv.seed(seed)
@@ -834,10 +865,17 @@ class LoggingEvalCallback(EvalCallback):
     SB3's own ``evaluations.npz`` lists episodes in the order they *finished*, not by env.
     """
 
-    def __init__(self, *args: Any, profile_names: Sequence[str] = (), **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *args: Any,
+        profile_names: Sequence[str] = (),
+        eval_at_start: bool = False,
+        **kwargs: Any,
+    ) -> None:
         kwargs.setdefault("verbose", 0)
         super().__init__(*args, **kwargs)
         self.profile_names = [str(p) for p in profile_names]
+        self.eval_at_start = bool(eval_at_start)
         self.n_evals = 0
         self.eval_wall_s = 0.0
         self.last_returns_by_env: dict[int, list[float]] = {}
@@ -849,6 +887,18 @@ class LoggingEvalCallback(EvalCallback):
             self.last_returns_by_env.setdefault(int(locals_["i"]), []).append(
                 float(info["episode"]["r"])
             )
+
+    def _on_training_start(self) -> None:
+        # fine-tuning: score the starting model too, so that the best model is never worse
+        # than it on the evaluation episodes (the history then starts at the start's steps)
+        super()._on_training_start()
+        if self.eval_at_start and self.eval_freq > 0:
+            calls = self.n_calls
+            self.n_calls = 0
+            try:
+                self._on_step()
+            finally:
+                self.n_calls = calls
 
     def _name(self, i: int) -> str:
         return self.profile_names[i] if i < len(self.profile_names) else f"env{i}"

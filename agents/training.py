@@ -15,6 +15,9 @@ step and saves a checkpoint (model, statistics and, off-policy, the replay buffe
 (runs are never modified once finished) with ``reset_num_timesteps=False``, so the step count,
 checkpoint names and TensorBoard axes carry on, for the remaining ``n_timesteps − done`` steps.
 The best model so far and the evaluation history are carried over.
+
+``--finetune <run folder or .zip> --profile PART`` (:mod:`agents.finetune`) starts a new run
+folder ``<run>_ft_<part>`` from a trained model, on one part: the same layout, Ctrl-C and resume.
 """
 
 from __future__ import annotations
@@ -45,6 +48,21 @@ from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 
 from surftrack_env.util import atomic_path, atomic_write_text, load_yaml
 
+from .finetune import (
+    DEFAULT_EVAL_PART_SEEDS,
+    FINETUNE_EVAL_FREQ,
+    FINETUNE_TIMESTEPS,
+    FinetuneError,
+    FinetuneSource,
+    check_finetune_profile,
+    check_model_spaces,
+    check_overrides,
+    check_part_seeds,
+    find_finetune_source,
+    finetune_name,
+    new_named_dir,
+    scaled_learning_rate,
+)
 from .sb3_factory import (
     DEFAULT_EVAL_PROFILES,
     ENV_ID,
@@ -53,6 +71,7 @@ from .sb3_factory import (
     SaveVecNormalizeCallback,
     TrainConfigError,
     TrainSpec,
+    _reserved_shas,
     build_model,
     checked_env_kwargs,
     close_vec_env,
@@ -60,7 +79,9 @@ from .sb3_factory import (
     get_algo,
     load_hyperparams,
     make_eval_env,
+    make_part_eval_env,
     make_train_env,
+    resolve_env_kwargs,
     resolve_spec,
 )
 
@@ -70,6 +91,7 @@ __all__ = [
     "Checkpoint",
     "CheckpointNotFoundError",
     "CorruptCheckpointError",
+    "FinetuneError",
     "ResumeError",
     "TrainRequest",
     "TrainResult",
@@ -107,11 +129,21 @@ class TrainRequest:
         log_folder: parent of the run folders (default ``runs``; on resume, the parent of the
             resumed run's folder).
         resume: run folder or checkpoint ``.zip`` to continue from.
-        eval_freq: evaluate every this many env steps (≤ 0: no evaluation, no best model).
+        finetune: run folder or model ``.zip`` to fine-tune on ``finetune_profile``
+            (:mod:`agents.finetune`; ``n_timesteps`` then counts the fine-tuning's own steps,
+            default :data:`~agents.finetune.FINETUNE_TIMESTEPS`).
+        finetune_profile: the part (CSV path or profile spec) of a fine-tuning run.
+        eval_part_seeds: printed parts of a fine-tuning run's selection episodes (default
+            :data:`~agents.finetune.DEFAULT_EVAL_PART_SEEDS`; on resume, the run's).
+        update_normalization: a fine-tuning run keeps updating the loaded VecNormalize
+            statistics (default: frozen).
+        eval_freq: evaluate every this many env steps (≤ 0: no evaluation, no best model;
+            None: 20 000, a fine-tuning run 10 000).
         n_eval_episodes: episodes per evaluation (default: one per evaluation profile).
         eval_profiles: profile specs of the evaluation envs (default
             :data:`~agents.sb3_factory.DEFAULT_EVAL_PROFILES`; never held-out ones).
-        save_freq: checkpoint every this many env steps (≤ 0: only on Ctrl-C).
+        save_freq: checkpoint every this many env steps (≤ 0: only on Ctrl-C; None: as
+            ``eval_freq``'s default).
         device: torch device.
         progress_bar: show SB3's tqdm/rich progress bar.
         verbose: SB3 verbosity (1 prints its rollout tables).
@@ -128,10 +160,14 @@ class TrainRequest:
     seed: int | None = None
     log_folder: str | os.PathLike[str] | None = None
     resume: str | os.PathLike[str] | None = None
-    eval_freq: int = 20_000
+    finetune: str | os.PathLike[str] | None = None
+    finetune_profile: str | None = None
+    eval_part_seeds: Sequence[int] | None = None
+    update_normalization: bool = False
+    eval_freq: int | None = None
     n_eval_episodes: int | None = None
     eval_profiles: Sequence[str] | None = None
-    save_freq: int = 20_000
+    save_freq: int | None = None
     device: str = "cpu"
     progress_bar: bool = True
     verbose: int = 0
@@ -359,11 +395,51 @@ class _Plan:
     seed: int
     eval_profiles: list[str]
     source: Checkpoint | None
+    eval_freq: int = 20_000
+    save_freq: int = 20_000
+    #: fine-tuning: the model to start from (its step count restarts at 0) …
+    init: FinetuneSource | None = None
+    #: … the hyperparameters changed from the loaded model's (processed, for ``cls.load``)
+    load_kwargs: dict[str, Any] = field(default_factory=dict)
+    #: a fine-tuning run (new or resumed): selection parts, statistics, folder name, record
+    eval_part_seeds: list[int] | None = None
+    vecnormalize_training: bool = True
+    run_name: str | None = None
+    finetune: dict[str, Any] | None = None
+
+
+def _freqs(req: TrainRequest, finetune: bool) -> tuple[int, int]:
+    default = FINETUNE_EVAL_FREQ if finetune else 20_000
+    ev = req.eval_freq if req.eval_freq is not None else default
+    sv = req.save_freq if req.save_freq is not None else default
+    return int(ev), int(sv)
 
 
 def _plan(req: TrainRequest) -> _Plan:
     """Resolve and validate everything a run needs, creating no process and no file."""
+    if req.finetune is not None:
+        if req.resume is not None:
+            raise FinetuneError(
+                "--finetune and --resume cannot be combined; to continue a fine-tuning run, "
+                "--resume its folder"
+            )
+        return _plan_finetune(req)
+    if (req.finetune_profile is not None or req.eval_part_seeds is not None) and req.resume is None:
+        raise FinetuneError(
+            "--profile and --eval-part-seeds belong to --finetune RUN (a training run uses "
+            "--env-kwargs profile:... and --eval-profiles)"
+        )
+    if req.update_normalization:
+        raise FinetuneError("--update-normalization belongs to --finetune RUN")
     src = find_checkpoint(req.resume) if req.resume is not None else None
+    if src is not None and src.config.get("finetune"):
+        return _plan_resume_finetune(req, src)
+    if req.finetune_profile is not None or req.eval_part_seeds is not None:
+        raise FinetuneError(
+            "--profile and --eval-part-seeds belong to --finetune RUN; --resume of a training "
+            "run keeps its own profiles"
+        )
+    eval_freq, save_freq = _freqs(req, False)
     if src is not None:
         cfg = src.config
         algo = str(cfg["algo"]).lower()
@@ -406,8 +482,211 @@ def _plan(req: TrainRequest) -> _Plan:
         )
         seed = int(req.seed if req.seed is not None else 0)
         profiles = list(req.eval_profiles or DEFAULT_EVAL_PROFILES)
-    spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles if req.eval_freq > 0 else ())
-    return _Plan(algo, spec, seed, profiles, src)
+    spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles if eval_freq > 0 else ())
+    return _Plan(algo, spec, seed, profiles, src, eval_freq, save_freq)
+
+
+def _default_learning_rate(algo: str, hyperparams: dict[str, Any]) -> Any:
+    if "learning_rate" in hyperparams:
+        return hyperparams["learning_rate"]
+    import inspect
+
+    return inspect.signature(get_algo(algo).__init__).parameters["learning_rate"].default
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _reserved_set(prof: Any) -> str | None:
+    """The committed set a profile belongs to (by checksum), or None."""
+    from surftrack_env.profiles import HELDOUT_SETS
+
+    for kind in (*HELDOUT_SETS, "validation"):
+        if prof.sha256 in _reserved_shas(kind):
+            return kind
+    return None
+
+
+def _plan_finetune(req: TrainRequest) -> _Plan:
+    """A new fine-tuning run (:mod:`agents.finetune`): checked without a process or a file."""
+    base = find_finetune_source(req.finetune)  # type: ignore[arg-type]
+    cfg = base.config
+    algo = str(cfg["algo"]).lower()
+    cls = get_algo(algo)
+    if req.algo is not None and req.algo.lower() != algo:
+        raise FinetuneError(
+            f"--finetune {base.model_path}: the run was trained with {algo}, not {req.algo}; "
+            "fine-tuning continues the run's algorithm (drop --algo)"
+        )
+    if req.hyperparams_file is not None:
+        raise FinetuneError(
+            "--finetune uses the run's hyperparameters (config.yml); drop --conf-file and change "
+            "single values with --hyperparams"
+        )
+    if req.eval_profiles:
+        raise FinetuneError(
+            "--finetune selects its best model on the part itself, on held-out printed parts "
+            "(--eval-part-seeds); drop --eval-profiles"
+        )
+    check_overrides(req.hyperparams, req.env_kwargs)
+    profile_spec, prof = check_finetune_profile(req.finetune_profile)
+    run_hp = dict(cfg["hyperparams"])
+    overrides = dict(req.hyperparams)
+    base_lr = _default_learning_rate(algo, run_hp)
+    if "learning_rate" not in overrides:
+        overrides["learning_rate"] = scaled_learning_rate(base_lr)
+    if issubclass(cls, OffPolicyAlgorithm) and "learning_starts" not in overrides:
+        overrides["learning_starts"] = 0  # no random warm-up of a trained policy
+    env_over = {**req.env_kwargs, "profile": profile_spec}
+    env_over.setdefault("randomize", True)
+    block = {**run_hp, "env_kwargs": dict(cfg["env_kwargs"])}
+    total = req.n_timesteps if req.n_timesteps is not None else FINETUNE_TIMESTEPS
+    spec = resolve_spec(algo, block, overrides, env_over, total, req.n_envs)
+    spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
+    check_model_spaces(base.model_path, spec.env_kwargs)
+    if spec.normalize:
+        if base.vecnormalize_path is None:
+            raise FinetuneError(
+                f"--finetune {base.model_path}: the run normalises observations but has no "
+                "VecNormalize statistics beside the model"
+            )
+        _check_vecnormalize(base.vecnormalize_path)
+    eval_freq, save_freq = _freqs(req, True)
+    seeds = check_part_seeds(
+        req.eval_part_seeds if req.eval_part_seeds is not None else DEFAULT_EVAL_PART_SEEDS
+    )
+    if prof.part_seed is not None and prof.part_seed in seeds:
+        log.warning(
+            "the selection part seeds include the profile's own printed part (part_seed %d), "
+            "the one evaluate.py tests on: the selection is then not held out from that test",
+            prof.part_seed,
+        )
+    reserved = _reserved_set(prof)
+    if reserved is not None:
+        log.warning(
+            "fine-tuning on %s, a profile of the committed %s set: it is no longer held out for "
+            "the fine-tuned model (the base model's held-out results are unaffected)",
+            prof.name,
+            reserved,
+        )
+    load_kwargs: dict[str, Any] = {
+        k: spec.algo_kwargs[k] for k in overrides if k in spec.algo_kwargs
+    }
+    if spec.action_noise is not None and ({"noise_type", "noise_std"} & set(overrides)):
+        load_kwargs["action_noise"] = spec.action_noise  # built in _load_for_finetune
+    seed = int(req.seed if req.seed is not None else cfg["seed"])
+    name = finetune_name(base.run_dir, prof.name)
+    record = {
+        "name": name,
+        "from": {
+            "run": str(base.run_dir),
+            "model": str(base.model_path),
+            "model_sha256": _sha256(base.model_path),
+            "vecnormalize": str(base.vecnormalize_path) if base.vecnormalize_path else None,
+            "num_timesteps": base.num_timesteps,
+            "algo": algo,
+        },
+        "profile": {
+            "spec": profile_spec,
+            "name": prof.name,
+            "sha256": prof.sha256,
+            "part_seed": prof.part_seed,
+            "reserved_set": reserved,
+        },
+        "learning_rate": spec.hyperparams.get("learning_rate"),
+        "base_learning_rate": base_lr,
+        "update_normalization": bool(req.update_normalization),
+        "eval_part_seeds": seeds,
+    }
+    return _Plan(
+        algo,
+        spec,
+        seed,
+        [profile_spec],
+        None,
+        eval_freq,
+        save_freq,
+        init=base,
+        load_kwargs=load_kwargs,
+        eval_part_seeds=seeds,
+        vecnormalize_training=bool(req.update_normalization),
+        run_name=name,
+        finetune=record,
+    )
+
+
+def _plan_resume_finetune(req: TrainRequest, src: Checkpoint) -> _Plan:
+    """``--resume`` of a fine-tuning run: its own part, selection parts and statistics rule."""
+    cfg = src.config
+    ft = dict(cfg["finetune"])
+    algo = str(cfg["algo"]).lower()
+    get_algo(algo)
+    if req.algo is not None and req.algo.lower() != algo:
+        raise ResumeError(f"--resume {req.resume}: the run was trained with {algo}, not {req.algo}")
+    if req.hyperparams or req.env_kwargs or req.hyperparams_file is not None:
+        raise ResumeError(
+            "a resumed run keeps the hyperparameters and env kwargs of its config.yml; drop "
+            "--hyperparams/--env-kwargs/--conf-file"
+        )
+    if req.eval_profiles:
+        raise ResumeError(
+            "a fine-tuning run selects on its part (--eval-part-seeds); drop --eval-profiles"
+        )
+    if req.finetune_profile is not None:
+        raise ResumeError("a resumed fine-tuning run keeps its part; drop --profile")
+    total = req.n_timesteps if req.n_timesteps is not None else int(cfg["n_timesteps"])
+    if total <= src.num_timesteps:
+        raise ResumeError(
+            f"--resume {src.model_path}: it already has {src.num_timesteps} steps and the "
+            f"budget is {total}; pass --timesteps T with T > {src.num_timesteps} (the new "
+            "total) to train further"
+        )
+    block = {**dict(cfg["hyperparams"]), "env_kwargs": dict(cfg["env_kwargs"])}
+    spec = resolve_spec(algo, block, n_timesteps=total, n_envs=req.n_envs)
+    profile_spec, prof = check_finetune_profile(spec.env_kwargs.get("profile"))
+    want = (ft.get("profile") or {}).get("sha256")
+    if want and prof.sha256 != want:
+        raise ResumeError(
+            f"--resume {src.run_dir}: the part {profile_spec} changed since the run started "
+            f"(sha256 {prof.sha256[:12]}… vs {str(want)[:12]}…); start a new --finetune"
+        )
+    spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
+    if spec.normalize:
+        if src.vecnormalize_path is None:
+            raise CheckpointNotFoundError(
+                f"--resume {src.model_path}: the run normalises observations but the "
+                "VecNormalize statistics beside it are missing"
+            )
+        _check_vecnormalize(src.vecnormalize_path)
+    prev = (cfg.get("eval") or {}).get("part_seeds") or ft.get("eval_part_seeds")
+    seeds = check_part_seeds(
+        req.eval_part_seeds
+        if req.eval_part_seeds is not None
+        else (prev or DEFAULT_EVAL_PART_SEEDS)
+    )
+    eval_freq, save_freq = _freqs(req, True)
+    seed = int(req.seed if req.seed is not None else cfg["seed"])
+    ft["eval_part_seeds"] = seeds
+    return _Plan(
+        algo,
+        spec,
+        seed,
+        [profile_spec],
+        src,
+        eval_freq,
+        save_freq,
+        eval_part_seeds=seeds,
+        vecnormalize_training=bool(ft.get("update_normalization", False)),
+        run_name=str(ft.get("name") or f"{src.run_dir.name}"),
+        finetune=ft,
+    )
 
 
 def _load_for_resume(src: Checkpoint, algo: str, env: VecEnv, device: str) -> BaseAlgorithm:
@@ -424,6 +703,32 @@ def _load_for_resume(src: Checkpoint, algo: str, env: VecEnv, device: str) -> Ba
             log.info("replay buffer restored from %s", src.replay_buffer_path)
         else:
             log.warning("no replay buffer beside %s: continuing with an empty one", src.model_path)
+    return model
+
+
+def _load_for_finetune(plan: _Plan, env: VecEnv, device: str) -> BaseAlgorithm:
+    """The trained model on the fine-tuning envs, with the changed hyperparameters."""
+    init = plan.init
+    assert init is not None
+    cls = get_algo(plan.algo)
+    kwargs = dict(plan.load_kwargs)
+    noise = kwargs.pop("action_noise", None)
+    if noise is not None:
+        from stable_baselines3.common.noise import (
+            NormalActionNoise,
+            OrnsteinUhlenbeckActionNoise,
+        )
+
+        n_act = int(np.prod(env.action_space.shape))
+        noise_cls = NormalActionNoise if noise[0] == "normal" else OrnsteinUhlenbeckActionNoise
+        kwargs["action_noise"] = noise_cls(mean=np.zeros(n_act), sigma=noise[1] * np.ones(n_act))
+    try:
+        model = cls.load(str(init.model_path), env=env, device=device, **kwargs)
+    except Exception as exc:  # SB3 raises ValueError/KeyError/RuntimeError/... on bad archives
+        raise FinetuneError(
+            f"{init.model_path}: cannot be loaded as {cls.__name__} for fine-tuning "
+            f"({type(exc).__name__}: {exc})"
+        ) from exc
     return model
 
 
@@ -459,26 +764,37 @@ def train(req: TrainRequest) -> TrainResult:
             raised before any simulation.
     """
     plan = _plan(req)
-    spec, algo, src = plan.spec, plan.algo, plan.source
+    spec, algo, src, init = plan.spec, plan.algo, plan.source, plan.init
     done = src.num_timesteps if src is not None else 0
     env_seed = plan.seed + done
     norm_kw = spec.normalize_kwargs if spec.normalize else None
-    do_eval = req.eval_freq > 0
-    n_eval = req.n_eval_episodes or len(plan.eval_profiles)
-    if do_eval and n_eval % len(plan.eval_profiles):
+    do_eval = plan.eval_freq > 0
+    part_seeds = plan.eval_part_seeds
+    eval_names = (
+        [f"part_seed_{s}" for s in part_seeds] if part_seeds is not None else plan.eval_profiles
+    )
+    n_eval = req.n_eval_episodes or len(eval_names)
+    if do_eval and n_eval % len(eval_names):
         log.warning(
-            "n_eval_episodes=%d is not a multiple of the %d evaluation profiles: some profiles "
-            "get more episodes than others",
+            "n_eval_episodes=%d is not a multiple of the %d evaluation envs: some profiles "
+            "or parts get more episodes than others",
             n_eval,
-            len(plan.eval_profiles),
+            len(eval_names),
         )
+    stats = None
+    if spec.normalize:
+        if src is not None:
+            stats = src.vecnormalize_path
+        elif init is not None:
+            stats = init.vecnormalize_path
 
     venv = make_train_env(
         spec.env_kwargs,
         spec.n_envs,
         env_seed,
         normalize_kwargs=norm_kw,
-        vecnormalize_path=src.vecnormalize_path if (src is not None and spec.normalize) else None,
+        vecnormalize_path=stats,
+        vecnormalize_training=plan.vecnormalize_training,
     )
     eval_env: VecEnv | None = None
     file_handler: logging.Handler | None = None
@@ -487,12 +803,24 @@ def train(req: TrainRequest) -> TrainResult:
             model = _load_for_resume(src, algo, venv, req.device)
             model.set_random_seed(env_seed)
             model.verbose = req.verbose
+        elif init is not None:
+            model = _load_for_finetune(plan, venv, req.device)
+            model.set_random_seed(env_seed)
+            model.verbose = req.verbose
         else:
             model = build_model(spec, venv, plan.seed, req.device, verbose=req.verbose)
         log_folder = req.log_folder
         if log_folder is None:
-            log_folder = src.run_dir.parent if src is not None else "runs"
-        run_dir = new_run_dir(log_folder, algo)
+            if src is not None:
+                log_folder = src.run_dir.parent
+            elif init is not None:
+                log_folder = init.run_dir.parent
+            else:
+                log_folder = "runs"
+        if plan.run_name is not None:
+            run_dir = new_named_dir(log_folder, plan.run_name)
+        else:
+            run_dir = new_run_dir(log_folder, algo)
         file_handler = logging.FileHandler(run_dir / "train.log", encoding="utf-8")
         file_handler.setFormatter(
             logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -516,17 +844,19 @@ def train(req: TrainRequest) -> TrainResult:
             "normalize": spec.normalize_record(),
             "eval": {
                 "profiles": plan.eval_profiles if do_eval else [],
-                "freq": req.eval_freq if do_eval else 0,
+                "freq": plan.eval_freq if do_eval else 0,
                 "n_episodes": n_eval if do_eval else 0,
                 "deterministic": True,
+                **({"part_seeds": part_seeds} if part_seeds is not None else {}),
             },
-            "checkpoints": {"freq": req.save_freq},
+            "checkpoints": {"freq": plan.save_freq},
             "versions": versions(),
             "resumed_from": (
                 {"path": str(src.model_path), "run": str(src.run_dir), "num_timesteps": done}
                 if src is not None
                 else None
             ),
+            **({"finetune": plan.finetune} if plan.finetune is not None else {}),
             "training": {"status": "running", "num_timesteps": done},
         }
         atomic_write_text(run_dir / "config.yml", dump_yaml(cfg))
@@ -535,10 +865,10 @@ def train(req: TrainRequest) -> TrainResult:
 
         pbar = ProgressBarCallback() if req.progress_bar else None
         callbacks: list[BaseCallback] = [EpisodeStatsCallback()]
-        if req.save_freq > 0:
+        if plan.save_freq > 0:
             callbacks.append(
                 CheckpointCallback(
-                    save_freq=max(req.save_freq // spec.n_envs, 1),
+                    save_freq=max(plan.save_freq // spec.n_envs, 1),
                     save_path=str(run_dir / "checkpoints"),
                     name_prefix=algo,
                     save_vecnormalize=True,
@@ -546,13 +876,22 @@ def train(req: TrainRequest) -> TrainResult:
             )
         eval_cb: LoggingEvalCallback | None = None
         if do_eval:
-            eval_env = make_eval_env(
-                spec.env_kwargs, plan.eval_profiles, plan.seed + 10_000 + done, norm_kw
-            )
+            if part_seeds is not None:
+                eval_env = make_part_eval_env(
+                    spec.env_kwargs,
+                    spec.env_kwargs["profile"],
+                    part_seeds,
+                    plan.seed + 10_000 + done,
+                    norm_kw,
+                )
+            else:
+                eval_env = make_eval_env(
+                    spec.env_kwargs, plan.eval_profiles, plan.seed + 10_000 + done, norm_kw
+                )
             eval_cb = LoggingEvalCallback(
                 eval_env,
                 n_eval_episodes=n_eval,
-                eval_freq=max(req.eval_freq // spec.n_envs, 1),
+                eval_freq=max(plan.eval_freq // spec.n_envs, 1),
                 log_path=str(run_dir),
                 best_model_save_path=str(run_dir),
                 deterministic=True,
@@ -561,7 +900,8 @@ def train(req: TrainRequest) -> TrainResult:
                     if spec.normalize
                     else None
                 ),
-                profile_names=plan.eval_profiles,
+                profile_names=eval_names,
+                eval_at_start=init is not None,
             )
             if src is not None:
                 _carry_over_best(src, run_dir, eval_cb)
@@ -579,7 +919,9 @@ def train(req: TrainRequest) -> TrainResult:
             cfg["vec_env"],
             spec.n_envs,
             "s" if spec.n_envs > 1 else "",
-            f", resuming at {done} steps" if src is not None else "",
+            f", resuming at {done} steps"
+            if src is not None
+            else (f", fine-tuning {init.model_path}" if init is not None else ""),
         )
         t0 = time.perf_counter()
         interrupted = False

@@ -6,8 +6,9 @@ Examples::
     python train/train.py --algo sac --timesteps 50000 --hyperparams learning_rate:0.0001
     python train/train.py --resume runs/ppo_1             # continue after Ctrl-C
     python train/train.py --optimize --n-trials 20        # Optuna, journal runs/optuna.journal
+    python train/train.py --finetune runs/ppo_1 --profile my_part.csv  # → runs/ppo_1_ft_my_part/
 
-See ``docs/training.md`` (run folder, defaults, rl-zoo, several machines) and
+See ``docs/training.md`` (run folder, defaults, rl-zoo, several machines, fine-tuning) and
 ``docs/interfaces.md`` (the files a run writes).
 """
 
@@ -22,6 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from agents.finetune import FINETUNE_TIMESTEPS
 from agents.sb3_factory import ALGOS, TrainConfigError
 from surftrack_env.util import ConfigValueError, configure_logging, parse_key_values
 
@@ -86,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--eval-freq",
         type=int,
-        default=20_000,
-        help="evaluate on the validation profiles every N env steps (<= 0: never)",
+        default=None,
+        help="evaluate on the validation profiles every N env steps (<= 0: never; default "
+        "20000, --finetune 10000)",
     )
     p.add_argument(
         "--n-eval-episodes",
@@ -104,7 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
         "held-out profiles are refused)",
     )
     p.add_argument(
-        "--save-freq", type=int, default=20_000, help="checkpoint every N env steps (<= 0: never)"
+        "--save-freq",
+        type=int,
+        default=None,
+        help="checkpoint every N env steps (<= 0: never; default 20000, --finetune 10000)",
     )
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, auto)")
     p.add_argument(
@@ -116,6 +122,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: rollout tables)")
     p.add_argument("--log-level", default="INFO", help="logging level")
+    ft = p.add_argument_group(
+        "fine-tuning to a new part (docs/training.md, 'Fine-tuning to a new part')"
+    )
+    ft.add_argument(
+        "--finetune",
+        default=None,
+        metavar="RUN",
+        help="specialise a trained run (its folder: best_model.zip, else the newest model; or "
+        "one of its .zip files) to --profile, into <log-folder>/<run>_ft_<part>/; the run's "
+        "algorithm and hyperparameters with learning_rate = the run's / 3 (--hyperparams "
+        f"learning_rate:X), {FINETUNE_TIMESTEPS} steps unless --timesteps",
+    )
+    ft.add_argument(
+        "--profile",
+        default=None,
+        metavar="PART",
+        help="the part of --finetune: a profile CSV, or exp1, exp2, heldout:<i>, validation:<i>",
+    )
+    ft.add_argument(
+        "--eval-part-seeds",
+        nargs="+",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="printed parts (part seeds) the best model is selected on, the part without "
+        "randomisation (default 2147483648 2147483649 2147483650: never drawn in training)",
+    )
+    ft.add_argument(
+        "--update-normalization",
+        action="store_true",
+        help="keep updating the run's VecNormalize statistics (default: frozen)",
+    )
     o = p.add_argument_group("hyperparameter search (Optuna)")
     o.add_argument("-optimize", "--optimize", action="store_true", help="run a search")
     o.add_argument("--n-trials", type=int, default=10, help="trials run by this process")
@@ -185,6 +223,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "device": args.device,
         }
         if args.optimize:
+            if args.finetune is not None:
+                raise TrainConfigError("--finetune and --optimize cannot be combined")
             return _optimize(args, shared)
         from agents.training import TrainRequest, train
 
@@ -195,6 +235,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 n_timesteps=args.timesteps,
                 log_folder=args.log_folder,
                 resume=args.resume,
+                finetune=args.finetune,
+                finetune_profile=args.profile,
+                eval_part_seeds=args.eval_part_seeds,
+                update_normalization=args.update_normalization,
                 eval_freq=args.eval_freq,
                 save_freq=args.save_freq,
                 progress_bar=not args.no_progress_bar,
