@@ -59,11 +59,12 @@ __all__ = [
     "scaled_learning_rate",
 ]
 
-#: Default fine-tuning budget [decisions]: ≈ 3–4 min of PPO with 2 envs on a quiet 2-core machine
-#: (≈ 250 decisions/s, docs/training.md), well under 15 min on a shared one.
-FINETUNE_TIMESTEPS = 40_000
+#: Default fine-tuning budget [decisions]: PPO with 2 envs ran 30–37 decisions/s on a shared
+#: 2-core machine (≈ 10–11 min with the evaluations; docs/training.md), ≈ 2 min at the quiet
+#: machine's ≈ 250 decisions/s.
+FINETUNE_TIMESTEPS = 20_000
 #: Default evaluation (and checkpoint) interval of a fine-tuning run [decisions].
-FINETUNE_EVAL_FREQ = 10_000
+FINETUNE_EVAL_FREQ = 5_000
 #: Learning rate of a fine-tuning run = this × the run's (unless ``learning_rate`` is given).
 FINETUNE_LR_SCALE = 1.0 / 3.0
 #: Printed parts of the selection episodes: part seeds training never draws

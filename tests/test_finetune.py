@@ -327,3 +327,45 @@ def test_scaled_learning_rate() -> None:
     assert scaled_learning_rate("lin_0.0003") == "lin_0.0001"
     with pytest.raises(FinetuneError):
         scaled_learning_rate("cosine")
+
+
+def test_sac_finetune_starts_without_a_random_warm_up(
+    parts: dict[str, Path], tmp_path: Path
+) -> None:
+    """Off-policy: learning_starts 0 and an empty replay buffer (the run's holds other parts)."""
+    from stable_baselines3 import SAC
+
+    logs = tmp_path / "runs"
+    base = [
+        "--algo",
+        "sac",
+        "--n-envs",
+        "1",
+        "--env-kwargs",
+        f"profile:{parts['train']}",
+        "randomize:False",
+        "--log-folder",
+        str(logs),
+        "--no-progress-bar",
+        "--hyperparams",
+        "learning_starts:32",
+        "batch_size:32",
+        "buffer_size:1000",
+        "--timesteps",
+        "64",
+        "--eval-freq",
+        "0",
+        "--save-freq",
+        "0",
+    ]
+    assert main(base) == 0
+    ft = ["--finetune", str(logs / "sac_1"), "--profile", str(parts["part"]), "--n-envs", "1"]
+    assert main([*ft, "--timesteps", "48", "--eval-freq", "0", "--no-progress-bar"]) == 0
+    run = logs / "sac_1_ft_my_part"
+    cfg = yaml.safe_load((run / "config.yml").read_text())
+    assert cfg["hyperparams"]["learning_starts"] == 0
+    assert cfg["finetune"]["from"]["model"] == str(logs / "sac_1" / "model.zip")
+    model = SAC.load(run / "model.zip", device="cpu")
+    assert model.learning_starts == 0 and model.num_timesteps == 48
+    assert model.learning_rate == pytest.approx(1e-4)
+    assert (run / "replay_buffer.pkl").is_file()

@@ -90,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="evaluate on the validation profiles every N env steps (<= 0: never; default "
-        "20000, --finetune 10000)",
+        "20000, --finetune 5000)",
     )
     p.add_argument(
         "--n-eval-episodes",
@@ -110,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--save-freq",
         type=int,
         default=None,
-        help="checkpoint every N env steps (<= 0: never; default 20000, --finetune 10000)",
+        help="checkpoint every N env steps (<= 0: never; default 20000, --finetune 5000)",
     )
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda, auto)")
     p.add_argument(
