@@ -31,6 +31,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import ClassVar
+
+from .util import Interval, Limit, LimitedConfig
 
 __all__ = [
     "PHASES",
@@ -69,7 +72,7 @@ class ApproachTimeoutError(EpisodeError):
 
 
 @dataclass(frozen=True)
-class EpisodeConfig:
+class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
     """The sequencer's rules (units in the names; see the module docstring).
 
     Attributes:
@@ -83,6 +86,17 @@ class EpisodeConfig:
         settle_band_fraction: "in band" is |F_n − F_d| ≤ this × F_d (0.05).
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "force_d_n": Interval(0.0, math.inf, lo_open=True, hi_open=True),
+        "contact_end_mm": Interval(-math.inf, math.inf, lo_open=True, hi_open=True),
+        "settle_s": Interval(0.0, math.inf, hi_open=True),
+        "settle_timeout_s": Interval(0.0, math.inf, hi_open=True),
+        "approach_timeout_s": Interval(0.0, math.inf, hi_open=True),
+        "retract_s": Interval(0.0, math.inf, hi_open=True),
+        "touchdown_fraction": Interval(0.0, 1.0, lo_open=True, hi_open=True),
+        "settle_band_fraction": Interval(0.0, 1.0, lo_open=True, hi_open=True),
+    }
+
     force_d_n: float
     contact_end_mm: float
     settle_s: float = 0.5
@@ -91,22 +105,6 @@ class EpisodeConfig:
     retract_s: float = 0.3
     touchdown_fraction: float = 0.5
     settle_band_fraction: float = 0.05
-
-    def __post_init__(self) -> None:
-        for name in ("force_d_n", "contact_end_mm", "settle_s", "settle_timeout_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise EpisodeError(f"EpisodeConfig.{name} must be a finite number, got {v!r}")
-        if self.force_d_n <= 0:
-            raise EpisodeError(f"EpisodeConfig.force_d_n must be > 0 N, got {self.force_d_n}")
-        for name in ("settle_s", "settle_timeout_s", "approach_timeout_s", "retract_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise EpisodeError(f"EpisodeConfig.{name} must be a finite time ≥ 0 s, got {v!r}")
-        for name in ("touchdown_fraction", "settle_band_fraction"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0 < v < 1):
-                raise EpisodeError(f"EpisodeConfig.{name} must be in (0, 1), got {v!r}")
 
 
 class EpisodeSequencer:

@@ -23,8 +23,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
+
+from ..util import Interval, Limit, LimitedConfig
 
 
 class ContactConfigError(ValueError):
@@ -32,7 +35,7 @@ class ContactConfigError(ValueError):
 
 
 @dataclass(frozen=True)
-class ContactConfig:
+class ContactConfig(LimitedConfig, error=ContactConfigError):
     """Spring–damper contact parameters (units in the names).
 
     Attributes:
@@ -46,6 +49,15 @@ class ContactConfig:
         reach_margin_mm: features farther than ball radius + this are ignored.
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "stiffness_n_mm": (0.1, 10000.0),
+        "damping_n_s_mm": (0.0, 100.0),
+        "friction": (0.0, 2.0),
+        "max_contacts": Interval(1, 3, integer=True),
+        "merge_distance_mm": (0.0, 5.0),
+        "reach_margin_mm": (0.0, 10.0),
+    }
+
     stiffness_n_mm: float = 19.0
     damping_n_s_mm: float = 0.05
     friction: float = 0.3
@@ -53,24 +65,9 @@ class ContactConfig:
     merge_distance_mm: float = 0.5
     reach_margin_mm: float = 1.0
 
-    def __post_init__(self) -> None:
-        checks = {
-            "stiffness_n_mm": (0.1, 10000.0),
-            "damping_n_s_mm": (0.0, 100.0),
-            "friction": (0.0, 2.0),
-            "merge_distance_mm": (0.0, 5.0),
-            "reach_margin_mm": (0.0, 10.0),
-        }
-        for name, (lo, hi) in checks.items():
-            v = getattr(self, name)
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise ContactConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
-        if self.max_contacts not in (1, 2, 3):
-            raise ContactConfigError(f"max_contacts must be 1, 2 or 3, got {self.max_contacts}")
-
 
 @dataclass(frozen=True)
-class ComplianceConfig:
+class ComplianceConfig(LimitedConfig, error=ContactConfigError):
     """Compliance between the robot's rigid flange and the part, for the as-printed cell.
 
     The HEX-70's elastic body (datasheet V1.0, deformation at rated load: Fxy 1.7 mm at 200 N,
@@ -89,19 +86,15 @@ class ComplianceConfig:
     Units in the names.
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "axial_n_mm": (1.0, 1e6),
+        "lateral_n_mm": (1.0, 1e6),
+        "tilt_nm_rad": (1.0, 1e7),
+    }
+
     axial_n_mm: float = 200.0 / 0.3
     lateral_n_mm: float = 200.0 / 1.7
     tilt_nm_rad: float = 10.0 / math.radians(2.5)
-
-    def __post_init__(self) -> None:
-        for name, lo, hi in (
-            ("axial_n_mm", 1.0, 1e6),
-            ("lateral_n_mm", 1.0, 1e6),
-            ("tilt_nm_rad", 1.0, 1e7),
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise ContactConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
 
     def lateral_compliance_mm_n(self, lever_mm: float) -> float:
         """Compliance of the ball centre across the tool axis [mm/N]: shear plus tilt × L²."""

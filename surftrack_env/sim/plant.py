@@ -22,7 +22,7 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from ..kernels import contact as _kc
 from ..kinematics import KinematicsError, TX90Kinematics
 from ..profiles import Profile
 from ..sensor import ForceSensorModel, SensorConfig
+from ..util import Interval, Limit, LimitedConfig
 from .compliant import CompliantContact
 from .contact import ComplianceConfig, ContactConfig
 from .part import AsPrintedPart, PartConfig, PartSpec
@@ -66,7 +67,7 @@ class ReachError(SimConfigError):
 
 
 @dataclass(frozen=True)
-class CellConfig:
+class CellConfig(LimitedConfig, error=SimConfigError):
     """Everything that defines the simulated cell (units in the names; defaults = calibrated preset).
 
     Attributes:
@@ -91,6 +92,17 @@ class CellConfig:
         retract_speed_mm_s, retract_s: lift-off at the end.
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "control_hz": (1.0, 1000.0),
+        "sensor_latency_cycles": Interval(0, 20, integer=True),
+        "approach_gap_mm": (0.0, 20.0),
+        "settle_s": (0.0, 30.0),
+        "settle_timeout_s": (0.0, 60.0),
+        "approach_timeout_s": (0.1, 60.0),
+        "retract_speed_mm_s": (0.1, 200.0),
+        "retract_s": (0.0, 10.0),
+    }
+
     realism: str = "as_printed"
     part: PartConfig = field(default_factory=PartConfig)
     part_seed: int | None = None
@@ -110,42 +122,23 @@ class CellConfig:
     retract_s: float = 0.3
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.realism not in REALISMS:
             raise SimConfigError(f"realism must be one of {REALISMS}, got {self.realism!r}")
         ps = self.part_seed
         if ps is not None and (isinstance(ps, bool) or not isinstance(ps, int) or ps < 0):
             raise SimConfigError(f"part_seed must be an integer >= 0 or None, got {ps!r}")
         ratio = self.world.physics_hz / self.control_hz
-        if not (1.0 <= self.control_hz <= 1000.0):
-            raise SimConfigError(f"control_hz must be in [1, 1000], got {self.control_hz}")
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise SimConfigError(
                 f"physics_hz ({self.world.physics_hz}) must be an integer multiple of control_hz "
                 f"({self.control_hz})"
-            )
-        if not (
-            isinstance(self.sensor_latency_cycles, int) and 0 <= self.sensor_latency_cycles <= 20
-        ):
-            raise SimConfigError(
-                f"sensor_latency_cycles must be an integer in [0, 20], got "
-                f"{self.sensor_latency_cycles!r}"
             )
         if abs(self.sensor.rate_hz - self.control_hz) > 1e-9:
             raise SimConfigError(
                 f"sensor.rate_hz ({self.sensor.rate_hz}) must equal control_hz ({self.control_hz}):"
                 " the cell samples the sensor once per control cycle"
             )
-        for name, lo, hi in (
-            ("approach_gap_mm", 0.0, 20.0),
-            ("settle_s", 0.0, 30.0),
-            ("settle_timeout_s", 0.0, 60.0),
-            ("approach_timeout_s", 0.1, 60.0),
-            ("retract_speed_mm_s", 0.1, 200.0),
-            ("retract_s", 0.0, 10.0),
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise SimConfigError(f"{name} must be in [{lo}, {hi}], got {v}")
 
     @classmethod
     def ideal(cls, **overrides: Any) -> CellConfig:

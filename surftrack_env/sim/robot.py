@@ -21,12 +21,14 @@ import operator
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import pybullet as p
 
 from assets import asset_path
 
+from ..util import Interval, Limit, LimitedConfig
 from .world import SimConfigError, World, quiet_c_stdout
 
 URDF_NAME = "tx90_polish.urdf"
@@ -36,7 +38,7 @@ _POSITION = operator.itemgetter(0)  # a joint state's position
 
 
 @dataclass(frozen=True)
-class RobotConfig:
+class RobotConfig(LimitedConfig, error=SimConfigError):
     """Servo and link settings.
 
     Attributes:
@@ -47,23 +49,19 @@ class RobotConfig:
         state_latency_cycles: age, in control cycles, of the joint angles a cycle reads.
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "position_gain": Interval(0.0, 1.0, lo_open=True),
+        "velocity_gain": (0.0, 1.0),
+        "effort_scale": (0.1, 100.0),
+        "cmd_latency_cycles": Interval(0, 20, integer=True),
+        "state_latency_cycles": Interval(0, 20, integer=True),
+    }
+
     position_gain: float = 0.2
     velocity_gain: float = 1.0
     effort_scale: float = 1.0
     cmd_latency_cycles: int = 1
     state_latency_cycles: int = 1
-
-    def __post_init__(self) -> None:
-        if not (0.0 < self.position_gain <= 1.0):
-            raise SimConfigError(f"position_gain must be in (0, 1], got {self.position_gain}")
-        if not (0.0 <= self.velocity_gain <= 1.0):
-            raise SimConfigError(f"velocity_gain must be in [0, 1], got {self.velocity_gain}")
-        if not (0.1 <= self.effort_scale <= 100.0):
-            raise SimConfigError(f"effort_scale must be in [0.1, 100], got {self.effort_scale}")
-        for name in ("cmd_latency_cycles", "state_latency_cycles"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | np.integer) and 0 <= v <= 20):
-                raise SimConfigError(f"{name} must be an integer in [0, 20], got {v!r}")
 
 
 def tool_mass_below_sensor(urdf_path: Path) -> tuple[float, np.ndarray]:

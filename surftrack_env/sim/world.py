@@ -12,10 +12,13 @@ import os
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pybullet as p
 from pybullet_utils import bullet_client
+
+from ..util import Limit, LimitedConfig
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +47,7 @@ class SimConfigError(ValueError):
 
 
 @dataclass(frozen=True)
-class WorldConfig:
+class WorldConfig(LimitedConfig, error=SimConfigError):
     """Engine settings.
 
     Attributes:
@@ -59,20 +62,16 @@ class WorldConfig:
             one Python round trip instead of ``physics_hz / control_hz``.
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "physics_hz": (100.0, 20000.0),
+        "solver_iterations": (1, 1000),
+        "gravity_m_s2": (0.0, 20.0),
+    }
+
     physics_hz: float = 1000.0
     solver_iterations: int = 20
     gravity_m_s2: float = 9.81
     batch_substeps: bool = True
-
-    def __post_init__(self) -> None:
-        if not (100.0 <= self.physics_hz <= 20000.0):
-            raise SimConfigError(f"physics_hz must be in [100, 20000], got {self.physics_hz}")
-        if not (1 <= self.solver_iterations <= 1000):
-            raise SimConfigError(
-                f"solver_iterations must be in [1, 1000], got {self.solver_iterations}"
-            )
-        if not (0.0 <= self.gravity_m_s2 <= 20.0):
-            raise SimConfigError(f"gravity_m_s2 must be in [0, 20], got {self.gravity_m_s2}")
 
 
 class World:
