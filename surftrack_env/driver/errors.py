@@ -20,6 +20,7 @@ Messages say what was wrong and what to do about it.
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 __all__ = [
@@ -41,6 +42,29 @@ class DriverError(RuntimeError):
     """Base class of every error raised by :mod:`surftrack_env.driver`."""
 
 
+class _DetailedError(DriverError):
+    """A driver error that carries details: the attributes annotated on its class, given by
+    keyword after the message (each required unless the class gives it a default)."""
+
+    def __init__(self, message: str, **details: Any) -> None:
+        super().__init__(message)
+        names = [
+            name
+            for klass in type(self).__mro__
+            if issubclass(klass, _DetailedError)
+            for name in inspect.get_annotations(klass)
+        ]
+        what = f"{type(self).__name__}()"
+        unknown = sorted(details.keys() - set(names))
+        if unknown:
+            raise TypeError(f"{what} got unexpected keyword arguments {unknown}")
+        for name in names:
+            if name in details:
+                setattr(self, name, details[name])
+            elif not hasattr(self, name):
+                raise TypeError(f"{what} missing required keyword argument {name!r}")
+
+
 class DriverConfigError(DriverError, ValueError):
     """An argument given to a driver class is invalid (out of range, wrong shape, not finite)."""
 
@@ -49,7 +73,7 @@ class ProtocolError(DriverError, ValueError):
     """Bytes received (or about to be sent) do not follow the wire format."""
 
 
-class FramingError(ProtocolError):
+class FramingError(ProtocolError, _DetailedError):
     """A simple_message byte stream contained a frame that could not be decoded.
 
     Attributes:
@@ -61,10 +85,8 @@ class FramingError(ProtocolError):
             bad: the frame was skipped and the stream can go on.
     """
 
-    def __init__(self, message: str, *, messages: tuple[Any, ...] = (), desynchronized: bool):
-        super().__init__(message)
-        self.messages = messages
-        self.desynchronized = desynchronized
+    messages: tuple[Any, ...] = ()
+    desynchronized: bool
 
 
 class SensorTimeout(DriverError, TimeoutError):  # noqa: N818 (names fixed by the driver API)
@@ -75,7 +97,7 @@ class SensorUnreachable(DriverError, ConnectionError):  # noqa: N818 (names fixe
     """The force sensor's address answered 'port unreachable' (nothing listens there)."""
 
 
-class SensorStatusError(DriverError):
+class SensorStatusError(_DetailedError):
     """A record carried a nonzero status word (the sensor flags a warning or an error).
 
     Attributes:
@@ -83,10 +105,8 @@ class SensorStatusError(DriverError):
         status: its status word.
     """
 
-    def __init__(self, message: str, *, record: Any, status: int):
-        super().__init__(message)
-        self.record = record
-        self.status = status
+    record: Any
+    status: int
 
 
 class RobotConnectionLost(DriverError, ConnectionError):  # noqa: N818 (names fixed by the driver API)
@@ -97,7 +117,7 @@ class RobotTimeout(DriverError, TimeoutError):  # noqa: N818 (names fixed by the
     """The robot controller did not reply, or its state stream went stale, within the timeout."""
 
 
-class RobotReplyError(DriverError):
+class RobotReplyError(_DetailedError):
     """The controller answered a service request with FAILURE (or an invalid reply code).
 
     Attributes:
@@ -105,13 +125,11 @@ class RobotReplyError(DriverError):
         sequence: the trajectory-point sequence number the request carried.
     """
 
-    def __init__(self, message: str, *, reply_code: int, sequence: int):
-        super().__init__(message)
-        self.reply_code = reply_code
-        self.sequence = sequence
+    reply_code: int
+    sequence: int
 
 
-class SafetyStop(DriverError):  # noqa: N818 (names fixed by the driver API)
+class SafetyStop(_DetailedError):  # noqa: N818 (names fixed by the driver API)
     """The controller reports a state in which motion must not be commanded (e-stop, error,
     drives off or motion not possible).
 
@@ -119,6 +137,4 @@ class SafetyStop(DriverError):  # noqa: N818 (names fixed by the driver API)
         status: the :class:`~surftrack_env.driver.simple_message.RobotStatus` that triggered it.
     """
 
-    def __init__(self, message: str, *, status: Any):
-        super().__init__(message)
-        self.status = status
+    status: Any
