@@ -485,13 +485,16 @@ def search_main(
     out_of: Callable[[argparse.Namespace], Path],
     errors: tuple[type[Exception], ...],
     best_file: str,
-) -> tuple[int, Path, dict[str, Any] | None]:
+    test_summary: Callable[[dict[str, Any]], str],
+) -> int:
     """The body both optimisation commands share: parse ``argv``, set up logging, run
     ``optimize(config(args), out, …)`` and map bad input (``errors``) to exit status 2, Ctrl-C
-    to 130 (saying where the best so far, ``best_file``, is).
+    to 130 (saying where the best so far, ``best_file``, is); on success print
+    ``test_summary(result)`` when the result has an out-of-sample check, then the path of
+    ``best_file``.
 
     Returns:
-        (exit status, the output folder, the result document or None when it failed).
+        The exit status.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
@@ -512,15 +515,18 @@ def search_main(
         )
     except errors as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2, out, None
+        return 2
     except KeyboardInterrupt:
         what = best_file.removesuffix(".json")
         print(
             f"\ninterrupted: the best {what} so far is {out / best_file}; continue with --resume",
             file=sys.stderr,
         )
-        return 130, out, None
-    return 0, out, res
+        return 130
+    if res.get("test"):
+        print(test_summary(res))
+    print(out / best_file)
+    return 0
 
 
 def append_jsonl(path: Path, record: Mapping[str, Any]) -> None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from agents.baselines import GridError, parse_values
 from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
@@ -105,9 +106,19 @@ def config_from_args(args: argparse.Namespace) -> RuleOptConfig:
     )
 
 
+def _test_summary(res: dict[str, Any]) -> str:
+    """The line on the out-of-sample check of a result document."""
+    t = res["test"]
+    return (
+        f"start ε {res['start']['eps']:g}; {len(res['test_profiles'])} test profiles: rule × "
+        f"{t['rule']['geo_mean_ratio_to_best_fixed_eps']:.3f} of the best single fixed ε "
+        "(geo-mean variance)"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
-    status, out, res = search_main(
+    return search_main(
         "optimize_rule.py",
         build_parser(),
         argv,
@@ -116,18 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         lambda args: args.out,
         (RuleError, ProfileError, CmaError, GridError, ConfigValueError, EnvError),
         "rule.json",
+        _test_summary,
     )
-    if res is None:
-        return status
-    t = res.get("test") or {}
-    if t:
-        print(
-            f"start ε {res['start']['eps']:g}; {len(res['test_profiles'])} test profiles: rule × "
-            f"{t['rule']['geo_mean_ratio_to_best_fixed_eps']:.3f} of the best single fixed ε "
-            "(geo-mean variance)"
-        )
-    print(out / "rule.json")
-    return 0
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
 from agents.baselines import GridError, parse_values
 from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
@@ -82,9 +83,19 @@ def _out(args: argparse.Namespace) -> Path:
     return args.out or Path("runs") / f"cma_{slug(args.profile)}"
 
 
+def _test_summary(res: dict[str, Any]) -> str:
+    """The line on the out-of-sample check of a result document."""
+    t = res["test"]
+    return (
+        f"start ε {res['start']['eps']:g}; test seeds {t['seeds']}: best fixed ε "
+        f"{t['best_fixed_eps']['mean_cost_n2']:.5g} N², schedule "
+        f"{t['schedule']['mean_cost_n2']:.5g} N² (× {t['schedule']['ratio_to_best_fixed_eps']:.3f})"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
-    status, out, res = search_main(
+    return search_main(
         "optimize_schedule.py",
         build_parser(),
         argv,
@@ -93,18 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         _out,
         (ScheduleOptError, CmaError, GridError, ConfigValueError, EnvError),
         "schedule.json",
+        _test_summary,
     )
-    if res is None:
-        return status
-    t = res.get("test") or {}
-    if t:
-        print(
-            f"start ε {res['start']['eps']:g}; test seeds {t['seeds']}: best fixed ε "
-            f"{t['best_fixed_eps']['mean_cost_n2']:.5g} N², schedule "
-            f"{t['schedule']['mean_cost_n2']:.5g} N² (× {t['schedule']['ratio_to_best_fixed_eps']:.3f})"
-        )
-    print(out / "schedule.json")
-    return 0
 
 
 if __name__ == "__main__":
