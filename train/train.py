@@ -14,13 +14,14 @@ See ``docs/training.md`` (run folder, defaults, rl-zoo, several machines) and
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import shlex
 import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from agents.sb3_factory import ALGOS, TrainConfigError
 from surftrack_env.util import ConfigValueError, configure_logging, parse_key_values
@@ -29,6 +30,8 @@ log = logging.getLogger("train")
 
 EXIT_CONFIG_ERROR = 2
 EXIT_INTERRUPTED = 130
+
+_Request = TypeVar("_Request")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -173,32 +176,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         hyperparams = parse_key_values(args.hyperparams, "--hyperparams")
         env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
-        # what a training and a search read alike from the command line
+        # what a training and a search read alike from the command line, besides the options
+        # of the same name as a request's field
         shared = {
             "hyperparams_file": args.conf_file,
             "hyperparams": hyperparams,
             "env_kwargs": env_kwargs,
-            "n_envs": args.n_envs,
-            "seed": args.seed,
-            "eval_profiles": args.eval_profiles,
-            "n_eval_episodes": args.n_eval_episodes,
-            "device": args.device,
         }
         if args.optimize:
             return _optimize(args, shared)
         from agents.training import TrainRequest, train
 
         result = train(
-            TrainRequest(
-                algo=args.algo,
+            _request(
+                TrainRequest,
+                args,
                 **shared,
                 n_timesteps=args.timesteps,
-                log_folder=args.log_folder,
-                resume=args.resume,
-                eval_freq=args.eval_freq,
-                save_freq=args.save_freq,
                 progress_bar=not args.no_progress_bar,
-                verbose=args.verbose,
                 command=command,
                 args={k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
             )
@@ -213,6 +208,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_INTERRUPTED if result.interrupted else 0
 
 
+def _request(cls: type[_Request], options: argparse.Namespace, /, **given: Any) -> _Request:
+    """The request dataclass `cls` of the parsed options: each field that an option of the same
+    name (``--n-envs`` → ``n_envs``) sets, unless `given` names it, then `given`."""
+    same = {
+        f.name: getattr(options, f.name)
+        for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+        if f.init and f.name not in given and hasattr(options, f.name)
+    }
+    return cls(**same, **given)
+
+
 def _optimize(args: argparse.Namespace, shared: dict[str, Any]) -> int:
     from agents.hpo import HPORequest, optimize
 
@@ -220,19 +226,12 @@ def _optimize(args: argparse.Namespace, shared: dict[str, Any]) -> int:
         raise TrainConfigError("--resume and --optimize cannot be combined")
     try:
         optimize(
-            HPORequest(
-                algo=args.algo or "ppo",
+            _request(
+                HPORequest,
+                args,
                 **shared,
-                n_trials=args.n_trials,
-                max_total_trials=args.max_total_trials,
-                trial_timesteps=args.trial_timesteps,
-                n_evaluations=args.n_evaluations,
-                storage=args.storage,
-                study_name=args.study_name,
+                algo=args.algo or "ppo",
                 log_folder=args.log_folder or "runs",
-                sampler=args.sampler,
-                pruner=args.pruner,
-                n_startup_trials=args.n_startup_trials,
             )
         )
     except KeyboardInterrupt:
