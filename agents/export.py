@@ -330,24 +330,21 @@ def _actor_module(model: Any) -> tuple[Any, str]:
             mean = p.action_net(p.mlp_extractor.forward_actor(features))
             return torch.tanh(mean) if p.squash_output else mean
 
-    class SACActor(torch.nn.Module):
-        def __init__(self, p: SACPolicy) -> None:
+    class OffPolicyActor(torch.nn.Module):
+        """The deterministic action of an SAC actor (tanh of μ of its latent) or of a TD3 actor
+        (μ, which ends in a tanh)."""
+
+        def __init__(self, p: SACPolicy | TD3Policy) -> None:
             super().__init__()
             self.a = p.actor
+            self.sac = isinstance(p, SACPolicy)
 
         def forward(self, obs: torch.Tensor) -> torch.Tensor:
             a = self.a
             features = a.extract_features(obs, a.features_extractor)
-            return torch.tanh(a.mu(a.latent_pi(features)))
-
-    class TD3Actor(torch.nn.Module):
-        def __init__(self, p: TD3Policy) -> None:
-            super().__init__()
-            self.a = p.actor
-
-        def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            a = self.a
-            return a.mu(a.extract_features(obs, a.features_extractor))
+            if self.sac:
+                return torch.tanh(a.mu(a.latent_pi(features)))
+            return a.mu(features)
 
     if isinstance(policy, ActorCriticPolicy):
         if not isinstance(
@@ -359,9 +356,9 @@ def _actor_module(model: Any) -> tuple[Any, str]:
         kind = "tanh-squashed mean" if policy.squash_output else "gaussian mean (unbounded)"
         return ActorCritic(policy), kind
     if isinstance(policy, SACPolicy):
-        return SACActor(policy), "tanh-squashed mean"
+        return OffPolicyActor(policy), "tanh-squashed mean"
     if isinstance(policy, TD3Policy):
-        return TD3Actor(policy), "tanh output"
+        return OffPolicyActor(policy), "tanh output"
     raise ExportError(
         f"cannot export a {type(model).__name__} policy ({type(policy).__name__}); supported: "
         "PPO/A2C, SAC, TD3/DDPG with MLP policies"
