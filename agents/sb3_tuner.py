@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import pickle
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -177,6 +178,7 @@ def _check_spaces(
         )
 
 
+@dataclass(eq=False, repr=False)
 class SB3Tuner:
     """A loaded SB3 model (implements the ``Tuner`` protocol); build it with :func:`load_sb3_tuner`.
 
@@ -186,29 +188,23 @@ class SB3Tuner:
         env_kwargs: the training env kwargs that define the model's actions/observations
             (:data:`REQUIRED_ENV_KEYS` present in ``config.yml``).
         model, vecnormalize: the SB3 model and the VecNormalize statistics (or None).
+        files: the paths it was loaded from (``model``, ``vecnormalize``, ``config``; None where
+            absent).
     """
 
-    def __init__(
-        self,
-        model: Any,
-        vecnormalize: Any | None,
-        name: str,
-        action_mode: str,
-        env_kwargs: dict[str, Any],
-        files: dict[str, str | None],
-    ) -> None:
-        self.model = model
-        self.vecnormalize = vecnormalize
-        self.name = name
-        self.action_mode = action_mode
-        self.env_kwargs = env_kwargs
-        self.files = files
-        self._state: Any = None
-        self._start = np.ones((1,), dtype=bool)
+    model: Any
+    vecnormalize: Any | None
+    name: str
+    action_mode: str
+    env_kwargs: dict[str, Any]
+    files: dict[str, str | None]
+
+    def __post_init__(self) -> None:
+        self.reset(None)
 
     def reset(self, env: Any) -> None:
         """New episode: clear a recurrent policy's state."""
-        self._state = None
+        self._state: Any = None
         self._start = np.ones((1,), dtype=bool)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
