@@ -216,6 +216,34 @@ class SegmentBuilder:
 # ---------------------------------------------------------------------------------------------
 
 
+def _paper_profile(
+    b: SegmentBuilder,
+    name: str,
+    experiment: str,
+    *,
+    contact_mm: tuple[float, float],
+    trim_windows_mm: Sequence[tuple[float, float]],
+    layer_height_mm: float,
+) -> Profile:
+    """The profile of the paper's experiment `name` from its segments `b`, on the nominal part
+    (part seed 0, surftrack_env/sim/part.py).
+
+    Args:
+        experiment: what the paper calls it, for the description.
+        contact_mm: (start, end) of the contact range [mm].
+        trim_windows_mm, layer_height_mm: as :meth:`SegmentBuilder.build`.
+    """
+    prof = b.build(
+        name,
+        contact_start_mm=contact_mm[0],
+        contact_end_mm=contact_mm[1],
+        trim_windows_mm=trim_windows_mm,
+        layer_height_mm=layer_height_mm,
+        description=f"{experiment}, reconstructed from the text: {b.describe()}",
+    )
+    return dataclasses.replace(prof, part_seed=0)
+
+
 def _build_exp1() -> Profile:
     b = SegmentBuilder()
     b.flat(5.0)
@@ -223,18 +251,14 @@ def _build_exp1() -> Profile:
     b.ramp(53.0)  # 12–65 mm at −25°
     b.concave_arc(math.radians(20.0), dx_mm=20.0)  # 65–85 mm, R ≈ 26.2 mm
     b.ramp(35.0)  # 85–120 mm at +20°
-    prof = b.build(
+    return _paper_profile(
+        b,
         "exp1",
-        contact_start_mm=2.4,
-        contact_end_mm=117.3,
+        "Experiment I (continuous, fairly smooth surface)",
+        contact_mm=(2.4, 117.3),
         trim_windows_mm=((2.4, 3.0), (116.7, 117.3)),
         layer_height_mm=0.0,
-        description=(
-            "Experiment I (continuous, fairly smooth surface), reconstructed from the text: "
-            + b.describe()
-        ),
     )
-    return dataclasses.replace(prof, part_seed=0)  # the nominal part (surftrack_env/sim/part.py)
 
 
 def _build_exp2() -> Profile:
@@ -242,18 +266,14 @@ def _build_exp2() -> Profile:
     b.ramp(125.0)  # 0–125 mm rising at +10°
     b.convex_arc(math.radians(-10.0), dx_mm=20.0)  # crest 125–145 mm, R ≈ 57.6 mm
     b.ramp(20.0)  # 145–165 mm at −10°
-    prof = b.build(
+    return _paper_profile(
+        b,
         "exp2",
-        contact_start_mm=12.6,
-        contact_end_mm=160.4,
+        "Experiment II (rougher surface with 0.2 mm 3-D printing layer steps)",
+        contact_mm=(12.6, 160.4),
         trim_windows_mm=((12.6, 12.8), (160.0, 160.4)),
         layer_height_mm=0.2,
-        description=(
-            "Experiment II (rougher surface with 0.2 mm 3-D printing layer steps), reconstructed "
-            "from the text: " + b.describe()
-        ),
     )
-    return dataclasses.replace(prof, part_seed=0)  # the nominal part (surftrack_env/sim/part.py)
 
 
 _BUILTINS = {"exp1": _build_exp1, "exp2": _build_exp2}
