@@ -41,7 +41,7 @@ from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -60,17 +60,21 @@ __all__ = [
     "EpisodePool",
     "EpisodeScore",
     "EpisodeTask",
+    "SearchOptions",
+    "SearchRun",
     "add_cma_arguments",
     "append_jsonl",
     "best_saver",
     "best_start",
     "build_tuner",
     "close_envs",
+    "cma_record",
     "generation_recorder",
     "penalised_variance",
     "recorded_run",
     "restore_start",
     "run_cma",
+    "run_search",
     "score_episode",
     "scores_summary",
     "search_main",
@@ -80,6 +84,8 @@ __all__ = [
 ]
 
 CHECKPOINT_FORMAT = "surftrack-cma-checkpoint/1"
+#: The files of an optimisation's output folder besides the best candidate's (:class:`SearchRun`).
+CHECKPOINT_FILE, PROGRESS_FILE, RESULT_FILE = "checkpoint.pkl", "progress.jsonl", "result.json"
 TUNER_KINDS = ("schedule", "rule")
 _ENV_CACHE_SIZE = 8
 
@@ -559,6 +565,131 @@ def best_start(
         "grid": [{"eps": float(e), cost_key: c} for e, c in zip(grid, costs, strict=True)],
         "note": note,
     }
+
+
+class SearchOptions(TypedDict, total=False):
+    """How an optimisation runs: the keywords of :func:`run_search` and of the optimisers built
+    on it (each optional).
+
+    Keys:
+        jobs: worker processes for the episodes (1, the default: in this process).
+        progress: show a progress bar over the generations (default True).
+        resume: continue from the checkpoint in the output folder (default False).
+        command: the command line, recorded in the result and the best file (default "").
+    """
+
+    jobs: int
+    progress: bool
+    resume: bool
+    command: str
+
+
+@dataclass(frozen=True)
+class SearchRun:
+    """One optimisation in progress, as :func:`run_search` hands it to the search.
+
+    Attributes:
+        pool: the episode pool.
+        result: the result document, for the search to fill (written whatever happens).
+        out_dir: the output folder, which holds the files below.
+        best_path: the best candidate so far (``rule.json``, ``schedule.json``).
+        progress, resume, command: the run's :class:`SearchOptions`.
+    """
+
+    pool: EpisodePool
+    result: dict[str, Any]
+    out_dir: Path
+    best_path: Path
+    progress: bool
+    resume: bool
+    command: str
+
+    @property
+    def checkpoint_path(self) -> Path:
+        """The CMA-ES checkpoint (written per generation)."""
+        return self.out_dir / CHECKPOINT_FILE
+
+    @property
+    def progress_path(self) -> Path:
+        """One JSON line per generation."""
+        return self.out_dir / PROGRESS_FILE
+
+    @property
+    def result_path(self) -> Path:
+        """The result document."""
+        return self.out_dir / RESULT_FILE
+
+    @property
+    def resuming(self) -> bool:
+        """The search continues from a checkpoint (``resume`` and there is one)."""
+        return self.resume and self.checkpoint_path.exists()
+
+
+def run_search(
+    out_dir: Path,
+    result_format: str,
+    objective: str,
+    details: Mapping[str, Any],
+    best_file: str,
+    search: Callable[[SearchRun], None],
+    *,
+    jobs: int = 1,
+    progress: bool = True,
+    resume: bool = False,
+    command: str = "",
+) -> dict[str, Any]:
+    """The frame of an optimisation in `out_dir` (:mod:`agents.rule_opt`,
+    :mod:`agents.schedule_opt`): the result document — format, status, command, objective,
+    `details` and the names of its files — with the start of the run being continued when
+    resuming, then ``search(run)`` (a :class:`SearchRun` over a pool of `jobs` workers), which
+    fills it; the document is written with its status and wall time however the search ends
+    (:func:`recorded_run`).
+
+    Args:
+        best_file: the name of the best candidate's file (its stem names it in ``files``).
+
+    Returns:
+        The result document.
+    """
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {
+        "format": result_format,
+        "status": "running",
+        "command": command,
+        "objective": objective,
+        **details,
+        "files": {
+            Path(best_file).stem: best_file,
+            "checkpoint": CHECKPOINT_FILE,
+            "progress": PROGRESS_FILE,
+        },
+    }
+    result_path = out_dir / RESULT_FILE
+    restore_start(result, result_path, resume)
+    with EpisodePool(jobs) as pool, recorded_run(result, result_path, t0):
+        search(SearchRun(pool, result, out_dir, out_dir / best_file, progress, resume, command))
+    return result
+
+
+def cma_record(
+    state: CmaState, episodes_per_eval: int, best_key: str, *, sigma: bool = False
+) -> dict[str, Any]:
+    """The result document's ``cma`` entry: generations, evaluations, episodes, the best cost
+    (under `best_key`) and its generation, CMA-ES's final step size (with `sigma`) and why it
+    stopped."""
+    rec: dict[str, Any] = {
+        "generations": state.generation,
+        "evals": state.evals,
+        "episodes": state.evals * episodes_per_eval,
+        best_key: state.best_f,
+        "best_generation": state.best_generation,
+    }
+    if sigma:
+        rec["sigma"] = float(state.es.sigma)
+    rec["stop"] = state.stop
+    return rec
 
 
 def restore_start(result: dict[str, Any], result_path: Path, resume: bool) -> None:

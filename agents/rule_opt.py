@@ -30,11 +30,10 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 
@@ -47,12 +46,14 @@ from .cma_search import (
     EpisodePool,
     EpisodeScore,
     EpisodeTask,
+    SearchOptions,
+    SearchRun,
     best_saver,
     best_start,
+    cma_record,
     generation_recorder,
-    recorded_run,
-    restore_start,
     run_cma,
+    run_search,
     to_dict,
     write_json,
 )
@@ -292,40 +293,29 @@ def _summary(scores: Sequence[EpisodeScore], profiles: Sequence[Profile], n_seed
 
 
 def optimize_rule(
-    cfg: RuleOptConfig,
-    out_dir: Path,
-    *,
-    jobs: int = 1,
-    progress: bool = True,
-    resume: bool = False,
-    command: str = "",
+    cfg: RuleOptConfig, out_dir: Path, **options: Unpack[SearchOptions]
 ) -> dict[str, Any]:
-    """Run the optimisation (module docstring) and return the result document.
+    """Run the optimisation (module docstring) in `out_dir` and return the result document.
+
+    Args:
+        options: how it runs (:class:`~agents.cma_search.SearchOptions`: ``jobs``,
+            ``progress``, ``resume``, ``command``).
 
     Raises:
         RuleError, ProfileError, CmaError: bad input. KeyboardInterrupt: after writing
         ``result.json`` with status "interrupted" (``rule.json`` and the checkpoint stay).
     """
     cfg.check()
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     env_kwargs = {"randomize": False, **cfg.env_kwargs}
     train = training_profiles(cfg.n_profiles, cfg.families, cfg.profile_seed, 0, cfg.generator)
     test = training_profiles(
         cfg.n_test_profiles, cfg.families, cfg.profile_seed, cfg.n_profiles, cfg.generator
     )
     dim = _space(cfg, 0.0).dim  # refuses unknown features and outputs before any episode
-    rule_path, ckpt = out_dir / "rule.json", out_dir / "checkpoint.pkl"
-    progress_path, result_path = out_dir / "progress.jsonl", out_dir / "result.json"
     prof_doc = [
         {"name": p.name, "sha256": p.sha256, "layer_height_mm": p.layer_height_mm} for p in train
     ]
-    result: dict[str, Any] = {
-        "format": RESULT_FORMAT,
-        "status": "running",
-        "command": command,
-        "objective": OBJECTIVE,
+    details = {
         "training_profiles": prof_doc,
         "test_profiles": [{"name": p.name, "sha256": p.sha256} for p in test],
         "config": {
@@ -336,50 +326,25 @@ def optimize_rule(
             "budget": cfg.settings.budget,
             "dimension": dim,
         },
-        "files": {"rule": rule_path.name, "checkpoint": ckpt.name, "progress": progress_path.name},
     }
-    restore_start(result, result_path, resume)
 
-    with EpisodePool(jobs) as pool, recorded_run(result, result_path, t0):
-        state = _search(
-            cfg,
-            pool,
-            train,
-            test,
-            env_kwargs,
-            result,
-            out_dir,
-            resume,
-            progress,
-            command,
-            prof_doc,
-        )
-        result["cma"] = {
-            "generations": state.generation,
-            "evals": state.evals,
-            "episodes": state.evals * len(train) * len(cfg.seeds),
-            "best_mean_log_cost": state.best_f,
-            "best_generation": state.best_generation,
-            "stop": state.stop,
-        }
-    return result
+    def search(run: SearchRun) -> None:
+        state = _search(cfg, run, train, test, env_kwargs, prof_doc)
+        run.result["cma"] = cma_record(state, len(train) * len(cfg.seeds), "best_mean_log_cost")
+
+    return run_search(out_dir, RESULT_FORMAT, OBJECTIVE, details, "rule.json", search, **options)
 
 
 def _search(
     cfg: RuleOptConfig,
-    pool: EpisodePool,
+    run: SearchRun,
     train: Sequence[Profile],
     test: Sequence[Profile],
     env_kwargs: Mapping[str, Any],
-    result: dict[str, Any],
-    out_dir: Path,
-    resume: bool,
-    progress: bool,
-    command: str,
     prof_doc: list[dict[str, Any]],
 ) -> CmaState:
-    """The start grid, the search and the out-of-sample check; fills ``result``."""
-    rule_path, result_path = out_dir / "rule.json", out_dir / "result.json"
+    """The start grid, the search and the out-of-sample check; fills ``run.result``."""
+    pool, result = run.pool, run.result
 
     def mean_log_costs(docs: list[dict[str, Any]]) -> list[float]:
         per = _evaluate(pool, docs, train, cfg.seeds, env_kwargs)
@@ -393,7 +358,7 @@ def _search(
             "mean_log_cost",
             "one fixed ε (paper gains) for every training profile, as a constant rule",
         )
-    write_json(result_path, result)
+    write_json(run.result_path, result)
     eps0 = float(result["start"]["eps"])
     space = _space(cfg, eps0)
     log.info(
@@ -408,9 +373,9 @@ def _search(
 
     save_rule = best_saver(
         space.rule,
-        rule_path,
+        run.best_path,
         "mean_log_cost",
-        command,
+        run.command,
         OBJECTIVE,
         training_profiles=prof_doc,
         seeds=list(cfg.seeds),
@@ -418,19 +383,17 @@ def _search(
     )
 
     x0 = space.params({"eps": eps0})
-    if not (resume and (out_dir / "checkpoint.pkl").exists()):  # best so far until beaten
+    if not run.resuming:  # best so far until beaten
         save_rule(x0, result["start"]["mean_log_cost"], 0)
     state = run_cma(
         objective,
         space.params({"eps": eps0}),
         cfg.settings,
-        out_dir / "checkpoint.pkl",
+        run.checkpoint_path,
         cfg.key(),
-        resume=resume,
-        progress=progress,
-        on_generation=generation_recorder(
-            save_rule, result, out_dir / "progress.jsonl", result_path
-        ),
+        resume=run.resume,
+        progress=run.progress,
+        on_generation=generation_recorder(save_rule, result, run.progress_path, run.result_path),
         f0=result["start"]["mean_log_cost"],
     )
     if test and state.best_x is not None:

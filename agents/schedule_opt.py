@@ -28,11 +28,10 @@ import hashlib
 import json
 import logging
 import math
-import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 
@@ -46,12 +45,14 @@ from .cma_search import (
     EpisodePool,
     EpisodeScore,
     EpisodeTask,
+    SearchOptions,
+    SearchRun,
     best_saver,
     best_start,
+    cma_record,
     generation_recorder,
-    recorded_run,
-    restore_start,
     run_cma,
+    run_search,
     scores_summary,
     to_dict,
     write_json,
@@ -371,15 +372,13 @@ def _costs(scores: Sequence[EpisodeScore], n_cand: int) -> list[float]:
 
 
 def optimize_schedule(
-    cfg: ScheduleOptConfig,
-    out_dir: Path,
-    *,
-    jobs: int = 1,
-    progress: bool = True,
-    resume: bool = False,
-    command: str = "",
+    cfg: ScheduleOptConfig, out_dir: Path, **options: Unpack[SearchOptions]
 ) -> dict[str, Any]:
-    """Run the optimisation (module docstring) and return the result document.
+    """Run the optimisation (module docstring) in `out_dir` and return the result document.
+
+    Args:
+        options: how it runs (:class:`~agents.cma_search.SearchOptions`: ``jobs``,
+            ``progress``, ``resume``, ``command``).
 
     Raises:
         ScheduleOptError, CmaError: bad input (before any episode where possible).
@@ -387,23 +386,11 @@ def optimize_schedule(
             schedule so far and the checkpoint stay).
     """
     prof = cfg.check()
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     env_kwargs = {**cfg.env_kwargs, "randomize": False}
     # the base gains, F_d and Δx do not depend on the action mode
     cell = probe_cell(prof, {**env_kwargs, "tuning_limits": to_dict(cfg.limits)}, "eps_gains")
     space = KnotSpace(prof, cfg.n_knots, tuple(cfg.free), cfg.limits, cell, dict(cfg.fixed))
-    ckpt, progress_path, sched_path = (
-        out_dir / "checkpoint.pkl",
-        out_dir / "progress.jsonl",
-        out_dir / "schedule.json",
-    )
-    result: dict[str, Any] = {
-        "format": RESULT_FORMAT,
-        "status": "running",
-        "command": command,
-        "objective": OBJECTIVE,
+    details = {
         "profile": {"name": prof.name, "sha256": prof.sha256, "part_seed": prof.part_seed},
         "config": {
             "knots": cfg.n_knots,
@@ -420,24 +407,19 @@ def optimize_schedule(
             "cell": to_dict(cell),
             "dimension": space.dim,
         },
-        "files": {
-            "schedule": sched_path.name,
-            "checkpoint": ckpt.name,
-            "progress": progress_path.name,
-        },
     }
-    result_path = out_dir / "result.json"
-    restore_start(result, result_path, resume)
-    with EpisodePool(jobs) as pool, recorded_run(result, result_path, t0):
+
+    def search(run: SearchRun) -> None:
+        result = run.result
 
         def objective(xs: list[np.ndarray]) -> list[float]:
-            return _costs(pool.map(_tasks(space, env_kwargs, xs, cfg.seeds)), len(xs))
+            return _costs(run.pool.map(_tasks(space, env_kwargs, xs, cfg.seeds)), len(xs))
 
         save_schedule = best_saver(
             space.schedule,
-            sched_path,
+            run.best_path,
             "cost_n2",
-            command,
+            run.command,
             OBJECTIVE,
             seeds=list(cfg.seeds),
             env_kwargs=env_kwargs,
@@ -445,9 +427,9 @@ def optimize_schedule(
 
         if result.get("start") is None:
             result["start"] = _start(cfg, space, objective)
-        write_json(result_path, result)
+        write_json(run.result_path, result)
         x0 = space.params({"eps": result["start"]["eps"]})
-        if not (resume and ckpt.exists()):  # the best so far, until a candidate beats it
+        if not run.resuming:  # the best so far, until a candidate beats it
             save_schedule(x0, result["start"]["cost_n2"], 0)
         log.info(
             "start: fixed ε %.3g, cost %.5g N² (%d parameters, %d knots)",
@@ -460,24 +442,21 @@ def optimize_schedule(
             objective,
             x0,
             cfg.settings,
-            ckpt,
+            run.checkpoint_path,
             cfg.key(prof),
-            resume=resume,
-            progress=progress,
-            on_generation=generation_recorder(save_schedule, result, progress_path, result_path),
+            resume=run.resume,
+            progress=run.progress,
+            on_generation=generation_recorder(
+                save_schedule, result, run.progress_path, run.result_path
+            ),
             f0=result["start"]["cost_n2"],
         )
-        result["cma"] = {
-            "generations": state.generation,
-            "evals": state.evals,
-            "episodes": state.evals * len(cfg.seeds),
-            "best_cost_n2": state.best_f,
-            "best_generation": state.best_generation,
-            "sigma": float(state.es.sigma),
-            "stop": state.stop,
-        }
-        result["test"] = _test(cfg, space, env_kwargs, state, result["start"]["eps"], pool)
-    return result
+        result["cma"] = cma_record(state, len(cfg.seeds), "best_cost_n2", sigma=True)
+        result["test"] = _test(cfg, space, env_kwargs, state, result["start"]["eps"], run.pool)
+
+    return run_search(
+        out_dir, RESULT_FORMAT, OBJECTIVE, details, "schedule.json", search, **options
+    )
 
 
 def _start(cfg: ScheduleOptConfig, space: KnotSpace, objective: Any) -> dict[str, Any]:
