@@ -372,16 +372,21 @@ class LimitedConfig:
     and calls ``super().__post_init__()`` first.
     """
 
+    __slots__ = ()
+
     LIMITS: ClassVar[Mapping[str, Limit]] = {}
     _limit_error: ClassVar[type[Exception]] = ValueError
     _limit_prefix: ClassVar[str] = ""
 
     def __init_subclass__(
-        cls, *, error: type[Exception] = ValueError, prefix: str = "", **kwargs: Any
+        cls, *, error: type[Exception] | None = None, prefix: str | None = None, **kwargs: Any
     ) -> None:
+        # unset keywords keep the base's (a ``slots=True`` dataclass is re-created without them)
         super().__init_subclass__(**kwargs)
-        cls._limit_error = error
-        cls._limit_prefix = prefix
+        if error is not None:
+            cls._limit_error = error
+        if prefix is not None:
+            cls._limit_prefix = prefix
 
     def __post_init__(self) -> None:
         check_limits(self, self.LIMITS, self._limit_error, self._limit_prefix)

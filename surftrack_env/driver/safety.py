@@ -38,11 +38,11 @@ import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-from ..util import positive_number
+from ..util import Interval, Limit, LimitedConfig, positive_number
 from .errors import DriverConfigError, SafetyStop
 
 __all__ = [
@@ -181,7 +181,7 @@ class WorkspaceBox:
 
 
 @dataclass(frozen=True, slots=True)
-class SafetyLimits:
+class SafetyLimits(LimitedConfig, error=DriverConfigError):
     """The monitor's limits (see the module docstring for each rule).
 
     Attributes:
@@ -200,6 +200,19 @@ class SafetyLimits:
         workspace: the tool box in {P}, or ``None`` for none (not recommended).
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "max_force_n": Interval(0.0, math.inf, lo_open=True, hi_open=True),
+        "sensor_stale_cycles": Interval(1, math.inf, hi_open=True, integer=True),
+        "sensor_loss_window": Interval(1, math.inf, hi_open=True, integer=True),
+        "sensor_loss_fraction": Interval(0.0, 1.0, hi_open=True),
+        "max_state_age_s": Interval(0.0, math.inf, lo_open=True, hi_open=True),
+        "joint_limit_margin_rad": Interval(0.0, math.inf, hi_open=True),
+        "max_joint_speed_fraction": Interval(0.0, 1.0, lo_open=True),
+        "max_tracking_error_mm": Interval(0.0, math.inf, lo_open=True, hi_open=True),
+        "max_tracking_error_rad": Interval(0.0, math.inf, lo_open=True, hi_open=True),
+        "max_missed_deadlines": Interval(1, math.inf, hi_open=True, integer=True),
+    }
+
     max_force_n: float
     sensor_stale_cycles: int = 5
     sensor_loss_window: int = 100
@@ -213,21 +226,7 @@ class SafetyLimits:
     workspace: WorkspaceBox | None = None
 
     def __post_init__(self) -> None:
-        _finite_positive("max_force_n", self.max_force_n)
-        for name in ("sensor_stale_cycles", "sensor_loss_window", "max_missed_deadlines"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v >= 1):
-                raise DriverConfigError(f"{name} must be an int ≥ 1, got {v!r}")
-        f = self.sensor_loss_fraction
-        if not (isinstance(f, int | float) and 0.0 <= f < 1.0):
-            raise DriverConfigError(f"sensor_loss_fraction must be in [0, 1), got {f!r}")
-        _finite_positive("max_state_age_s", self.max_state_age_s)
-        _finite_positive("joint_limit_margin_rad", self.joint_limit_margin_rad, allow_zero=True)
-        frac = _finite_positive("max_joint_speed_fraction", self.max_joint_speed_fraction)
-        if frac > 1.0:
-            raise DriverConfigError(f"max_joint_speed_fraction must be in (0, 1], got {frac}")
-        _finite_positive("max_tracking_error_mm", self.max_tracking_error_mm)
-        _finite_positive("max_tracking_error_rad", self.max_tracking_error_rad)
+        LimitedConfig.__post_init__(self)  # not super(): this is a slots dataclass (Python < 3.14)
         if self.workspace is not None and not isinstance(self.workspace, WorkspaceBox):
             raise DriverConfigError("workspace must be a WorkspaceBox or None")
 
