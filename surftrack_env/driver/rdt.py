@@ -222,6 +222,14 @@ def encode_request(request: RdtRequest) -> bytes:
     return _REQUEST.pack(RDT_HEADER, int(request.command), request.data)
 
 
+def _wrong_size(what: str, size: int, got: int, advice: str = "") -> ProtocolError:
+    """The error for an RDT `what` ("request", "record") of `got` bytes instead of `size`."""
+    return ProtocolError(
+        f"an RDT {what} is {size} bytes, got {got} "
+        f"({'short' if got < size else 'long'} by {abs(got - size)}){advice}"
+    )
+
+
 def decode_request(data: bytes | bytearray | memoryview) -> RdtRequest:
     """Parse one 8-byte request.
 
@@ -231,11 +239,7 @@ def decode_request(data: bytes | bytearray | memoryview) -> RdtRequest:
     """
     raw = bytes(data)
     if len(raw) != REQUEST_SIZE:
-        raise ProtocolError(
-            f"an RDT request is {REQUEST_SIZE} bytes, got {len(raw)} "
-            f"({'short' if len(raw) < REQUEST_SIZE else 'long'} by "
-            f"{abs(len(raw) - REQUEST_SIZE)})"
-        )
+        raise _wrong_size("request", REQUEST_SIZE, len(raw))
     header, command, word = _REQUEST.unpack(raw)
     if header != RDT_HEADER:
         raise ProtocolError(
@@ -420,11 +424,7 @@ def decode_record(
     """
     raw = bytes(data)
     if len(raw) != RECORD_SIZE:
-        raise ProtocolError(
-            f"an RDT record is {RECORD_SIZE} bytes, got {len(raw)} "
-            f"({'short' if len(raw) < RECORD_SIZE else 'long'} by {abs(len(raw) - RECORD_SIZE)}); "
-            "check that the peer is an RDT device"
-        )
+        raise _wrong_size("record", RECORD_SIZE, len(raw), "; check that the peer is an RDT device")
     rdt_seq, ft_seq, status, *counts = _RECORD.unpack(raw)
     return RdtRecord.from_counts(
         rdt_seq,
