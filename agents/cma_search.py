@@ -18,7 +18,10 @@ The shared machinery of ``train/optimize_schedule.py`` (a per-profile gain sched
   (every parameter in [−1, 1], ``bounds`` handled by ``cma``), a checkpoint after every
   generation (the ``cma`` state is pickled with its random generator, so a resumed run continues
   the same search), a progress bar (tqdm), and Ctrl-C: the generation in flight is dropped, the
-  last checkpoint and whatever the caller saved per generation stay.
+  last checkpoint and whatever the caller saved per generation stay;
+- :func:`run_search`: the frame of one optimisation in its output folder (the result document,
+  resuming, the episode pool, the status and wall time written however it ends), handing the
+  search a :class:`SearchRun`; :func:`search_main`: the command line around it.
 
 Units: variances in N², forces in N; the CMA coordinates are dimensionless.
 """
