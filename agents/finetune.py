@@ -37,8 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from surftrack_env.util import load_yaml
-
+from .checkpoints import companions, read_run_config
 from .sb3_factory import TrainConfigError
 
 log = logging.getLogger(__name__)
@@ -136,42 +135,6 @@ def _steps(path: Path) -> int:
     return int(n) if isinstance(n, int) else 0
 
 
-def _read_run_config(run_dir: Path, model: Path) -> dict[str, Any]:
-    path = run_dir / "config.yml"
-    if not path.is_file():
-        raise FinetuneError(
-            f"--finetune {model}: no config.yml in {run_dir}; fine-tuning needs the run folder "
-            "written by train/train.py (its config.yml holds the algorithm, hyperparameters and "
-            "env kwargs the model was trained with)"
-        )
-    try:
-        cfg = load_yaml(path.read_text(encoding="utf-8"), where=str(path))
-    except (OSError, ValueError) as exc:
-        raise FinetuneError(f"{path}: cannot read it ({exc})") from exc
-    missing = [
-        k
-        for k in ("algo", "hyperparams", "env_kwargs", "seed", "n_timesteps")
-        if not isinstance(cfg, dict) or k not in cfg
-    ]
-    if missing:
-        raise FinetuneError(f"{path}: not a train/train.py config (missing {', '.join(missing)})")
-    if not isinstance(cfg["hyperparams"], dict) or not isinstance(cfg["env_kwargs"], dict):
-        raise FinetuneError(f"{path}: hyperparams and env_kwargs must be mappings")
-    return cfg
-
-
-def _statistics_of(model: Path) -> Path | None:
-    """The VecNormalize pickle train/train.py writes beside ``model`` (None if absent)."""
-    m = re.fullmatch(r"(.+)_(\d+)_steps\.zip", model.name)
-    if m and model.parent.name == "checkpoints":
-        vn = model.with_name(f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl")
-    elif model.name == "best_model.zip":
-        vn = model.with_name("best_vecnormalize.pkl")
-    else:
-        vn = model.with_name("vecnormalize.pkl")
-    return vn if vn.is_file() else None
-
-
 def find_finetune_source(path: str | os.PathLike[str]) -> FinetuneSource:
     """The model ``--finetune PATH`` starts from (files are read; no env, no process).
 
@@ -205,9 +168,11 @@ def find_finetune_source(path: str | os.PathLike[str]) -> FinetuneSource:
         if model.suffix != ".zip":
             raise FinetuneError(f"--finetune {p}: expected a run folder or a model .zip")
         run_dir = model.parent.parent if model.parent.name == "checkpoints" else model.parent
-    cfg = _read_run_config(run_dir, model)
+    cfg = read_run_config(
+        run_dir, f"--finetune {model}", not_found=FinetuneError, invalid=FinetuneError
+    )
     steps = _steps(model)
-    vn = _statistics_of(model)
+    vn, _ = companions(model)
     if vn is None and model.name == "best_model.zip" and (run_dir / "vecnormalize.pkl").is_file():
         vn = run_dir / "vecnormalize.pkl"
         log.warning("%s: no best_vecnormalize.pkl beside it; using vecnormalize.pkl", model)

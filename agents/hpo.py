@@ -34,10 +34,10 @@ from stable_baselines3.common.vec_env import sync_envs_normalization
 
 from surftrack_env.util import atomic_write_text, to_jsonable
 
+from .callbacks import LoggingEvalCallback
 from .sb3_factory import (
     DEFAULT_EVAL_PROFILES,
     ENV_ID,
-    LoggingEvalCallback,
     TrainConfigError,
     TrainSpec,
     build_model,

@@ -15,8 +15,8 @@ What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
   ``DummyVecEnv`` of :class:`~stable_baselines3.common.monitor.Monitor`-wrapped envs, optionally
   inside :class:`~stable_baselines3.common.vec_env.VecNormalize`; evaluation envs over a few
   *validation* profiles (never the held-out set, :func:`check_profile_use`);
-- callbacks: evaluation with logging, saving the VecNormalize statistics of the best model, and
-  per-episode SurfTrack statistics for TensorBoard.
+- the model built from a spec (:func:`build_model`); the training callbacks are in
+  :mod:`agents.callbacks`.
 
 Hyperparameter values in files and on the command line
 ------------------------------------------------------
@@ -37,7 +37,6 @@ import multiprocessing
 import os
 import re
 import signal
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -48,7 +47,6 @@ import numpy as np
 import yaml
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 from stable_baselines3.common.utils import LinearSchedule
@@ -56,7 +54,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 
 from surftrack_env.util import (
     ConfigValueError,
-    atomic_path,
     atomic_write_text,
     load_yaml,
     parse_key_values,
@@ -70,10 +67,7 @@ __all__ = [
     "DEFAULT_EVAL_PROFILES",
     "ENV_ID",
     "AlgorithmError",
-    "EpisodeStatsCallback",
     "HyperparameterError",
-    "LoggingEvalCallback",
-    "SaveVecNormalizeCallback",
     "TrainConfigError",
     "TrainSpec",
     "atomic_write_text",
@@ -757,17 +751,10 @@ def make_eval_env(
     ``n_eval_episodes = len(profiles)`` runs each profile once. Wrapped in a non-updating
     VecNormalize (raw rewards) when training normalises; EvalCallback syncs its statistics.
     """
-    envs = []
     for prof in profiles:
         check_profile_use(prof, "eval")
-        kw = {**env_kwargs, "profile": prof, "randomize": False}
-        envs.append(_env_factory(kw, False))
-    venv: VecEnv = DummyVecEnv(envs)
-    venv.seed(seed)
-    if normalize_kwargs is not None:
-        kw = {k: v for k, v in normalize_kwargs.items() if k != "training"}
-        venv = VecNormalize(venv, training=False, **{**kw, "norm_reward": False})
-    return venv
+    envs = [{**env_kwargs, "profile": prof, "randomize": False} for prof in profiles]
+    return _eval_vec_env(envs, seed, normalize_kwargs)
 
 
 def make_part_eval_env(
@@ -783,12 +770,27 @@ def make_part_eval_env(
     once. The profile is the fine-tuning run's own (held-out ones included, see
     :mod:`agents.finetune`). Normalised as :func:`make_eval_env`.
     """
-    envs = []
-    for ps in part_seeds:
-        cell = {**dict(env_kwargs.get("cell") or {}), "part_seed": int(ps)}
-        kw = {**env_kwargs, "profile": profile, "randomize": False, "cell": cell}
-        envs.append(_env_factory(kw, False))
-    venv: VecEnv = DummyVecEnv(envs)
+    cell = dict(env_kwargs.get("cell") or {})
+    envs = [
+        {
+            **env_kwargs,
+            "profile": profile,
+            "randomize": False,
+            "cell": {**cell, "part_seed": int(ps)},
+        }
+        for ps in part_seeds
+    ]
+    return _eval_vec_env(envs, seed, normalize_kwargs)
+
+
+def _eval_vec_env(
+    env_kwargs_each: Sequence[dict[str, Any]],
+    seed: int,
+    normalize_kwargs: Mapping[str, Any] | None,
+) -> VecEnv:
+    """One in-process env per kwargs, seeded; in a non-updating VecNormalize with raw rewards
+    when training normalises (EvalCallback syncs its statistics)."""
+    venv: VecEnv = DummyVecEnv([_env_factory(kw, False) for kw in env_kwargs_each])
     venv.seed(seed)
     if normalize_kwargs is not None:
         kw = {k: v for k, v in normalize_kwargs.items() if k != "training"}
@@ -834,112 +836,3 @@ def build_model(
         raise HyperparameterError(
             f"{cls.__name__} refused the hyperparameters {spec.hyperparams}: {exc}"
         ) from exc
-
-
-# ---------------------------------------------------------------------------------------------
-# callbacks
-# ---------------------------------------------------------------------------------------------
-
-
-class SaveVecNormalizeCallback(BaseCallback):
-    """Save the training VecNormalize statistics to ``path`` (used on a new best model, so that
-    ``best_model.zip`` has the statistics it was evaluated with: ``best_vecnormalize.pkl``)."""
-
-    def __init__(self, path: str | os.PathLike[str], verbose: int = 0) -> None:
-        super().__init__(verbose)
-        self.path = Path(path)
-
-    def _on_step(self) -> bool:
-        vn = self.model.get_vec_normalize_env()
-        if vn is not None:
-            with atomic_path(self.path) as tmp:
-                vn.save(str(tmp))
-        return True
-
-
-class LoggingEvalCallback(EvalCallback):
-    """EvalCallback that reports each evaluation through :mod:`logging` and TensorBoard with the
-    return per evaluation env (``eval/return/<profile>``), instead of print.
-
-    ``profile_names[i]`` names eval env ``i`` (one env per profile, see :func:`make_eval_env`);
-    SB3's own ``evaluations.npz`` lists episodes in the order they *finished*, not by env.
-    """
-
-    def __init__(
-        self,
-        *args: Any,
-        profile_names: Sequence[str] = (),
-        eval_at_start: bool = False,
-        **kwargs: Any,
-    ) -> None:
-        kwargs.setdefault("verbose", 0)
-        super().__init__(*args, **kwargs)
-        self.profile_names = [str(p) for p in profile_names]
-        self.eval_at_start = bool(eval_at_start)
-        self.n_evals = 0
-        self.eval_wall_s = 0.0
-        self.last_returns_by_env: dict[int, list[float]] = {}
-
-    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
-        super()._log_success_callback(locals_, globals_)
-        info = locals_.get("info") or {}
-        if locals_.get("done") and "episode" in info:
-            self.last_returns_by_env.setdefault(int(locals_["i"]), []).append(
-                float(info["episode"]["r"])
-            )
-
-    def _on_training_start(self) -> None:
-        # fine-tuning: score the starting model too, so that the best model is never worse
-        # than it on the evaluation episodes (the history then starts at the start's steps)
-        super()._on_training_start()
-        if self.eval_at_start and self.eval_freq > 0:
-            calls = self.n_calls
-            self.n_calls = 0
-            try:
-                self._on_step()
-            finally:
-                self.n_calls = calls
-
-    def _name(self, i: int) -> str:
-        return self.profile_names[i] if i < len(self.profile_names) else f"env{i}"
-
-    def _on_step(self) -> bool:
-        evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
-        if evaluating:
-            self.last_returns_by_env = {}
-        best_before = self.best_mean_reward
-        t0 = time.perf_counter()
-        cont = super()._on_step()
-        if evaluating:
-            self.eval_wall_s += time.perf_counter() - t0
-            self.n_evals += 1
-            per = {self._name(i): float(np.mean(r)) for i, r in self.last_returns_by_env.items()}
-            for name, value in per.items():
-                self.logger.record(f"eval/return/{name}", value)
-            log.info(
-                "eval %d at %d steps: mean return %.1f over %d episodes (%s)%s",
-                self.n_evals,
-                self.num_timesteps,
-                self.last_mean_reward,
-                self.n_eval_episodes,
-                ", ".join(f"{k} {v:.1f}" for k, v in sorted(per.items())),
-                " — new best" if self.best_mean_reward > best_before else "",
-            )
-        return cont
-
-
-class EpisodeStatsCallback(BaseCallback):
-    """TensorBoard ``surftrack/*``: mean per-decision force and smoothness reward terms and the
-    fraction of episodes ending in a safety termination (force limit or contact loss)."""
-
-    def _on_step(self) -> bool:
-        infos = self.locals.get("infos") or []
-        dones = self.locals.get("dones")
-        for i, info in enumerate(infos):
-            terms = info.get("reward_terms")
-            if terms:
-                self.logger.record_mean("surftrack/reward_force", terms["force"])
-                self.logger.record_mean("surftrack/reward_smooth", terms["smooth"])
-            if dones is not None and bool(dones[i]):
-                self.logger.record_mean("surftrack/terminated", float("termination_reason" in info))
-        return True

@@ -22,14 +22,12 @@ folder ``<run>_ft_<part>`` from a trained model, on one part: the same layout, C
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import platform
 import re
 import shutil
 import time
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,8 +44,18 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 
-from surftrack_env.util import atomic_path, atomic_write_text, load_yaml
+from surftrack_env.util import atomic_path, atomic_write_text
 
+from .callbacks import EpisodeStatsCallback, LoggingEvalCallback, SaveVecNormalizeCallback
+from .checkpoints import (
+    Checkpoint,
+    CheckpointNotFoundError,
+    CorruptCheckpointError,
+    ResumeError,
+    check_budget,
+    check_statistics,
+    find_checkpoint,
+)
 from .finetune import (
     DEFAULT_EVAL_PART_SEEDS,
     FINETUNE_EVAL_FREQ,
@@ -66,10 +74,6 @@ from .finetune import (
 from .sb3_factory import (
     DEFAULT_EVAL_PROFILES,
     ENV_ID,
-    EpisodeStatsCallback,
-    LoggingEvalCallback,
-    SaveVecNormalizeCallback,
-    TrainConfigError,
     TrainSpec,
     _reserved_shas,
     build_model,
@@ -100,18 +104,6 @@ __all__ = [
     "train",
     "versions",
 ]
-
-
-class ResumeError(TrainConfigError):
-    """``--resume`` cannot continue from the given path."""
-
-
-class CheckpointNotFoundError(ResumeError, FileNotFoundError):
-    """No run folder / checkpoint at the path, or a folder without any checkpoint."""
-
-
-class CorruptCheckpointError(ResumeError):
-    """A file that is not a readable SB3 checkpoint (or its statistics are unreadable)."""
 
 
 @dataclass
@@ -189,18 +181,6 @@ class TrainResult:
     eval_wall_s: float
 
 
-@dataclass
-class Checkpoint:
-    """A model to resume from, with the files that belong to it."""
-
-    run_dir: Path
-    model_path: Path
-    vecnormalize_path: Path | None
-    replay_buffer_path: Path | None
-    num_timesteps: int
-    config: dict[str, Any]
-
-
 # ---------------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------------
@@ -248,111 +228,6 @@ def new_run_dir(log_folder: str | os.PathLike[str], algo: str) -> Path:
             i += 1
 
 
-def _zip_timesteps(path: Path) -> int:
-    """``num_timesteps`` stored in an SB3 zip, reading only its JSON ``data`` entry."""
-    try:
-        with zipfile.ZipFile(path) as zf:
-            data = json.loads(zf.read("data").decode("utf-8"))
-    except (OSError, zipfile.BadZipFile, KeyError, ValueError) as exc:
-        raise CorruptCheckpointError(
-            f"{path}: not a readable Stable-Baselines3 checkpoint ({type(exc).__name__}: {exc}); "
-            "pick another checkpoint from the run's checkpoints/ folder"
-        ) from exc
-    n = data.get("num_timesteps") if isinstance(data, dict) else None
-    if not isinstance(n, int) or n < 0:
-        raise CorruptCheckpointError(f"{path}: its data has no valid num_timesteps ({n!r})")
-    return n
-
-
-def _read_config(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / "config.yml"
-    if not path.is_file():
-        raise CheckpointNotFoundError(
-            f"{path} not found: --resume needs the run folder written by train/train.py "
-            "(its config.yml says how the model was trained)"
-        )
-    try:
-        cfg = load_yaml(path.read_text(encoding="utf-8"), where=str(path))
-    except (OSError, ValueError) as exc:
-        raise ResumeError(f"{path}: cannot read it ({exc})") from exc
-    missing = [
-        k
-        for k in ("algo", "hyperparams", "env_kwargs", "seed", "n_timesteps")
-        if not isinstance(cfg, dict) or k not in cfg
-    ]
-    if missing:
-        raise ResumeError(f"{path}: not a train/train.py config (missing {', '.join(missing)})")
-    return cfg
-
-
-def _companions(model: Path) -> tuple[Path | None, Path | None]:
-    """(VecNormalize pickle, replay buffer pickle) belonging to a model zip, if present."""
-    m = re.fullmatch(r"(.+)_(\d+)_steps\.zip", model.name)
-    if m and model.parent.name == "checkpoints":
-        prefix, steps = m.group(1), m.group(2)
-        vn = model.with_name(f"{prefix}_vecnormalize_{steps}_steps.pkl")
-        rb = model.with_name(f"{prefix}_replay_buffer_{steps}_steps.pkl")
-    elif model.name == "best_model.zip":
-        vn, rb = model.with_name("best_vecnormalize.pkl"), None
-    else:
-        vn, rb = model.with_name("vecnormalize.pkl"), model.with_name("replay_buffer.pkl")
-    return (vn if vn.is_file() else None), (rb if rb is not None and rb.is_file() else None)
-
-
-def find_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
-    """The checkpoint ``--resume PATH`` continues from.
-
-    A run folder resumes from whichever of ``checkpoints/*_steps.zip`` and ``model.zip`` has the
-    most steps; a ``.zip`` from itself (its run folder is its folder, or the one above
-    ``checkpoints/``). Only files are read; no env is created.
-
-    Raises:
-        CheckpointNotFoundError: nothing at ``path``, no checkpoint, or no ``config.yml``.
-        CorruptCheckpointError: the checkpoint is not a readable SB3 zip.
-        ResumeError: an unreadable config.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise CheckpointNotFoundError(f"--resume {p}: no such run folder or checkpoint file")
-    if p.is_dir():
-        run_dir = p
-        cands = sorted((p / "checkpoints").glob("*_steps.zip")) + [
-            q for q in (p / "model.zip",) if q.is_file()
-        ]
-        if not cands:
-            raise CheckpointNotFoundError(
-                f"--resume {p}: the folder holds no checkpoint (checkpoints/*_steps.zip or "
-                "model.zip)"
-            )
-        best: tuple[int, Path] | None = None
-        errors = []
-        for c in cands:
-            try:
-                n = _zip_timesteps(c)
-            except CorruptCheckpointError as exc:
-                errors.append(str(exc))
-                log.warning("skipping %s", exc)
-                continue
-            if best is None or n > best[0]:
-                best = (n, c)
-        if best is None:
-            raise CorruptCheckpointError(
-                f"--resume {p}: no readable checkpoint: " + "; ".join(errors)
-            )
-        steps, model = best
-    else:
-        model = p
-        if model.suffix != ".zip":
-            raise CorruptCheckpointError(
-                f"--resume {p}: expected a run folder or an SB3 checkpoint .zip"
-            )
-        steps = _zip_timesteps(model)
-        run_dir = model.parent.parent if model.parent.name == "checkpoints" else model.parent
-    cfg = _read_config(run_dir)
-    vn, rb = _companions(model)
-    return Checkpoint(run_dir, model, vn, rb, steps, cfg)
-
-
 def _space_record(space: Any, bounds: bool) -> dict[str, Any]:
     rec: dict[str, Any] = {"shape": list(space.shape), "dtype": str(space.dtype)}
     if bounds and hasattr(space, "low"):
@@ -365,22 +240,6 @@ def _atomic_save(saver: Any, path: Path) -> None:
     """``saver(tmp)`` then rename to ``path`` (SB3 save functions write where they are told)."""
     with atomic_path(path) as tmp:
         saver(str(tmp))
-
-
-def _check_vecnormalize(path: Path) -> None:
-    import pickle
-
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    try:
-        with path.open("rb") as fh:
-            obj = pickle.load(fh)
-    except Exception as exc:  # unpickling can raise almost anything on a damaged file
-        raise CorruptCheckpointError(
-            f"{path}: cannot read the VecNormalize statistics ({type(exc).__name__}: {exc})"
-        ) from exc
-    if not isinstance(obj, VecNormalize):
-        raise CorruptCheckpointError(f"{path}: not a VecNormalize pickle ({type(obj).__name__})")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -454,25 +313,13 @@ def _plan(req: TrainRequest) -> _Plan:
                 "--hyperparams/--env-kwargs/--conf-file, or start a new run to change them"
             )
         total = req.n_timesteps if req.n_timesteps is not None else int(cfg["n_timesteps"])
-        if total <= src.num_timesteps:
-            raise ResumeError(
-                f"--resume {src.model_path}: it already has {src.num_timesteps} steps and the "
-                f"budget is {total}; pass --timesteps T with T > {src.num_timesteps} (the new "
-                "total) to train further"
-            )
+        check_budget(src, total)
         block = {**dict(cfg["hyperparams"]), "env_kwargs": dict(cfg["env_kwargs"])}
         spec = resolve_spec(algo, block, n_timesteps=total, n_envs=req.n_envs)
         seed = int(req.seed if req.seed is not None else cfg["seed"])
         prev_eval = (cfg.get("eval") or {}).get("profiles")
         profiles = list(req.eval_profiles or prev_eval or DEFAULT_EVAL_PROFILES)
-        if spec.normalize:
-            if src.vecnormalize_path is None:
-                raise CheckpointNotFoundError(
-                    f"--resume {src.model_path}: the run normalises observations but the "
-                    "VecNormalize statistics beside it are missing "
-                    "(<algo>_vecnormalize_<steps>_steps.pkl or vecnormalize.pkl)"
-                )
-            _check_vecnormalize(src.vecnormalize_path)
+        check_statistics(spec.normalize, src.vecnormalize_path, f"--resume {src.model_path}")
     else:
         algo = (req.algo or "ppo").lower()
         get_algo(algo)
@@ -551,13 +398,9 @@ def _plan_finetune(req: TrainRequest) -> _Plan:
     spec = resolve_spec(algo, block, overrides, env_over, total, req.n_envs)
     spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
     check_model_spaces(base.model_path, spec.env_kwargs)
-    if spec.normalize:
-        if base.vecnormalize_path is None:
-            raise FinetuneError(
-                f"--finetune {base.model_path}: the run normalises observations but has no "
-                "VecNormalize statistics beside the model"
-            )
-        _check_vecnormalize(base.vecnormalize_path)
+    check_statistics(
+        spec.normalize, base.vecnormalize_path, f"--finetune {base.model_path}", FinetuneError
+    )
     eval_freq, save_freq = _freqs(req, True)
     seeds = check_part_seeds(
         req.eval_part_seeds if req.eval_part_seeds is not None else DEFAULT_EVAL_PART_SEEDS
@@ -642,12 +485,7 @@ def _plan_resume_finetune(req: TrainRequest, src: Checkpoint) -> _Plan:
     if req.finetune_profile is not None:
         raise ResumeError("a resumed fine-tuning run keeps its part; drop --profile")
     total = req.n_timesteps if req.n_timesteps is not None else int(cfg["n_timesteps"])
-    if total <= src.num_timesteps:
-        raise ResumeError(
-            f"--resume {src.model_path}: it already has {src.num_timesteps} steps and the "
-            f"budget is {total}; pass --timesteps T with T > {src.num_timesteps} (the new "
-            "total) to train further"
-        )
+    check_budget(src, total)
     block = {**dict(cfg["hyperparams"]), "env_kwargs": dict(cfg["env_kwargs"])}
     spec = resolve_spec(algo, block, n_timesteps=total, n_envs=req.n_envs)
     profile_spec, prof = check_finetune_profile(spec.env_kwargs.get("profile"))
@@ -658,13 +496,7 @@ def _plan_resume_finetune(req: TrainRequest, src: Checkpoint) -> _Plan:
             f"(sha256 {prof.sha256[:12]}… vs {str(want)[:12]}…); start a new --finetune"
         )
     spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
-    if spec.normalize:
-        if src.vecnormalize_path is None:
-            raise CheckpointNotFoundError(
-                f"--resume {src.model_path}: the run normalises observations but the "
-                "VecNormalize statistics beside it are missing"
-            )
-        _check_vecnormalize(src.vecnormalize_path)
+    check_statistics(spec.normalize, src.vecnormalize_path, f"--resume {src.model_path}")
     prev = (cfg.get("eval") or {}).get("part_seeds") or ft.get("eval_part_seeds")
     seeds = check_part_seeds(
         req.eval_part_seeds

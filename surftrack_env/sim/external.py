@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 
-from ..controller import ControllerGains
 from ..kinematics import TX90Kinematics
 from ..profiles import Profile
 from ..sensor import ForceSensorModel
@@ -77,8 +76,6 @@ class ExternallyDrivenCell(Plant):
         controller: the external controller's ControllerConfig overrides, of which only
             ``ball_radius_mm`` and ``force_d_n`` matter here (the tool ball and the force the
             as-printed part's envelope is made for); other keys are ignored.
-        gains: accepted for compatibility with the earlier signature; unused (no controller runs
-            here).
     """
 
     def __init__(
@@ -88,9 +85,7 @@ class ExternallyDrivenCell(Plant):
         gui: bool = False,
         kinematics: TX90Kinematics | None = None,
         controller: dict[str, Any] | None = None,
-        gains: ControllerGains | None = None,
     ) -> None:
-        del gains  # no controller runs here
         ctrl = controller or {}
         super().__init__(
             profile,
@@ -102,11 +97,10 @@ class ExternallyDrivenCell(Plant):
         )
         self._target: np.ndarray | None = None
 
-    def reset(self, seed: int | None = None, gains: ControllerGains | None = None) -> None:
+    def reset(self, seed: int | None = None) -> None:
         """Rebuild the world, put the arm at :attr:`q_start` at rest and draw a new sensor offset.
 
-        The sensor model is left untared (see the module docstring). `gains` is accepted for
-        compatibility and unused.
+        The sensor model is left untared (see the module docstring).
         """
         super().reset(seed=seed)
         self._target = self.q_start.copy()
