@@ -236,14 +236,19 @@ def test_virtual_cell_follows_the_clients_filter_code(profile):
             assert _wait_until(lambda: cell.cell.sensor.config.filter_cutoff_hz is None)
 
 
+def _one_session_that_moves_the_arm(cell) -> None:
+    """Connect, move joint 1 by 4 mrad, wait until the arm is there, disconnect."""
+    p = cell.ports
+    with SimpleMessageRobotLink(p.host, p.motion, p.state, timeout_s=0.5) as link:
+        q = link.read_joint_state().q_rad.copy()
+        q[0] += 0.004
+        link.send_joint_target(q, 0.3, 0.01)
+        assert _wait_until(lambda: abs(cell.robot.get_joint_positions()[0] - q[0]) < 2e-4)
+
+
 def test_virtual_cell_resets_after_a_session(profile):
     with virtual_cell(profile, reset_on_disconnect=True) as cell:
-        p = cell.ports
-        with SimpleMessageRobotLink(p.host, p.motion, p.state, timeout_s=0.5) as link:
-            q = link.read_joint_state().q_rad.copy()
-            q[0] += 0.004
-            link.send_joint_target(q, 0.3, 0.01)
-            assert _wait_until(lambda: abs(cell.robot.get_joint_positions()[0] - q[0]) < 2e-4)
+        _one_session_that_moves_the_arm(cell)
         assert _wait_until(lambda: cell.resets >= 1)
         assert _wait_until(
             lambda: np.allclose(cell.robot.get_joint_positions(), cell.q_start, atol=1e-4)
@@ -254,12 +259,8 @@ def test_virtual_cell_next_session_starts_at_the_start_pose(profile):
     """A client that reconnects at once after a session ended (as the soak's next run does)
     is not served until the world is back at the start pose: its first state is the start."""
     with virtual_cell(profile, reset_on_disconnect=True) as cell:
+        _one_session_that_moves_the_arm(cell)
         p = cell.ports
-        with SimpleMessageRobotLink(p.host, p.motion, p.state, timeout_s=0.5) as link:
-            q = link.read_joint_state().q_rad.copy()
-            q[0] += 0.004
-            link.send_joint_target(q, 0.3, 0.01)
-            assert _wait_until(lambda: abs(cell.robot.get_joint_positions()[0] - q[0]) < 2e-4)
         with SimpleMessageRobotLink(p.host, p.motion, p.state, timeout_s=0.5) as link:
             first = link.read_joint_state().q_rad
         assert cell.resets == 1
