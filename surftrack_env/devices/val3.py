@@ -358,6 +358,8 @@ class SimpleMessageServer(ThreadedService):
         self._requests = 0
         self._replies = 0
         self.counters: collections.Counter[str] = collections.Counter()
+        """requests, success, failure, stops, session_drops, bad_frames, joint_msgs, status_msgs,
+        executed, robot_refusals."""
         self.on_session_end: Callable[[], None] | None = None
         """Called once per ended session, after the arm was stopped and before either socket
         can accept a new client (the virtual cell resets its world there)."""
@@ -365,8 +367,6 @@ class SimpleMessageServer(ThreadedService):
         """Set while new clients may be accepted; whoever clears it (e.g. ``on_session_end``)
         sets it again once the cell is ready for the next session."""
         self.accept_gate.set()
-        """requests, success, failure, stops, session_drops, bad_frames, joint_msgs, status_msgs,
-        executed, robot_refusals."""
 
     # ------------------------------------------------------------------ lifecycle
 
