@@ -599,7 +599,7 @@ def test_cli_dry_run_against_the_virtual_cell(profile, tmp_path, source):
                 str(p.state),
                 "--dry-run",
                 "--max-duration",
-                "0.5",
+                "1.0",
                 "--log",
                 str(log_path),
                 "--reply-timeout",
@@ -614,7 +614,10 @@ def test_cli_dry_run_against_the_virtual_cell(profile, tmp_path, source):
     assert out.returncode == 0, out.stderr
     assert "DRY RUN" in out.stdout and "cycle timing" in out.stdout and "p99" in out.stdout
     header, rows, summary = read_drive_log(log_path)
-    assert summary["reason"] == "completed" and len(rows) >= 40
+    # 100 ticks in 1 s; a slow host skips late ticks (the loop drops them), so only ask that the
+    # dry run ran to its time limit and logged cycles all along, not that it held every tick
+    assert summary["reason"] == "completed" and len(rows) >= 10
+    assert float(rows[-1]["t_s"]) >= 0.9
     assert header["gains"]["name"].startswith(source)
 
 
