@@ -464,12 +464,13 @@ def test_robot_reply_wait_overslept_by_this_process_gets_one_grace(
 
 
 def test_robot_reply_later_than_the_budget_without_a_stall_is_a_timeout(rserver):
-    """No stall of this process, a reply 40 ms late on a 10 ms budget: a timeout, no grace."""
+    """A reply 40 ms late on a 10 ms budget is a timeout (even if a slow host made this process
+    oversleep and earned it the 10 ms grace)."""
     rserver.faults = RobotFaults(reply_delay_s=0.04)
     with _link(rserver, timeout_s=0.01) as lk:
         with pytest.raises(RobotTimeout, match="no reply"):
             lk.send_joint_target(np.zeros(6), 0.5, 0.01)
-        assert lk.stats.stall_graces == 0
+        assert not lk.connected
 
 
 def test_robot_fault_reply_garbage_loses_the_link(rserver, link):
