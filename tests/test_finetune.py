@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _train_fixtures import InterruptAt
 from conftest import short_flat_profile
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents.finetune import (
@@ -31,19 +31,6 @@ from train.export import main as export_main
 from train.train import main
 
 TINY_PPO = ["n_steps:64", "batch_size:32", "n_epochs:1"]
-
-
-class InterruptAt(BaseCallback):
-    """Raise KeyboardInterrupt (as Ctrl-C would) once ``n`` steps are done."""
-
-    def __init__(self, n: int) -> None:
-        super().__init__()
-        self.n = n
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self.n:
-            raise KeyboardInterrupt
-        return True
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _train_fixtures import InterruptAt
 from conftest import REPO, short_flat_profile, tensorboard_scalar_count, wait_for
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
 
 from agents import sb3_factory as fac
 from agents.sb3_factory import HyperparameterError, parse_literal, resolve_spec
@@ -67,19 +67,6 @@ def run_dirs(log_folder: Path, algo: str = "ppo") -> list[Path]:
 
 def steps_in(zip_path: Path) -> int:
     return int(PPO.load(zip_path, device="cpu").num_timesteps)
-
-
-class InterruptAt(BaseCallback):
-    """Raise KeyboardInterrupt (as Ctrl-C would) once ``n`` steps are done."""
-
-    def __init__(self, n: int) -> None:
-        super().__init__()
-        self.n = n
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self.n:
-            raise KeyboardInterrupt
-        return True
 
 
 # ---------------------------------------------------------------------------------------------
