@@ -199,8 +199,8 @@ def test_joint_velocity_is_refused(kin, profile, q_start):
     assert e.value.reason is StopReason.JOINT_VELOCITY
 
 
-def test_tracking_error_and_overrun(kin, profile, q_start):
-    mon = _monitor(kin, profile, max_tracking_error_mm=1.0, max_missed_deadlines=2)
+def test_tracking_error(kin, profile, q_start):
+    mon = _monitor(kin, profile, max_tracking_error_mm=1.0)
     assert mon.check_tracking(q_start, q_start, 1) == pytest.approx(0.0)
     q = q_start.copy()
     q[1] += 0.01  # ~5 mm at the tool
@@ -209,12 +209,26 @@ def test_tracking_error_and_overrun(kin, profile, q_start):
     assert e.value.reason is StopReason.TRACKING_ERROR
     off = SafetyMonitor(mon.limits, kin, DEFAULT_P_B_WORKPIECE_M, 0.01, enforce_tracking=False)
     assert off.check_tracking(q, q_start, 2) > 1.0  # dry run: reported, not enforced
-    mon.check_deadline(True, 1)
-    mon.check_deadline(False, 2)
-    mon.check_deadline(True, 3)
+
+
+def test_a_burst_of_late_cycles_is_absorbed_a_lasting_rate_loss_stops(kin, profile):
+    """The overrun rule counts late cycles over a window, not in a row: the late cycles after
+    one stall pass, 3 of every 10 late for long enough stops, and the window forgets."""
+    mon = _monitor(kin, profile, overrun_window=20, max_overrun_fraction=0.2)  # 5th in 20 stops
+    for n in range(1, 5):  # a burst of 4 in a row (a stall and the 3 cycles after it)
+        mon.check_deadline(True, n)
+    for n in range(5, 60):  # the window slides past the burst
+        mon.check_deadline(False, n)
+    for n in range(60, 64):
+        mon.check_deadline(True, n)  # another burst, counted afresh
+    mon.reset()
+    late = [n for n in range(1, 100) if n % 10 in (0, 3, 6)]  # 30 % of cycles late
     with pytest.raises(SafetyViolation) as e:
-        mon.check_deadline(True, 4)
+        for n in late:
+            mon.check_deadline(True, n)
     assert e.value.reason is StopReason.OVERRUN
+    assert e.value.cycle == late[4]  # the 5th overrun within 20 cycles
+    assert "5 of the last 20 cycles" in str(e.value)
 
 
 def test_limits_and_config_validation():

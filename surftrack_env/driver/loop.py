@@ -51,8 +51,10 @@ to end (force limit, stop request, time limit: retract) → gains (schedule look
 controller step (or the retract increment) → safety checks on the command → JOINT_TRAJ_PT with
 ``duration = dt_s``, reply code checked → the sequencer's update and tuner decision (after the
 send, in the cycle's slack) → log row, flushed. A cycle that ends after the next tick runs the
-next one at once; more than a whole period late drops the missed ticks (counted).
-``max_missed_deadlines`` overruns in a row stop the run.
+next one at once; more than a whole period late drops the missed ticks (counted). More than
+``max_overrun_fraction`` (20 %) of the last ``overrun_window`` (100) cycles overrun stops the run.
+Every computation of a cycle runs once before the loop (:meth:`CycleStages._warm_up`): the first
+call of a compiled kernel costs 40–130 ms.
 
 Link timing (docs/driver.md, "Link-timing policy"): one budget, :data:`LINK_BUDGET_CYCLES` (5)
 cycles = 50 ms. A JOINT_TRAJ_PT reply may take up to ``reply_timeout_s`` (default the budget);
@@ -61,7 +63,8 @@ and holds. The late cycle's missed ticks are dropped (no burst) and the next cyc
 inputs. No reply within the budget closes the link (the controller stops the arm on a lost
 socket). A joint state older than ``SafetyLimits.max_state_age_s`` (70 ms: one 20 ms stream period
 plus the budget) or no new force record for ``sensor_stale_cycles`` (5) stops the run before a
-point is built on it; ``max_missed_deadlines`` (5) late cycles in a row stop it too.
+point is built on it; more than 20 % of 100 cycles late stops it too (a stall makes the few
+cycles after it late as well: that burst is absorbed, the arm holding at its last point).
 
 Real time: the per-cycle timing samples, the tuner's force window and the track samples are
 preallocated arrays and, once set-up is done, the heap is frozen for the garbage collector

@@ -25,7 +25,10 @@ Rules (defaults in :class:`SafetyLimits`):
 * **Tracking**: the measured tool position within ``max_tracking_error_mm`` of the previous
   command's, and every joint within ``max_tracking_error_rad`` (``TRACKING_ERROR``); off in a
   dry run (the arm does not move there).
-* **Timing**: ``max_missed_deadlines`` cycles in a row that overran their deadline (``OVERRUN``).
+* **Timing**: more than ``max_overrun_fraction`` of the last ``overrun_window`` cycles overran
+  their deadline (``OVERRUN``): the PC cannot hold the control rate. One stall of this process
+  makes the few cycles after it late too (each starts late); it is not counted as a failure of
+  the rate, and what it may do to the inputs is bounded by the sensor and state age rules.
 
 Units: forces N, positions mm in the workpiece frame {P} (docs/conventions.md), joints rad,
 joint speeds rad/s, times s.
@@ -196,7 +199,9 @@ class SafetyLimits(LimitedConfig, error=DriverConfigError):
         max_joint_speed_fraction: joint speed limit as a fraction of v_max (controller: 0.25).
         max_tracking_error_mm: tool-position tracking limit [mm] (measured vs commanded).
         max_tracking_error_rad: joint tracking limit [rad].
-        max_missed_deadlines: overrun cycles in a row before a stop (≥ 1).
+        overrun_window: cycles over which overruns are counted (≥ 1).
+        max_overrun_fraction: largest fraction of that window allowed to overrun (the 21st
+            overrun within 100 cycles stops by default).
         workspace: the tool box in {P}, or ``None`` for none (not recommended).
     """
 
@@ -210,7 +215,8 @@ class SafetyLimits(LimitedConfig, error=DriverConfigError):
         "max_joint_speed_fraction": Interval(0.0, 1.0, lo_open=True),
         "max_tracking_error_mm": Interval(0.0, math.inf, lo_open=True, hi_open=True),
         "max_tracking_error_rad": Interval(0.0, math.inf, lo_open=True, hi_open=True),
-        "max_missed_deadlines": Interval(1, math.inf, hi_open=True, integer=True),
+        "overrun_window": Interval(1, math.inf, hi_open=True, integer=True),
+        "max_overrun_fraction": Interval(0.0, 1.0, hi_open=True),
     }
 
     max_force_n: float
@@ -222,7 +228,8 @@ class SafetyLimits(LimitedConfig, error=DriverConfigError):
     max_joint_speed_fraction: float = 0.3
     max_tracking_error_mm: float = 3.0
     max_tracking_error_rad: float = 0.05
-    max_missed_deadlines: int = 5
+    overrun_window: int = 100
+    max_overrun_fraction: float = 0.2
     workspace: WorkspaceBox | None = None
 
     def __post_init__(self) -> None:
@@ -278,7 +285,10 @@ class SafetyMonitor:
     def reset(self) -> None:
         """Forget the counters (new run)."""
         self._stale_run = 0
-        self._missed_run = 0
+        # cycle numbers of the newest overruns: one more than the window allows
+        self._overruns: collections.deque[int] = collections.deque(
+            maxlen=self._overrun_limit() + 1
+        )
         self._fresh_window: collections.deque[bool] = collections.deque(
             maxlen=self.limits.sensor_loss_window
         )
@@ -459,13 +469,23 @@ class SafetyMonitor:
 
     # ------------------------------------------------------------------ timing
 
+    def _overrun_limit(self) -> int:
+        lim = self.limits
+        return int(lim.max_overrun_fraction * lim.overrun_window)
+
     def check_deadline(self, missed: bool, cycle: int) -> None:
-        """Count overrun cycles; raise ``OVERRUN`` after ``max_missed_deadlines`` in a row."""
-        self._missed_run = self._missed_run + 1 if missed else 0
-        if self._missed_run >= self.limits.max_missed_deadlines:
+        """Count overrun cycles; raise ``OVERRUN`` when more than ``max_overrun_fraction`` of the
+        last ``overrun_window`` cycles (this one included) overran."""
+        if not missed:
+            return
+        ring = self._overruns
+        ring.append(cycle)
+        window = self.limits.overrun_window
+        if len(ring) == ring.maxlen and cycle - ring[0] < window:
             raise SafetyViolation(
                 StopReason.OVERRUN,
-                f"{self._missed_run} cycles in a row overran the {self.dt_s * 1e3:.0f} ms "
-                "deadline: the PC cannot hold the control rate",
+                f"{len(ring)} of the last {window} cycles overran the {self.dt_s * 1e3:.0f} ms "
+                f"deadline (limit {self.limits.max_overrun_fraction:.0%}): the PC cannot hold "
+                "the control rate",
                 cycle=cycle,
             )

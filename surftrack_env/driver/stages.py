@@ -180,6 +180,19 @@ class CycleStages:
         # F_n of the cycles labelled TRACK outside the trim windows (the run's statistics)
         self._track_f = np.empty(int(self.run_limit_s / cfg.dt_s) + 1000)
         self._n_track = 0
+        self._warm_up(q0, x0, controller_config)
+
+    def _warm_up(self, q0: np.ndarray, x0_mm: float, controller_config: ControllerConfig) -> None:
+        """Run each computation of a cycle once before the loop, on a throwaway controller: the
+        first call of a compiled kernel loads it (40–130 ms measured on the soak's host), which
+        would otherwise land in the first cycle and in the first retract cycle."""
+        spare = PriorVelocityController(
+            self.kin, self.profile, self.gains.initial(x0_mm), controller_config
+        )
+        spare.reset(q0, x_start_mm=x0_mm)
+        spare.dx_mm = 0.0
+        spare.step(q0, np.zeros(3))
+        self.kin.joint_increment(q0, self._twist_up, self.config.dt_s)
 
     # ------------------------------------------------------------------ the cycle
 
