@@ -286,9 +286,7 @@ class SafetyMonitor:
         """Forget the counters (new run)."""
         self._stale_run = 0
         # cycle numbers of the newest overruns: one more than the window allows
-        self._overruns: collections.deque[int] = collections.deque(
-            maxlen=self._overrun_limit() + 1
-        )
+        self._overruns: collections.deque[int] = collections.deque(maxlen=self._overrun_limit() + 1)
         self._fresh_window: collections.deque[bool] = collections.deque(
             maxlen=self.limits.sensor_loss_window
         )
