@@ -476,7 +476,8 @@ def test_fault_stalled_robot_state_stops(profile, tmp_path):
 
 def test_fault_late_replies_within_the_budget_are_absorbed(profile, tmp_path):
     """Every 20th reply 30 ms late (a loaded PC or a slow link): the run goes on, the late cycles
-    drop their missed ticks instead of bursting, and no point is sent meanwhile."""
+    drop their missed ticks instead of bursting, and no point is sent meanwhile (the next cycle
+    waits for the late reply before it sends: one point in flight at most)."""
 
     def inject(cell, driver):
         cell.robot_server.faults = RobotFaults(reply_delay_s=0.03, delay_every=20)
@@ -485,9 +486,10 @@ def test_fault_late_replies_within_the_budget_are_absorbed(profile, tmp_path):
     res, rows, received, _ = _fault_run(profile, tmp_path, inject)
     assert res.reason is StopReason.INTERRUPTED, res.detail  # ran on until asked to stop
     assert res.stop_sent and _stop_was_sent(received)
-    late = [r for r in rows if r["send_ms"] is not None and r["send_ms"] >= 30.0]
+    # the reply is collected by the next cycle, ~10 ms after the send: ≥ 15 ms of the 30 ms left
+    late = [r for r in rows if r["send_ms"] is not None and r["send_ms"] >= 15.0]
     assert len(late) >= 3
-    assert res.timing.skipped_ticks >= 2 * len(late)  # ≥ 2 ticks dropped per 30 ms reply
+    assert res.timing.skipped_ticks >= len(late)  # ≥ 1 tick dropped per late reply
     track = [r["force_n"] for r in rows if r["phase"] == "track"]
     assert np.all(np.abs(np.array(track[-50:]) - 15.0) < 1.0)  # still tracking
 
@@ -504,8 +506,9 @@ def test_fault_reply_later_than_the_budget_stops(profile, tmp_path):
     assert not res.stop_sent and not _stop_was_sent(received)  # the link is closed
     last = rows[-1]
     assert last["flags"] & CycleFlag.STOP and last["event"] == "robot_timeout"
-    # it waited the whole 50 ms budget for that point, not the 2 s delay
-    assert 50.0 <= last["busy_ms"] < 2000.0
+    # the next cycle waited out the 50 ms budget counted from that point's send (≈ 40 ms of
+    # it, the point went out a cycle before), not the 2 s delay
+    assert 30.0 <= last["busy_ms"] < 2000.0
     assert received[-1].sequence >= 0  # the late point was the last thing sent
 
 

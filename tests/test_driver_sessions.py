@@ -414,6 +414,47 @@ def test_robot_fault_reply_stall_times_out_and_closes_the_link(rserver, robot):
     assert _wait_until(lambda: rserver.counters["session_drops"] >= 1)
 
 
+def test_robot_point_sent_without_waiting_is_acknowledged_by_the_next_call(rserver, robot):
+    """``send_joint_target_nowait`` returns once the point is sent, before the controller's
+    answer (here 30 ms late); the next motion call collects it (one point in flight at most),
+    and a FAILURE to it is raised there with its sequence."""
+    rserver.faults = RobotFaults(reply_delay_s=0.03)
+    with _link(rserver, timeout_s=0.2) as lk:
+        t0 = time.monotonic()
+        assert lk.send_joint_target_nowait(np.zeros(6), 0.5, 0.01) == 0
+        assert time.monotonic() - t0 < 0.02  # not the 30 ms round trip
+        assert lk.send_joint_target_nowait(np.full(6, 0.01), 0.5, 0.01) == 1  # collects 0
+        lk.collect_reply()  # collects 1
+        lk.collect_reply()  # none outstanding: no-op
+        assert lk.stats.requests == 2 and lk.stats.failures == 0
+        assert _wait_until(lambda: len(robot.commands) == 2)
+        rserver.faults = RobotFaults()
+        lk.send_joint_target_nowait([4.0, 0, 0, 0, 0, 0], 0.5, 0.01)  # J1 beyond ±180°
+        with pytest.raises(RobotReplyError, match="FAILURE") as info:
+            lk.collect_reply()
+        assert info.value.sequence == 2 and lk.connected
+
+
+def test_robot_point_sent_without_waiting_times_out_at_the_next_call(rserver):
+    """An unacknowledged point's reply is due within the timeout from when it was sent: no
+    reply by then is a timeout at the next motion call, and the link closes."""
+    rserver.faults = RobotFaults(reply_delay_s=0.5)
+    with _link(rserver, timeout_s=0.05) as lk:
+        lk.send_joint_target_nowait(np.zeros(6), 0.5, 0.01)
+        t0 = time.monotonic()
+        with pytest.raises(RobotTimeout, match="no reply to JOINT_TRAJ_PT 0"):
+            lk.send_joint_target_nowait(np.zeros(6), 0.5, 0.01)
+        assert time.monotonic() - t0 < 0.2 and not lk.connected
+
+
+def test_robot_stop_goes_out_after_a_refused_outstanding_point(rserver, robot):
+    """The stop is sent even when the point before it was refused."""
+    with _link(rserver, timeout_s=0.2) as lk:
+        lk.send_joint_target_nowait([4.0, 0, 0, 0, 0, 0], 0.5, 0.01)
+        lk.stop()
+        assert robot.stops >= 1 and lk.stats.failures == 1 and lk.connected
+
+
 class _StallingClock:
     """``time`` for the robot link whose ``monotonic`` jumps ahead by ``jump_s`` once real time
     passes ``arm()`` + ``after_s``: what the link sees when its process is descheduled (a PC
@@ -535,6 +576,7 @@ def test_robot_fault_estop_is_a_safety_stop(rserver):
 
 
 def test_robot_fault_dropped_socket_stops_the_arm_and_reconnects(rserver, robot, link):
+    link.read_joint_state()  # the state session is served (so the drop below reaches it)
     link.send_joint_target(np.full(6, 0.1), 0.5, 1.0)
     rserver.drop_connections()
     assert _wait_until(lambda: not link.connected)

@@ -49,6 +49,7 @@ from .simple_message import (
     JointTrajPt,
     Message,
     MessageFramer,
+    MsgType,
     ReplyCode,
     RobotStatus,
     SpecialSequence,
@@ -145,6 +146,21 @@ class RobotLink(abc.ABC):
         """Command a joint move to ``q_rad`` [rad] at ``velocity_fraction`` (0, 1] of the
         maximum joint speed over ``duration_s`` [s]; return the point's sequence number once the
         controller accepted it."""
+
+    def send_joint_target_nowait(
+        self, q_rad: Sequence[float], velocity_fraction: float, duration_s: float
+    ) -> int:
+        """As :meth:`send_joint_target`, but the controller's answer is collected by the next
+        motion call (:meth:`collect_reply`, the next point, :meth:`stop`): at most one point is
+        unacknowledged, and the round trip overlaps the caller's wait for its next cycle.
+        Default (a transport without it): :meth:`send_joint_target`."""
+        return self.send_joint_target(q_rad, velocity_fraction, duration_s)
+
+    def collect_reply(self) -> None:
+        """Wait for the answer to a point sent with :meth:`send_joint_target_nowait` (within
+        the link's reply timeout from when it was sent) and check it; no-op when none is
+        outstanding. Raises as :meth:`send_joint_target`."""
+        return None
 
     @abc.abstractmethod
     def stop(self) -> None:
@@ -244,6 +260,7 @@ class SimpleMessageRobotLink(RobotLink):
         self._status_stamp = -math.inf
         self._error: RobotConnectionLost | None = None
         self._next_seq = 0
+        self._pending: tuple[int, float] | None = None  # (sequence, reply deadline) in flight
         self._stats = {k: 0 for k in LinkStats.__dataclass_fields__}
         self._motion_framer.reset()
 
@@ -439,99 +456,131 @@ class SimpleMessageRobotLink(RobotLink):
     # ------------------------------------------------------------------ motion
 
     def _transact(self, request: Message, sequence: int) -> Message:
-        """Send one service request, return its reply (any reply code)."""
+        """Send one service request, return its reply (any reply code); an outstanding
+        point's reply is collected first."""
         with self._motion_lock:
-            if self._error is not None:
-                raise self._error
-            sock = self._motion
-            if sock is None:
-                raise RobotConnectionLost("robot link is not connected; call connect()")
-            with self._cv:
-                self._stats["requests"] += 1
-            try:
-                sock.sendall(encode_message(request))
-            except TimeoutError as exc:
+            self._collect_locked()
+            deadline = self._send_locked(request)
+            return self._receive_locked(request.msg_type, sequence, deadline)
+
+    def _motion_socket(self) -> socket.socket:
+        if self._error is not None:
+            raise self._error
+        sock = self._motion
+        if sock is None:
+            raise RobotConnectionLost("robot link is not connected; call connect()")
+        return sock
+
+    def _send_locked(self, request: Message) -> float:
+        """Send one request (motion lock held); return the deadline of its reply
+        (``time.monotonic()`` [s])."""
+        sock = self._motion_socket()
+        sock.settimeout(self.timeout_s)  # a reply wait leaves its own timeout behind
+        with self._cv:
+            self._stats["requests"] += 1
+        try:
+            sock.sendall(encode_message(request))
+        except TimeoutError as exc:
+            err = RobotConnectionLost(
+                f"sending to the robot motion socket timed out after {self.timeout_s} s; "
+                "the link was closed (the controller stops the arm)"
+            )
+            self._fail(err)
+            raise err from exc
+        except OSError as exc:
+            err = RobotConnectionLost(f"robot motion socket failed on send: {exc}")
+            self._fail(err)
+            raise err from exc
+        return time.monotonic() + self.timeout_s
+
+    def _receive_locked(self, msg_type: int, sequence: int, deadline: float) -> Message:
+        """The reply to request ``sequence`` of ``msg_type``, by ``deadline`` (motion lock
+        held)."""
+        sock = self._motion_socket()
+        graced = polled = False
+        while True:
+            now = time.monotonic()
+            remaining = deadline - now
+            overslept_s = -remaining
+            if overslept_s > STALL_THRESHOLD_S and not graced and self.stall_grace_s > 0:
+                # Noticed the deadline late: this process was descheduled (the PC stalled),
+                # so the wait did not last timeout_s. One grace after waking: a reply sent
+                # meanwhile is in the buffer; one from a controller that stalled with us
+                # comes within it. A controller that is really late still times out.
+                graced = True
+                deadline = now + self.stall_grace_s
+                remaining = self.stall_grace_s
+                with self._cv:
+                    self._stats["stall_graces"] += 1
+                log.warning(
+                    "reply wait for JOINT_TRAJ_PT %d overslept by %.1f ms (this process "
+                    "was descheduled): %.0f ms grace",
+                    sequence,
+                    overslept_s * 1e3,
+                    self.stall_grace_s * 1e3,
+                )
+            if remaining <= 0 and not polled:  # one look at what is already received
+                polled, remaining = True, 1e-6
+            if remaining <= 0:
                 err = RobotConnectionLost(
-                    f"sending to the robot motion socket timed out after {self.timeout_s} s; "
-                    "the link was closed (the controller stops the arm)"
+                    f"no reply to JOINT_TRAJ_PT {sequence} within {self.timeout_s} s; "
+                    "the link was closed (the controller stops the arm); connect() again"
+                )
+                self._fail(err)
+                raise RobotTimeout(str(err)) from None
+            sock.settimeout(remaining)
+            try:
+                data = sock.recv(4096)
+            except TimeoutError:
+                continue
+            except OSError as exc:
+                err = RobotConnectionLost(f"robot motion socket failed: {exc}")
+                self._fail(err)
+                raise err from exc
+            if not data:
+                if self._error is not None:  # we shut it (state socket died first)
+                    raise self._error
+                err = RobotConnectionLost(
+                    "the controller closed the motion socket (it stops the arm); "
+                    "connect() again"
+                )
+                self._fail(err)
+                raise err
+            try:
+                messages, skipped = self._motion_framer.feed_skip_bad(data)
+            except FramingError as exc:
+                err = RobotConnectionLost(
+                    f"robot motion stream corrupt ({exc}); the link was closed"
                 )
                 self._fail(err)
                 raise err from exc
-            except OSError as exc:
-                err = RobotConnectionLost(f"robot motion socket failed on send: {exc}")
-                self._fail(err)
-                raise err from exc
-            deadline = time.monotonic() + self.timeout_s
-            graced = False
-            while True:
-                now = time.monotonic()
-                remaining = deadline - now
-                overslept_s = -remaining
-                if overslept_s > STALL_THRESHOLD_S and not graced and self.stall_grace_s > 0:
-                    # Noticed the deadline late: this process was descheduled (the PC stalled),
-                    # so the wait did not last timeout_s. One grace after waking: a reply sent
-                    # meanwhile is in the buffer; one from a controller that stalled with us
-                    # comes within it. A controller that is really late still times out.
-                    graced = True
-                    deadline = now + self.stall_grace_s
-                    remaining = self.stall_grace_s
-                    with self._cv:
-                        self._stats["stall_graces"] += 1
-                    log.warning(
-                        "reply wait for JOINT_TRAJ_PT %d overslept by %.1f ms (this process "
-                        "was descheduled): %.0f ms grace",
-                        sequence,
-                        overslept_s * 1e3,
-                        self.stall_grace_s * 1e3,
-                    )
-                if remaining <= 0:
-                    err = RobotConnectionLost(
-                        f"no reply to JOINT_TRAJ_PT {sequence} within {self.timeout_s} s; "
-                        "the link was closed (the controller stops the arm); connect() again"
-                    )
-                    self._fail(err)
-                    raise RobotTimeout(str(err)) from None
-                sock.settimeout(remaining)
-                try:
-                    data = sock.recv(4096)
-                except TimeoutError:
-                    continue
-                except OSError as exc:
-                    err = RobotConnectionLost(f"robot motion socket failed: {exc}")
-                    self._fail(err)
-                    raise err from exc
-                if not data:
-                    if self._error is not None:  # we shut it (state socket died first)
-                        raise self._error
-                    err = RobotConnectionLost(
-                        "the controller closed the motion socket (it stops the arm); "
-                        "connect() again"
-                    )
-                    self._fail(err)
-                    raise err
-                try:
-                    messages, skipped = self._motion_framer.feed_skip_bad(data)
-                except FramingError as exc:
-                    err = RobotConnectionLost(
-                        f"robot motion stream corrupt ({exc}); the link was closed"
-                    )
-                    self._fail(err)
-                    raise err from exc
-                if skipped and not messages:
-                    # The reply itself was unreadable: its code is unknown, fail loudly.
-                    raise ProtocolError(f"unreadable reply to point {sequence}: {skipped[0]}")
-                for m in messages:
-                    if m.comm_type is CommType.SERVICE_REPLY and m.msg_type == request.msg_type:
-                        p = m.payload
-                        if isinstance(p, JointTrajPt) and p.sequence != sequence:
-                            err = RobotConnectionLost(
-                                f"reply is for point {p.sequence}, expected {sequence}: "
-                                "motion replies out of step; the link was closed"
-                            )
-                            self._fail(err)
-                            raise err
-                        return m
-                    log.debug("ignored %s on the motion socket", m)
+            if skipped and not messages:
+                # The reply itself was unreadable: its code is unknown, fail loudly.
+                raise ProtocolError(f"unreadable reply to point {sequence}: {skipped[0]}")
+            for m in messages:
+                if m.comm_type is CommType.SERVICE_REPLY and m.msg_type == msg_type:
+                    p = m.payload
+                    if isinstance(p, JointTrajPt) and p.sequence != sequence:
+                        err = RobotConnectionLost(
+                            f"reply is for point {p.sequence}, expected {sequence}: "
+                            "motion replies out of step; the link was closed"
+                        )
+                        self._fail(err)
+                        raise err
+                    return m
+                log.debug("ignored %s on the motion socket", m)
+
+
+    def _collect_locked(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            seq, deadline = pending
+            reply = self._receive_locked(int(MsgType.JOINT_TRAJ_PT), seq, deadline)
+            self._check_reply(reply, seq, "JOINT_TRAJ_PT")
+
+    def collect_reply(self) -> None:
+        with self._motion_lock:
+            self._collect_locked()
 
     def _check_reply(self, reply: Message, sequence: int, what: str) -> None:
         if reply.reply_code is ReplyCode.SUCCESS:
@@ -546,19 +595,10 @@ class SimpleMessageRobotLink(RobotLink):
             sequence=sequence,
         )
 
-    def send_joint_target(
+    def _point(
         self, q_rad: Sequence[float], velocity_fraction: float, duration_s: float
-    ) -> int:
-        """Queue a joint move on the controller; return its sequence number.
-
-        Raises:
-            DriverConfigError: ``q_rad`` is not ``n_joints`` finite values, or the velocity
-                fraction is not in (0, 1], or the duration is not finite > 0.
-            SafetyStop: ``check_status`` and the newest status forbids motion.
-            RobotReplyError: the controller answered FAILURE.
-            RobotTimeout: no reply within ``timeout_s`` (the link is then closed).
-            RobotConnectionLost: a socket died.
-        """
+    ) -> JointTrajPt:
+        """The next point's JOINT_TRAJ_PT (checked; the status checked where asked)."""
         q = np.asarray(q_rad, dtype=float)
         if q.shape != (self.n_joints,) or not np.all(np.isfinite(q)):
             raise DriverConfigError(
@@ -577,9 +617,38 @@ class SimpleMessageRobotLink(RobotLink):
                 raise SafetyStop(f"robot motion blocked: {reason}", status=status)
         seq = self._next_seq
         self._next_seq = 0 if seq >= _I32_MAX else seq + 1
-        reply = self._transact(Message.request(JointTrajPt(seq, tuple(q), v, d)), seq)
-        self._check_reply(reply, seq, "JOINT_TRAJ_PT")
-        return seq
+        return JointTrajPt(seq, tuple(q), v, d)
+
+    def send_joint_target(
+        self, q_rad: Sequence[float], velocity_fraction: float, duration_s: float
+    ) -> int:
+        """Queue a joint move on the controller and wait for its reply; return its sequence
+        number.
+
+        Raises:
+            DriverConfigError: ``q_rad`` is not ``n_joints`` finite values, or the velocity
+                fraction is not in (0, 1], or the duration is not finite > 0.
+            SafetyStop: ``check_status`` and the newest status forbids motion.
+            RobotReplyError: the controller answered FAILURE (to this point or to an
+                outstanding one).
+            RobotTimeout: no reply within ``timeout_s`` (the link is then closed).
+            RobotConnectionLost: a socket died.
+        """
+        pt = self._point(q_rad, velocity_fraction, duration_s)
+        reply = self._transact(Message.request(pt), pt.sequence)
+        self._check_reply(reply, pt.sequence, "JOINT_TRAJ_PT")
+        return pt.sequence
+
+    def send_joint_target_nowait(
+        self, q_rad: Sequence[float], velocity_fraction: float, duration_s: float
+    ) -> int:
+        """Collect the outstanding point's reply (:meth:`collect_reply`), then send this one
+        without waiting for its own; raises as :meth:`send_joint_target`."""
+        pt = self._point(q_rad, velocity_fraction, duration_s)
+        with self._motion_lock:
+            self._collect_locked()
+            self._pending = (pt.sequence, self._send_locked(Message.request(pt)))
+        return pt.sequence
 
     def stop(self) -> None:
         """Send JOINT_TRAJ_PT with sequence −4 (stop now, queue flushed) and check the reply.
@@ -590,5 +659,9 @@ class SimpleMessageRobotLink(RobotLink):
         """
         seq = int(SpecialSequence.STOP_TRAJECTORY)
         pt = JointTrajPt(seq, (0.0,) * self.n_joints, 0.0, 0.0)
+        try:
+            self.collect_reply()
+        except (RobotReplyError, ProtocolError) as exc:  # the stop goes out all the same
+            log.warning("outstanding point before the stop: %s", exc)
         reply = self._transact(Message.request(pt), seq)
         self._check_reply(reply, seq, "STOP (sequence -4)")

@@ -378,11 +378,18 @@ class CycleStages:
     # ------------------------------------------------------------------ 4. send
 
     def send(self, row: dict[str, Any], q_cmd: np.ndarray | None) -> bool:
-        """Send ``q_cmd`` (not in a dry run, not once done); returns whether it was sent."""
+        """Send ``q_cmd`` (not in a dry run, not once done); returns whether it was sent.
+
+        The previous point's reply is collected first (within the link's reply timeout from
+        when that point was sent), and this point's reply is left to the next cycle, so the
+        link's round trip overlaps the wait for the next tick; one point is in flight at most.
+        """
         t_ready = time.perf_counter()
         sent = False
         if q_cmd is not None and not self.config.dry_run:
-            self.robot.send_joint_target(q_cmd, self.config.velocity_fraction, self.config.dt_s)
+            self.robot.send_joint_target_nowait(
+                q_cmd, self.config.velocity_fraction, self.config.dt_s
+            )
             sent = True
             self._q_prev = q_cmd
         row["send_ms"] = (time.perf_counter() - t_ready) * 1e3 if sent else math.nan
