@@ -541,8 +541,7 @@ class SimpleMessageRobotLink(RobotLink):
                 if self._error is not None:  # we shut it (state socket died first)
                     raise self._error
                 err = RobotConnectionLost(
-                    "the controller closed the motion socket (it stops the arm); "
-                    "connect() again"
+                    "the controller closed the motion socket (it stops the arm); connect() again"
                 )
                 self._fail(err)
                 raise err
@@ -569,7 +568,6 @@ class SimpleMessageRobotLink(RobotLink):
                         raise err
                     return m
                 log.debug("ignored %s on the motion socket", m)
-
 
     def _collect_locked(self) -> None:
         pending, self._pending = self._pending, None
