@@ -53,7 +53,7 @@ point's reply collected and checked, then JOINT_TRAJ_PT with ``duration = dt_s``
 is collected by the next cycle: the round trip overlaps the sleep) → the sequencer's update and tuner decision (after the
 send, in the cycle's slack) → log row, flushed. A cycle that ends after the next tick runs the
 next one at once; more than a whole period late drops the missed ticks (counted). More than
-``max_overrun_fraction`` (20 %) of the last ``overrun_window`` (100) cycles overrun stops the run.
+``max_overrun_fraction`` (50 %) of the last ``overrun_window`` (100) cycles overrun stops the run.
 Every computation of a cycle runs once before the loop (:meth:`CycleStages._warm_up`): the first
 call of a compiled kernel costs 40–130 ms.
 
@@ -64,7 +64,7 @@ and holds. The late cycle's missed ticks are dropped (no burst) and the next cyc
 inputs. No reply within the budget closes the link (the controller stops the arm on a lost
 socket). A joint state older than ``SafetyLimits.max_state_age_s`` (70 ms: one 20 ms stream period
 plus the budget) or no new force record for ``sensor_stale_cycles`` (5) stops the run before a
-point is built on it; more than 20 % of 100 cycles late stops it too (a stall makes the few
+point is built on it; more than 50 of 100 cycles late stops it too (a stall makes the few
 cycles after it late as well: that burst is absorbed, the arm holding at its last point).
 
 Real time: the per-cycle timing samples, the tuner's force window and the track samples are

@@ -200,8 +200,10 @@ class SafetyLimits(LimitedConfig, error=DriverConfigError):
         max_tracking_error_mm: tool-position tracking limit [mm] (measured vs commanded).
         max_tracking_error_rad: joint tracking limit [rad].
         overrun_window: cycles over which overruns are counted (≥ 1).
-        max_overrun_fraction: largest fraction of that window allowed to overrun (the 21st
-            overrun within 100 cycles stops by default).
+        max_overrun_fraction: largest fraction of that window allowed to overrun (the 51st
+            overrun within 100 cycles stops by default: the loop then runs at under 2/3 of its
+            rate; a slow host's bursts of CPU steal made up to 21 of 100 cycles late in runs
+            that tracked as well as in-process, docs/driver.md).
         workspace: the tool box in {P}, or ``None`` for none (not recommended).
     """
 
@@ -229,7 +231,7 @@ class SafetyLimits(LimitedConfig, error=DriverConfigError):
     max_tracking_error_mm: float = 3.0
     max_tracking_error_rad: float = 0.05
     overrun_window: int = 100
-    max_overrun_fraction: float = 0.2
+    max_overrun_fraction: float = 0.5
     workspace: WorkspaceBox | None = None
 
     def __post_init__(self) -> None:
