@@ -34,22 +34,8 @@ from stable_baselines3.common.vec_env import sync_envs_normalization
 
 from surftrack_env.util import atomic_write_text, to_jsonable
 
+from . import sb3_factory as factory
 from .callbacks import LoggingEvalCallback
-from .sb3_factory import (
-    DEFAULT_EVAL_PROFILES,
-    ENV_ID,
-    TrainConfigError,
-    TrainSpec,
-    build_model,
-    checked_env_kwargs,
-    close_vec_env,
-    dump_yaml,
-    get_algo,
-    load_hyperparams,
-    make_eval_env,
-    make_train_env,
-    resolve_spec,
-)
 
 log = logging.getLogger(__name__)
 
@@ -212,9 +198,9 @@ def make_storage(url: str) -> optuna.storages.BaseStorage:
 
 def _study(req: HPORequest, storage: Any, name: str) -> optuna.Study:
     if req.sampler not in ("tpe", "random"):
-        raise TrainConfigError(f"unknown sampler {req.sampler!r}; valid: tpe, random")
+        raise factory.TrainConfigError(f"unknown sampler {req.sampler!r}; valid: tpe, random")
     if req.pruner not in ("median", "none"):
-        raise TrainConfigError(f"unknown pruner {req.pruner!r}; valid: median, none")
+        raise factory.TrainConfigError(f"unknown pruner {req.pruner!r}; valid: median, none")
     seed = None if req.seed is None else (req.seed * 100_003 + os.getpid()) % 2**31
     sampler: optuna.samplers.BaseSampler = (
         optuna.samplers.TPESampler(n_startup_trials=req.n_startup_trials, seed=seed)
@@ -248,19 +234,21 @@ def optimize(req: HPORequest) -> optuna.Study:
             trial starts).
     """
     algo = req.algo.lower()
-    get_algo(algo)
+    factory.get_algo(algo)
     if algo not in SAMPLERS:
-        raise TrainConfigError(
+        raise factory.TrainConfigError(
             f"no hyperparameter sampler for {algo}; valid: {', '.join(SAMPLERS)}"
         )
     if req.trial_timesteps < 1 or req.n_evaluations < 1 or req.n_trials < 1:
-        raise TrainConfigError("--trial-timesteps, --n-evaluations and --n-trials must be >= 1")
-    block = load_hyperparams(algo, req.hyperparams_file)
-    base = resolve_spec(
+        raise factory.TrainConfigError(
+            "--trial-timesteps, --n-evaluations and --n-trials must be >= 1"
+        )
+    block = factory.load_hyperparams(algo, req.hyperparams_file)
+    base = factory.resolve_spec(
         algo, block, req.hyperparams, req.env_kwargs, req.trial_timesteps, req.n_envs
     )
-    profiles = list(req.eval_profiles or DEFAULT_EVAL_PROFILES)
-    env_kwargs = checked_env_kwargs(base.env_kwargs, profiles)
+    profiles = list(req.eval_profiles or factory.DEFAULT_EVAL_PROFILES)
+    env_kwargs = factory.checked_env_kwargs(base.env_kwargs, profiles)
     n_eval = req.n_eval_episodes or len(profiles)
     full_budget = int(block.get("n_timesteps", req.trial_timesteps))
     base_block = {**block, **req.hyperparams}
@@ -276,16 +264,16 @@ def optimize(req: HPORequest) -> optuna.Study:
     def objective(trial: optuna.Trial) -> float:
         sampled = SAMPLERS[algo](trial, base.n_envs, req.trial_timesteps)
         hp = {**base_block, **sampled, "env_kwargs": env_kwargs}
-        spec: TrainSpec = resolve_spec(
+        spec: factory.TrainSpec = factory.resolve_spec(
             algo, hp, n_timesteps=req.trial_timesteps, n_envs=base.n_envs
         )
         trial.set_user_attr("hyperparams", to_jsonable(spec.hyperparams))
         seed = (req.seed or 0) + 1_000 * trial.number
         norm_kw = spec.normalize_kwargs if spec.normalize else None
-        venv = make_train_env(env_kwargs, spec.n_envs, seed, normalize_kwargs=norm_kw)
-        eval_env = make_eval_env(env_kwargs, profiles, seed + 10_000, norm_kw)
+        venv = factory.make_train_env(env_kwargs, spec.n_envs, seed, normalize_kwargs=norm_kw)
+        eval_env = factory.make_eval_env(env_kwargs, profiles, seed + 10_000, norm_kw)
         try:
-            model = build_model(spec, venv, seed, req.device, verbose=0)
+            model = factory.build_model(spec, venv, seed, req.device, verbose=0)
             cb = TrialEvalCallback(
                 eval_env,
                 trial=trial,
@@ -303,13 +291,13 @@ def optimize(req: HPORequest) -> optuna.Study:
                 return float(mean)
             return float(cb.last_mean_reward)
         except (AssertionError, ValueError) as exc:  # e.g. NaN in a diverging trial
-            if isinstance(exc, TrainConfigError):
+            if isinstance(exc, factory.TrainConfigError):
                 log.warning("trial %d: %s", trial.number, exc)
             else:
                 log.warning("trial %d diverged (%s): pruned", trial.number, exc)
             raise optuna.TrialPruned() from exc
         finally:
-            close_vec_env(venv)
+            factory.close_vec_env(venv)
             eval_env.close()
 
     callbacks = []
@@ -352,5 +340,5 @@ def _write_best(
         f"# best trial {best.number} of study {name!r}: mean validation return "
         f"{best.value:.2f}\n# train with: python train/train.py --algo {algo} --conf-file {out}\n"
     )
-    atomic_write_text(out, header + dump_yaml({ENV_ID: hp}))
+    atomic_write_text(out, header + factory.dump_yaml({factory.ENV_ID: hp}))
     log.info("best trial %d (%.2f): %s → %s", best.number, best.value, best.params, out)

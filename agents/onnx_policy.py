@@ -37,7 +37,7 @@ import numpy as np
 
 from surftrack_env.controller import ControllerGains
 from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
-from surftrack_env.util import json_field, read_json
+from surftrack_env.util import json_field, read_json, sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -68,15 +68,6 @@ class OnnxPolicyError(ValueError):
         super().__init__(f"{field}: {detail}")
         self.field = field
         self.detail = detail
-
-
-def sha256_file(path: str | Path) -> str:
-    """SHA-256 (hex) of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 @dataclass(frozen=True, eq=False)

@@ -53,6 +53,23 @@ def tuned_track_mask(phase: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class _RowKey:
+    """What one result row is of: the profile, the controller and the episode (see
+    :class:`ResultRow`); the first columns of ``results.csv``."""
+
+    profile: str
+    controller: str = ""
+    role: str = ""
+    kind: str = ""
+    eps: float | None = None
+    kp_scale: float | None = None
+    ki_scale: float | None = None
+    kd_scale: float | None = None
+    seed: int = 0
+    force_d_n: float | None = None
+
+
+@dataclass(frozen=True)
 class EpisodeMetrics:
     """Normal-force statistics of one episode (see :func:`agents.metrics.episode_metrics`).
 
@@ -88,8 +105,10 @@ METRIC_KEYS: tuple[str, ...] = tuple(
 
 
 @dataclass(frozen=True)
-class ResultRow:
-    """One episode of one controller on one profile, on the paper's terms.
+class ResultRow(EpisodeMetrics, _RowKey):
+    """One episode of one controller on one profile, on the paper's terms: what it is of (the
+    first columns), its :class:`EpisodeMetrics` (a failed episode's are None, 0 samples), then
+    the comparisons and the run's outcome.
 
     Attributes:
         profile, profile_sha256: the profile's name and checksum.
@@ -107,40 +126,10 @@ class ResultRow:
         The other fields are :class:`EpisodeMetrics`'.
     """
 
-    profile: str
-    controller: str = ""
-    role: str = ""
-    kind: str = ""
-    eps: float | None = None
-    kp_scale: float | None = None
-    ki_scale: float | None = None
-    kd_scale: float | None = None
-    seed: int = 0
-    force_d_n: float | None = None
-    mean_n: float | None = None
-    min_n: float | None = None
-    max_n: float | None = None
-    var_n2: float | None = None
-    std_n: float | None = None
-    fluct_pct: float | None = None
-    band_n: float | None = None
-    rms_err_n: float | None = None
     var_change_vs_eps0_pct: float | None = None
     var_change_vs_best_pct: float | None = None
-    var_convex_n2: float | None = None
-    var_concave_n2: float | None = None
-    contact_loss_s: float | None = None
-    peak_force_n: float | None = None
-    peak_true_force_n: float | None = None
     terminated: bool | None = None
     termination_reason: str | None = None
-    eps_mean: float | None = None
-    kp_mean: float | None = None
-    ki_mean: float | None = None
-    kd_mean: float | None = None
-    coverage: float | None = None
-    n_samples: int | None = None
-    track_s: float | None = None
     n_decisions: int | None = None
     reward: float | None = None
     wall_s: float | None = None

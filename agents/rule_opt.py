@@ -40,23 +40,7 @@ import numpy as np
 from surftrack_env.profiles import TRAINING_FAMILIES, GeneratorConfig, Profile, ProfileGenerator
 from surftrack_env.tuning import TuningLimits
 
-from .cma_search import (
-    CmaSettings,
-    CmaState,
-    EpisodePool,
-    EpisodeScore,
-    EpisodeTask,
-    SearchOptions,
-    SearchRun,
-    best_saver,
-    best_start,
-    cma_record,
-    generation_recorder,
-    run_cma,
-    run_search,
-    to_dict,
-    write_json,
-)
+from . import cma_search as cs
 from .rule import FEATURES, OUTPUTS, GainRule, OutputLaw, RuleError
 
 log = logging.getLogger(__name__)
@@ -200,7 +184,7 @@ class RuleOptConfig:
     fixed: dict[str, float] = field(default_factory=dict)
     start_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
     start_eps: float | None = None
-    settings: CmaSettings = field(default_factory=lambda: CmaSettings(budget=200))
+    settings: cs.CmaSettings = field(default_factory=lambda: cs.CmaSettings(budget=200))
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     limits: TuningLimits = field(default_factory=TuningLimits)
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
@@ -231,7 +215,7 @@ class RuleOptConfig:
             "free": list(self.free),
             "fixed": dict(self.fixed),
             "env_kwargs": self.env_kwargs,
-            "limits": to_dict(self.limits),
+            "limits": cs.to_dict(self.limits),
             "generator": self.generator.to_dict(),
             "popsize": self.settings.popsize,
             "sigma0": self.settings.sigma0,
@@ -239,20 +223,23 @@ class RuleOptConfig:
         }
 
 
-def _log_cost(s: EpisodeScore) -> float:
+def _log_cost(s: cs.EpisodeScore) -> float:
     return math.log(s.cost_n2 / s.force_d_n**2)
 
 
 def _evaluate(
-    pool: EpisodePool,
+    pool: cs.EpisodePool,
     docs: Sequence[Mapping[str, Any]],
     profiles: Sequence[Profile],
     seeds: Sequence[int],
     env_kwargs: Mapping[str, Any],
-) -> list[list[EpisodeScore]]:
+) -> list[list[cs.EpisodeScore]]:
     """Scores of each rule document on every profile × seed (profile-major per rule)."""
     tasks = [
-        EpisodeTask(p, env_kwargs, "rule", doc, s) for doc in docs for p in profiles for s in seeds
+        cs.EpisodeTask(p, env_kwargs, "rule", doc, s)
+        for doc in docs
+        for p in profiles
+        for s in seeds
     ]
     scores = pool.map(tasks)
     per = len(profiles) * len(seeds)
@@ -278,7 +265,7 @@ def _constant(cfg: RuleOptConfig, eps: float) -> dict[str, Any]:
     return space.rule(space.params({"eps": eps})).to_dict()
 
 
-def _summary(scores: Sequence[EpisodeScore], profiles: Sequence[Profile], n_seeds: int) -> dict:
+def _summary(scores: Sequence[cs.EpisodeScore], profiles: Sequence[Profile], n_seeds: int) -> dict:
     logs = [_log_cost(s) for s in scores]
     per_profile = {
         p.name: [s.var_n2 for s in scores[i * n_seeds : (i + 1) * n_seeds]]
@@ -293,7 +280,7 @@ def _summary(scores: Sequence[EpisodeScore], profiles: Sequence[Profile], n_seed
 
 
 def optimize_rule(
-    cfg: RuleOptConfig, out_dir: Path, **options: Unpack[SearchOptions]
+    cfg: RuleOptConfig, out_dir: Path, **options: Unpack[cs.SearchOptions]
 ) -> dict[str, Any]:
     """Run the optimisation (module docstring) in `out_dir` and return the result document.
 
@@ -328,21 +315,21 @@ def optimize_rule(
         },
     }
 
-    def search(run: SearchRun) -> None:
+    def search(run: cs.SearchRun) -> None:
         state = _search(cfg, run, train, test, env_kwargs, prof_doc)
-        run.result["cma"] = cma_record(state, len(train) * len(cfg.seeds), "best_mean_log_cost")
+        run.result["cma"] = cs.cma_record(state, len(train) * len(cfg.seeds), "best_mean_log_cost")
 
-    return run_search(out_dir, RESULT_FORMAT, OBJECTIVE, details, "rule.json", search, **options)
+    return cs.run_search(out_dir, RESULT_FORMAT, OBJECTIVE, details, "rule.json", search, **options)
 
 
 def _search(
     cfg: RuleOptConfig,
-    run: SearchRun,
+    run: cs.SearchRun,
     train: Sequence[Profile],
     test: Sequence[Profile],
     env_kwargs: Mapping[str, Any],
     prof_doc: list[dict[str, Any]],
-) -> CmaState:
+) -> cs.CmaState:
     """The start grid, the search and the out-of-sample check; fills ``run.result``."""
     pool, result = run.pool, run.result
 
@@ -351,14 +338,14 @@ def _search(
         return [float(np.mean([_log_cost(s) for s in sc])) for sc in per]
 
     if result.get("start") is None:
-        result["start"] = best_start(
+        result["start"] = cs.best_start(
             cfg.start_eps,
             cfg.start_grid,
             lambda grid: mean_log_costs([_constant(cfg, e) for e in grid]),
             "mean_log_cost",
             "one fixed ε (paper gains) for every training profile, as a constant rule",
         )
-    write_json(run.result_path, result)
+    cs.write_json(run.result_path, result)
     eps0 = float(result["start"]["eps"])
     space = _space(cfg, eps0)
     log.info(
@@ -371,7 +358,7 @@ def _search(
     def objective(xs: list[np.ndarray]) -> list[float]:
         return mean_log_costs([space.rule(x).to_dict() for x in xs])
 
-    save_rule = best_saver(
+    save_rule = cs.best_saver(
         space.rule,
         run.best_path,
         "mean_log_cost",
@@ -385,7 +372,7 @@ def _search(
     x0 = space.params({"eps": eps0})
     if not run.resuming:  # best so far until beaten
         save_rule(x0, result["start"]["mean_log_cost"], 0)
-    state = run_cma(
+    state = cs.run_cma(
         objective,
         space.params({"eps": eps0}),
         cfg.settings,
@@ -393,7 +380,7 @@ def _search(
         cfg.key(),
         resume=run.resume,
         progress=run.progress,
-        on_generation=generation_recorder(save_rule, result, run.progress_path, run.result_path),
+        on_generation=cs.generation_recorder(save_rule, result, run.progress_path, run.result_path),
         f0=result["start"]["mean_log_cost"],
     )
     if test and state.best_x is not None:

@@ -85,6 +85,7 @@ __all__ = [
     "make_train_env",
     "parse_key_values",
     "parse_literal",
+    "reserved_set",
     "resolve_env_kwargs",
     "resolve_spec",
 ]
@@ -616,6 +617,17 @@ def _reserved_shas(set_name: str) -> frozenset[str]:
     return frozenset(p.sha256 for p in load_profile_set(set_name))  # type: ignore[arg-type]
 
 
+def reserved_set(prof: Any, sets: Sequence[str] | None = None) -> str | None:
+    """The committed set of ``sets`` (default: the held-out sets and validation) that a profile
+    belongs to by checksum (a CSV copy included), or None."""
+    from surftrack_env.profiles import HELDOUT_SETS
+
+    for kind in (*HELDOUT_SETS, "validation") if sets is None else sets:
+        if prof.sha256 in _reserved_shas(kind):
+            return kind
+    return None
+
+
 def check_profile_use(spec: Any, purpose: str) -> None:
     """Refuse a profile spec that would leak a reserved set into ``purpose``.
 
@@ -649,12 +661,12 @@ def check_profile_use(spec: Any, purpose: str) -> None:
         prof = spec
     else:
         return
-    for kind in forbidden:
-        if prof.sha256 in _reserved_shas(kind):
-            raise HyperparameterError(
-                f"profile {spec!r} is a copy of a {kind} profile (same sha256); {purpose} must "
-                "never use it"
-            )
+    kind = reserved_set(prof, forbidden)
+    if kind is not None:
+        raise HyperparameterError(
+            f"profile {spec!r} is a copy of a {kind} profile (same sha256); {purpose} must "
+            "never use it"
+        )
 
 
 def checked_env_kwargs(env_kwargs: Mapping[str, Any], eval_profiles: Sequence[Any] = ()) -> dict:

@@ -39,24 +39,7 @@ from surftrack_env.controller import ControllerGains
 from surftrack_env.profiles import Profile, ProfileError, get_profile
 from surftrack_env.tuning import TuningLimits
 
-from .cma_search import (
-    CmaSettings,
-    CmaState,
-    EpisodePool,
-    EpisodeScore,
-    EpisodeTask,
-    SearchOptions,
-    SearchRun,
-    best_saver,
-    best_start,
-    cma_record,
-    generation_recorder,
-    run_cma,
-    run_search,
-    scores_summary,
-    to_dict,
-    write_json,
-)
+from . import cma_search as cs
 from .schedule import GainSchedule
 
 log = logging.getLogger(__name__)
@@ -300,7 +283,7 @@ class ScheduleOptConfig:
     test_seeds: tuple[int, ...] = (1000, 1001, 1002)
     start_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
     start_eps: float | None = None
-    settings: CmaSettings = field(default_factory=lambda: CmaSettings(budget=300))
+    settings: cs.CmaSettings = field(default_factory=lambda: cs.CmaSettings(budget=300))
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     limits: TuningLimits = field(default_factory=TuningLimits)
 
@@ -347,7 +330,7 @@ class ScheduleOptConfig:
             "fixed": dict(self.fixed),
             "seeds": list(self.seeds),
             "env_kwargs": self.env_kwargs,
-            "limits": to_dict(self.limits),
+            "limits": cs.to_dict(self.limits),
             "popsize": self.settings.popsize,
             "sigma0": self.settings.sigma0,
             "cma_seed": self.settings.seed,
@@ -356,15 +339,15 @@ class ScheduleOptConfig:
 
 def _tasks(
     space: KnotSpace, env_kwargs: Mapping[str, Any], xs: Sequence[np.ndarray], seeds: Sequence[int]
-) -> list[EpisodeTask]:
+) -> list[cs.EpisodeTask]:
     out = []
     for x in xs:
         doc = space.schedule(x).to_dict()
-        out.extend(EpisodeTask(space.profile, env_kwargs, "schedule", doc, s) for s in seeds)
+        out.extend(cs.EpisodeTask(space.profile, env_kwargs, "schedule", doc, s) for s in seeds)
     return out
 
 
-def _costs(scores: Sequence[EpisodeScore], n_cand: int) -> list[float]:
+def _costs(scores: Sequence[cs.EpisodeScore], n_cand: int) -> list[float]:
     per = len(scores) // n_cand
     return [
         float(np.mean([s.cost_n2 for s in scores[i * per : (i + 1) * per]])) for i in range(n_cand)
@@ -372,7 +355,7 @@ def _costs(scores: Sequence[EpisodeScore], n_cand: int) -> list[float]:
 
 
 def optimize_schedule(
-    cfg: ScheduleOptConfig, out_dir: Path, **options: Unpack[SearchOptions]
+    cfg: ScheduleOptConfig, out_dir: Path, **options: Unpack[cs.SearchOptions]
 ) -> dict[str, Any]:
     """Run the optimisation (module docstring) in `out_dir` and return the result document.
 
@@ -388,7 +371,7 @@ def optimize_schedule(
     prof = cfg.check()
     env_kwargs = {**cfg.env_kwargs, "randomize": False}
     # the base gains, F_d and Δx do not depend on the action mode
-    cell = probe_cell(prof, {**env_kwargs, "tuning_limits": to_dict(cfg.limits)}, "eps_gains")
+    cell = probe_cell(prof, {**env_kwargs, "tuning_limits": cs.to_dict(cfg.limits)}, "eps_gains")
     space = KnotSpace(prof, cfg.n_knots, tuple(cfg.free), cfg.limits, cell, dict(cfg.fixed))
     details = {
         "profile": {"name": prof.name, "sha256": prof.sha256, "part_seed": prof.part_seed},
@@ -401,21 +384,21 @@ def optimize_schedule(
             "seeds": list(cfg.seeds),
             "test_seeds": list(cfg.test_seeds),
             "start_grid": list(cfg.start_grid),
-            "cma": to_dict(cfg.settings),
+            "cma": cs.to_dict(cfg.settings),
             "env_kwargs": env_kwargs,
-            "limits": to_dict(cfg.limits),
-            "cell": to_dict(cell),
+            "limits": cs.to_dict(cfg.limits),
+            "cell": cs.to_dict(cell),
             "dimension": space.dim,
         },
     }
 
-    def search(run: SearchRun) -> None:
+    def search(run: cs.SearchRun) -> None:
         result = run.result
 
         def objective(xs: list[np.ndarray]) -> list[float]:
             return _costs(run.pool.map(_tasks(space, env_kwargs, xs, cfg.seeds)), len(xs))
 
-        save_schedule = best_saver(
+        save_schedule = cs.best_saver(
             space.schedule,
             run.best_path,
             "cost_n2",
@@ -427,7 +410,7 @@ def optimize_schedule(
 
         if result.get("start") is None:
             result["start"] = _start(cfg, space, objective)
-        write_json(run.result_path, result)
+        cs.write_json(run.result_path, result)
         x0 = space.params({"eps": result["start"]["eps"]})
         if not run.resuming:  # the best so far, until a candidate beats it
             save_schedule(x0, result["start"]["cost_n2"], 0)
@@ -438,7 +421,7 @@ def optimize_schedule(
             space.dim,
             cfg.n_knots,
         )
-        state = run_cma(
+        state = cs.run_cma(
             objective,
             x0,
             cfg.settings,
@@ -446,15 +429,15 @@ def optimize_schedule(
             cfg.key(prof),
             resume=run.resume,
             progress=run.progress,
-            on_generation=generation_recorder(
+            on_generation=cs.generation_recorder(
                 save_schedule, result, run.progress_path, run.result_path
             ),
             f0=result["start"]["cost_n2"],
         )
-        result["cma"] = cma_record(state, len(cfg.seeds), "best_cost_n2", sigma=True)
+        result["cma"] = cs.cma_record(state, len(cfg.seeds), "best_cost_n2", sigma=True)
         result["test"] = _test(cfg, space, env_kwargs, state, result["start"]["eps"], run.pool)
 
-    return run_search(
+    return cs.run_search(
         out_dir, RESULT_FORMAT, OBJECTIVE, details, "schedule.json", search, **options
     )
 
@@ -462,7 +445,7 @@ def optimize_schedule(
 def _start(cfg: ScheduleOptConfig, space: KnotSpace, objective: Any) -> dict[str, Any]:
     """The best fixed ε (paper gains) of the grid on the optimisation seeds, as constant
     schedules (the same controller path as the candidates)."""
-    return best_start(
+    return cs.best_start(
         cfg.start_eps,
         cfg.start_grid,
         lambda grid: objective([space.params({"eps": e}) for e in grid]),
@@ -475,9 +458,9 @@ def _test(
     cfg: ScheduleOptConfig,
     space: KnotSpace,
     env_kwargs: Mapping[str, Any],
-    state: CmaState,
+    state: cs.CmaState,
     start_eps: float,
-    pool: EpisodePool,
+    pool: cs.EpisodePool,
 ) -> dict[str, Any]:
     """The schedule (best candidate, CMA mean) and the best fixed ε on the test seeds."""
     if not cfg.test_seeds or state.best_x is None:
@@ -491,7 +474,7 @@ def _test(
     n = len(cfg.test_seeds)
     out: dict[str, Any] = {"seeds": list(cfg.test_seeds)}
     for i, name in enumerate(cands):
-        out[name] = scores_summary(scores[i * n : (i + 1) * n])
+        out[name] = cs.scores_summary(scores[i * n : (i + 1) * n])
     ref = out["best_fixed_eps"]["mean_cost_n2"]
     for name in ("schedule", "cma_mean"):
         v = out[name]["mean_cost_n2"]

@@ -44,7 +44,7 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 
-from surftrack_env.util import atomic_path, atomic_write_text
+from surftrack_env.util import atomic_path, atomic_write_text, sha256_file
 
 from .callbacks import EpisodeStatsCallback, LoggingEvalCallback, SaveVecNormalizeCallback
 from .checkpoints import (
@@ -75,7 +75,6 @@ from .sb3_factory import (
     DEFAULT_EVAL_PROFILES,
     ENV_ID,
     TrainSpec,
-    _reserved_shas,
     build_model,
     checked_env_kwargs,
     close_vec_env,
@@ -85,6 +84,7 @@ from .sb3_factory import (
     make_eval_env,
     make_part_eval_env,
     make_train_env,
+    reserved_set,
     resolve_env_kwargs,
     resolve_spec,
 )
@@ -341,26 +341,6 @@ def _default_learning_rate(algo: str, hyperparams: dict[str, Any]) -> Any:
     return inspect.signature(get_algo(algo).__init__).parameters["learning_rate"].default
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def _reserved_set(prof: Any) -> str | None:
-    """The committed set a profile belongs to (by checksum), or None."""
-    from surftrack_env.profiles import HELDOUT_SETS
-
-    for kind in (*HELDOUT_SETS, "validation"):
-        if prof.sha256 in _reserved_shas(kind):
-            return kind
-    return None
-
-
 def _plan_finetune(req: TrainRequest) -> _Plan:
     """A new fine-tuning run (:mod:`agents.finetune`): checked without a process or a file."""
     base = find_finetune_source(req.finetune)  # type: ignore[arg-type]
@@ -411,7 +391,7 @@ def _plan_finetune(req: TrainRequest) -> _Plan:
             "the one evaluate.py tests on: the selection is then not held out from that test",
             prof.part_seed,
         )
-    reserved = _reserved_set(prof)
+    reserved = reserved_set(prof)
     if reserved is not None:
         log.warning(
             "fine-tuning on %s, a profile of the committed %s set: it is no longer held out for "
@@ -431,7 +411,7 @@ def _plan_finetune(req: TrainRequest) -> _Plan:
         "from": {
             "run": str(base.run_dir),
             "model": str(base.model_path),
-            "model_sha256": _sha256(base.model_path),
+            "model_sha256": sha256_file(base.model_path),
             "vecnormalize": str(base.vecnormalize_path) if base.vecnormalize_path else None,
             "num_timesteps": base.num_timesteps,
             "algo": algo,

@@ -3,7 +3,7 @@ check of a configured number.
 
 - :func:`atomic_path` / :func:`atomic_write_bytes` / :func:`atomic_write_text`: every file the
   project writes (run folders, reports, exported policies, plots, logs) goes through these, so a
-  reader never sees a half-written file;
+  reader never sees a half-written file; :func:`sha256_file`: the checksum recorded for a file;
 - :func:`to_jsonable`: the one conversion of results and configurations to plain JSON/YAML types;
   :func:`read_json`: a JSON document read with the caller's error for a missing or broken file,
   :func:`json_field`: one typed key of it;
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import logging
 import math
@@ -54,6 +55,7 @@ __all__ = [
     "parse_value",
     "positive_number",
     "read_json",
+    "sha256_file",
     "to_jsonable",
 ]
 
@@ -119,6 +121,15 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 # ---------------------------------------------------------------------------------------------
 # plain values for JSON and YAML
 # ---------------------------------------------------------------------------------------------
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def to_jsonable(v: Any) -> Any:
