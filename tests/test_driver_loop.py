@@ -506,9 +506,10 @@ def test_fault_reply_later_than_the_budget_stops(profile, tmp_path):
     assert not res.stop_sent and not _stop_was_sent(received)  # the link is closed
     last = rows[-1]
     assert last["flags"] & CycleFlag.STOP and last["event"] == "robot_timeout"
-    # the next cycle waited out the 50 ms budget counted from that point's send (≈ 40 ms of
-    # it, the point went out a cycle before), not the 2 s delay
-    assert 30.0 <= last["busy_ms"] < 2000.0
+    # the 50 ms budget counts from that point's send, in the cycle before the stop (after its
+    # wake-up): the stop came at least 50 ms after that wake-up, and long before the 2 s delay
+    since_send_ms = (last["t_s"] - rows[-2]["t_s"]) * 1e3 + last["busy_ms"]
+    assert 50.0 <= since_send_ms < 2000.0
     assert received[-1].sequence >= 0  # the late point was the last thing sent
 
 
