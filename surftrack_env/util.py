@@ -118,11 +118,6 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-# ---------------------------------------------------------------------------------------------
-# plain values for JSON and YAML
-# ---------------------------------------------------------------------------------------------
-
-
 def sha256_file(path: str | os.PathLike[str]) -> str:
     """SHA-256 (hex) of a file's bytes."""
     h = hashlib.sha256()
@@ -130,6 +125,11 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# plain values for JSON and YAML
+# ---------------------------------------------------------------------------------------------
 
 
 def to_jsonable(v: Any) -> Any:

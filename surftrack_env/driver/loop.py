@@ -49,9 +49,9 @@ grace longer than the compute time makes the sensor-to-command delay independent
 phase) → newest joint state (never waits while fresh) → safety checks on the inputs → requests
 to end (force limit, stop request, time limit: retract) → gains (schedule lookup at x_d) →
 controller step (or the retract increment) → safety checks on the command → the previous
-point's reply collected and checked, then JOINT_TRAJ_PT with ``duration = dt_s`` sent (its reply
-is collected by the next cycle: the round trip overlaps the sleep) → the sequencer's update and tuner decision (after the
-send, in the cycle's slack) → log row, flushed. A cycle that ends after the next tick runs the
+point's reply collected and checked, then JOINT_TRAJ_PT with ``duration = dt_s`` sent (its
+reply is collected by the next cycle: the round trip overlaps the sleep) → the sequencer's
+update and tuner decision (after the send, in the cycle's slack) → log row, flushed. A cycle that ends after the next tick runs the
 next one at once; more than a whole period late drops the missed ticks (counted). More than
 ``max_overrun_fraction`` (50 %) of the last ``overrun_window`` (100) cycles overrun stops the run.
 Every computation of a cycle runs once before the loop (:meth:`CycleStages._warm_up`): the first
@@ -59,8 +59,8 @@ call of a compiled kernel costs 40–130 ms.
 
 Link timing (docs/driver.md, "Link-timing policy"): one budget, :data:`LINK_BUDGET_CYCLES` (5)
 cycles = 50 ms. A JOINT_TRAJ_PT reply may take up to ``reply_timeout_s`` (default the budget)
-from its send; meanwhile nothing else is sent (one point in flight at most), so the arm finishes that 10 ms point
-and holds. The late cycle's missed ticks are dropped (no burst) and the next cycle reads fresh
+from its send; meanwhile nothing else is sent (one point in flight at most), so the arm
+finishes that 10 ms point and holds. The late cycle's missed ticks are dropped (no burst) and the next cycle reads fresh
 inputs. No reply within the budget closes the link (the controller stops the arm on a lost
 socket). A joint state older than ``SafetyLimits.max_state_age_s`` (70 ms: one 20 ms stream period
 plus the budget) or no new force record for ``sensor_stale_cycles`` (5) stops the run before a
