@@ -452,6 +452,11 @@ def _matrix(
     )
 
 
+def _geo_mean(ratios: Sequence[float]) -> float | None:
+    """The geometric mean of positive ratios (None when there are none or one is ≤ 0)."""
+    return float(np.exp(np.mean(np.log(ratios)))) if ratios and min(ratios) > 0 else None
+
+
 def _across(
     profiles: Sequence[str], summ: Mapping[tuple[str, str], dict], labels: Sequence[str]
 ) -> str:
@@ -460,6 +465,7 @@ def _across(
         "profiles",
         "mean var/F_d² ×1e4",
         "geo-mean var ratio vs ε=0",
+        "geo-mean var ratio vs best ε",
         "better than ε=0",
         "better than best ε",
         "terminated",
@@ -467,7 +473,7 @@ def _across(
     ]
     body = []
     for lab in labels:
-        norm, ratios, wins0, winsb, term, n, loss = [], [], 0, 0, 0, 0, 0.0
+        norm, ratios, ratios_b, wins0, winsb, term, n, loss = [], [], [], 0, 0, 0, 0, 0.0
         for p in profiles:
             agg = summ.get((p, lab))
             if agg is None:
@@ -487,16 +493,17 @@ def _across(
                 ratios.append(v / r0)
                 wins0 += v < r0
             if v is not None and rb:
+                ratios_b.append(v / rb)
                 winsb += v < rb
         if not n:
             continue
-        geo = float(np.exp(np.mean(np.log(ratios)))) if ratios and min(ratios) > 0 else None
         body.append(
             [
                 lab,
                 str(n),
                 _g(float(np.mean(norm)) * 1e4) if norm else "—",
-                _g(geo),
+                _g(_geo_mean(ratios)),
+                _g(_geo_mean(ratios_b)),
                 f"{wins0}/{n}",
                 f"{winsb}/{n}",
                 str(term),

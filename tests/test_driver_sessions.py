@@ -456,23 +456,23 @@ def test_robot_stop_goes_out_after_a_refused_outstanding_point(rserver, robot):
 
 
 class _StallingClock:
-    """``time`` for the robot link whose ``monotonic`` jumps ahead by ``jump_s`` once real time
-    passes ``arm()`` + ``after_s``: what the link sees when its process is descheduled (a PC
-    stall) while it waits for a reply — the wait wakes long after its deadline."""
+    """``time`` for the robot link whose ``monotonic`` jumps ahead by ``jump_s`` the first time the
+    reply wait reads it after ``arm()``: what the link sees when its process is descheduled (a PC
+    stall) right after sending — the wait wakes long after its deadline. Keyed to that read, not
+    to wall time, so a loaded test machine cannot move the jump before the deadline is taken."""
 
-    def __init__(self, jump_s: float, after_s: float) -> None:
-        self.jump_s, self.after_s = jump_s, after_s
-        self._armed_at: float | None = None
+    def __init__(self, jump_s: float) -> None:
+        self.jump_s = jump_s
+        self._armed = False
         self._offset = 0.0
 
     def arm(self) -> None:
-        self._armed_at = time.monotonic()
+        self._armed = True
 
     def monotonic(self) -> float:
-        now = time.monotonic()
-        if self._armed_at is not None and now >= self._armed_at + self.after_s:
-            self._offset, self._armed_at = self.jump_s, None
-        return now + self._offset
+        if self._armed and sys._getframe(1).f_code.co_name == "_receive_locked":
+            self._offset, self._armed = self.jump_s, False
+        return time.monotonic() + self._offset
 
     def __getattr__(self, name):
         return getattr(time, name)
@@ -487,10 +487,10 @@ def test_robot_reply_wait_overslept_by_this_process_gets_one_grace(
     times out and the link closes."""
     from surftrack_env.driver import robot_client
 
-    clock = _StallingClock(jump_s=0.08, after_s=0.004)
+    clock = _StallingClock(jump_s=0.08)
     monkeypatch.setattr(robot_client, "time", clock)
-    rserver.faults = RobotFaults(reply_delay_s=0.3 if late_controller else 0.015)
-    with _link(rserver, timeout_s=0.5, state_timeout_s=5.0, stall_grace_s=0.05) as lk:
+    rserver.faults = RobotFaults(reply_delay_s=0.6 if late_controller else 0.015)
+    with _link(rserver, timeout_s=0.5, state_timeout_s=5.0, stall_grace_s=0.2) as lk:
         lk.read_joint_state()
         lk.timeout_s = 0.008
         clock.arm()

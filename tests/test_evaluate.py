@@ -323,10 +323,12 @@ def test_bad_env_kwargs(tmp_path, tiny_csv, capsys) -> None:
 
 def test_baseline_cli_run_writes_everything(tmp_path, tiny_csv) -> None:
     out = tmp_path / "out"
+    twin = tmp_path / "twin.csv"  # a second profile, for the across-profiles table
+    twin.write_bytes(tiny_csv.read_bytes())
     rc = evaluate.main(
         [
             "--profiles",
-            str(tiny_csv),
+            f"{tiny_csv},{twin}",
             "--eps",
             "0,0.12",
             "--seeds",
@@ -350,15 +352,25 @@ def test_baseline_cli_run_writes_everything(tmp_path, tiny_csv) -> None:
     for r in rows:
         assert set(r) == set(ROW_KEYS)
         assert r["terminated"] is False and r["var_n2"] > 0
-    by = {r["controller"]: r for r in rows}
-    assert by["eps=0"]["var_change_vs_eps0_pct"] == 0.0
-    best = by["best-eps[oracle]"]
-    assert best["eps"] == min((0.0, 0.12), key=lambda e: by[f"eps={e:g}"]["var_n2"])
+    by = {(r["profile"], r["controller"]): r for r in rows}
+    profiles = sorted({r["profile"] for r in rows})
+    assert len(profiles) == 2 and len(by) == len(rows)
+    for prof in profiles:
+        assert by[(prof, "eps=0")]["var_change_vs_eps0_pct"] == 0.0
+        best = by[(prof, "best-eps[oracle]")]
+        assert best["eps"] == min((0.0, 0.12), key=lambda e: by[(prof, f"eps={e:g}")]["var_n2"])
     with (out / "results.csv").open() as fh:
         csv_rows = list(csv.DictReader(fh))
     assert len(csv_rows) == len(rows) and list(csv_rows[0]) == list(ROW_KEYS)
     report = (out / "report.md").read_text()
     assert "Table 3" in report and "fuzzy PI" in report and "best-eps[oracle]" in report
+    across = report.split("### Across the 2 profiles")[1].split("\n\n")[1].splitlines()
+    col = across[0].split(" | ").index("geo-mean var ratio vs best ε")
+    vs_best = {ln.split(" | ")[0].strip("| "): float(ln.split(" | ")[col]) for ln in across[2:]}
+    for c in ("eps=0", "eps=0.12", "best-eps[oracle]"):
+        ratios = [by[(q, c)]["var_n2"] / by[(q, "best-eps[oracle]")]["var_n2"] for q in profiles]
+        assert vs_best[c] == pytest.approx(float(np.exp(np.mean(np.log(ratios)))), rel=5e-3)
+    assert vs_best["best-eps[oracle]"] == 1.0 and max(vs_best.values()) > 1.0
     assert (out / "plots" / "force_vs_x_tiny.png").stat().st_size > 1000
     assert (out / "plots" / "variance.png").exists()
 

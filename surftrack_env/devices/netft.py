@@ -27,26 +27,15 @@ from typing import Literal
 
 import numpy as np
 
+from ..driver import rdt
 from ..driver.errors import DriverConfigError, ProtocolError
-from ..driver.rdt import (
-    DEFAULT_COUNTS_PER_N,
-    DEFAULT_COUNTS_PER_NM,
-    RDT_PORT,
-    RECORD_SIZE,
-    U32_MAX,
-    RdtCommand,
-    RdtRecord,
-    cutoff_for_filter_code,
-    decode_request,
-    encode_record,
-)
 from .service import ThreadedService
 
 __all__ = ["NETFT_PORT", "NetFTServer", "SensorFaults", "WrenchSource"]
 
 log = logging.getLogger(__name__)
 
-NETFT_PORT = RDT_PORT
+NETFT_PORT = rdt.RDT_PORT
 """The UDP port of a real Net F/T / OptoForce DAQ, 49152 (every standard client talks to it)."""
 
 _POLL_S = 0.02  # how often blocked server threads look at their stop flag [s]
@@ -96,7 +85,7 @@ class SensorFaults:
     def __post_init__(self) -> None:
         for name in ("drop_every", "garbage_every", "swap_every", "duplicate_every"):
             _check_k(name, getattr(self, name))
-        if not 0 <= self.status_word <= U32_MAX:
+        if not 0 <= self.status_word <= rdt.U32_MAX:
             raise DriverConfigError(f"status_word must fit a u32, got {self.status_word}")
 
 
@@ -141,8 +130,8 @@ class NetFTServer(ThreadedService):
         bind: tuple[str, int] = ("127.0.0.1", 0),
         source: WrenchSource | None = None,
         *,
-        counts_per_n: float = DEFAULT_COUNTS_PER_N,
-        counts_per_nm: float = DEFAULT_COUNTS_PER_NM,
+        counts_per_n: float = rdt.DEFAULT_COUNTS_PER_N,
+        counts_per_nm: float = rdt.DEFAULT_COUNTS_PER_NM,
         period_ms: int = 10,
         filter_code: int = 4,
         bias_mode: Literal["optoforce", "ati"] = "optoforce",
@@ -162,9 +151,9 @@ class NetFTServer(ThreadedService):
         self.clock = clock
         if not (isinstance(period_ms, int) and 1 <= period_ms <= 0xFFFF):
             raise DriverConfigError(f"period_ms must be an int 1..65535, got {period_ms!r}")
-        cutoff_for_filter_code(filter_code)
+        rdt.cutoff_for_filter_code(filter_code)
         # Probe the scaling once (raises DriverConfigError if bad).
-        RdtRecord.from_wrench(
+        rdt.RdtRecord.from_wrench(
             1, 0, 0, (0.0,) * 6, counts_per_n=counts_per_n, counts_per_nm=counts_per_nm
         )
         super().__init__()
@@ -316,30 +305,30 @@ class NetFTServer(ThreadedService):
                 return
             self.counters["requests"] += 1
             try:
-                req = decode_request(raw)
+                req = rdt.decode_request(raw)
             except ProtocolError as exc:
                 self.counters["bad_requests"] += 1
                 log.debug("NetFTServer ignored a bad request from %s: %s", addr, exc)
                 continue
             self._apply(req.command, req.argument, addr)
 
-    def _apply(self, command: RdtCommand, argument: int, addr: tuple[str, int]) -> None:
+    def _apply(self, command: rdt.RdtCommand, argument: int, addr: tuple[str, int]) -> None:
         with self._lock:
-            if command is RdtCommand.STOP:
+            if command is rdt.RdtCommand.STOP:
                 self._client = None
                 self._held = None
             elif command in (
-                RdtCommand.START,
-                RdtCommand.START_BUFFERED,
-                RdtCommand.START_MULTI_UNIT,
+                rdt.RdtCommand.START,
+                rdt.RdtCommand.START_BUFFERED,
+                rdt.RdtCommand.START_MULTI_UNIT,
             ):
                 self._client = addr
                 self._remaining = argument or None
-            elif command is RdtCommand.SET_SPEED:
+            elif command is rdt.RdtCommand.SET_SPEED:
                 self._period_ms = argument
-            elif command is RdtCommand.SET_FILTER:
+            elif command is rdt.RdtCommand.SET_FILTER:
                 self._filter_code = argument
-            elif command is RdtCommand.BIAS:
+            elif command is rdt.RdtCommand.BIAS:
                 if self.bias_mode == "optoforce" and argument == 0:
                     self._bias = np.zeros(6)
                 else:
@@ -368,7 +357,7 @@ class NetFTServer(ThreadedService):
         if client is None:
             return
         raw = self._sample()
-        cutoff = None if self.filtering == "source" else cutoff_for_filter_code(code)
+        cutoff = None if self.filtering == "source" else rdt.cutoff_for_filter_code(code)
         if self._filtered is None or cutoff is None:
             filtered = raw
         else:
@@ -379,8 +368,8 @@ class NetFTServer(ThreadedService):
             self._filtered = filtered
             out = filtered - self._bias
             seq = self._next_rdt
-            self._next_rdt = (seq + 1) & U32_MAX
-            self._ft_sequence = (self._ft_sequence + period_ms) & U32_MAX
+            self._next_rdt = (seq + 1) & rdt.U32_MAX
+            self._ft_sequence = (self._ft_sequence + period_ms) & rdt.U32_MAX
             ft_seq = self._ft_sequence
             if self._remaining is not None:
                 self._remaining -= 1
@@ -388,7 +377,7 @@ class NetFTServer(ThreadedService):
                     self._client = None
         self._generated += 1
         k = self._generated
-        record = RdtRecord.from_wrench(
+        record = rdt.RdtRecord.from_wrench(
             seq,
             ft_seq,
             faults.status_word,
@@ -396,7 +385,7 @@ class NetFTServer(ThreadedService):
             counts_per_n=self.counts_per_n,
             counts_per_nm=self.counts_per_nm,
         )
-        payload = encode_record(record)
+        payload = rdt.encode_record(record)
         self.counters["records_generated"] += 1
         if faults.stalled:
             self.counters["stalled"] += 1
@@ -418,7 +407,7 @@ class NetFTServer(ThreadedService):
             self._send(sock, client, payload)
             self.counters["duplicated"] += 1
         if faults.garbage_every and k % faults.garbage_every == 0:
-            n = self._rng.choice([n for n in range(1, 80) if n != RECORD_SIZE])
+            n = self._rng.choice([n for n in range(1, 80) if n != rdt.RECORD_SIZE])
             self._send(sock, client, bytes(self._rng.getrandbits(8) for _ in range(n)))
             self.counters["garbage"] += 1
 

@@ -30,6 +30,7 @@ from typing import NamedTuple, TypeVar
 
 import numpy as np
 
+from . import simple_message as sm
 from .errors import (
     DriverConfigError,
     FramingError,
@@ -38,22 +39,6 @@ from .errors import (
     RobotReplyError,
     RobotTimeout,
     SafetyStop,
-)
-from .simple_message import (
-    MAX_JOINTS,
-    MOTION_PORT,
-    STATE_PORT,
-    CommType,
-    JointFeedback,
-    JointPosition,
-    JointTrajPt,
-    Message,
-    MessageFramer,
-    MsgType,
-    ReplyCode,
-    RobotStatus,
-    SpecialSequence,
-    encode_message,
 )
 
 __all__ = ["JointState", "LinkStats", "RobotLink", "SimpleMessageRobotLink"]
@@ -136,7 +121,7 @@ class RobotLink(abc.ABC):
         return self.read_joint_state()
 
     @abc.abstractmethod
-    def read_status(self) -> RobotStatus:
+    def read_status(self) -> sm.RobotStatus:
         """The newest controller status (waits for the first one up to the link timeout)."""
 
     @abc.abstractmethod
@@ -166,7 +151,7 @@ class RobotLink(abc.ABC):
     def stop(self) -> None:
         """Stop now: halt the arm and drop every queued point."""
 
-    def check_motion_allowed(self) -> RobotStatus:
+    def check_motion_allowed(self) -> sm.RobotStatus:
         """Return the newest status, or raise :class:`SafetyStop` if it forbids motion."""
         status = self.read_status()
         reason = status.blocking_reason()
@@ -220,8 +205,8 @@ class SimpleMessageRobotLink(RobotLink):
     def __init__(
         self,
         host: str,
-        motion_port: int = MOTION_PORT,
-        state_port: int = STATE_PORT,
+        motion_port: int = sm.MOTION_PORT,
+        state_port: int = sm.STATE_PORT,
         *,
         timeout_s: float = 1.0,
         state_timeout_s: float | None = None,
@@ -229,8 +214,8 @@ class SimpleMessageRobotLink(RobotLink):
         check_status: bool = True,
         stall_grace_s: float = 0.01,
     ) -> None:
-        if not 1 <= n_joints <= MAX_JOINTS:
-            raise DriverConfigError(f"n_joints must be 1..{MAX_JOINTS}, got {n_joints}")
+        if not 1 <= n_joints <= sm.MAX_JOINTS:
+            raise DriverConfigError(f"n_joints must be 1..{sm.MAX_JOINTS}, got {n_joints}")
         self.host = host
         self.motion_port = int(motion_port)
         self.state_port = int(state_port)
@@ -251,12 +236,12 @@ class SimpleMessageRobotLink(RobotLink):
         self._closing = threading.Event()
         self._cv = threading.Condition()
         self._motion_lock = threading.Lock()
-        self._motion_framer = MessageFramer()
+        self._motion_framer = sm.MessageFramer()
         self._reset_session()
 
     def _reset_session(self) -> None:
         self._joint: JointState | None = None
-        self._status: RobotStatus | None = None
+        self._status: sm.RobotStatus | None = None
         self._status_stamp = -math.inf
         self._error: RobotConnectionLost | None = None
         self._next_seq = 0
@@ -343,7 +328,7 @@ class SimpleMessageRobotLink(RobotLink):
                     sock.shutdown(socket.SHUT_RDWR)
 
     def _state_loop(self, sock: socket.socket) -> None:
-        framer = MessageFramer()
+        framer = sm.MessageFramer()
         while not self._closing.is_set():
             try:
                 data = sock.recv(4096)
@@ -381,19 +366,19 @@ class SimpleMessageRobotLink(RobotLink):
                 self._fail(fatal)
                 return
 
-    def _take_state(self, msg: Message, now: float) -> None:
+    def _take_state(self, msg: sm.Message, now: float) -> None:
         p = msg.payload
-        if isinstance(p, JointPosition):
+        if isinstance(p, sm.JointPosition):
             q = np.array(p.joints_rad[: self.n_joints], dtype=float)
             q.setflags(write=False)
             self._joint = JointState(p.sequence, q, now)
             self._stats["joint_states"] += 1
-        elif isinstance(p, JointFeedback):
+        elif isinstance(p, sm.JointFeedback):
             q = np.array(p.positions_rad[: self.n_joints], dtype=float)
             q.setflags(write=False)
             self._joint = JointState(self._stats["joint_states"], q, now)
             self._stats["joint_states"] += 1
-        elif isinstance(p, RobotStatus):
+        elif isinstance(p, sm.RobotStatus):
             self._status = p
             self._status_stamp = now
             self._stats["statuses"] += 1
@@ -449,13 +434,13 @@ class SimpleMessageRobotLink(RobotLink):
                 self._cv.wait(remaining)
         return self.read_joint_state()
 
-    def read_status(self) -> RobotStatus:
+    def read_status(self) -> sm.RobotStatus:
         """The newest controller status (same errors as :meth:`read_joint_state`)."""
         return self._wait_fresh("status", lambda: (self._status, self._status_stamp))
 
     # ------------------------------------------------------------------ motion
 
-    def _transact(self, request: Message, sequence: int) -> Message:
+    def _transact(self, request: sm.Message, sequence: int) -> sm.Message:
         """Send one service request, return its reply (any reply code); an outstanding
         point's reply is collected first."""
         with self._motion_lock:
@@ -471,7 +456,7 @@ class SimpleMessageRobotLink(RobotLink):
             raise RobotConnectionLost("robot link is not connected; call connect()")
         return sock
 
-    def _send_locked(self, request: Message) -> float:
+    def _send_locked(self, request: sm.Message) -> float:
         """Send one request (motion lock held); return the deadline of its reply
         (``time.monotonic()`` [s])."""
         sock = self._motion_socket()
@@ -479,7 +464,7 @@ class SimpleMessageRobotLink(RobotLink):
         with self._cv:
             self._stats["requests"] += 1
         try:
-            sock.sendall(encode_message(request))
+            sock.sendall(sm.encode_message(request))
         except TimeoutError as exc:
             err = RobotConnectionLost(
                 f"sending to the robot motion socket timed out after {self.timeout_s} s; "
@@ -493,7 +478,7 @@ class SimpleMessageRobotLink(RobotLink):
             raise err from exc
         return time.monotonic() + self.timeout_s
 
-    def _receive_locked(self, msg_type: int, sequence: int, deadline: float) -> Message:
+    def _receive_locked(self, msg_type: int, sequence: int, deadline: float) -> sm.Message:
         """The reply to request ``sequence`` of ``msg_type``, by ``deadline`` (motion lock
         held)."""
         sock = self._motion_socket()
@@ -557,9 +542,9 @@ class SimpleMessageRobotLink(RobotLink):
                 # The reply itself was unreadable: its code is unknown, fail loudly.
                 raise ProtocolError(f"unreadable reply to point {sequence}: {skipped[0]}")
             for m in messages:
-                if m.comm_type is CommType.SERVICE_REPLY and m.msg_type == msg_type:
+                if m.comm_type is sm.CommType.SERVICE_REPLY and m.msg_type == msg_type:
                     p = m.payload
-                    if isinstance(p, JointTrajPt) and p.sequence != sequence:
+                    if isinstance(p, sm.JointTrajPt) and p.sequence != sequence:
                         err = RobotConnectionLost(
                             f"reply is for point {p.sequence}, expected {sequence}: "
                             "motion replies out of step; the link was closed"
@@ -573,15 +558,15 @@ class SimpleMessageRobotLink(RobotLink):
         pending, self._pending = self._pending, None
         if pending is not None:
             seq, deadline = pending
-            reply = self._receive_locked(int(MsgType.JOINT_TRAJ_PT), seq, deadline)
+            reply = self._receive_locked(int(sm.MsgType.JOINT_TRAJ_PT), seq, deadline)
             self._check_reply(reply, seq, "JOINT_TRAJ_PT")
 
     def collect_reply(self) -> None:
         with self._motion_lock:
             self._collect_locked()
 
-    def _check_reply(self, reply: Message, sequence: int, what: str) -> None:
-        if reply.reply_code is ReplyCode.SUCCESS:
+    def _check_reply(self, reply: sm.Message, sequence: int, what: str) -> None:
+        if reply.reply_code is sm.ReplyCode.SUCCESS:
             return
         with self._cv:
             self._stats["failures"] += 1
@@ -595,7 +580,7 @@ class SimpleMessageRobotLink(RobotLink):
 
     def _point(
         self, q_rad: Sequence[float], velocity_fraction: float, duration_s: float
-    ) -> JointTrajPt:
+    ) -> sm.JointTrajPt:
         """The next point's JOINT_TRAJ_PT (checked; the status checked where asked)."""
         q = np.asarray(q_rad, dtype=float)
         if q.shape != (self.n_joints,) or not np.all(np.isfinite(q)):
@@ -615,7 +600,7 @@ class SimpleMessageRobotLink(RobotLink):
                 raise SafetyStop(f"robot motion blocked: {reason}", status=status)
         seq = self._next_seq
         self._next_seq = 0 if seq >= _I32_MAX else seq + 1
-        return JointTrajPt(seq, tuple(q), v, d)
+        return sm.JointTrajPt(seq, tuple(q), v, d)
 
     def send_joint_target(
         self, q_rad: Sequence[float], velocity_fraction: float, duration_s: float
@@ -633,7 +618,7 @@ class SimpleMessageRobotLink(RobotLink):
             RobotConnectionLost: a socket died.
         """
         pt = self._point(q_rad, velocity_fraction, duration_s)
-        reply = self._transact(Message.request(pt), pt.sequence)
+        reply = self._transact(sm.Message.request(pt), pt.sequence)
         self._check_reply(reply, pt.sequence, "JOINT_TRAJ_PT")
         return pt.sequence
 
@@ -645,7 +630,7 @@ class SimpleMessageRobotLink(RobotLink):
         pt = self._point(q_rad, velocity_fraction, duration_s)
         with self._motion_lock:
             self._collect_locked()
-            self._pending = (pt.sequence, self._send_locked(Message.request(pt)))
+            self._pending = (pt.sequence, self._send_locked(sm.Message.request(pt)))
         return pt.sequence
 
     def stop(self) -> None:
@@ -655,11 +640,11 @@ class SimpleMessageRobotLink(RobotLink):
             RobotConnectionLost: the link is already down (the controller stopped the arm itself).
             RobotReplyError, RobotTimeout: as :meth:`send_joint_target`.
         """
-        seq = int(SpecialSequence.STOP_TRAJECTORY)
-        pt = JointTrajPt(seq, (0.0,) * self.n_joints, 0.0, 0.0)
+        seq = int(sm.SpecialSequence.STOP_TRAJECTORY)
+        pt = sm.JointTrajPt(seq, (0.0,) * self.n_joints, 0.0, 0.0)
         try:
             self.collect_reply()
         except (RobotReplyError, ProtocolError) as exc:  # the stop goes out all the same
             log.warning("outstanding point before the stop: %s", exc)
-        reply = self._transact(Message.request(pt), seq)
+        reply = self._transact(sm.Message.request(pt), seq)
         self._check_reply(reply, seq, "STOP (sequence -4)")
