@@ -350,7 +350,7 @@ class RuleTuner:
     @classmethod
     def load(cls, path: str | Path, **kw: Any) -> RuleTuner:
         """:meth:`GainRule.load` then wrap (``kw`` go to the constructor)."""
-        kw.setdefault("name", f"rule:{Path(path).name}")
+        kw.setdefault("name", f"rule:{path}")  # as given, like the models' labels
         return cls(GainRule.load(path), **kw)
 
     def reset(self, env: Any) -> None:

@@ -736,7 +736,7 @@ class ScheduleTuner:
     ) -> ScheduleTuner:
         """:meth:`GainSchedule.load` then wrap (``kw`` go to the constructor)."""
         sched = GainSchedule.load(path, profile=profile)
-        kw.setdefault("name", f"schedule:{Path(path).name}")
+        kw.setdefault("name", f"schedule:{path}")  # as given, like the models' labels
         return cls(sched, **kw)
 
     def reset(self, env: Any) -> None:

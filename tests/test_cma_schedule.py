@@ -274,7 +274,7 @@ def test_evaluate_runs_the_optimised_schedule(sched_run, short_csv, tmp_path):
     ]
     assert evaluate.main(argv) == 0
     rows = {r["controller"]: r for r in result_rows(tmp_path)}
-    assert rows["schedule:schedule.json"]["var_n2"] == pytest.approx(
+    assert rows[f"schedule:{out / 'schedule.json'}"]["var_n2"] == pytest.approx(
         res["test"]["schedule"]["var_n2"][0], rel=1e-9
     )
 

@@ -121,7 +121,7 @@ def test_rule_file_round_trip_and_errors(tmp_path: Path):
     # evaluate.py's controller spec, checked before simulating
     assert parse_controller("rule:" + str(p)).kind == "rule"
     (spec,) = preflight([parse_controller(f"rule:{p}")])
-    assert spec.label == "rule:rule.json" and spec.env_kwargs["decision_interval"] == 25
+    assert spec.label == f"rule:{p}" and spec.env_kwargs["decision_interval"] == 25
     with pytest.raises(ModelLoadError, match="outputs"):
         f = tmp_path / "bad2.json"
         f.write_text(json.dumps({**doc, "outputs": {}}))
@@ -228,7 +228,7 @@ def test_evaluate_runs_the_rule(rule_run, tmp_path):
     ]
     assert evaluate.main(argv) == 0
     rows = {r["controller"]: r for r in result_rows(tmp_path / "eval")}
-    row = rows["rule:rule.json"]
+    row = rows[f"rule:{out / 'rule.json'}"]
     assert row["var_n2"] == pytest.approx(
         episode_var(RuleTuner.load(out / "rule.json"), prof, 1000), rel=1e-9
     )
