@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Every tuner and reference in one evaluation (docs/training.md, "Every tuner and reference in one
+# evaluation"). Not a test: ≈ 3 h on 2 cores from nothing (3 trainings ≈ 17 min each, the rule
+# ≈ 7–15 min, 8 CMA-ES searches ≈ 45 min with exp2's 300 candidates, a fine-tuning ≈ 5 min, the
+# evaluation ≈ 42 min). Every step whose output exists is skipped, so a stopped run resumes.
+#
+#   bash benchmarks/tuner_report.sh [OUT]          # default runs/tuner_report → OUT/eval/report.md
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+OUT=${1:-runs/tuner_report}
+step() { echo "=== $(date +%T) $*"; }
+
+for s in 0 1 2; do                       # the main job's training, three seeds
+  step "train seed $s"
+  [ -f "$OUT/train_s$s/ppo_1/best_model.zip" ] ||
+    $PY train/train.py --algo ppo --seed "$s" --log-folder "$OUT/train_s$s"
+done
+step rule
+[ -f "$OUT/rule/rule.json" ] ||
+  $PY train/optimize_rule.py --profiles 6 --test-profiles 4 --budget 60 --popsize 10 --jobs 2 \
+    --no-progress --out "$OUT/rule"
+SCHED=()
+for pb in exp1=80 exp2=300 heldout:4=60 heldout:6=60 heldout:11=60 heldout:0=60 heldout:2=60 heldout:17=60; do
+  p=${pb%=*} b=${pb#*=} o="$OUT/cma_${pb%=*}"; o=${o/:/_}
+  step "cma $p ($b candidates)"
+  [ -f "$o/schedule.json" ] ||
+    $PY train/optimize_schedule.py --profile "$p" --knots 12 --free eps,kp --budget "$b" --popsize 10 \
+      --seeds 2 --test-seeds 3 --start-grid 0.2,0.3,0.4,0.5,0.6 --jobs 2 --no-progress --out "$o"
+  SCHED+=(--schedule "$o/schedule.json")
+done
+step "export seed 1, fine-tune it on exp2"
+B="$OUT/train_s1/ppo_1" FT="$OUT/train_s1/ppo_1_ft_exp2"
+[ -f "$B/export/schedule_exp1.json" ] || $PY train/export.py "$B" --profile exp1 --best --no-onnx
+[ -f "$B/export/schedule_exp2.json" ] || $PY train/export.py "$B" --profile exp2 --best --no-onnx
+[ -d "$FT" ] || $PY train/train.py --finetune "$B" --profile exp2
+[ -f "$FT/export/schedule_exp2.json" ] || $PY train/export.py "$FT" --profile exp2 --best --no-onnx
+step evaluate
+[ -f "$OUT/eval/report.md" ] ||
+  $PY train/evaluate.py --profiles exp1,exp2,heldout --eps 0,0.12,0.15 --grid 0:0.6:0.1 --select both \
+    --rule "$OUT/rule/rule.json" "${SCHED[@]}" \
+    --schedule "$B/export/schedule_exp1.json" --schedule "$B/export/schedule_exp2.json" \
+    --schedule "$FT/export/schedule_exp2.json" \
+    --model "$OUT/train_s0/ppo_1" --model "$B" --model "$OUT/train_s2/ppo_1" --model "$FT" \
+    --load-best --seeds 3 --seed-offset 1000 --jobs 2 --no-progress --out "$OUT/eval"
+step "done: $OUT/eval/report.md"
