@@ -18,7 +18,7 @@ from typing import Any
 
 from surftrack_env.util import load_yaml
 
-from .sb3_factory import TrainConfigError
+from .sb3_factory import TrainConfigError, with_legacy_defaults
 
 __all__ = [
     "Checkpoint",
@@ -111,6 +111,7 @@ def read_run_config(
         raise invalid(f"{path}: not a train/train.py config (missing {', '.join(missing)})")
     if not isinstance(cfg["hyperparams"], dict) or not isinstance(cfg["env_kwargs"], dict):
         raise invalid(f"{path}: hyperparams and env_kwargs must be mappings")
+    with_legacy_defaults(cfg["env_kwargs"])
     return cfg
 
 

@@ -21,6 +21,7 @@ import logging
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from surftrack_env.observation import OBS_VERSION, obs_dim
 from surftrack_env.tuning import ACTION_MODES
 
 from .baselines import FixedGainsTuner, GainPoint, GridError
@@ -205,9 +206,13 @@ def _check_tuner(tuner: Any, spec: ControllerSpec, obs_space: Any, act_spaces: d
     shape = getattr(getattr(tuner, "observation_space", None), "shape", None)
     if shape is None:
         shape = getattr(tuner, "observation_shape", None)
-    if shape is not None and tuple(shape) != tuple(obs_space.shape):
+    # the env runs the observation version the tuner asks for (its env_kwargs), else the default
+    version = (getattr(tuner, "env_kwargs", None) or {}).get("observation_version")
+    want = tuple(obs_space.shape) if version is None else (obs_dim(version),)
+    if shape is not None and tuple(shape) != want:
         raise ModelLoadError(
-            f"{where}: made for observations of shape {tuple(shape)}, the env has {obs_space.shape}"
+            f"{where}: made for observations of shape {tuple(shape)}, the env "
+            f"(observation version {version or OBS_VERSION}) has {want}"
         )
     ashape = getattr(getattr(tuner, "action_space", None), "shape", None)
     if ashape is None and getattr(tuner, "action_dim", None) is not None:

@@ -3,8 +3,9 @@ policy observes.
 
 A :class:`GainRule` reads only the CAD part of the tuner's observation
 (:mod:`surftrack_env.observation`: obs[7] sin φ and obs[8] κ·r at the contact point, obs[9–11]
-sin φ and obs[12–14] κ·r at +2, +5, +10 mm ahead) — no force, no path progress, no simulator
-truth — so it means the same on a part it has never seen, and runs unchanged on the real cell
+sin φ and obs[12–14] κ·r at +2, +5, +10 mm ahead; and, in observation version 2, obs[21] the
+part's print layer height) — no force, no path progress, no simulator truth — so it means the
+same on a part it has never seen, and runs unchanged on the real cell
 (``surftrack-drive --rule``: the driver builds the same observation). Each output is
 
     value = clip(bias + Σ_j coef_j · feature_j(obs), lo, hi)
@@ -46,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from surftrack_env.controller import ControllerGains
-from surftrack_env.observation import OBS_DIM
+from surftrack_env.observation import OBS_DIM, OBS_DIMS, version_of_dim
 from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
 from surftrack_env.util import atomic_write_text
 
@@ -97,7 +98,13 @@ FEATURES: dict[str, tuple[str, Callable[[np.ndarray], float]]] = {
         "(sin φ at +10 mm − sin φ now) / 0.5, signed (obs[11] − obs[7])",
         lambda o: (float(o[11]) - float(o[7])) / SIN_PHI_SCALE,
     ),
+    "layer_height": (
+        "the part's print layer height / 0.3 mm (obs[21], observation version 2)",
+        lambda o: float(o[21]),
+    ),
 }
+#: Features that need observation version 2 (obs[21]).
+V2_FEATURES = frozenset({"layer_height"})
 #: Outputs, named as the :class:`TuningLimits` fields that bound them.
 OUTPUTS: tuple[str, ...] = ("eps", "kp_scale", "ki_scale", "kd_scale")
 _MODE_OUTPUTS = {"eps": ("eps",), "eps_gains": OUTPUTS}
@@ -209,8 +216,19 @@ class GainRule:
     def feature_values(self, obs: np.ndarray) -> np.ndarray:
         """The rule's features of one observation (dimensionless)."""
         o = np.asarray(obs, dtype=float).reshape(-1)
-        if o.shape != (OBS_DIM,):
-            raise RuleError("obs", f"needs the {OBS_DIM}-float observation, got shape {o.shape}")
+        version = version_of_dim(o.size)
+        if version is None:
+            raise RuleError(
+                "obs",
+                f"needs a SurfTrack observation ({sorted(OBS_DIMS.values())} floats), got "
+                f"shape {o.shape}",
+            )
+        if version < 2 and V2_FEATURES & set(self.features):
+            raise RuleError(
+                "features",
+                f"{sorted(V2_FEATURES & set(self.features))} need observation "
+                f"version 2 ({OBS_DIM} floats), got {o.size}",
+            )
         return np.array([fn(o) for fn in self._fns], dtype=float)
 
     def values(self, obs: np.ndarray) -> np.ndarray:

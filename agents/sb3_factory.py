@@ -88,6 +88,7 @@ __all__ = [
     "reserved_set",
     "resolve_env_kwargs",
     "resolve_spec",
+    "with_legacy_defaults",
 ]
 
 #: The Gymnasium id every tuner trains on (registered by importing :mod:`surftrack_env`).
@@ -572,6 +573,16 @@ def _env_class() -> type:
     return SurfTrackEnv
 
 
+def with_legacy_defaults(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """A saved run's recorded ``env_kwargs`` completed with the values of keys added since it was
+    recorded (in place, and returned): a run without ``observation_version`` was trained on
+    observation version 1 (:data:`surftrack_env.observation.LEGACY_OBS_VERSION`)."""
+    from surftrack_env.observation import LEGACY_OBS_VERSION
+
+    env_kwargs.setdefault("observation_version", LEGACY_OBS_VERSION)
+    return env_kwargs
+
+
 def resolve_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, Any]:
     """``env_kwargs`` checked by constructing the env once (no simulation), with the defaults
     that define a model's actions and observations written out explicitly.
@@ -590,7 +601,7 @@ def resolve_env_kwargs(env_kwargs: Mapping[str, Any]) -> dict[str, Any]:
             f"unknown env kwarg(s) {sorted(unknown)} for {ENV_ID}; valid: {', '.join(valid)}"
         )
     out = dict(env_kwargs)
-    for key in ("action_mode", "decision_interval", "initial_eps"):
+    for key in ("action_mode", "decision_interval", "initial_eps", "observation_version"):
         out.setdefault(key, params[key].default)
     limits = out.get("tuning_limits")
     if limits is None:

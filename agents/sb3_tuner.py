@@ -35,12 +35,21 @@ import numpy as np
 import yaml
 from gymnasium import spaces
 
+from surftrack_env.observation import OBS_DIMS, ObservationError, obs_dim, version_of_dim
+
+from .sb3_factory import with_legacy_defaults
+
 log = logging.getLogger(__name__)
 
 __all__ = ["ModelLoadError", "SB3Tuner", "load_sb3_tuner", "resolve_model_files"]
 
 #: env kwargs a model needs as it was trained (they define what its actions and observations mean)
-REQUIRED_ENV_KEYS: tuple[str, ...] = ("decision_interval", "tuning_limits", "initial_eps")
+REQUIRED_ENV_KEYS: tuple[str, ...] = (
+    "decision_interval",
+    "tuning_limits",
+    "initial_eps",
+    "observation_version",
+)
 
 
 class ModelLoadError(ValueError):
@@ -130,6 +139,9 @@ def _read_config(path: Path | None) -> dict[str, Any]:
         raise ModelLoadError(f"{path}: cannot read the run's config ({exc})") from exc
     if not isinstance(data, dict):
         raise ModelLoadError(f"{path}: expected a mapping (config.yml of train/train.py)")
+    env_kw = data.get("env_kwargs")
+    if isinstance(env_kw, dict):
+        with_legacy_defaults(env_kw)
     return data
 
 
@@ -163,8 +175,9 @@ def _check_spaces(
     if not isinstance(obs_model, spaces.Box) or obs_model.shape != obs_env.shape:
         raise ModelLoadError(
             f"{where}: trained for observation space {_box_desc(obs_model)}, but the env "
-            f"(SurfTrack-v0) has {_box_desc(obs_env)}; the model belongs to another environment "
-            "or env version"
+            f"(SurfTrack-v0) has {_box_desc(obs_env)} (observation versions: "
+            f"{', '.join(f'{v}: ({n},)' for v, n in OBS_DIMS.items())}); the model belongs to "
+            "another environment or env version"
         )
     if not isinstance(act_model, spaces.Box) or act_model.shape != act_env.shape:
         raise ModelLoadError(
@@ -236,7 +249,8 @@ def load_sb3_tuner(
 
     Args:
         path: run folder or ``.zip`` (see the module docstring).
-        env_observation_space: the env's observation space.
+        env_observation_space: the env's observation space (a model records the observation
+            version it was trained on, and is checked against that version's space).
         action_spaces: the env's action space per action mode (``{"eps": Box(1), ...}``).
         prefer_best: in a run folder, load ``best_model.zip`` rather than ``model.zip``.
         device: torch device for the policy.
@@ -284,6 +298,17 @@ def load_sb3_tuner(
         raise ModelLoadError(
             f"{cfg_path}: env_kwargs.action_mode {mode!r} is not one of {sorted(action_spaces)}"
         )
+    # the observation of the version the model was trained on (the env is made with it)
+    version = env_kw.get("observation_version")
+    if version is None:  # a bare .zip: the version whose length the model takes
+        version = version_of_dim(int(np.prod(getattr(obs_m, "shape", (0,)))))
+    if version is not None:
+        try:
+            n_obs = obs_dim(version)
+        except ObservationError as exc:
+            raise ModelLoadError(f"{cfg_path or where}: {exc}") from exc
+        env_observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), dtype=np.float32)
+        env_kw = {**env_kw, "observation_version": int(version)}
     _check_spaces(where, obs_m, act_m, env_observation_space, action_spaces[mode])
     for key, space in (("observation_space", obs_m), ("action_space", act_m)):
         rec = cfg.get(key)

@@ -688,7 +688,7 @@ class ScheduleTuner:
     """Runs a :class:`GainSchedule` in ``SurfTrack-v0`` (the Tuner protocol of docs/interfaces.md).
 
     At each decision it reads x_d from the controller (``env.x_d_mm``; from the
-    observation's path progress if the env has none) and returns
+    observation's path progress if the env has none and observation version 1) and returns
     ``env.tuning.action_for(schedule.at(x + lead_mm))``.
 
     Args:
@@ -778,10 +778,16 @@ class ScheduleTuner:
             self._lead = 0.5 * (s.decision_interval or 1) * s.dx_mm
 
     def x_mm(self, obs: np.ndarray) -> float:
-        """Current path position x_d [mm] (the controller's, or from the observation's progress)."""
+        """Current path position x_d [mm] (the controller's, or a version-1 observation's progress)."""
         x_d_mm = getattr(self._env, "x_d_mm", None)
         if x_d_mm is not None:
             return float(x_d_mm)
+        if getattr(self._env, "observation_version", 1) != 1:
+            raise ScheduleError(
+                "env.x_d_mm",
+                "the env has no x_d_mm and its observation (version ≥ 2) no longer holds the "
+                "path progress; run the schedule in SurfTrack-v0 (env.unwrapped)",
+            )
         if self.schedule.contact_mm is None:
             raise ScheduleError(
                 "profile.contact_start_mm",

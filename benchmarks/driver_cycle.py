@@ -9,7 +9,7 @@ simulation of exp1, so the numbers are the PC's computation, not the network's):
 * the safety monitor's input checks (sensor, tracking error with two forward kinematics),
 * the gain source: fixed, a gain schedule lookup at x_d (``agents.schedule.GainSchedule``), or an
   ONNX policy (``agents.onnx_policy.OnnxPolicy``, an SB3-sized 2×256 tanh MLP) that builds the
-  observation (:func:`surftrack_env.observation.build_observation`) and runs every 25 cycles,
+  observation (:class:`surftrack_env.observation.ObservationBuilder`) and runs every 25 cycles,
 * :meth:`PriorVelocityController.step` (eqs. (3)–(28), kinematics included),
 * the monitor's command check (limits, speed, workspace with forward kinematics),
 * formatting and writing the CSV log row (flushed).
@@ -37,7 +37,7 @@ from surftrack_env.controller import ControllerConfig, ControllerGains, PriorVel
 from surftrack_env.driver.gains import FixedGains, GainSource, PolicyGains, ScheduleGains  # noqa: E402
 from surftrack_env.driver.loop import DEFAULT_P_B_WORKPIECE_M, DriveLog  # noqa: E402
 from surftrack_env.driver.safety import SafetyLimits, SafetyMonitor, WorkspaceBox  # noqa: E402
-from surftrack_env.observation import build_observation  # noqa: E402
+from surftrack_env.observation import ObservationBuilder  # noqa: E402
 from surftrack_env.profiles import get_profile  # noqa: E402
 
 GAINS = ControllerGains.paper_exp1(eps=0.12)
@@ -89,6 +89,7 @@ def time_source(profile, source: GainSource, q0, qs, fs, feed, log_path: Path) -
     dlog.header({"benchmark": source.name})
     interval = source.decision_interval
     window: list[float] = []
+    observe = ObservationBuilder(source.observation_version)
     q_prev = q0
     times, decision_times = [], []
     for n, (q, f, on) in enumerate(zip(qs, fs, feed, strict=True), start=1):
@@ -108,9 +109,7 @@ def time_source(profile, source: GainSource, q0, qs, fs, feed, log_path: Path) -
             window.append(res.force_n_n)
             if len(window) == interval:
                 x, _, z = mon.tool_position_mm(q)
-                obs = build_observation(
-                    np.asarray(window), x, z, profile, source.action, 15.0, 0.012
-                )
+                obs = observe(np.asarray(window), x, z, profile, source.action, 15.0, 0.012)
                 ctrl.set_gains(source.decide(obs))
                 window = []
                 decided = True

@@ -13,17 +13,19 @@ the smallest normal-force variance — on surfaces the agent has never seen.
 K_d × [0, 2] by default). NaN or out-of-bounds actions raise :class:`EnvError`.
 
 ## Observation Space
-``Box(-inf, inf, (21,), float32)`` — only what the real cell has:
+``Box(-inf, inf, (22,), float32)`` (observation version 2; ``observation_version=1``: 21, the
+layout of models trained before versions existed) — only what the real cell has:
 
 | idx | observation |
 |---|---|
 | 0–4 | measured normal force over the last interval, normalised by F_d: (mean − F_d), std, (max − F_d), (min − F_d), (last − F_d) |
-| 5 | path progress (x_c − contact start)/(contact end − contact start), x_c from FK of the measured joints |
-| 6 | tool height above the CAD contact height [mm] (FK of measured joints vs CAD) |
+| 5 | distance since touchdown, min(x_c − contact start, 10 mm)/10 mm, x_c from FK of the measured joints (observation version 1: path progress) |
+| 6 | tool height above the CAD contact height [mm] (FK of measured joints vs CAD), minus its running mean over ~10 mm of travel (version 1: not high-passed) |
 | 7, 8 | CAD prior now: sin φ, κ·r (curvature × ball radius) |
 | 9–14 | CAD preview at +2, +5, +10 mm ahead: sin φ (9–11), κ·r (12–14) |
 | 15–18 | current action as applied (ε and the three multipliers, in [−1, 1]; 0 in mode "eps") |
 | 19, 20 | F_d / 15 N, Δx / 0.012 mm (the set-points, randomised in training) |
+| 21 | the part's print layer height / 0.3 mm (0: printed on its side); version 2 only |
 
 ## Rewards
 Per decision: ``force = −min(mean(((F_n − F_d)/(0.02 F_d))²), force_cost_cap)`` over the
@@ -59,7 +61,7 @@ from gymnasium import spaces
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS
 from .kernels.stats import interval_stats
-from .observation import OBS_DIM, build_observation
+from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .sim.cell import REALISMS, CellConfig, Phase, PolishingCell
 from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
@@ -135,6 +137,8 @@ class SurfTrackEnv(gym.Env):
             safety termination).
         approach_kp_scale: K_p multiplier during the approach and settling.
         initial_eps: ε before the first action (the paper's ε for its experiments is 0.12/0.15).
+        observation_version: 2 (default) or 1, the layout of obs[5] and obs[6]
+            (:mod:`surftrack_env.observation`; a saved model is evaluated with its own).
         render_mode: ``"human"`` (PyBullet GUI) or ``"rgb_array"``.
     """
 
@@ -160,6 +164,7 @@ class SurfTrackEnv(gym.Env):
         force_cost_cap: float = 100.0,
         approach_kp_scale: float = 0.5,
         initial_eps: float = 0.0,
+        observation_version: int = OBS_VERSION,
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
@@ -184,6 +189,11 @@ class SurfTrackEnv(gym.Env):
         _check_range("force_cost_cap", force_cost_cap, 1.0, 1e6)
         _check_range("approach_kp_scale", approach_kp_scale, 0.1, 1.0)
         _check_range("initial_eps", initial_eps, 0.0, 1.0)
+        try:
+            self._obs = ObservationBuilder(observation_version)
+        except ObservationError as exc:
+            raise EnvError(str(exc)) from exc
+        self.observation_version = self._obs.version
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise EnvError(f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}")
         self.profile_spec = profile
@@ -218,7 +228,7 @@ class SurfTrackEnv(gym.Env):
 
         n_act = 1 if action_mode == "eps" else 4
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), dtype=np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self._obs.dim,), dtype=np.float32)
         self._generator: ProfileGenerator | None = None
         self._fixed_profile: Profile | None = None
         if isinstance(profile, Profile):
@@ -378,6 +388,8 @@ class SurfTrackEnv(gym.Env):
         self._forces = np.zeros(self.decision_interval)
         self._forces[:] = self.cell.last_record.force_meas_n
         self._last_log = None
+        self._obs.ball_radius_mm = self.cell.ball_radius_mm
+        self._obs.reset()
         obs = self._observation()
         return obs, {
             "profile": profile.name,
@@ -462,7 +474,7 @@ class SurfTrackEnv(gym.Env):
         p_B = cell.measured_tool_position_B_m()
         o = cell.config.p_B_workpiece_m
         dx = cell.dx_mm if cell.phase is Phase.TRACK else self.dx_mm
-        return build_observation(
+        return self._obs(
             self._forces if forces is None else forces,
             (p_B[0] - o[0]) * 1e3,
             (p_B[2] - o[2]) * 1e3,
@@ -470,7 +482,6 @@ class SurfTrackEnv(gym.Env):
             self._action,
             self.force_d_n,
             dx,
-            cell.ball_radius_mm,
         )
 
     # ------------------------------------------------------------------ extras

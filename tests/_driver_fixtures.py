@@ -280,11 +280,12 @@ def write_dummy_policy(
     folder: Path,
     action: np.ndarray,
     *,
-    obs_dim: int = 21,
+    obs_dim: int | None = None,
     hidden: tuple[int, ...] = (64, 64),
     weight_scale: float = 0.01,
     decision_interval: int = 25,
     seed: int = 0,
+    observation_version: int = 2,
 ) -> Path:
     """Write ``policy.onnx`` + ``policy.json`` (schema ``surftrack-onnx-policy/1``): a tanh MLP
     (SB3's actor shape, ``hidden`` layers) whose output is ``action`` plus a small
@@ -293,6 +294,10 @@ def write_dummy_policy(
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
+    if obs_dim is None:  # the observation of the policy's version
+        from surftrack_env.observation import obs_dim as _dim
+
+        obs_dim = _dim(observation_version)
     rng = np.random.default_rng(seed)
     act = np.asarray(action, dtype=np.float32).reshape(-1)
     sizes = (obs_dim, *hidden)
@@ -360,7 +365,11 @@ def write_dummy_policy(
             "base_gains": {"kp": base.kp, "ki": base.ki, "kd": base.kd},
         },
         "env_kwargs": {"action_mode": "eps_gains", "decision_interval": decision_interval},
-        "tuner_env_kwargs": {"decision_interval": decision_interval, "initial_eps": 0.0},
+        "tuner_env_kwargs": {
+            "decision_interval": decision_interval,
+            "initial_eps": 0.0,
+            "observation_version": observation_version,
+        },
         "profile": {"name": "exp1", "sha256": "0" * 64},
         "source": {"model_sha256": "0" * 64, "export_command": "tests dummy"},
     }

@@ -286,6 +286,9 @@ def test_policy_gains_follow_the_env_conventions(tmp_path):
     g = src.decide(np.zeros(OBS_DIM, dtype=np.float32))
     assert g.eps == pytest.approx(0.12, abs=1e-4) and g.kp == pytest.approx(0.8 * 1.88, rel=1e-4)
     assert np.allclose(src.action, a, atol=1e-4)
+    assert src.observation_version == 2 and src.describe()["observation_version"] == 2
+    old = OnnxPolicy.load(write_dummy_policy(tmp_path / "v1", a, observation_version=1))
+    assert PolicyGains(old).observation_version == 1  # the driver builds what it was trained on
     with pytest.raises(DriverConfigError):
         PolicyGains(object())
 
@@ -359,10 +362,20 @@ def test_e2e_onnx_policy_decides_every_interval(profile, tmp_path):
 
     a = np.array([-0.6, 0.0, 0.0, 0.0])  # ≈ the paper's gains with ε 0.12
     policy = OnnxPolicy.load(write_dummy_policy(tmp_path, a, weight_scale=0.02))
+    seen: list[np.ndarray] = []
+
+    class _Recording:  # the policy, keeping every observation the driver built
+        tuning = policy.tuning
+        tuner_env_kwargs = policy.tuner_env_kwargs
+
+        def __call__(self, obs):
+            seen.append(np.array(obs))
+            return policy(obs)
+
     log_path = tmp_path / "drive.csv"
     profile3 = short_profile(3.0)
     with virtual_cell(profile3) as cell:
-        driver = make_driver(profile3, cell, PolicyGains(policy), log_path, settle_s=0.2)
+        driver = make_driver(profile3, cell, PolicyGains(_Recording()), log_path, settle_s=0.2)
         res = run_driver(driver)
         check_commands(cell, driver.limits)
     assert res.completed, (res.reason, res.detail)
@@ -379,6 +392,11 @@ def test_e2e_onnx_policy_decides_every_interval(profile, tmp_path):
     eps = {round(r["eps"], 3) for r, t in zip(rows, tuned, strict=True) if t}
     assert all(0.08 < e < 0.16 for e in eps)  # the policy's ε, within the declared limits
     assert abs(res.track["mean_n"] - 15.0) < 0.5
+    # observation version 2: obs[5] is the distance since touchdown over 10 mm (≤ 0.3 on this
+    # 3 mm track; version 1's path progress would reach 1), growing with the path
+    place = np.array([o[5] for o in seen])
+    assert len(seen) == len(decisions) and 0.15 < place[-1] <= 0.31
+    assert np.all(np.diff(place) > 0)
 
 
 # =============================================================================================

@@ -88,8 +88,8 @@ def test_episode_runs_to_truncation_with_a_complete_log(short_profile):
     track = log["phase"] == PHASES.index("track")
     assert log["force_meas_n"][track].mean() == pytest.approx(15.0, abs=0.15)
     assert log["phase"][-1] == 3  # lifted off: the log holds the whole run
-    # progress observation went from ~0 to ~1
-    assert 0.9 < obs[5] < 1.1
+    # the distance since touchdown saturated (10 mm of a 12 mm track)
+    assert obs[5] == pytest.approx(1.0)
     env.close()
 
 
@@ -170,6 +170,8 @@ def test_the_first_track_cycle_ran_as_the_approach_did(short_profile):
         ({"randomization": {"latency": (0, 1)}}, "latency"),
         ({"profile": "exp9"}, "exp9"),
         ({"render_mode": "video"}, "render_mode"),
+        ({"observation_version": 3}, "observation version 3"),
+        ({"observation_version": "2"}, "observation_version"),
     ],
 )
 def test_bad_arguments_name_the_parameter(kwargs, match):

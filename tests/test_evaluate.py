@@ -228,7 +228,9 @@ def test_sb3_run_folder_loads_and_normalises(tmp_path) -> None:
     run = _run_folder(tmp_path)
     obs_space, acts = _spaces()
     t = load_sb3_tuner(run, obs_space, acts)
-    assert t.action_mode == "eps" and t.env_kwargs == {"decision_interval": 25}
+    # a config recorded before observation versions existed is a version-1 model
+    assert t.action_mode == "eps"
+    assert t.env_kwargs == {"decision_interval": 25, "observation_version": 1}
     with (run / "vecnormalize.pkl").open("rb") as fh:
         vn = pickle.load(fh)
     obs = np.linspace(0, 3, 21).astype(np.float32)

@@ -24,6 +24,7 @@ from agents.rollout import make_env_kwargs, run_episode
 from agents.rows import TRACK_PHASE
 from agents.schedule import GainSchedule, ScheduleError, ScheduleTuner, reduce_to_grid, smooth
 from surftrack_env.controller import ControllerGains
+from surftrack_env.observation import OBS_DIM, OBS_VERSION
 from surftrack_env.profiles import SegmentBuilder
 from surftrack_env.tuning import TuningLimits
 from train.export import main as export_main
@@ -46,16 +47,24 @@ def profile_csv(tmp_path_factory) -> Path:
 
 
 def make_run(
-    folder: Path, algo: str = "ppo", mode: str = "eps_gains", normalize: bool = True
+    folder: Path,
+    algo: str = "ppo",
+    mode: str = "eps_gains",
+    normalize: bool = True,
+    legacy: bool = False,
 ) -> Path:
-    """A run folder (docs/interfaces.md) with an untrained model on the env's spaces."""
+    """A run folder (docs/interfaces.md) with an untrained model on the env's spaces; ``legacy``:
+    a version-1 observation and a config that predates observation versions (no key)."""
     import torch
     from stable_baselines3 import PPO, SAC, TD3
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     folder.mkdir(parents=True, exist_ok=True)
     kw = {"profile": "exp1", "action_mode": mode, "dx_mm": DX_MM, "decision_interval": 25}
-    env = gym.make("SurfTrack-v0", **kw)
+    env = gym.make("SurfTrack-v0", **kw, observation_version=1 if legacy else OBS_VERSION)
+    n_obs = env.observation_space.shape[0]
+    if not legacy:
+        kw["observation_version"] = OBS_VERSION
     small = {"net_arch": [16, 16]}
     if algo == "ppo":
         model = PPO("MlpPolicy", env, n_steps=16, batch_size=16, policy_kwargs=small, seed=0)
@@ -75,14 +84,14 @@ def make_run(
     if normalize:
         vn = VecNormalize(DummyVecEnv([lambda: env]), norm_obs=True, norm_reward=False)
         rng = np.random.default_rng(2)
-        vn.obs_rms.mean = rng.normal(0.0, 0.5, 21)
-        vn.obs_rms.var = rng.uniform(0.05, 3.0, 21)
+        vn.obs_rms.mean = rng.normal(0.0, 0.5, n_obs)
+        vn.obs_rms.var = rng.uniform(0.05, 3.0, n_obs)
         vn.save(str(folder / "vecnormalize.pkl"))
     cfg = {
         "algo": algo,
         "env_kwargs": kw,
         "normalize": normalize,
-        "observation_space": {"shape": [21], "dtype": "float32"},
+        "observation_space": {"shape": [n_obs], "dtype": "float32"},
         "action_space": {"shape": [1 if mode == "eps" else 4], "low": -1.0, "high": 1.0},
     }
     (folder / "config.yml").write_text(yaml.safe_dump(cfg))
@@ -121,7 +130,7 @@ def _torch_actions(m, obs: np.ndarray) -> np.ndarray:
 
 def _random_obs(m, n: int = 100) -> np.ndarray:
     rng = np.random.default_rng(3)
-    obs = rng.normal(0.0, 1.5, (n, 21))
+    obs = rng.normal(0.0, 1.5, (n, m.tuner.model.observation_space.shape[0]))
     vn = m.tuner.vecnormalize
     if vn is not None:  # around the statistics, with some beyond clip_obs
         obs = vn.obs_rms.mean + obs * np.sqrt(vn.obs_rms.var)
@@ -161,8 +170,8 @@ def test_onnx_sidecar_contents(exported: Path, ppo_run: Path):
     side = json.loads((exported / "policy.json").read_text())
     assert side["schema"] == "surftrack-onnx-policy/1"
     assert side["onnx"]["opset"] >= 17
-    assert side["observation"]["shape"] == [21] and side["action"]["shape"] == [4]
-    assert side["normalization"]["enabled"] and len(side["normalization"]["var"]) == 21
+    assert side["observation"]["shape"] == [OBS_DIM] and side["action"]["shape"] == [4]
+    assert side["normalization"]["enabled"] and len(side["normalization"]["var"]) == OBS_DIM
     assert side["tuning"]["base_gains"] == {"kp": 1.88, "ki": 0.06, "kd": 0.0022}
     assert side["source"]["model_sha256"] == load_model(ppo_run).model_sha256
     import onnx
@@ -186,10 +195,10 @@ def _write_side(tmp_path: Path, exported: Path, edit) -> Path:
         ("schema", lambda d: d.update(schema="surftrack-onnx-policy/0")),
         ("normalization.var", lambda d: d["normalization"].update(var=[1.0] * 20)),
         ("onnx.sha256", lambda d: d["onnx"].update(sha256="0" * 64)),
-        ("normalization.mean", lambda d: d["observation"].update(shape=[22])),
-        (  # the graph takes 21 values
+        ("normalization.mean", lambda d: d["observation"].update(shape=[23])),
+        (  # the graph takes 22 values
             "observation.shape",
-            lambda d: d.update(observation={"shape": [22]}, normalization={"enabled": False}),
+            lambda d: d.update(observation={"shape": [23]}, normalization={"enabled": False}),
         ),
         ("action.shape", lambda d: d["action"].update(shape=[1], low=[-1.0], high=[1.0])),
         ("tuning.limits", lambda d: d["tuning"].pop("limits")),
@@ -203,14 +212,40 @@ def test_onnx_sidecar_rejects_bad_input(tmp_path, exported, field, edit):
     assert ei.value.field == field
 
 
+def test_onnx_sidecar_carries_the_observation_version(tmp_path, exported, profile_csv):
+    side = json.loads((exported / "policy.json").read_text())
+    assert side["tuner_env_kwargs"]["observation_version"] == OBS_VERSION
+    # a run recorded before observation versions existed is a version-1 model: exported as one
+    legacy = make_run(tmp_path / "old" / "ppo_1", legacy=True)
+    out = tmp_path / "old_export"
+    rc = export_main([str(legacy), "--profile", str(profile_csv), "--out", str(out)])
+    assert rc == 0
+    old_side = json.loads((out / "policy.json").read_text())
+    assert old_side["tuner_env_kwargs"]["observation_version"] == 1
+    assert old_side["observation"]["shape"] == [21]
+    tuner = OnnxPolicyTuner.load(out / "policy.onnx")
+    assert tuner.env_kwargs["observation_version"] == 1 and tuner.observation_shape == (21,)
+    # a sidecar written before the key existed loads as version 1
+    d = tmp_path / "nokey"
+    d.mkdir()
+    old = _write_side(d, out, lambda d: d["tuner_env_kwargs"].pop("observation_version"))
+    assert OnnxPolicy.load(old).tuner_env_kwargs["observation_version"] == 1
+    future = _write_side(
+        tmp_path, exported, lambda d: d["tuner_env_kwargs"].update(observation_version=9)
+    )
+    with pytest.raises(OnnxPolicyError, match="9") as ei:
+        OnnxPolicy.load(future)
+    assert ei.value.field == "tuner_env_kwargs.observation_version"
+
+
 def test_onnx_tuner_checks_env(exported: Path):
     tuner = OnnxPolicyTuner.load(exported / "policy.onnx")
     assert tuner.action_mode == "eps_gains" and "tuning_limits" in tuner.env_kwargs
     env = gym.make("SurfTrack-v0", profile="exp1", action_mode="eps")
     with pytest.raises(OnnxPolicyError, match="action_mode='eps_gains'"):
         tuner.reset(env.unwrapped)
-    with pytest.raises(OnnxPolicyError, match=r"\(21,\)"):
-        tuner.policy.predict(np.zeros(20, np.float32))
+    with pytest.raises(OnnxPolicyError, match=r"\(22,\)"):
+        tuner.policy.predict(np.zeros(21, np.float32))
 
 
 def test_onnx_policy_does_not_import_torch(exported: Path):
@@ -218,7 +253,7 @@ def test_onnx_policy_does_not_import_torch(exported: Path):
         "import sys, numpy as np\n"
         "from agents.onnx_policy import OnnxPolicy, OnnxPolicyTuner\n"
         f"p = OnnxPolicy.load({str(exported / 'policy.onnx')!r})\n"
-        "a, g = p(np.zeros(21, np.float32))\n"
+        "a, g = p(np.zeros(22, np.float32))\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'stable_baselines3')]\n"
         "assert not bad, bad\n"
         "print('ok', a.shape)\n"

@@ -208,7 +208,7 @@ def test_the_newest_model_when_there_is_no_best(base_run: Path, tmp_path: Path) 
 
 
 def _wrong_space_run(base_run: Path, where: Path) -> Path:
-    """A run folder whose model observes 20 floats (SurfTrack-v0 gives 21)."""
+    """A run folder whose model observes 20 floats (SurfTrack-v0 gives 22)."""
     where.mkdir()
     obs = spaces.Box(-np.inf, np.inf, (20,), np.float32)
     act = spaces.Box(-1.0, 1.0, (4,), np.float32)

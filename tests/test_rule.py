@@ -55,8 +55,26 @@ def obs_with(kappa_r: float = 0.0, ahead: tuple = (0.0, 0.0, 0.0), noise: float 
     if noise:
         rng = np.random.default_rng(0)
         o[:7] = rng.normal(0, noise, 7)
-        o[15:] = rng.normal(0, noise, 6)
+        o[15:21] = rng.normal(0, noise, 6)
     return o
+
+
+def test_a_rule_may_read_the_print_layer_height():
+    r = make_rule(
+        features=("layer_height",),
+        outputs={
+            "eps": OutputLaw(0.55, (-0.5,)),
+            **{k: OutputLaw(1.0, (0.0,)) for k in ("kp_scale", "ki_scale", "kd_scale")},
+        },
+    )
+    side, layered = obs_with(), obs_with()
+    layered[21] = 0.2 / 0.3  # a 0.2 mm layer
+    assert r.values(side)[0] == pytest.approx(0.55)
+    assert r.values(layered)[0] == pytest.approx(0.55 - 0.5 * 0.2 / 0.3)
+    with pytest.raises(RuleError, match="observation version 2"):
+        r.values(side[:21])  # a version-1 observation has no layer height
+    with pytest.raises(RuleError, match="SurfTrack observation"):
+        r.values(side[:20])
 
 
 def test_rule_follows_its_formula_and_only_the_cad_features():

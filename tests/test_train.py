@@ -26,6 +26,7 @@ from agents.training import (
     find_checkpoint,
     train,
 )
+from surftrack_env.observation import OBS_DIM, OBS_VERSION
 from surftrack_env.util import ConfigValueError, parse_key_values, parse_value
 from train.train import main
 
@@ -105,7 +106,9 @@ def test_train_writes_the_run_folder_contract(short_csv: Path, tmp_path: Path) -
     assert env_kwargs["profile"] == str(short_csv) and env_kwargs["randomize"] is False
     assert env_kwargs["action_mode"] == "eps_gains"
     assert {"decision_interval", "tuning_limits", "initial_eps"} <= set(env_kwargs)
-    assert cfg["observation_space"] == {"shape": [21], "dtype": "float32"}
+    # the observation layout the model learned is recorded, so it is evaluated with it
+    assert env_kwargs["observation_version"] == OBS_VERSION
+    assert cfg["observation_space"] == {"shape": [OBS_DIM], "dtype": "float32"}
     assert cfg["action_space"] == {
         "shape": [4],
         "dtype": "float32",

@@ -189,12 +189,14 @@ def _gain_source(
             policy = OnnxPolicy.load(args.onnx)
         except ValueError as exc:
             raise UsageError(f"policy {args.onnx}: {exc}") from exc
-        from ..observation import OBS_DIM
+        from ..observation import obs_dim
 
-        if policy.obs_shape != (OBS_DIM,):
+        version = policy.tuner_env_kwargs["observation_version"]
+        if policy.obs_shape != (obs_dim(version),):
             raise UsageError(
                 f"policy {args.onnx} takes observations of shape {policy.obs_shape}; the driver "
-                f"builds ({OBS_DIM},) (surftrack_env.observation)"
+                f"builds ({obs_dim(version)},) for its observation version {version} "
+                "(surftrack_env.observation)"
             )
         return (
             PolicyGains(policy, decision_interval=args.decision_interval, name=f"onnx:{args.onnx}"),

@@ -6,7 +6,8 @@ The driver (:mod:`.loop`) asks its :class:`GainSource` for
 * :meth:`~GainSource.per_cycle` gains every cycle (a schedule looks them up at the controller's
   x_d [mm]; ``None`` = keep the current ones),
 * and, every :attr:`~GainSource.decision_interval` track cycles, a :meth:`~GainSource.decide` on
-  the observation built by :func:`surftrack_env.observation.build_observation` — exactly as
+  the observation built by :class:`surftrack_env.observation.ObservationBuilder` (of the
+  source's :attr:`~GainSource.observation_version`) — exactly as
   ``SurfTrack-v0`` does (first decision when the approach has settled, on a force window filled
   with the last approach force; then one per interval of track cycles).
 
@@ -27,6 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..controller import ControllerGains
+from ..observation import OBS_VERSION, ObservationError, check_observation_version
 from .errors import DriverConfigError
 
 __all__ = ["FixedGains", "GainSource", "PolicyGains", "ScheduleGains"]
@@ -40,10 +42,13 @@ class GainSource:
         decision_interval: track cycles per :meth:`decide` (``None`` = never).
         action: the tuner action currently applied, in [−1, 1] (for the observation); an empty
             array for sources without actions.
+        observation_version: the observation layout :meth:`decide` expects
+            (:mod:`surftrack_env.observation`).
     """
 
     name: str = "gains"
     decision_interval: int | None = None
+    observation_version: int = OBS_VERSION
 
     def __init__(self) -> None:
         self.action = np.zeros(0)
@@ -149,6 +154,12 @@ class PolicyGains(GainSource):
         eps0 = initial_eps if initial_eps is not None else env_kwargs.get("initial_eps", 0.0)
         if not (isinstance(eps0, int | float) and math.isfinite(eps0) and 0.0 <= eps0 <= 1.0):
             raise DriverConfigError(f"initial_eps must be in [0, 1], got {eps0!r}")
+        try:
+            self.observation_version = check_observation_version(
+                env_kwargs.get("observation_version", OBS_VERSION)
+            )
+        except ObservationError as exc:
+            raise DriverConfigError(f"policy {getattr(policy, 'path', '?')}: {exc}") from exc
         self.policy = policy
         self.tuning = policy.tuning
         self.decision_interval = di
@@ -173,4 +184,5 @@ class PolicyGains(GainSource):
             **super().describe(),
             "action_mode": self.tuning.mode,
             "initial_action": self.action.tolist(),
+            "observation_version": self.observation_version,
         }

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..controller import ControllerConfig, ControllerError, CycleResult, PriorVelocityController
 from ..episode import PHASES, ApproachTimeoutError, EpisodeSequencer, Phase
-from ..observation import build_observation
+from ..observation import OBS_VERSION, ObservationBuilder
 from ..profiles import Profile
 from .config import DriveConfig
 from .errors import (
@@ -175,6 +175,10 @@ class CycleStages:
         self._t_in = 0.0
         interval = gains.decision_interval
         self._window = np.empty(interval or 0)  # the tuner's force window (track cycles)
+        # the observation of the version the gain source's policy was trained with
+        self._obs = ObservationBuilder(
+            getattr(gains, "observation_version", OBS_VERSION), cfg.ball_radius_mm
+        )
         self._n_window = 0
         self._track_cycles = 0
         # F_n of the cycles labelled TRACK outside the trim windows (the run's statistics)
@@ -460,16 +464,7 @@ class CycleStages:
     def _observation(self, q_meas: np.ndarray, forces: np.ndarray) -> np.ndarray:
         cfg = self.config
         x, _, z = self.monitor.tool_position_mm(q_meas)
-        return build_observation(
-            forces,
-            x,
-            z,
-            self.profile,
-            self.gains.action,
-            cfg.force_d_n,
-            cfg.dx_mm,
-            cfg.ball_radius_mm,
-        )
+        return self._obs(forces, x, z, self.profile, self.gains.action, cfg.force_d_n, cfg.dx_mm)
 
     # ------------------------------------------------------------------ results
 
