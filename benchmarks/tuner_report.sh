@@ -19,7 +19,7 @@ done
 step rule
 [ -f "$OUT/rule/rule.json" ] ||
   $PY train/optimize_rule.py --profiles 6 --test-profiles 4 --budget 60 --popsize 10 --jobs 2 \
-    --no-progress --out "$OUT/rule"
+    --features abs_kappa,abs_kappa_ahead,layer_height --no-progress --out "$OUT/rule"
 SCHED=()
 for pb in exp1=80 exp2=300 heldout:4=60 heldout:6=60 heldout:11=60 heldout:0=60 heldout:2=60 heldout:17=60; do
   p=${pb%=*} b=${pb#*=} o="$OUT/cma_${pb%=*}"; o=${o/:/_}
@@ -29,8 +29,8 @@ for pb in exp1=80 exp2=300 heldout:4=60 heldout:6=60 heldout:11=60 heldout:0=60 
       --seeds 2 --test-seeds 3 --start-grid 0.2,0.3,0.4,0.5,0.6 --jobs 2 --no-progress --out "$o"
   SCHED+=(--schedule "$o/schedule.json")
 done
-step "export seed 1, fine-tune it on exp2"
-B="$OUT/train_s1/ppo_1" FT="$OUT/train_s1/ppo_1_ft_exp2"
+step "export seed 0 (the main job's), fine-tune it on exp2"
+B="$OUT/train_s0/ppo_1" FT="$OUT/train_s0/ppo_1_ft_exp2"
 [ -f "$B/export/schedule_exp1.json" ] || $PY train/export.py "$B" --profile exp1 --best --no-onnx
 [ -f "$B/export/schedule_exp2.json" ] || $PY train/export.py "$B" --profile exp2 --best --no-onnx
 [ -d "$FT" ] || $PY train/train.py --finetune "$B" --profile exp2
@@ -41,6 +41,6 @@ step evaluate
     --rule "$OUT/rule/rule.json" "${SCHED[@]}" \
     --schedule "$B/export/schedule_exp1.json" --schedule "$B/export/schedule_exp2.json" \
     --schedule "$FT/export/schedule_exp2.json" \
-    --model "$OUT/train_s0/ppo_1" --model "$B" --model "$OUT/train_s2/ppo_1" --model "$FT" \
+    --model "$B" --model "$OUT/train_s1/ppo_1" --model "$OUT/train_s2/ppo_1" --model "$FT" \
     --load-best --seeds 3 --seed-offset 1000 --jobs 2 --no-progress --out "$OUT/eval"
 step "done: $OUT/eval/report.md"

@@ -28,12 +28,16 @@ layout of models trained before versions existed) — only what the real cell ha
 | 21 | the part's print layer height / 0.3 mm (0: printed on its side); version 2 only |
 
 ## Rewards
-Per decision: ``force = −min(mean(((F_n − F_d)/(0.02 F_d))²), force_cost_cap)`` over the
-interval's control cycles (measured normal force; a 2 % error costs 1, capped at
-``force_cost_cap`` = 100, a 20 % RMS error), ``smooth = −smooth_weight · ‖a − a_prev‖²`` (gain
-chatter is hard on a real robot), and on a safety termination ``termination = −(termination_penalty
-+ force_cost_cap × decisions left to the profile end)``: ending an episode early is never cheaper
-than finishing it at the worst force cost. Each term is in ``info["reward_terms"]``.
+Per decision, with c = min(mean(((F_n − F_d)/(0.02 F_d))²), force_cost_cap) over the interval's
+control cycles (measured normal force; a 2 % RMS error gives c = 1, capped at ``force_cost_cap`` =
+100, a 20 % RMS error): ``force = −c`` (``force_cost="squared"``, the default) or ``force = −ln
+max(c, 10⁻³)`` (``force_cost="log"``: a 10 % lower force variance is worth the same on a clean part
+as on a rough one, as in the evaluation's geometric-mean ratio; summed over an episode it is the log
+of the geometric mean of the intervals' mean squared error). ``smooth = −smooth_weight · ‖a −
+a_prev‖²`` (gain chatter is hard on a real robot), and on a safety termination ``termination =
+−(termination_penalty + the largest force cost × decisions left to the profile end)``: ending an
+episode early is never cheaper than finishing it at the worst force cost. Each term is in
+``info["reward_terms"]``.
 
 ## Episode End
 Reset runs the approach (touchdown and settling, no agent action) with conservative gains
@@ -50,6 +54,7 @@ out-of-range values raise :class:`EnvError` naming the parameter).
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, ClassVar
@@ -82,6 +87,13 @@ DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
     "force_d_n": (6.0, 15.0),  # the paper's two set-points span this
     "dx_mm": (0.008, 0.016),  # 0.8–1.6 mm/s feed
 }
+
+
+#: Force costs of the reward (module docstring, Rewards).
+FORCE_COSTS = ("squared", "log")
+#: ``force_cost="log"``: the cost is floored here (a 0.06 % RMS force error, below the sensor's
+#: noise), so a decision of a perfectly steady force stays finite.
+LOG_COST_FLOOR = 1e-3
 
 
 class EnvError(ValueError):
@@ -133,6 +145,8 @@ class SurfTrackEnv(gym.Env):
         contact_loss_s: safety termination when the true contact is lost this long.
         smooth_weight: weight of the action-change penalty.
         termination_penalty: fixed part of the reward subtracted on a safety termination.
+        force_cost: ``"squared"`` (the interval's mean squared force error, in units of a 2 %
+            error) or ``"log"`` (its natural log); see Rewards in the module docstring.
         force_cost_cap: largest force cost of one decision (also charged per decision left on a
             safety termination).
         approach_kp_scale: K_p multiplier during the approach and settling.
@@ -161,6 +175,7 @@ class SurfTrackEnv(gym.Env):
         contact_loss_s: float = 0.3,
         smooth_weight: float = 0.05,
         termination_penalty: float = 200.0,
+        force_cost: str = "squared",
         force_cost_cap: float = 100.0,
         approach_kp_scale: float = 0.5,
         initial_eps: float = 0.0,
@@ -187,6 +202,9 @@ class SurfTrackEnv(gym.Env):
         _check_range("smooth_weight", smooth_weight, 0.0, 100.0)
         _check_range("termination_penalty", termination_penalty, 0.0, 1e6)
         _check_range("force_cost_cap", force_cost_cap, 1.0, 1e6)
+        if force_cost not in FORCE_COSTS:
+            raise EnvError(f"force_cost must be one of {FORCE_COSTS}, got {force_cost!r}")
+        self.force_cost = force_cost
         _check_range("approach_kp_scale", approach_kp_scale, 0.1, 1.0)
         _check_range("initial_eps", initial_eps, 0.0, 1.0)
         try:
@@ -440,7 +458,10 @@ class SurfTrackEnv(gym.Env):
         fw = forces[:n] if n else forces[:1]
         f_mean, f_var, _, _, _, msd = interval_stats(fw, fd)
         cap = self.force_cost_cap
-        r_force = -min(msd / (0.02 * fd) ** 2, cap) if n else 0.0
+        cost = min(msd / (0.02 * fd) ** 2, cap)
+        if self.force_cost == "log":
+            cost, cap = math.log(max(cost, LOG_COST_FLOOR)), math.log(cap)
+        r_force = -cost if n else 0.0
         da = a - self._action
         r_smooth = -self.smooth_weight * float(da @ da)
         r_term = 0.0

@@ -171,12 +171,27 @@ def test_the_first_track_cycle_ran_as_the_approach_did(short_profile):
         ({"profile": "exp9"}, "exp9"),
         ({"render_mode": "video"}, "render_mode"),
         ({"observation_version": 3}, "observation version 3"),
+        ({"force_cost": "abs"}, "force_cost"),
         ({"observation_version": "2"}, "observation_version"),
     ],
 )
 def test_bad_arguments_name_the_parameter(kwargs, match):
     with pytest.raises((EnvError, TypeError), match=match):
         SurfTrackEnv(**kwargs)
+
+
+def test_the_log_force_cost_is_the_log_of_the_squared_one(short_profile):
+    terms = {}
+    for cost in ("squared", "log"):
+        env = SurfTrackEnv(profile=short_profile, action_mode="eps", force_cost=cost)
+        env.reset(seed=3)
+        terms[cost] = [env.step(np.array([0.2], np.float32))[4]["reward_terms"] for _ in range(8)]
+        env.close()
+    sq = np.array([t["force"] for t in terms["squared"]])
+    lg = np.array([t["force"] for t in terms["log"]])
+    assert np.all(sq < 0)  # the same physics: the same intervals, costed two ways
+    np.testing.assert_allclose(lg, -np.log(np.maximum(-sq, 1e-3)), rtol=1e-9)
+    assert [t["smooth"] for t in terms["log"]] == [t["smooth"] for t in terms["squared"]]
 
 
 def test_bad_actions_are_refused(short_profile):
