@@ -5,8 +5,11 @@ Steps, each through the project's own command line so the job is exactly what a 
 1. ``train/train.py --algo ppo`` with the embedded defaults (train/hyperparams/ppo.yml: generator
    profiles, domain randomisation, 2 envs) into ``<out>/train/ppo_<n>``;
 2. ``train/evaluate.py`` of the best model (chosen on the validation profiles) against the fixed-ε
-   baselines with the paper's gains and the best fixed ε of a grid, on exp1, exp2 and the held-out
-   set, into ``<out>/eval``;
+   baselines with the paper's gains, the best fixed ε of a grid per profile (oracle), and the
+   committed references of ``assets/references`` (the curvature rule and per-part CMA-ES
+   schedules, optimised once by the commands in its README), on exp1, exp2 and the held-out set,
+   into ``<out>/eval`` (the fixed ε chosen on the validation set, 84 more episodes, is in the
+   consolidated report of docs/training.md: it would take the job past 30 min);
 3. ``train/export.py``: gain schedules for exp1 and exp2 and the ONNX policy, into
    ``<out>/export``; then an evaluation of the exported schedules beside the policy they came from.
 
@@ -25,6 +28,20 @@ from pathlib import Path
 
 log = logging.getLogger("surftrack.main_job")
 HERE = Path(__file__).resolve().parent
+REFERENCES = HERE.parent / "assets" / "references"
+
+
+def _reference_args(folder: str) -> list[str]:
+    """evaluate.py options for the references in ``folder`` (the rule and the schedules)."""
+    if not folder:
+        return []
+    ref = Path(folder)
+    if not ref.is_dir():
+        raise SystemExit(f"--references {folder}: no such folder")
+    out = ["--rule", str(ref / "rule.json")] if (ref / "rule.json").is_file() else []
+    for sched in sorted(ref.glob("schedule_*.json")):
+        out += ["--schedule", str(sched)]
+    return out
 
 
 def _run(cmd: list[str]) -> None:
@@ -48,6 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=1, help="evaluation seeds per profile")
     ap.add_argument("--grid", default="0:0.6:0.1", help="ε grid for the best fixed ε")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument(
+        "--references",
+        default=str(REFERENCES),
+        help="folder of the reference rule (rule.json) and schedules (schedule_*.json) to "
+        "evaluate beside the tuner; '' for none (default: assets/references)",
+    )
     ap.add_argument("--skip-train", metavar="RUN", help="use this finished run folder")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
@@ -87,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             "0,0.12,0.15,0.5",
             "--grid",
             a.grid,
+            *_reference_args(a.references),
             "--model",
             str(run),
             *best,
