@@ -4,6 +4,7 @@ job evaluates every one of them."""
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import pytest
@@ -22,9 +23,11 @@ def test_the_references_exist():
 
 
 @pytest.mark.parametrize("path", SCHEDULES, ids=lambda p: p.stem)
-def test_each_schedule_is_for_the_part_it_is_named_after(path: Path):
+def test_each_schedule_is_for_the_part_it_is_named_after(path: Path, caplog):
     part = path.stem.removeprefix("schedule_")
-    sched = GainSchedule.load(path, profile=part)  # refuses another part's checksum
+    with caplog.at_level(logging.WARNING):
+        sched = GainSchedule.load(path, profile=part)  # refuses another part's checksum
+    assert not caplog.records  # its CSV copy is beside it and agrees
     assert sched.profile_name == part
     src = json.loads(path.read_text())["source"]
     assert src["method"] == "cma-es" and "optimize_schedule.py" in src["export_command"]
@@ -39,11 +42,17 @@ def test_the_rule_was_optimised_on_training_parts_only():
     assert "optimize_rule.py" in src["command"]
 
 
+def _schedules_given(args: list[str]) -> list[Path]:
+    return [Path(args[i + 1]) for i, a in enumerate(args) if a == "--schedule"]
+
+
 def test_the_main_job_evaluates_every_reference(tmp_path):
-    args = _reference_args(str(REFERENCES))
+    args = _reference_args(str(REFERENCES), "exp1,exp2,heldout")
     assert args[args.index("--rule") + 1] == str(REFERENCES / "rule.json")
-    given = [Path(args[i + 1]) for i, a in enumerate(args) if a == "--schedule"]
-    assert given == SCHEDULES
-    assert _reference_args("") == [] and _reference_args(str(tmp_path)) == []
+    assert _schedules_given(args) == SCHEDULES
+    # a schedule only where its part is evaluated (evaluate.py refuses it elsewhere)
+    only = _reference_args(str(REFERENCES), "heldout,exp2")
+    assert _schedules_given(only) == [REFERENCES / "schedule_exp2.json"] and "--rule" in only
+    assert _reference_args("", "exp1") == [] and _reference_args(str(tmp_path), "exp1") == []
     with pytest.raises(SystemExit, match="no such folder"):
-        _reference_args(str(tmp_path / "missing"))
+        _reference_args(str(tmp_path / "missing"), "exp1")

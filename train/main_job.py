@@ -31,16 +31,20 @@ HERE = Path(__file__).resolve().parent
 REFERENCES = HERE.parent / "assets" / "references"
 
 
-def _reference_args(folder: str) -> list[str]:
-    """evaluate.py options for the references in ``folder`` (the rule and the schedules)."""
+def _reference_args(folder: str, profiles: str) -> list[str]:
+    """evaluate.py options for the references in ``folder``: the rule, and each
+    ``schedule_<part>.json`` whose part is among the comma-separated ``profiles`` (a schedule runs
+    only on its own part)."""
     if not folder:
         return []
     ref = Path(folder)
     if not ref.is_dir():
         raise SystemExit(f"--references {folder}: no such folder")
     out = ["--rule", str(ref / "rule.json")] if (ref / "rule.json").is_file() else []
+    wanted = {p.strip() for p in profiles.split(",")}
     for sched in sorted(ref.glob("schedule_*.json")):
-        out += ["--schedule", str(sched)]
+        if sched.stem.removeprefix("schedule_") in wanted:
+            out += ["--schedule", str(sched)]
     return out
 
 
@@ -110,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             "0,0.12,0.15,0.5",
             "--grid",
             a.grid,
-            *_reference_args(a.references),
+            *_reference_args(a.references, a.profiles),
             "--model",
             str(run),
             *best,
