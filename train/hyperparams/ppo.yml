@@ -2,8 +2,8 @@
 # train/train.py and by `python -m rl_zoo3.train --algo ppo --env SurfTrack-v0 -conf <this file>`.
 # Numbers in exponent notation need a dot or !!float for plain PyYAML (zoo): 0.0003, not 3e-4.
 SurfTrack-v0:
-  # ≈ 7 min wall with 2 envs on 2 CPU cores (≈ 290 decisions/s + 5 evaluations), the whole
-  # main job (make run) ≈ 13 min; see docs/training.md.
+  # ≈ 17 min wall with 2 envs on 2 CPU cores on the as-printed cell (≈ 100 decisions/s + 5
+  # evaluations), the whole main job (make run) ≈ 27 min; see docs/training.md.
   n_timesteps: 100000
   policy: MlpPolicy
   n_envs: 2
