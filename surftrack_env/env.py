@@ -151,7 +151,8 @@ class SurfTrackEnv(gym.Env):
             safety termination).
         approach_kp_scale: K_p multiplier during the approach and settling.
         initial_eps: ε before the first action (the paper's ε for its experiments is 0.12/0.15).
-        observation_version: 2 (default) or 1, the layout of obs[5] and obs[6]
+        observation_version: 2 (default: 22 floats, with the layer height) or 1 (21 floats,
+            obs[5] the path progress; models trained before versions existed)
             (:mod:`surftrack_env.observation`; a saved model is evaluated with its own).
         render_mode: ``"human"`` (PyBullet GUI) or ``"rgb_array"``.
     """
