@@ -36,7 +36,11 @@ from typing import Any
 import numpy as np
 
 from surftrack_env.controller import ControllerGains
-from surftrack_env.observation import LEGACY_OBS_VERSION, OBS_VERSIONS
+from surftrack_env.observation import (
+    LEGACY_OBS_VERSION,
+    ObservationError,
+    check_observation_version,
+)
 from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
 from surftrack_env.util import json_field, read_json, sha256_file
 
@@ -205,13 +209,10 @@ def parse_sidecar(doc: Any) -> dict[str, Any]:
         )
     tuner_kw = _get(doc, "tuner_env_kwargs", dict, "")
     # a sidecar written before observation versions existed is a version-1 policy
-    version = tuner_kw.setdefault("observation_version", LEGACY_OBS_VERSION)
-    if version not in OBS_VERSIONS or isinstance(version, bool):
-        raise OnnxPolicyError(
-            "tuner_env_kwargs.observation_version",
-            f"{version!r} is not one this build computes ({OBS_VERSIONS}); the policy needs the "
-            "surftrack version that exported it",
-        )
+    try:
+        check_observation_version(tuner_kw.setdefault("observation_version", LEGACY_OBS_VERSION))
+    except ObservationError as exc:
+        raise OnnxPolicyError("tuner_env_kwargs.observation_version", str(exc)) from None
     for k in ("profile", "action_mode"):
         if k in tuner_kw:
             raise OnnxPolicyError(
