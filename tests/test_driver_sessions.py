@@ -167,10 +167,11 @@ def test_sensor_stop_and_finite_count(ft_server, ft):
 def test_sensor_read_latest_drains_to_the_newest(ft_server, ft):
     assert ft.read_latest() is None
     ft.start_streaming()
-    ft.read()
-    time.sleep(0.03)  # ~15 records pile up
+    first = ft.read()
+    sent = ft_server.counters["datagrams_sent"]
+    assert _wait_until(lambda: ft_server.counters["datagrams_sent"] >= sent + 5)  # a backlog
     latest = ft.read_latest()
-    assert ft.stats.datagrams >= 5
+    assert ft.stats.datagrams >= 5 and latest.rdt_sequence >= first.rdt_sequence + 5
     assert latest.rdt_sequence == ft.stats.accepted  # the newest, no backlog left
     assert ft.read_latest(max_age_s=1.0).rdt_sequence >= latest.rdt_sequence
 
@@ -416,13 +417,13 @@ def test_robot_fault_reply_stall_times_out_and_closes_the_link(rserver, robot):
 
 def test_robot_point_sent_without_waiting_is_acknowledged_by_the_next_call(rserver, robot):
     """``send_joint_target_nowait`` returns once the point is sent, before the controller's
-    answer (here 30 ms late); the next motion call collects it (one point in flight at most),
+    answer (here 0.3 s late); the next motion call collects it (one point in flight at most),
     and a FAILURE to it is raised there with its sequence."""
-    rserver.faults = RobotFaults(reply_delay_s=0.03)
-    with _link(rserver, timeout_s=0.2) as lk:
+    rserver.faults = RobotFaults(reply_delay_s=0.3)
+    with _link(rserver, timeout_s=1.0) as lk:
         t0 = time.monotonic()
         assert lk.send_joint_target_nowait(np.zeros(6), 0.5, 0.01) == 0
-        assert time.monotonic() - t0 < 0.02  # not the 30 ms round trip
+        assert time.monotonic() - t0 < 0.2  # not the 0.3 s round trip
         assert lk.send_joint_target_nowait(np.full(6, 0.01), 0.5, 0.01) == 1  # collects 0
         lk.collect_reply()  # collects 1
         lk.collect_reply()  # none outstanding: no-op
@@ -444,7 +445,7 @@ def test_robot_point_sent_without_waiting_times_out_at_the_next_call(rserver):
         t0 = time.monotonic()
         with pytest.raises(RobotTimeout, match="no reply to JOINT_TRAJ_PT 0"):
             lk.send_joint_target_nowait(np.zeros(6), 0.5, 0.01)
-        assert time.monotonic() - t0 < 0.2 and not lk.connected
+        assert time.monotonic() - t0 < 0.4 and not lk.connected  # not the 0.5 s reply
 
 
 def test_robot_stop_goes_out_after_a_refused_outstanding_point(rserver, robot):

@@ -17,7 +17,7 @@ from _driver_fixtures import short_profile, virtual_cell
 
 from surftrack_env.controller import ControllerGains
 from surftrack_env.devices import KinematicRobot, NetFTServer, SimpleMessageServer
-from surftrack_env.devices.val3 import PointRecord
+from surftrack_env.devices.val3 import MotionPacing, PointRecord
 from surftrack_env.driver import simple_message as sm
 from surftrack_env.driver.errors import DriverConfigError, RobotReplyError
 from surftrack_env.driver.robot_client import SimpleMessageRobotLink
@@ -112,8 +112,41 @@ def test_netft_server_external_clock_and_source_filtering():
         internal.publish()
 
 
-def test_motion_queue_runs_a_10ms_stream_without_lag():
-    """Points of 10 ms sent every 10 ms: with blending the queue never builds up."""
+def _paced_stream(arrivals_s: list[float], duration_s: float, blend: float):
+    """Start times of points arriving at ``arrivals_s`` under the server's pacing rule, and the
+    queue length each arrival leaves (points arrived and not started yet, itself included)."""
+    pacing = MotionPacing(blend)
+    starts = []
+    for received in arrivals_s:
+        starts.append(pacing.start_s(received))
+        pacing.executed(starts[-1], duration_s)
+    queued = [sum(s > a + 1e-9 for s in starts[: i + 1]) for i, a in enumerate(arrivals_s)]
+    return np.array(starts), queued
+
+
+def test_motion_pacing_drains_a_late_senders_burst_with_blending():
+    """Points of 10 ms sent every 10 ms; the sender stalls 50 ms once and sends the six points it
+    owes at once. Blending (0.5) drains that backlog within a dozen points; without it the 50 ms
+    lag (five queued points) stays to the end of the stream."""
+    arrivals = [0.01 * i for i in range(150)]
+    arrivals[45:51] = [arrivals[50]] * 6  # the stall: 45…50 arrive together
+    starts, queued = _paced_stream(arrivals, 0.01, blend=0.5)
+    lag = starts - np.array(arrivals)
+    assert max(queued) == 5 and queued[-1] == 0  # the burst's first point starts at once
+    assert lag[:45] == pytest.approx(0.0) and lag[50] == pytest.approx(0.025)  # 5 · 5 ms
+    assert lag[60:] == pytest.approx(0.0, abs=1e-12)  # drained, the stream on time again
+    starts0, queued0 = _paced_stream(arrivals, 0.01, blend=0.0)
+    assert starts0[-1] - arrivals[-1] == pytest.approx(0.05) and queued0[-1] == 5  # lags on
+    assert np.diff(starts0[50:]) == pytest.approx(0.01)  # on the grid of the late burst
+    pacing = MotionPacing(0.5, free_at_s=3.0)
+    pacing.rest()  # a stop: the next point starts when it arrives
+    assert pacing.start_s(1.0) == 1.0
+
+
+def test_motion_queue_executes_a_10ms_stream_in_order():
+    """Points of 10 ms sent every 10 ms over the wire: each one is answered, executed in the
+    order sent and recorded; an out-of-range point is refused and recorded too. (How fast the
+    queue drains is checked on the pacing rule above, not against this machine's clock.)"""
     robot = KinematicRobot()
     with (
         SimpleMessageServer(robot=robot, blend_fraction=0.5, lifetime_s=10) as srv,
@@ -122,16 +155,15 @@ def test_motion_queue_runs_a_10ms_stream_without_lag():
         ) as link,
     ):
         t0 = time.perf_counter()
-        worst = 0
         for i in range(150):
             while time.perf_counter() < t0 + i * 0.01:
                 time.sleep(0.0005)
             link.send_joint_target(np.full(6, 1e-4 * i), 0.5, 0.01)
-            worst = max(worst, srv.queue_length)
         assert _wait_until(lambda: srv.counters["executed"] == 150)
-        assert worst <= 3  # a late sender may burst; the queue drains instead of lagging
+        assert srv.queue_length == 0
         assert len(srv.points_received) == 150
         assert [p.sequence for p in srv.points_received] == list(range(150))
+        assert robot.commands[-1][0] == pytest.approx(np.full(6, 1e-4 * 149))
         with pytest.raises(RobotReplyError):
             link.send_joint_target(np.full(6, 9.0), 0.5, 0.01)  # out of range: FAILURE
         assert srv.points_received[-1].joints_rad[0] == pytest.approx(9.0)  # recorded too

@@ -255,6 +255,38 @@ class _QueuedPoint:
     received_s: float  # time.monotonic() when it was queued
 
 
+@dataclass(slots=True)
+class MotionPacing:
+    """When the motion queue starts each point: the rule of :class:`SimpleMessageServer`'s
+    "Execution timing", kept apart from the threads so that it can be checked on any arrival
+    times (times are ``time.monotonic()`` seconds).
+
+    Point n starts at max(its arrival, start(n−1) + (1 − ``blend_fraction``)·d(n−1)). With a
+    fraction > 0, a point that waited behind a burst starts earlier than the previous one's end,
+    so a late sender's backlog drains at (1 − fraction) of the stream's period; with 0 it waits
+    the whole previous duration and the backlog stays for the rest of the stream.
+
+    Attributes:
+        blend_fraction: in [0, 1), how early a point hands over to the next one.
+        free_at_s: earliest start of the next point [s] (−inf: the arm is at rest).
+    """
+
+    blend_fraction: float
+    free_at_s: float = -math.inf
+
+    def start_s(self, received_s: float) -> float:
+        """Start time [s] of the next point, which arrived at ``received_s``."""
+        return max(self.free_at_s, received_s)
+
+    def executed(self, start_s: float, duration_s: float) -> None:
+        """Record that a point started at ``start_s`` and moves for ``duration_s`` [s]."""
+        self.free_at_s = start_s + (1.0 - self.blend_fraction) * duration_s
+
+    def rest(self) -> None:
+        """The arm stopped: the next point starts when it arrives."""
+        self.free_at_s = -math.inf
+
+
 class SimpleMessageServer(ThreadedService):
     """The Stäubli VAL3 ROS-Industrial server side, over two TCP ports.
 
@@ -653,25 +685,25 @@ class SimpleMessageServer(ThreadedService):
         return True
 
     def _executor_loop(self) -> None:
-        free_at = -math.inf  # earliest start of the next point [monotonic s]
+        pacing = MotionPacing(self.blend_fraction)
         generation = self._stop_generation
         while self._running():
             with self._queue_cv:
                 if generation != self._stop_generation:  # stopped: the arm is at rest now
                     generation = self._stop_generation
-                    free_at = -math.inf
+                    pacing.rest()
                 if not self._queue:
                     self._queue_cv.wait(_POLL_S)
                     continue
                 now = time.monotonic()
-                if now < free_at:  # the previous point still runs; the next one stays queued
-                    self._queue_cv.wait(min(free_at - now, _POLL_S))
+                if now < pacing.free_at_s:  # the previous point still runs; this one waits
+                    self._queue_cv.wait(min(pacing.free_at_s - now, _POLL_S))
                     continue
                 point = self._queue.popleft()
                 self._executing = True
                 self._interrupt.clear()
             # on the deadline grid when the point waited for its turn, else when it arrived
-            start = max(free_at, point.received_s)
+            start = pacing.start_s(point.received_s)
             with self._command_lock:
                 if self._interrupt.is_set():  # stopped between pop and here: skip the point
                     with self._lock:
@@ -688,7 +720,7 @@ class SimpleMessageServer(ThreadedService):
                 self._executing = False
                 if ok:
                     self.counters["executed"] += 1
-                    free_at = start + (1.0 - self.blend_fraction) * point.duration_s
+                    pacing.executed(start, point.duration_s)
                     if not self._interrupt.is_set():
                         self._busy_until = start + point.duration_s
                 else:
