@@ -79,6 +79,8 @@ def episode_metrics(
         of counted samples with no engine contact [s]; ``peak_force_n`` / ``peak_true_force_n``:
         largest measured / true force over the *whole* episode, approach and lift-off included [N];
         ``eps_mean``, ``kp_mean``, ``ki_mean``, ``kd_mean``: mean gains over the counted samples;
+        ``eps_change_per_s``: how much ε moves, Σ|Δε| between consecutive counted samples over
+        their duration [1/s] (0 for a fixed ε; a tuner switching ε by 0.6 every 0.5 s has 1.2);
         ``coverage``: tracked fraction of the contact range (< 1 after a safety termination);
         ``n_samples`` and ``track_s`` (counted samples and their duration [s]). Force statistics
         are None when no sample counts (e.g. a termination during the first trim window).
@@ -116,6 +118,10 @@ def episode_metrics(
     for key in ("eps", "kp", "ki", "kd"):
         g = np.asarray(log[key], dtype=float)[mask]
         out[f"{key}_mean"] = float(g.mean()) if g.size else None
+    eps = np.asarray(log["eps"], dtype=float)
+    both = mask[1:] & mask[:-1]  # consecutive counted samples (not across a trim window)
+    if fm.size > 1:
+        out["eps_change_per_s"] = float(np.abs(np.diff(eps))[both].sum() / (fm.size * dt))
     x_track = np.asarray(log["x_d_mm"], dtype=float)[np.asarray(log["phase"]) >= TRACK_PHASE]
     span = profile.contact_end_mm - profile.contact_start_mm
     reached = float(x_track.max()) if x_track.size else profile.contact_start_mm

@@ -408,8 +408,10 @@ def _comparison(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequenc
             if "," in sel:  # gain multipliers too
                 eps_txt += f" ({sel.partition(',')[2]})"
         else:
-            em = _m(agg, "eps_mean")
+            em, mv = _m(agg, "eps_mean"), _m(agg, "eps_change_per_s")
             eps_txt = f"ε̄ {em:.3f}" if em is not None else "—"
+            if em is not None and mv is not None:
+                eps_txt += f", Σ|Δε| {mv:.2f}/s"
         body.append(
             [
                 lab,

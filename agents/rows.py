@@ -93,6 +93,7 @@ class EpisodeMetrics:
     kp_mean: float | None = None
     ki_mean: float | None = None
     kd_mean: float | None = None
+    eps_change_per_s: float | None = None
     coverage: float | None = None
     n_samples: int = 0
     track_s: float = 0.0

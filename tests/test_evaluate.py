@@ -104,7 +104,17 @@ def test_metrics_hand_values() -> None:
     assert m.peak_force_n == 99.0
     assert m.peak_true_force_n == 99.5
     assert m.eps_mean == pytest.approx(0.12)
+    assert m.eps_change_per_s == 0.0  # a fixed ε does not move
     assert m.coverage == pytest.approx(1.0)
+
+
+def test_metrics_eps_change_counts_only_the_counted_samples() -> None:
+    log, prof = _synthetic_log()
+    eps = np.array([0.0, 0.0, 0.9, 0.1, 0.1, 0.4, 0.4, 0.1, 0.1, 0.9, 0.0, 0.0])
+    m = episode_metrics(dict(log, eps=eps), prof, 15.0)
+    # counted samples 3…8: up 0.3, down 0.3 over 0.06 s; the trimmed 0.9s do not count
+    assert m.eps_change_per_s == pytest.approx(0.6 / 0.06)
+    assert m.eps_mean == pytest.approx(0.2)
 
 
 def test_metrics_without_counted_samples_and_region() -> None:
