@@ -33,10 +33,15 @@ control cycles (measured normal force; a 2 % RMS error gives c = 1, capped at ``
 100, a 20 % RMS error): ``force = −c`` (``force_cost="squared"``, the default) or ``force = −ln
 max(c, 10⁻³)`` (``force_cost="log"``: a 10 % lower force variance is worth the same on a clean part
 as on a rough one, as in the evaluation's geometric-mean ratio; summed over an episode it is the log
-of the geometric mean of the intervals' mean squared error). ``smooth = −smooth_weight · ‖a −
+of the geometric mean of the intervals' mean squared error) or ``force = −ln((S₀ + S_k)/(S₀ +
+S_{k−1}))`` with S_k the sum of c over the episode's decisions so far (``force_cost="log_total"``:
+the terms telescope, so an episode's force return is −ln(S₀ + its total squared error) + ln S₀, a
+monotone function of the episode's variance — nothing to gain by a worse interval — and each part
+counts by its relative change, as in the geometric-mean ratio; S₀ = :data:`LOG_TOTAL_PRIOR`). ``smooth = −smooth_weight · ‖a −
 a_prev‖²`` (gain chatter is hard on a real robot), and on a safety termination ``termination =
-−(termination_penalty + the largest force cost × decisions left to the profile end)``: ending an
-episode early is never cheaper than finishing it at the worst force cost. Each term is in
+−(termination_penalty + the largest force cost × decisions left to the profile end)`` (under
+``log_total``: ln of the cost sum grown by the cap per decision left): ending an episode early is
+never cheaper than finishing it at the worst force cost. Each term is in
 ``info["reward_terms"]``.
 
 ## Episode End
@@ -90,10 +95,14 @@ DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
 
 
 #: Force costs of the reward (module docstring, Rewards).
-FORCE_COSTS = ("squared", "log")
+FORCE_COSTS = ("squared", "log", "log_total")
 #: ``force_cost="log"``: the cost is floored here (a 0.06 % RMS force error, below the sensor's
 #: noise), so a decision of a perfectly steady force stays finite.
 LOG_COST_FLOOR = 1e-3
+#: ``force_cost="log_total"``: S₀, the cost sum an episode starts from — four decisions at a 2 %
+#: RMS force error (an assumption: a few decisions' worth, so that the first decisions' rewards
+#: stay bounded, at most ln(1 + cap/S₀), and the return still tracks the episode's variance).
+LOG_TOTAL_PRIOR = 4.0
 
 
 class EnvError(ValueError):
@@ -146,7 +155,8 @@ class SurfTrackEnv(gym.Env):
         smooth_weight: weight of the action-change penalty.
         termination_penalty: fixed part of the reward subtracted on a safety termination.
         force_cost: ``"squared"`` (the interval's mean squared force error, in units of a 2 %
-            error) or ``"log"`` (its natural log); see Rewards in the module docstring.
+            error), ``"log"`` (its natural log) or ``"log_total"`` (the change of the log of
+            the episode's cost sum); see Rewards in the module docstring.
         force_cost_cap: largest force cost of one decision (also charged per decision left on a
             safety termination).
         approach_kp_scale: K_p multiplier during the approach and settling.
@@ -206,6 +216,7 @@ class SurfTrackEnv(gym.Env):
         if force_cost not in FORCE_COSTS:
             raise EnvError(f"force_cost must be one of {FORCE_COSTS}, got {force_cost!r}")
         self.force_cost = force_cost
+        self._cost_sum = LOG_TOTAL_PRIOR
         _check_range("approach_kp_scale", approach_kp_scale, 0.1, 1.0)
         _check_range("initial_eps", initial_eps, 0.0, 1.0)
         try:
@@ -404,6 +415,7 @@ class SurfTrackEnv(gym.Env):
             self.cell.step_cycle()
         self.cell.set_gains(self.tuning.gains(a0))
         self._no_contact_cycles = 0
+        self._cost_sum = LOG_TOTAL_PRIOR  # force_cost="log_total": S₀
         self._forces = np.zeros(self.decision_interval)
         self._forces[:] = self.cell.last_record.force_meas_n
         self._last_log = None
@@ -460,8 +472,12 @@ class SurfTrackEnv(gym.Env):
         f_mean, f_var, _, _, _, msd = interval_stats(fw, fd)
         cap = self.force_cost_cap
         cost = min(msd / (0.02 * fd) ** 2, cap)
+        cost_left = cap  # what each decision left costs on a termination
         if self.force_cost == "log":
-            cost, cap = math.log(max(cost, LOG_COST_FLOOR)), math.log(cap)
+            cost, cost_left = math.log(max(cost, LOG_COST_FLOOR)), math.log(cap)
+        elif self.force_cost == "log_total" and n:
+            before, self._cost_sum = self._cost_sum, self._cost_sum + cost
+            cost = math.log(self._cost_sum / before)
         r_force = -cost if n else 0.0
         da = a - self._action
         r_smooth = -self.smooth_weight * float(da @ da)
@@ -469,7 +485,10 @@ class SurfTrackEnv(gym.Env):
         if terminated:
             per_decision_mm = max(cell.dx_mm * self.decision_interval, 1e-9)
             left = max(self.profile.contact_end_mm - cell.x_d_mm, 0.0) / per_decision_mm
-            r_term = -(self.termination_penalty + cap * left)
+            if self.force_cost == "log_total":  # the sum grown by cap per decision left
+                r_term = -(self.termination_penalty + math.log1p(cap * left / self._cost_sum))
+            else:
+                r_term = -(self.termination_penalty + cost_left * left)
         self._action = a.copy()
         reward = r_force + r_smooth + r_term
         obs = self._observation(fw)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -11,7 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
-from surftrack_env.env import OBS_DIM, EnvError, SurfTrackEnv
+from surftrack_env.env import LOG_TOTAL_PRIOR, OBS_DIM, EnvError, SurfTrackEnv
 from surftrack_env.profiles import SegmentBuilder
 from surftrack_env.sim.cell import LOG_FIELDS, PHASES
 
@@ -125,6 +126,30 @@ def test_unstable_cell_terminates_on_the_force_limit(short_profile):
     env.close()
 
 
+def test_log_total_termination_costs_the_rest_of_the_episode_at_the_cap(short_profile):
+    """Under ``log_total`` a termination costs what finishing every decision left at the cap
+    would: the log of the cost sum grown by cap per decision left."""
+    env = SurfTrackEnv(
+        profile=short_profile,
+        action_mode="eps",
+        force_cost="log_total",
+        cell={"stiffness_n_mm": 45.0},
+    )
+    env.reset(seed=0)
+    force_sum = 0.0
+    for _ in range(60):
+        _, _, term, trunc, info = env.step(np.array([-1.0], dtype=np.float32))
+        force_sum += info["reward_terms"]["force"]
+        if term or trunc:
+            break
+    assert term
+    cost_sum = LOG_TOTAL_PRIOR * math.exp(-force_sum)  # S₀ + the costs so far
+    left = (env.profile.contact_end_mm - info["x_mm"]) / (0.012 * env.decision_interval)
+    expected = -(env.termination_penalty + math.log1p(env.force_cost_cap * left / cost_sum))
+    assert info["reward_terms"]["termination"] == pytest.approx(expected, rel=1e-6)
+    env.close()
+
+
 def test_touchdown_uses_conservative_gains_then_the_initial_action(short_profile):
     env = SurfTrackEnv(profile=short_profile, initial_eps=0.12, approach_kp_scale=0.5)
     env.reset(seed=0)
@@ -182,7 +207,7 @@ def test_bad_arguments_name_the_parameter(kwargs, match):
 
 def test_the_log_force_cost_is_the_log_of_the_squared_one(short_profile):
     terms = {}
-    for cost in ("squared", "log"):
+    for cost in ("squared", "log", "log_total"):
         env = SurfTrackEnv(profile=short_profile, action_mode="eps", force_cost=cost)
         env.reset(seed=3)
         terms[cost] = [env.step(np.array([0.2], np.float32))[4]["reward_terms"] for _ in range(8)]
@@ -192,6 +217,11 @@ def test_the_log_force_cost_is_the_log_of_the_squared_one(short_profile):
     assert np.all(sq < 0)  # the same physics: the same intervals, costed two ways
     np.testing.assert_allclose(lg, -np.log(np.maximum(-sq, 1e-3)), rtol=1e-9)
     assert [t["smooth"] for t in terms["log"]] == [t["smooth"] for t in terms["squared"]]
+    # log_total: the change of ln(S₀ + the cost so far); the sum telescopes to the total
+    el = np.array([t["force"] for t in terms["log_total"]])
+    s_k = LOG_TOTAL_PRIOR + np.cumsum(-sq)
+    np.testing.assert_allclose(el, -np.log(s_k / np.r_[LOG_TOTAL_PRIOR, s_k[:-1]]), rtol=1e-9)
+    assert el.sum() == pytest.approx(-math.log(s_k[-1] / LOG_TOTAL_PRIOR))
 
 
 def test_bad_actions_are_refused(short_profile):
