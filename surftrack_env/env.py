@@ -35,14 +35,14 @@ max(c, 10⁻³)`` (``force_cost="log"``: a 10 % lower force variance is worth th
 as on a rough one, as in the evaluation's geometric-mean ratio; summed over an episode it is the log
 of the geometric mean of the intervals' mean squared error) or ``force = −ln((S₀ + S_k)/(S₀ +
 S_{k−1}))`` with S_k the sum of c over the episode's decisions so far (``force_cost="log_total"``:
-the terms telescope, so an episode's force return is −ln(S₀ + its total squared error) + ln S₀, a
-monotone function of the episode's variance — nothing to gain by a worse interval — and each part
-counts by its relative change, as in the geometric-mean ratio; S₀ = :data:`LOG_TOTAL_PRIOR`). ``smooth = −smooth_weight · ‖a −
-a_prev‖²`` (gain chatter is hard on a real robot), and on a safety termination ``termination =
-−(termination_penalty + the largest force cost × decisions left to the profile end)`` (under
-``log_total``: ln of the cost sum grown by the cap per decision left): ending an episode early is
-never cheaper than finishing it at the worst force cost. Each term is in
-``info["reward_terms"]``.
+the terms telescope, so an episode's force return is −ln(S₀ + S_end) + ln S₀, monotone in the
+episode's total squared force error — nothing to gain by a worse interval — and each part counts
+by its relative change, as in the geometric-mean ratio; S₀ = :data:`LOG_TOTAL_PRIOR`).
+``smooth = −smooth_weight · ‖a − a_prev‖²`` (gain chatter is hard on a real robot), and on a
+safety termination ``termination = −(termination_penalty + the largest force cost × decisions
+left to the profile end)`` (under ``log_total``: ln of the cost sum grown by the cap per decision
+left): ending an episode early is never cheaper than finishing it at the worst force cost. Each
+term is in ``info["reward_terms"]``.
 
 ## Episode End
 Reset runs the approach (touchdown and settling, no agent action) with conservative gains
