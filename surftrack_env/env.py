@@ -415,7 +415,7 @@ class SurfTrackEnv(gym.Env):
             self.cell.step_cycle()
         self.cell.set_gains(self.tuning.gains(a0))
         self._no_contact_cycles = 0
-        self._cost_sum = LOG_TOTAL_PRIOR  # force_cost="log_total": S₀
+        self._cost_sum = LOG_TOTAL_PRIOR  # S₀ + the interval costs so far (log_total reads it)
         self._forces = np.zeros(self.decision_interval)
         self._forces[:] = self.cell.last_record.force_meas_n
         self._last_log = None
@@ -428,6 +428,16 @@ class SurfTrackEnv(gym.Env):
             "dx_mm": dx,
             "cell": dict(overrides),
         }
+
+    def _force_cost(self, c: float, decisions: float = 1.0) -> float:
+        """The reward's force cost of ``decisions`` decisions of interval cost ``c`` each, after
+        the episode's decisions so far (module docstring, Rewards; the episode's cost sum S is
+        :attr:`_cost_sum`, S₀ + the c of every decision so far)."""
+        if self.force_cost == "squared":
+            return decisions * c
+        if self.force_cost == "log":
+            return decisions * math.log(max(c, LOG_COST_FLOOR))
+        return math.log1p(decisions * c / self._cost_sum)  # log_total: ln(S_new / S)
 
     def step(self, action):
         if self.cell is None:
@@ -471,24 +481,18 @@ class SurfTrackEnv(gym.Env):
         fw = forces[:n] if n else forces[:1]
         f_mean, f_var, _, _, _, msd = interval_stats(fw, fd)
         cap = self.force_cost_cap
-        cost = min(msd / (0.02 * fd) ** 2, cap)
-        cost_left = cap  # what each decision left costs on a termination
-        if self.force_cost == "log":
-            cost, cost_left = math.log(max(cost, LOG_COST_FLOOR)), math.log(cap)
-        elif self.force_cost == "log_total" and n:
-            before, self._cost_sum = self._cost_sum, self._cost_sum + cost
-            cost = math.log(self._cost_sum / before)
-        r_force = -cost if n else 0.0
+        r_force = 0.0
+        if n:
+            c = min(msd / (0.02 * fd) ** 2, cap)
+            r_force = -self._force_cost(c)
+            self._cost_sum += c
         da = a - self._action
         r_smooth = -self.smooth_weight * float(da @ da)
         r_term = 0.0
         if terminated:
             per_decision_mm = max(cell.dx_mm * self.decision_interval, 1e-9)
             left = max(self.profile.contact_end_mm - cell.x_d_mm, 0.0) / per_decision_mm
-            if self.force_cost == "log_total":  # the sum grown by cap per decision left
-                r_term = -(self.termination_penalty + math.log1p(cap * left / self._cost_sum))
-            else:
-                r_term = -(self.termination_penalty + cost_left * left)
+            r_term = -(self.termination_penalty + self._force_cost(cap, left))
         self._action = a.copy()
         reward = r_force + r_smooth + r_term
         obs = self._observation(fw)
