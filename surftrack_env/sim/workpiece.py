@@ -79,7 +79,25 @@ class Workpiece:
             self.boxes.append(b)
         self._active = [False] * len(self.boxes)
         self.features: list[ContactFeature] = []
-        self.visual = self._make_visual(x, z, width_m)
+        self._visual_xz_mm = (x, z)
+        self._width_m = width_m
+        #: the visual body's id; built at once with the GUI, else by the first render
+        self.visual: int | None = None
+        if world.gui:
+            self.ensure_visual()
+
+    def ensure_visual(self) -> int:
+        """The visual body of the part (built on the first call), for the GUI and rgb_array.
+
+        Not built in DIRECT mode until something renders: PyBullet's ``createVisualShape`` keeps
+        a reference to the vertex and index sequences it is given (measured, PyBullet 3.2.6:
+        ≈ 1.5 MB of Python lists per reset that are never freed, the leak of issue 25), and
+        without a renderer the mesh is never seen.
+        """
+        if self.visual is None:
+            x, z = self._visual_xz_mm
+            self.visual = self._make_visual(x, z, self._width_m)
+        return self.visual
 
     def _make_visual(self, x_mm: np.ndarray, z_mm: np.ndarray, width_m: float) -> int:
         """A visual-only extruded body (no collision) so GUI and rgb_array show the part."""
