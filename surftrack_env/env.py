@@ -73,7 +73,7 @@ from .experiments import EXPERIMENTS
 from .kernels.stats import interval_stats
 from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
-from .sim.cell import REALISMS, CellConfig, Phase, PolishingCell
+from .sim.cell import PLANTS, REALISMS, CellConfig, Phase, PolishingCell
 from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
 
 log = logging.getLogger(__name__)
@@ -139,6 +139,10 @@ class SurfTrackEnv(gym.Env):
         realism: ``"as_printed"`` (default: the part as printed, the sensor as its datasheet and
             its per-axis compliance; docs/physics.md) or ``"ideal"`` (the part is its CAD, one
             constant stiffness, the earlier cleaner sensor).
+        plant: what integrates the arm: ``"pybullet"`` (default, the reference plant) or
+            ``"servo"`` (the same servo, link and torque limits without the engine, ≈ 5× faster;
+            as-printed only; ``CellConfig.plant``, docs/physics.md "The servo plant"). Training
+            and the searches use ``"servo"``; evaluations report on ``"pybullet"``.
         force_d_n: F_d [N]; overrides the settings' value when given.
         dx_mm: feed per cycle Δx [mm] (paper 0.012).
         action_mode: ``"eps"`` or ``"eps_gains"``.
@@ -174,6 +178,7 @@ class SurfTrackEnv(gym.Env):
         profile: str | Profile = "exp1",
         settings: str = "auto",
         realism: str = "as_printed",
+        plant: str = "pybullet",
         force_d_n: float | None = None,
         dx_mm: float = 0.012,
         action_mode: str = "eps_gains",
@@ -205,6 +210,16 @@ class SurfTrackEnv(gym.Env):
         if realism not in REALISMS:
             raise EnvError(f"realism must be one of {REALISMS}, got {realism!r}")
         self.realism = realism
+        if plant not in PLANTS:
+            raise EnvError(f"plant must be one of {PLANTS}, got {plant!r}")
+        if plant == "servo" and realism != "as_printed":
+            raise EnvError(
+                "plant='servo' needs realism='as_printed' (the ideal cell's contact is "
+                "PyBullet's own)"
+            )
+        if plant == "servo" and render_mode == "human":
+            raise EnvError("render_mode='human' (the PyBullet GUI) needs plant='pybullet'")
+        self.plant = plant
         if force_d_n is not None:
             _check_range("force_d_n", force_d_n, 0.5, 100.0, " N")
         _check_range("dx_mm", dx_mm, 0.0, 0.2, " mm per cycle")
@@ -313,16 +328,16 @@ class SurfTrackEnv(gym.Env):
                 f"unknown cell option(s) {sorted(unknown)}; valid: {sorted(self._CELL_KEYS)}"
             )
         try:  # validate now, not at the first reset
-            self._cell_config(dict(cell), 15.0, self.realism, "exp1")
+            self._cell_config(dict(cell), 15.0, self.realism, "exp1", self.plant)
         except ValueError as exc:
             raise EnvError(f"cell option out of range: {exc}") from exc
         return dict(cell)
 
     @staticmethod
     def _cell_config(
-        o: dict[str, Any], force_d_n: float, realism: str, settings: str
+        o: dict[str, Any], force_d_n: float, realism: str, settings: str, plant: str = "pybullet"
     ) -> tuple[CellConfig, dict[str, Any]]:
-        base = CellConfig.for_experiment(settings, realism)
+        base = CellConfig.for_experiment(settings, realism, plant=plant)
 
         def overridden(cfg: Any, **casts: Callable[[Any], Any]) -> Any:
             """`cfg` with each named field taken from the overrides `o` when given (cast)."""
@@ -389,7 +404,7 @@ class SurfTrackEnv(gym.Env):
         overrides = self.cell_overrides
         if self.randomize:
             overrides, force_d, dx = self._draw_randomized(rng)
-        cfg, ctrl = self._cell_config(overrides, force_d, self.realism, settings)
+        cfg, ctrl = self._cell_config(overrides, force_d, self.realism, settings, self.plant)
         ctrl["dx_mm"] = dx
         self.tuning = TuningSpace(self.action_mode, base_gains, self.tuning_limits)
         a0 = self.tuning.action_for(replace(base_gains, eps=self.initial_eps))

@@ -372,6 +372,24 @@ class TX90Kinematics:
         J = self._tool_jacobian_lwa(self._q(q_rad))
         return float(np.linalg.svd(J, compute_uv=False)[-1])
 
+    # ------------------------------------------------------------------ dynamics
+    def joint_inertia_and_gravity(
+        self, q_rad: np.ndarray, gravity_m_s2: float = 9.81
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(M_jj [kg·m²], g(q) [N·m]) at `q_rad`: each joint's inertia with the other joints held
+        (the diagonal of the joint-space mass matrix, CRBA) and the gravity torque along −z of {B}
+        (RNEA at rest), from the URDF's inertials. The servo plant's torque limit uses them."""
+        q = self._q(q_rad)
+        model, data = self._model, self._data
+        g_saved = model.gravity.linear.copy()
+        model.gravity.linear = np.array([0.0, 0.0, -float(gravity_m_s2)])
+        try:
+            M = pin.crba(model, data, q)
+            g = pin.computeGeneralizedGravity(model, data, q)
+        finally:
+            model.gravity.linear = g_saved
+        return np.array(np.diag(M), dtype=float), np.array(g, dtype=float)
+
     # ------------------------------------------------------------------ limits
     def within_limits(self, q_rad: np.ndarray, margin_rad: float = 0.0) -> bool:
         """True when every joint lies in [q_min + margin, q_max − margin]."""

@@ -40,7 +40,7 @@ from ..episode import PHASES, ApproachTimeoutError, EpisodeConfig, EpisodeSequen
 from ..kernels import chain as _chain
 from ..kinematics import TX90Kinematics
 from ..profiles import Profile
-from .plant import _R_DOWN, REALISMS, SENSOR_HALF_HEIGHT_MM, CellConfig, Plant, ReachError
+from .plant import _R_DOWN, PLANTS, REALISMS, SENSOR_HALF_HEIGHT_MM, CellConfig, Plant, ReachError
 from .world import SimConfigError
 
 log = logging.getLogger(__name__)
@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "LOG_FIELDS",
     "PHASES",
+    "PLANTS",
     "REALISMS",
     "SENSOR_HALF_HEIGHT_MM",
     "CellConfig",
@@ -284,8 +285,7 @@ class PolishingCell(Plant):
 
     def render_rgb(self) -> np.ndarray:
         """An RGB image of the cell looking at the tool (see :meth:`~.world.World.render_rgb`)."""
-        self.workpiece.ensure_visual()  # built only when something renders (see Workpiece)
-        return self.world.render_rgb(self.measured_tool_position_B_m())
+        return self.render_rgb_at(self.measured_tool_position_B_m())
 
     # ------------------------------------------------------------------ one cycle
     def step_cycle(self) -> CycleRecord:

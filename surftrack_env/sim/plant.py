@@ -9,8 +9,10 @@ reading is the caller's (``plant.sensor.sample(wrench)``).
 
 Two cells build on it: :class:`~.cell.PolishingCell` (plant + the paper's controller + the episode
 sequencer) and :class:`~.external.ExternallyDrivenCell` (plant stepped with external targets, for
-the virtual cell). ``CellConfig.realism`` chooses the plant: ``"as_printed"`` (default;
-docs/physics.md) or ``"ideal"`` (:meth:`CellConfig.ideal`).
+the virtual cell). ``CellConfig.realism`` chooses the cell: ``"as_printed"`` (default;
+docs/physics.md) or ``"ideal"`` (:meth:`CellConfig.ideal`); ``CellConfig.plant`` what integrates
+the arm: ``"pybullet"`` (default, the reference) or ``"servo"`` (the servo model integrated
+directly, :mod:`.servo`; as-printed only, ≈ 5× faster).
 
 Units: the configuration in mm, s and N as named; at :meth:`Plant.advance` SI (joints rad, wrench
 N and N·m in the sensor frame {S}).
@@ -36,12 +38,14 @@ from .compliant import CompliantContact
 from .contact import ComplianceConfig, ContactConfig
 from .part import AsPrintedPart, PartConfig, PartSpec
 from .robot import RobotConfig, SimRobot, tool_mass_below_sensor
+from .servo import ServoRobot
 from .workpiece import Workpiece
 from .world import SimConfigError, World, WorldConfig
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "PLANTS",
     "REALISMS",
     "SENSOR_HALF_HEIGHT_MM",
     "CellConfig",
@@ -50,6 +54,8 @@ __all__ = [
 ]
 
 REALISMS = ("as_printed", "ideal")
+#: what integrates the arm: PyBullet (the reference) or the servo model directly (sim/servo.py)
+PLANTS = ("pybullet", "servo")
 #: HEX-70 body height 31.5 mm: the tilt pivot is taken at its mid-height, 15.75 mm above the
 #: measuring frame on its tool-side face (assumption; the datasheet gives no elastic centre)
 SENSOR_HALF_HEIGHT_MM = 15.75
@@ -76,6 +82,10 @@ class CellConfig(LimitedConfig, error=SimConfigError):
             noise, the DAQ's counts) and its per-axis compliance; ``"ideal"``: the part is its
             CAD (plus layer steps), one constant stiffness, the earlier cleaner sensor — use
             :meth:`ideal` for that whole preset.
+        plant: ``"pybullet"`` (default): the arm in the engine under its position motors;
+            ``"servo"``: the same servo, link and torque limits integrated directly
+            (:class:`~.servo.ServoRobot`, no engine; as-printed cell only — the ideal cell's
+            contact is the engine's). docs/physics.md measures both on the same episodes.
         part: ranges of the as-printed mechanisms (a part seed draws one part from them).
         part_seed: the printed part; None: the profile's ``part_seed`` (or one derived from its
             checksum).
@@ -104,6 +114,7 @@ class CellConfig(LimitedConfig, error=SimConfigError):
     }
 
     realism: str = "as_printed"
+    plant: str = "pybullet"
     part: PartConfig = field(default_factory=PartConfig)
     part_seed: int | None = None
     compliance: ComplianceConfig = field(default_factory=ComplianceConfig)
@@ -125,6 +136,13 @@ class CellConfig(LimitedConfig, error=SimConfigError):
         super().__post_init__()
         if self.realism not in REALISMS:
             raise SimConfigError(f"realism must be one of {REALISMS}, got {self.realism!r}")
+        if self.plant not in PLANTS:
+            raise SimConfigError(f"plant must be one of {PLANTS}, got {self.plant!r}")
+        if self.plant == "servo" and self.realism != "as_printed":
+            raise SimConfigError(
+                "plant='servo' needs realism='as_printed': the ideal cell's contact is PyBullet's"
+                " own (use plant='pybullet' for it)"
+            )
         ps = self.part_seed
         if ps is not None and (isinstance(ps, bool) or not isinstance(ps, int) or ps < 0):
             raise SimConfigError(f"part_seed must be an integer >= 0 or None, got {ps!r}")
@@ -212,7 +230,15 @@ class Plant:
         self.profile = profile
         self.kin = kinematics or TX90Kinematics()
         self.ball_radius_mm = float(ball_radius_mm)
-        self.world = World(self.config.world, gui=gui)
+        self.gui = gui
+        #: the PyBullet world (pybullet plant; the servo plant builds one only to render)
+        self.world: World | None = None
+        if self.config.plant == "pybullet":
+            self.world = World(self.config.world, gui=gui)
+        elif gui:
+            raise SimConfigError("the GUI needs plant='pybullet' (the servo plant has no engine)")
+        self._render_world: World | None = None
+        self._render_robot: SimRobot | None = None
         self._tool_mass_kg, self._tool_com_S_m = tool_mass_below_sensor(self._urdf_path())
         self._R_tool_sensor = self.kin.sensor_rotation_in_tool()
         self.part: AsPrintedPart | None = None
@@ -293,18 +319,29 @@ class Plant:
         """Rebuild the world deterministically, the arm at rest at :attr:`q_start`, and a fresh,
         untared sensor model seeded with `seed` (taring is the caller's, as the DAQ's bias)."""
         cfg = self.config
-        # as-printed: one engine call per control period (the contact force is held over it);
-        # ideal: the contact planes are engine contacts, read per step, one call per step
-        batch = self.part is not None and cfg.world.batch_substeps
-        self.world.reset(engine_substeps=cfg.substeps if batch else 1)
-        self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
-        self.workpiece = Workpiece(
-            self.world,
-            self.profile,
-            np.array(cfg.p_B_workpiece_m),
-            cfg.contact,
-            part=self.part,
-        )
+        self.robot: SimRobot | ServoRobot
+        self.workpiece: Workpiece | None = None
+        if self.world is None:  # the servo plant: no engine, no contact bodies
+            self.robot = ServoRobot(
+                cfg.robot,
+                self.kin,
+                physics_dt_s=1.0 / cfg.world.physics_hz,
+                substeps=cfg.substeps,
+                gravity_m_s2=cfg.world.gravity_m_s2,
+            )
+        else:
+            # as-printed: one engine call per control period (the contact force is held over
+            # it); ideal: the contact planes are engine contacts, read per step, one call a step
+            batch = self.part is not None and cfg.world.batch_substeps
+            self.world.reset(engine_substeps=cfg.substeps if batch else 1)
+            self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
+            self.workpiece = Workpiece(
+                self.world,
+                self.profile,
+                np.array(cfg.p_B_workpiece_m),
+                cfg.contact,
+                part=self.part,
+            )
         self.contact_model: CompliantContact | None = None
         if self.part is not None:
             comp = cfg.compliance
@@ -410,6 +447,7 @@ class Plant:
         self.robot.send(q_target_rad)
         cm = self.contact_model
         if cm is None:
+            assert self.world is not None and self.workpiece is not None  # ideal: pybullet plant
             p_ball, _ = self.kin.tool_pose(self._q_true)
             self.workpiece.update_contacts(p_ball, self.ball_radius_mm)
             self.world.step(self.config.substeps)
@@ -418,8 +456,12 @@ class Plant:
             wrench, fn_true, n_c = self.true_wrench_S()
             self.force_true_n, self.n_contacts = fn_true, n_c
             return wrench, fn_true, n_c
-        # as-printed: the arm carries last cycle's contact force while it moves
-        self.world.step(self.config.substeps, self._f_ext_B)
+        # as-printed: the arm carries last cycle's contact force while it moves (the servo
+        # plant's motors absorb it whole: sim/servo.py)
+        if self.world is None:
+            self.robot.step_period()  # type: ignore[union-attr]
+        else:
+            self.world.step(self.config.substeps, self._f_ext_B)
         self.robot.sample_state()
         q = self._q_true = self.robot.latest_q
         wrench = np.empty(6)
@@ -435,8 +477,9 @@ class Plant:
         )
         fn = float(cm.row[_kc.R_NORMAL])
         if fn > 0.0:
-            fe = self._f_ext_buf.tolist()
-            self._f_ext_B = (self.robot.body, self.robot.ball_link, fe[:3], fe[3:])
+            if self.world is not None:
+                fe = self._f_ext_buf.tolist()
+                self._f_ext_B = (self.robot.body, self.robot.ball_link, fe[:3], fe[3:])
             n_c = 1
         else:
             self._f_ext_B = None
@@ -449,6 +492,32 @@ class Plant:
         """True joint angles at the end of the last cycle [rad] (simulator truth)."""
         return self._q_true.copy()
 
+    def render_rgb_at(self, target_m: np.ndarray) -> np.ndarray:
+        """An RGB image (H, W, 3) uint8 of the cell looking at `target_m` [m in {B}]
+        (:meth:`~.world.World.render_rgb`). The servo plant builds a PyBullet world for the
+        picture alone (the robot and the part's visual), posed at the true joints."""
+        if self.world is not None:
+            assert self.workpiece is not None
+            self.workpiece.ensure_visual()  # built only when something renders (see Workpiece)
+            return self.world.render_rgb(target_m)
+        if self._render_world is None:
+            world = World(self.config.world)
+            robot = SimRobot(world, self.config.robot, self._urdf_path())
+            Workpiece(
+                world,
+                self.profile,
+                np.array(self.config.p_B_workpiece_m),
+                self.config.contact,
+                part=self.part,
+            ).ensure_visual()
+            self._render_world, self._render_robot = world, robot
+        self._render_robot.reset(self._q_true)
+        return self._render_world.render_rgb(target_m)
+
     def close(self) -> None:
-        """Disconnect the physics client."""
-        self.world.close()
+        """Disconnect the physics client(s)."""
+        if self.world is not None:
+            self.world.close()
+        if self._render_world is not None:
+            self._render_world.close()
+            self._render_world = None

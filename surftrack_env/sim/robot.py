@@ -92,7 +92,63 @@ def tool_mass_below_sensor(urdf_path: Path) -> tuple[float, np.ndarray]:
     return m_total, mc / m_total
 
 
-class SimRobot:
+class RobotLink:
+    """The robot link's latency queues, shared by both plants' robots (docs/physics.md).
+
+    A joint target sent at control cycle n reaches the servo at cycle n + ``cmd_latency_cycles``;
+    the joint angles a cycle reads were sampled ``state_latency_cycles`` cycles earlier. Subclasses
+    give the servo: :meth:`_apply_target` (the target that reached it) and :meth:`true_q` (the
+    joints now).
+    """
+
+    config: RobotConfig
+
+    def _reset_link(self, q: np.ndarray) -> None:
+        q = np.array(q, dtype=float)
+        q.flags.writeable = False
+        self._cmd_q: collections.deque[np.ndarray] = collections.deque(
+            [q] * self.config.cmd_latency_cycles
+        )
+        self._state_q: collections.deque[np.ndarray] = collections.deque(
+            [q] * (self.config.state_latency_cycles + 1)
+        )
+
+    def _apply_target(self, q: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def true_q(self) -> np.ndarray:
+        """Joint angles now [rad] (simulator truth, not what the controller sees)."""
+        raise NotImplementedError
+
+    def send(self, q_target_rad: np.ndarray) -> None:
+        """Queue a joint target; the one that has travelled through the link reaches the servo."""
+        q = np.asarray(q_target_rad, dtype=float)
+        if q.flags.writeable:  # keep our own, immutable copy of what was sent
+            q = q.copy()
+            q.flags.writeable = False
+        self._cmd_q.append(q)
+        self._apply_target(self._cmd_q.popleft())
+
+    def sample_state(self) -> None:
+        """Record the joint angles at the end of a control cycle (enter the state link)."""
+        q = self.true_q()
+        q.setflags(write=False)
+        self._state_q.append(q)
+        self._state_q.popleft()
+
+    @property
+    def latest_q(self) -> np.ndarray:
+        """The joint angles sampled at the end of the last cycle [rad] (truth, no latency).
+        Read-only."""
+        return self._state_q[-1]
+
+    def read_q(self) -> np.ndarray:
+        """Joint angles as the controller reads them: `state_latency_cycles` old [rad].
+        Read-only."""
+        return self._state_q[0]
+
+
+class SimRobot(RobotLink):
     """The TX90 in a :class:`World`, with a latency-delayed command and state path.
 
     Args:
@@ -140,8 +196,7 @@ class SimRobot:
         self._pg = [self.config.position_gain] * 6
         self._vg = [self.config.velocity_gain] * 6
         self._cid = c._client  # the raw client id for the per-cycle calls
-        self._cmd_q: collections.deque[np.ndarray] = collections.deque()
-        self._state_q: collections.deque[np.ndarray] = collections.deque()
+        self._reset_link(np.zeros(6))
 
     def reset(self, q_rad: np.ndarray) -> None:
         """Put the arm at `q_rad` at rest, servo holding it, latency queues filled with it."""
@@ -150,10 +205,7 @@ class SimRobot:
         for j, qj in zip(self.joints, q, strict=True):
             c.resetJointState(self.body, j, float(qj), 0.0)
         self._apply_target(q)
-        q = q.copy()
-        q.flags.writeable = False
-        self._cmd_q = collections.deque([q] * self.config.cmd_latency_cycles)
-        self._state_q = collections.deque([q] * (self.config.state_latency_cycles + 1))
+        self._reset_link(q)
 
     def _apply_target(self, q: np.ndarray) -> None:
         p.setJointMotorControlArray(  # raw call: bullet_client's wrapper costs ~1 µs a call
@@ -167,34 +219,6 @@ class SimRobot:
             physicsClientId=self._cid,
         )
 
-    def send(self, q_target_rad: np.ndarray) -> None:
-        """Queue a joint target; the one that has travelled through the link reaches the servo."""
-        q = np.asarray(q_target_rad, dtype=float)
-        if q.flags.writeable:  # keep our own, immutable copy of what was sent
-            q = q.copy()
-            q.flags.writeable = False
-        self._cmd_q.append(q)
-        self._apply_target(self._cmd_q.popleft())
-
     def true_q(self) -> np.ndarray:
-        """Joint angles now [rad] (simulator truth, not what the controller sees)."""
         states = p.getJointStates(self.body, self.joints, physicsClientId=self._cid)
         return np.array(list(map(_POSITION, states)))
-
-    def sample_state(self) -> None:
-        """Record the joint angles at the end of a control cycle (enter the state link)."""
-        q = self.true_q()
-        q.setflags(write=False)
-        self._state_q.append(q)
-        self._state_q.popleft()
-
-    @property
-    def latest_q(self) -> np.ndarray:
-        """The joint angles sampled at the end of the last cycle [rad] (truth, no latency).
-        Read-only."""
-        return self._state_q[-1]
-
-    def read_q(self) -> np.ndarray:
-        """Joint angles as the controller reads them: `state_latency_cycles` old [rad].
-        Read-only."""
-        return self._state_q[0]
