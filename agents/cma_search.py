@@ -162,15 +162,11 @@ def build_tuner(kind: str, doc: Mapping[str, Any]) -> Any:
     Raises:
         CmaError: an unknown kind; ScheduleError/RuleError: a malformed document.
     """
-    if kind == "schedule":
-        from .schedule import GainSchedule, ScheduleTuner
+    if kind not in TUNER_KINDS:
+        raise CmaError(f"unknown controller kind {kind!r}; valid: {', '.join(TUNER_KINDS)}")
+    from surftrack_env.tuners import load_tuner
 
-        return ScheduleTuner(GainSchedule.from_dict(dict(doc)))
-    if kind == "rule":
-        from .rule import GainRule, RuleTuner
-
-        return RuleTuner(GainRule.from_dict(dict(doc)))
-    raise CmaError(f"unknown controller kind {kind!r}; valid: {', '.join(TUNER_KINDS)}")
+    return load_tuner(doc, kind=kind)
 
 
 _ENVS: OrderedDict[str, Any] = OrderedDict()

@@ -9,22 +9,25 @@ Text form (``--controller``), see :data:`SPEC_FORMS`:
 
 - ``eps=0.12`` or ``eps=0.1,kp=0.8,ki=1,kd=1`` — fixed gains (multipliers of the paper's gains);
 - ``model:PATH`` (alias ``sb3:PATH``) — an SB3 run folder or ``.zip``;
-- ``schedule:PATH`` — an exported gain schedule (``agents.schedule.GainSchedule.load``);
-- ``onnx:PATH`` — an exported ONNX policy (``agents.onnx_policy.OnnxPolicyTuner.load``);
-- ``rule:PATH`` — a curvature rule (``agents.rule.RuleTuner.load``, ``train/optimize_rule.py``).
+- ``schedule:PATH`` — an exported gain schedule (``surftrack_env.tuners.ScheduleTuner``);
+- ``onnx:PATH`` — an exported ONNX policy (``surftrack_env.tuners.OnnxPolicyTuner``);
+- ``rule:PATH`` — a curvature rule (``surftrack_env.tuners.RuleTuner``, ``train/optimize_rule.py``).
+
+Every kind but ``sb3`` is built by :func:`surftrack_env.tuners.load_tuner`, the factory the driver
+and the searches use too; SB3 models need torch and are loaded by :mod:`agents.sb3_tuner`.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 from surftrack_env.observation import OBS_VERSION, obs_dim
+from surftrack_env.tuners import FixedGainsTuner, GainPoint, TunerError, load_tuner, parse_fixed
+from surftrack_env.tuners.loader import TUNER_KINDS
 from surftrack_env.tuning import ACTION_MODES
 
-from .baselines import FixedGainsTuner, GainPoint, GridError
 from .sb3_tuner import ModelLoadError, load_sb3_tuner
 
 log = logging.getLogger(__name__)
@@ -47,17 +50,10 @@ SPEC_FORMS = (
     "rule:<curvature rule, train/optimize_rule.py>",
 )
 
-_LEARNED = {
-    # kind: (module, classes whose .load(path) gives a Tuner (first found), option, file)
-    "schedule": (
-        "agents.schedule",
-        ("ScheduleTuner", "GainSchedule"),
-        "--schedule",
-        "agents/schedule.py",
-    ),
-    "onnx": ("agents.onnx_policy", ("OnnxPolicyTuner",), "--onnx", "agents/onnx_policy.py"),
-    "rule": ("agents.rule", ("RuleTuner",), "--rule", "agents/rule.py"),
-}
+#: the option of each file kind, for messages
+_OPTION = {"schedule": "--schedule", "onnx": "--onnx", "rule": "--rule"}
+#: the kinds of files a spec may name (``model``/``sb3`` an SB3 model, the rest runtime tuners)
+_FILE_KINDS = ("model", "sb3", *(k for k in TUNER_KINDS if k != "fixed"))
 
 
 class ControllerSpecError(ValueError):
@@ -123,29 +119,17 @@ def parse_controller(text: str) -> ControllerSpec:
     s = str(text).strip()
     valid = "valid controllers: " + "; ".join(SPEC_FORMS)
     kind, sep, rest = s.partition(":")
-    if sep and kind in ("model", "sb3", "schedule", "onnx", "rule"):
+    if sep and kind in _FILE_KINDS:
         if not rest:
             raise ControllerSpecError(f"controller {text!r} needs a path after ':'; {valid}")
         return ControllerSpec(
             kind="sb3" if kind in ("model", "sb3") else kind, path=rest, role="learned"
         )
     if s.startswith("eps="):
-        vals: dict[str, float] = {}
-        for part in s.split(","):
-            k, eq, v = part.partition("=")
-            k = k.strip()
-            if not eq or k not in ("eps", "kp", "ki", "kd") or k in vals:
-                raise ControllerSpecError(f"controller {text!r}: bad item {part!r}; {valid}")
-            try:
-                vals[k] = float(v)
-            except ValueError:
-                raise ControllerSpecError(f"controller {text!r}: {v!r} is not a number") from None
         try:
-            point = GainPoint(
-                vals["eps"], vals.get("kp", 1.0), vals.get("ki", 1.0), vals.get("kd", 1.0)
-            )
-        except GridError as exc:
-            raise ControllerSpecError(f"controller {text!r}: {exc}") from None
+            point = parse_fixed(s)
+        except TunerError as exc:
+            raise ControllerSpecError(f"controller {text!r}: {exc}; {valid}") from None
         return ControllerSpec.fixed(point)
     raise ControllerSpecError(f"unknown controller {text!r}; {valid}")
 
@@ -164,29 +148,13 @@ def env_spaces() -> tuple[Any, dict[str, Any]]:
 
 
 def _load_learned(kind: str, path: str) -> Any:
-    module, cls_names, option, file = _LEARNED[kind]
+    option = _OPTION[kind]
     try:
-        mod = importlib.import_module(module)
+        return load_tuner(f"{kind}:{path}")
     except ModuleNotFoundError as exc:
-        if exc.name in (module, module.rpartition(".")[0]):
-            raise ControllerSpecError(
-                f"{option} needs {file} ({module}.{cls_names[0]}), which is not in this "
-                "checkout yet"
-            ) from exc
         raise ControllerSpecError(
-            f"{option}: {file} needs the package {exc.name!r}, which is not installed"
+            f"{option}: surftrack_env.tuners needs the package {exc.name!r}, which is not installed"
         ) from exc
-    klass = next(
-        (getattr(mod, n) for n in cls_names if hasattr(getattr(mod, n, None), "load")), None
-    )
-    if klass is None:
-        raise ControllerSpecError(
-            f"{option}: {module} has none of {', '.join(n + '.load(path)' for n in cls_names)}"
-        )
-    try:
-        return klass.load(path)
-    except (ControllerSpecError, ModelLoadError):
-        raise
     except FileNotFoundError as exc:
         raise ModelLoadError(f"{option} {path}: no such file ({exc})") from exc
     except Exception as exc:
@@ -235,15 +203,15 @@ def build_tuner(spec: ControllerSpec) -> Any:
     """
     global _SPACES
     if spec.kind == "fixed":
-        p = spec.point
-        assert p is not None
-        return FixedGainsTuner(p.eps, p.kp_scale, p.ki_scale, p.kd_scale, name=spec.label or None)
+        if spec.point is None:
+            raise ControllerSpecError("a fixed controller spec needs its point (GainPoint)")
+        return load_tuner(spec.point, name=spec.label or None)
     if _SPACES is None:
         _SPACES = env_spaces()
     obs_space, act_spaces = _SPACES
     if spec.kind == "sb3":
         return load_sb3_tuner(spec.path, obs_space, act_spaces, prefer_best=spec.prefer_best)
-    if spec.kind in _LEARNED:
+    if spec.kind in _OPTION:
         tuner = _load_learned(spec.kind, str(spec.path))
         _check_tuner(tuner, spec, obs_space, act_spaces)
         if not getattr(tuner, "name", None):

@@ -17,7 +17,7 @@ a safety termination is refused: its schedule would stop mid-part.
 - TD3/DDPG: ``mu(features(obs))`` (ends in tanh);
 
 input ``"obs"`` float32 (batch, obs_dim), output ``"action"`` float32 (batch, act_dim), opset ≥ 17,
-plus the JSON sidecar of :mod:`agents.onnx_policy` (normalisation, clipping, gain mapping, shapes,
+plus the JSON sidecar of :mod:`surftrack_env.tuners.onnx_policy` (normalisation, clipping, gain mapping, shapes,
 env kwargs, checksums). After writing, the graph is run with onnxruntime on random observations
 and compared with the torch actor (:class:`ExportError` above 1e-5).
 
@@ -43,14 +43,21 @@ import gymnasium as gym
 import numpy as np
 
 import surftrack_env  # registers SurfTrack-v0
-from surftrack_env.util import atomic_write_bytes, atomic_write_text, to_jsonable
+from surftrack_env.tuners.onnx_policy import (
+    INPUT_NAME,
+    MIN_OPSET,
+    OUTPUT_NAME,
+    SIDECAR_SCHEMA,
+    OnnxPolicy,
+)
+from surftrack_env.tuners.schedule import GainSchedule
+from surftrack_env.util import atomic_write_bytes, atomic_write_text, sha256_file, to_jsonable
 
 from .controllers import env_spaces
-from .onnx_policy import INPUT_NAME, MIN_OPSET, OUTPUT_NAME, SIDECAR_SCHEMA, OnnxPolicy, sha256_file
 from .rollout import run_episode
 from .rows import tuned_track_mask
 from .sb3_tuner import REQUIRED_ENV_KEYS, ModelLoadError, SB3Tuner, _read_config, load_sb3_tuner
-from .schedule import SMOOTHING_METHODS, GainSchedule
+from .schedule_build import SMOOTHING_METHODS, schedule_from_samples
 
 log = logging.getLogger(__name__)
 
@@ -240,7 +247,7 @@ def export_schedule(
         out_path: where to write the schedule ``.json`` (the ``.csv`` goes beside it); ``None``
             writes nothing.
         grid_mm: table spacing [mm].
-        smoothing, window_mm, polyorder: see :func:`agents.schedule.smooth`.
+        smoothing, window_mm, polyorder: see :func:`agents.schedule_build.smooth`.
         seed: roll-out seed (sensor noise).
         overrides: env kwargs applied after the training's (``force_d_n``, ``dx_mm``, ``cell``…).
         command: the command line, stored as provenance.
@@ -267,7 +274,7 @@ def export_schedule(
             raise ExportError(f"the roll-out on {profile!r} has no tracking phase to tabulate")
         prof = base.profile
         tun = base.tuning
-        sched = GainSchedule.from_samples(
+        sched = schedule_from_samples(
             lg["x_d_mm"][track],
             {c: lg[c][track] for c in ("eps", "kp", "ki", "kd")},
             grid_mm=grid_mm,

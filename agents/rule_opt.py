@@ -1,4 +1,4 @@
-"""The curvature rule optimised once over training profiles by CMA-ES (:mod:`agents.rule`).
+"""The curvature rule optimised once over training profiles by CMA-ES (:mod:`surftrack_env.tuners.rule`).
 
 The training profiles are the generator's training draws
 (:meth:`~surftrack_env.profiles.ProfileGenerator.sample_training`, which never returns a
@@ -38,10 +38,10 @@ from typing import Any, Unpack
 import numpy as np
 
 from surftrack_env.profiles import TRAINING_FAMILIES, GeneratorConfig, Profile, ProfileGenerator
+from surftrack_env.tuners.rule import FEATURES, OUTPUTS, GainRule, OutputLaw, RuleError
 from surftrack_env.tuning import TuningLimits
 
 from . import cma_search as cs
-from .rule import FEATURES, OUTPUTS, GainRule, OutputLaw, RuleError
 
 log = logging.getLogger(__name__)
 

@@ -2,13 +2,13 @@
 
 What an engineer with this simulator would do for one part: ε and the K_p, K_i, K_d multipliers
 at ``n_knots`` knots equally spaced over the profile's contact range, linear in x_d between them
-(a :class:`~agents.schedule.GainSchedule` whose table *is* the knots), chosen by CMA-ES to
+(a :class:`~surftrack_env.tuners.schedule.GainSchedule` whose table *is* the knots), chosen by CMA-ES to
 minimise the **mean over a few episode seeds of the track-phase variance of the measured normal
 force** (:func:`agents.metrics.episode_metrics`, the paper's statistic; a safety termination
 costs F_d²·(2 − coverage), :func:`agents.cma_search.penalised_variance`). The cell is the one
 ``evaluate.py`` runs (the as-printed cell by default, ``randomize=False``: the printed part is the
 profile's part seed, the episode seed draws the sensor noise), and every candidate runs through
-:class:`~agents.schedule.ScheduleTuner` — the very controller ``evaluate.py --schedule`` and the
+:class:`~surftrack_env.tuners.schedule.ScheduleTuner` — the very controller ``evaluate.py --schedule`` and the
 driver load — so the optimised number and the evaluated one are the same measurement.
 
 The search starts from the best fixed ε (paper gains) among ``start_grid``, measured on the same
@@ -37,10 +37,10 @@ import numpy as np
 
 from surftrack_env.controller import ControllerGains
 from surftrack_env.profiles import Profile, ProfileError, get_profile
+from surftrack_env.tuners.schedule import GainSchedule
 from surftrack_env.tuning import TuningLimits
 
 from . import cma_search as cs
-from .schedule import GainSchedule
 
 log = logging.getLogger(__name__)
 

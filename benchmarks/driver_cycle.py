@@ -7,8 +7,8 @@ What is timed, per cycle, exactly as :class:`surftrack_env.driver.loop.Driver` d
 simulation of exp1, so the numbers are the PC's computation, not the network's):
 
 * the safety monitor's input checks (sensor, tracking error with two forward kinematics),
-* the gain source: fixed, a gain schedule lookup at x_d (``agents.schedule.GainSchedule``), or an
-  ONNX policy (``agents.onnx_policy.OnnxPolicy``, an SB3-sized 2×256 tanh MLP) that builds the
+* the gain source: fixed, a gain schedule lookup at x_d (``surftrack_env.tuners.GainSchedule``), or an
+  ONNX policy (``surftrack_env.tuners.OnnxPolicy``, an SB3-sized 2×256 tanh MLP) that builds the
   observation (:class:`surftrack_env.observation.ObservationBuilder`) and runs every 25 cycles,
 * :meth:`PriorVelocityController.step` (eqs. (3)–(28), kinematics included),
 * the monitor's command check (limits, speed, workspace with forward kinematics),
@@ -28,17 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))  # the dummy policy / schedule builders
-
-from _driver_fixtures import make_schedule, write_dummy_policy  # noqa: E402
-
-from surftrack_env.controller import ControllerConfig, ControllerGains, PriorVelocityController  # noqa: E402
-from surftrack_env.driver.gains import FixedGains, GainSource, PolicyGains, ScheduleGains  # noqa: E402
-from surftrack_env.driver.loop import DEFAULT_P_B_WORKPIECE_M, DriveLog  # noqa: E402
-from surftrack_env.driver.safety import SafetyLimits, SafetyMonitor, WorkspaceBox  # noqa: E402
-from surftrack_env.observation import ObservationBuilder  # noqa: E402
-from surftrack_env.profiles import get_profile  # noqa: E402
+from surftrack_env.controller import ControllerConfig, ControllerGains, PriorVelocityController
+from surftrack_env.devices.reference import make_schedule, write_dummy_policy
+from surftrack_env.driver.gains import FixedGains, GainSource, PolicyGains, ScheduleGains
+from surftrack_env.driver.loop import DEFAULT_P_B_WORKPIECE_M, DriveLog
+from surftrack_env.driver.safety import SafetyLimits, SafetyMonitor, WorkspaceBox
+from surftrack_env.observation import ObservationBuilder
+from surftrack_env.profiles import get_profile
 
 GAINS = ControllerGains.paper_exp1(eps=0.12)
 
@@ -171,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"(no schedule: {exc})")
     with tempfile.TemporaryDirectory() as tmp:
         try:
-            from agents.onnx_policy import OnnxPolicy
+            from surftrack_env.tuners.onnx_policy import OnnxPolicy
 
             a = np.array([-0.6, 0.0, 0.0, 0.0])
             path = write_dummy_policy(Path(tmp), a, hidden=(256, 256), weight_scale=0.02)

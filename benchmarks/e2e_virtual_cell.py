@@ -23,17 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
-
-from _driver_fixtures import sim_track_stats  # noqa: E402
-
-from surftrack_env.controller import ControllerGains  # noqa: E402
-from surftrack_env.driver.gains import FixedGains  # noqa: E402
-from surftrack_env.driver.loop import DriveConfig, Driver  # noqa: E402
-from surftrack_env.driver.robot_client import SimpleMessageRobotLink  # noqa: E402
-from surftrack_env.driver.sensor_client import NetFTClient  # noqa: E402
-from surftrack_env.profiles import get_profile  # noqa: E402
+from surftrack_env.controller import ControllerGains
+from surftrack_env.devices.reference import sim_track_stats
+from surftrack_env.driver.gains import FixedGains
+from surftrack_env.driver.loop import DriveConfig, Driver
+from surftrack_env.driver.robot_client import SimpleMessageRobotLink
+from surftrack_env.driver.sensor_client import NetFTClient
+from surftrack_env.profiles import get_profile
 
 
 def _drive(profile, ports: dict, gains: ControllerGains, log_path: Path, reply_timeout_s: float):

@@ -13,11 +13,11 @@ budget, ``--yes --json``) N times with each gain source:
 * ``paper``: the paper's gains for the profile (the CLI's default);
 * ``schedule``: a gain schedule JSON — the one given with ``--schedule PROFILE=PATH`` (e.g. what
   ``make run`` exported), else one built here from fixed values (the paper's gains at every x,
-  ``agents.schedule.GainSchedule`` saved and loaded through its file format).
+  ``surftrack_env.tuners.GainSchedule`` saved and loaded through its file format).
 
 Then it prints completed/total, each run's track variance against the in-process cell (the
 paper's gains: :class:`~surftrack_env.sim.cell.PolishingCell` over ``--sim-seeds`` seeds; a
-schedule: the env run by :class:`agents.schedule.ScheduleTuner`), and timing percentiles
+schedule: the env run by :class:`surftrack_env.tuners.ScheduleTuner`), and timing percentiles
 (p50/p99/p99.9/max lateness [ms]) of the driver, the virtual cell's tick loop and the bare loop.
 
 A full exp1 run takes ~115 s of real time, exp2 ~135 s. ``--load-procs K`` adds K CPU-bound
@@ -110,8 +110,8 @@ def burn() -> int:  # pragma: no cover - a load process
 
 def fixed_schedule(profile: Any, path: Path) -> Path:
     """A ``surftrack-gain-schedule/1`` JSON with the paper's gains at every x (fixed values)."""
-    from agents.schedule import GainSchedule
     from surftrack_env.controller import ControllerGains
+    from surftrack_env.tuners.schedule import GainSchedule
     from surftrack_env.tuning import TuningLimits
 
     method, eps, fd = PAPER[profile.name]
@@ -140,12 +140,10 @@ def fixed_schedule(profile: Any, path: Path) -> Path:
 
 
 def _track_var(log: dict[str, np.ndarray], profile: Any) -> dict[str, float]:
-    x = log["x_d_mm"]
-    keep = log["phase"] == 1
-    for lo, hi in profile.trim_windows_mm:
-        keep &= ~((x >= lo) & (x <= hi))
-    f = log["force_meas_n"][keep]
-    return {"n": int(f.size), "mean_n": float(f.mean()), "var_n2": float(f.var())}
+    """n, mean [N], var [N²] of the measured F_n over the samples the evaluation counts."""
+    from surftrack_env.devices.reference import track_stats
+
+    return track_stats(log, profile)
 
 
 def reference(profile: Any, gains: str, schedule: Path | None, seeds: int) -> dict[str, Any]:
@@ -173,7 +171,7 @@ def reference(profile: Any, gains: str, schedule: Path | None, seeds: int) -> di
 
         import surftrack_env  # noqa: F401 - registers SurfTrack-v0
         from agents.rollout import make_env_kwargs, run_episode
-        from agents.schedule import ScheduleTuner
+        from surftrack_env.tuners.schedule import ScheduleTuner
 
         tuner = ScheduleTuner.load(schedule, profile=profile)
         env = gym.make("SurfTrack-v0", **make_env_kwargs({"randomize": False}, tuner, profile))

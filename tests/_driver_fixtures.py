@@ -1,7 +1,8 @@
 """Shared helpers of the driver and virtual-cell tests (and the benchmarks): short profiles, a
 virtual cell on ephemeral loopback ports, a driver wired to it, fault injection at the right
 moment, checks on what the robot server received and on the drive log, a reference run of the
-in-process simulator, and tiny gain schedules / ONNX policies.
+in-process simulator, and tiny gain schedules / ONNX policies (these two from the library,
+:mod:`surftrack_env.devices.reference`, which the benchmarks use too).
 
 Everything real-time is bounded: servers get ``lifetime_s``, drivers ``max_duration_s``, threads
 are joined with timeouts.
@@ -10,9 +11,6 @@ are joined with timeouts.
 from __future__ import annotations
 
 import contextlib
-import hashlib
-import itertools
-import json
 import math
 import threading
 import time
@@ -23,6 +21,12 @@ from typing import Any
 import numpy as np
 
 from surftrack_env.controller import ControllerGains
+from surftrack_env.devices.reference import (  # noqa: F401  (the tests import them from here)
+    make_schedule,
+    sim_log,
+    sim_track_stats,
+    write_dummy_policy,
+)
 from surftrack_env.driver.gains import GainSource
 from surftrack_env.driver.loop import DriveConfig, Driver, DriveResult, read_drive_log
 from surftrack_env.driver.robot_client import SimpleMessageRobotLink
@@ -176,41 +180,6 @@ def check_log(path: Path, result: DriveResult) -> list[dict[str, Any]]:
     return rows
 
 
-def sim_log(
-    profile: Profile,
-    gains: ControllerGains,
-    force_d_n: float = 15.0,
-    dx_mm: float = 0.012,
-    seed: int = 0,
-) -> dict[str, np.ndarray]:
-    """The whole log of one episode of the in-process simulator (the env's cell) with fixed
-    gains."""
-    from surftrack_env.sim.cell import PolishingCell
-
-    cell = PolishingCell(profile, gains=gains, controller={"force_d_n": force_d_n, "dx_mm": dx_mm})
-    try:
-        cell.reset(seed=seed)
-        return cell.run()
-    finally:
-        cell.close()
-
-
-def sim_track_stats(
-    profile: Profile,
-    gains: ControllerGains,
-    force_d_n: float = 15.0,
-    dx_mm: float = 0.012,
-    seed: int = 0,
-) -> dict[str, float]:
-    """F_n statistics of the in-process simulator with fixed gains over the samples
-    ``agents.metrics`` counts (track cycles outside the trim windows), as ``DriveResult.track``."""
-    from agents.metrics import track_mask
-
-    log = sim_log(profile, gains, force_d_n, dx_mm, seed)
-    f = log["force_meas_n"][track_mask(log, profile)]
-    return {"n": int(f.size), "mean_n": float(f.mean()), "var_n2": float(f.var())}
-
-
 def check_transition_labels(
     phase: np.ndarray, x_d_mm: np.ndarray, profile: Profile, dx_mm: float = 0.012
 ) -> None:
@@ -242,136 +211,3 @@ def workspace_limits(profile: Profile, **kw: Any) -> SafetyLimits:
     kw.setdefault("max_overrun_fraction", TEST_MAX_OVERRUN_FRACTION)
     kw.setdefault("sensor_loss_fraction", TEST_SENSOR_LOSS_FRACTION)
     return SafetyLimits(**kw)
-
-
-# ---------------------------------------------------------------------------------------------
-# gain schedules and ONNX policies
-
-
-def make_schedule(profile: Profile, force_d_n: float = 15.0, dx_mm: float = 0.012) -> Any:
-    """An ``eps_gains`` schedule over the profile: ε 0.08 → 0.16, K_p 1.0 → 0.9 × base."""
-    from agents.schedule import GainSchedule
-    from surftrack_env.tuning import TuningLimits
-
-    base = ControllerGains.paper_exp1()
-    x = np.linspace(profile.contact_start_mm, profile.contact_end_mm, 9)
-    s = (x - x[0]) / (x[-1] - x[0])
-    return GainSchedule(
-        x_mm=x,
-        eps=0.08 + 0.08 * s,
-        kp=base.kp * (1.0 - 0.1 * s),
-        ki=np.full_like(x, base.ki),
-        kd=np.full_like(x, base.kd),
-        action_mode="eps_gains",
-        base_gains=base,
-        limits=TuningLimits(),
-        profile_name=profile.name,
-        profile_sha256=profile.sha256,
-        force_d_n=force_d_n,
-        dx_mm=dx_mm,
-        dt_s=0.01,
-        source_model_sha256="0" * 64,
-        export_command="tests/_driver_fixtures.py make_schedule",
-        contact_mm=(profile.contact_start_mm, profile.contact_end_mm),
-    )
-
-
-def write_dummy_policy(
-    folder: Path,
-    action: np.ndarray,
-    *,
-    obs_dim: int | None = None,
-    hidden: tuple[int, ...] = (64, 64),
-    weight_scale: float = 0.01,
-    decision_interval: int = 25,
-    seed: int = 0,
-    observation_version: int = 2,
-) -> Path:
-    """Write ``policy.onnx`` + ``policy.json`` (schema ``surftrack-onnx-policy/1``): a tanh MLP
-    (SB3's actor shape, ``hidden`` layers) whose output is ``action`` plus a small
-    observation-dependent term (last-layer weights of scale ``weight_scale``), in mode
-    ``eps_gains`` with the paper's exp1 base gains."""
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    if obs_dim is None:  # the observation of the policy's version
-        from surftrack_env.observation import obs_dim as _dim
-
-        obs_dim = _dim(observation_version)
-    rng = np.random.default_rng(seed)
-    act = np.asarray(action, dtype=np.float32).reshape(-1)
-    sizes = (obs_dim, *hidden)
-    nodes, inits = [], []
-    x = "obs"
-    for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
-        w = (rng.standard_normal((n_in, n_out)) / math.sqrt(n_in)).astype(np.float32)
-        inits += [
-            numpy_helper.from_array(w, f"w{i}"),
-            numpy_helper.from_array(np.zeros(n_out, np.float32), f"b{i}"),
-        ]
-        nodes += [
-            helper.make_node("Gemm", [x, f"w{i}", f"b{i}"], [f"h{i}"]),
-            helper.make_node("Tanh", [f"h{i}"], [f"a{i}"]),
-        ]
-        x = f"a{i}"
-    w_out = (rng.standard_normal((sizes[-1], act.size)) * weight_scale).astype(np.float32)
-    b_out = np.arctanh(np.clip(act, -0.999, 0.999)).astype(np.float32)
-    inits += [numpy_helper.from_array(w_out, "w_out"), numpy_helper.from_array(b_out, "b_out")]
-    nodes += [
-        helper.make_node("Gemm", [x, "w_out", "b_out"], ["z"]),
-        helper.make_node("Tanh", ["z"], ["action"]),
-    ]
-    graph = helper.make_graph(
-        nodes,
-        "dummy_actor",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, [None, obs_dim])],
-        [helper.make_tensor_value_info("action", TensorProto.FLOAT, [None, act.size])],
-        inits,
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / "policy.onnx"
-    path.write_bytes(model.SerializeToString())
-    base = ControllerGains.paper_exp1()
-    sidecar = {
-        "schema": "surftrack-onnx-policy/1",
-        "onnx": {
-            "file": path.name,
-            "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-            "opset": 17,
-            "input": "obs",
-            "output": "action",
-        },
-        "algo": "dummy",
-        "observation": {"shape": [obs_dim], "dtype": "float32"},
-        "action": {
-            "shape": [int(act.size)],
-            "low": [-1.0] * act.size,
-            "high": [1.0] * act.size,
-            "raw_output": "tanh",
-        },
-        "normalization": {"enabled": False},
-        "postprocess": {"clip": [-1.0, 1.0]},
-        "tuning": {
-            "mode": "eps_gains",
-            "limits": {
-                "eps": [0.0, 0.6],
-                "kp_scale": [0.4, 1.2],
-                "ki_scale": [0.0, 2.0],
-                "kd_scale": [0.0, 2.0],
-            },
-            "base_gains": {"kp": base.kp, "ki": base.ki, "kd": base.kd},
-        },
-        "env_kwargs": {"action_mode": "eps_gains", "decision_interval": decision_interval},
-        "tuner_env_kwargs": {
-            "decision_interval": decision_interval,
-            "initial_eps": 0.0,
-            "observation_version": observation_version,
-        },
-        "profile": {"name": "exp1", "sha256": "0" * 64},
-        "source": {"model_sha256": "0" * 64, "export_command": "tests dummy"},
-    }
-    path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2))
-    return path

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from conftest import FAST_ENV, episode_var, result_rows, short_flat_profile
 
-from agents.baselines import FixedGainsTuner
 from agents.cma_search import (
     CmaError,
     CmaSettings,
@@ -24,7 +23,6 @@ from agents.cma_search import (
     run_cma,
     score_episode,
 )
-from agents.schedule import GainSchedule, ScheduleTuner
 from agents.schedule_opt import (
     CellInfo,
     KnotSpace,
@@ -34,6 +32,8 @@ from agents.schedule_opt import (
 )
 from surftrack_env.controller import ControllerGains
 from surftrack_env.profiles import get_profile
+from surftrack_env.tuners.fixed import FixedGainsTuner
+from surftrack_env.tuners.schedule import GainSchedule, ScheduleTuner
 from surftrack_env.tuning import TuningLimits
 
 FAST = FAST_ENV

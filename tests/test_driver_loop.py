@@ -274,8 +274,8 @@ def test_timing_report_percentiles():
 
 def test_policy_gains_follow_the_env_conventions(tmp_path):
     pytest.importorskip("onnxruntime")
-    from agents.onnx_policy import OnnxPolicy
     from surftrack_env.observation import OBS_DIM
+    from surftrack_env.tuners.onnx_policy import OnnxPolicy
 
     a = np.array([-0.6, 0.0, -0.5, -0.5])  # ε 0.12, K_p 0.8×, K_i 0.5×, K_d 0.5×
     policy = OnnxPolicy.load(write_dummy_policy(tmp_path, a, weight_scale=0.0))
@@ -333,7 +333,6 @@ def test_e2e_fixed_gains_tracks_like_the_simulator(profile, tmp_path):
 
 
 def test_e2e_gain_schedule_is_looked_up_at_x(profile, tmp_path):
-    pytest.importorskip("agents.schedule")
     sched = make_schedule(profile)
     log_path = tmp_path / "drive.jsonl"
     with virtual_cell(profile) as cell:
@@ -358,7 +357,7 @@ def test_e2e_gain_schedule_is_looked_up_at_x(profile, tmp_path):
 
 def test_e2e_onnx_policy_decides_every_interval(profile, tmp_path):
     pytest.importorskip("onnxruntime")
-    from agents.onnx_policy import OnnxPolicy
+    from surftrack_env.tuners.onnx_policy import OnnxPolicy
 
     a = np.array([-0.6, 0.0, 0.0, 0.0])  # ≈ the paper's gains with ε 0.12
     policy = OnnxPolicy.load(write_dummy_policy(tmp_path, a, weight_scale=0.02))
@@ -609,7 +608,6 @@ def test_cli_dry_run_against_the_virtual_cell(profile, tmp_path, source):
     profile.to_csv(csv)
     extra: list[str] = []
     if source == "schedule":
-        pytest.importorskip("agents.schedule")
         sched_path, _ = make_schedule(profile).save(tmp_path / "sched.json")
         extra = ["--schedule", str(sched_path)]
     elif source == "onnx":
@@ -658,7 +656,6 @@ def test_cli_dry_run_against_the_virtual_cell(profile, tmp_path, source):
 
 
 def test_cli_refuses_a_schedule_for_another_force(profile, tmp_path):
-    pytest.importorskip("agents.schedule")
     csv = tmp_path / "short.csv"
     profile.to_csv(csv)
     sched_path, _ = make_schedule(profile).save(tmp_path / "sched.json")

@@ -13,6 +13,7 @@ from gymnasium.utils.env_checker import check_env
 
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
 from surftrack_env.env import LOG_TOTAL_PRIOR, OBS_DIM, EnvError, SurfTrackEnv
+from surftrack_env.episode import Phase
 from surftrack_env.profiles import SegmentBuilder
 from surftrack_env.sim.cell import LOG_FIELDS, PHASES
 
@@ -154,7 +155,7 @@ def test_touchdown_uses_conservative_gains_then_the_initial_action(short_profile
     env = SurfTrackEnv(profile=short_profile, initial_eps=0.12, approach_kp_scale=0.5)
     env.reset(seed=0)
     log = env.episode_log()
-    approach = log["phase"] == 0
+    approach = log["phase"] == Phase.APPROACH
     assert np.allclose(log["kp"][approach], 1.88 * 0.5)
     assert np.allclose(log["eps"][approach], 0.0)
     g = env.cell.gains
@@ -172,7 +173,7 @@ def test_the_first_track_cycle_ran_as_the_approach_did(short_profile):
     env.reset(seed=0)
     env.step(np.full(env.action_space.shape, -0.2, dtype=np.float32))
     log = env.episode_log()
-    track = np.flatnonzero(log["phase"] == 1)
+    track = np.flatnonzero(log["phase"] == Phase.TRACK)
     first = track[0]
     assert log["kp"][first] == pytest.approx(1.88 * 0.5) and log["eps"][first] == 0.0
     assert log["x_d_mm"][first] == log["x_d_mm"][first - 1]  # no feed in that cycle

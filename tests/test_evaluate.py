@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import pickle
+import sys
 import zipfile
 from pathlib import Path
 
@@ -19,12 +20,13 @@ from conftest import result_rows
 from gymnasium import spaces
 
 from agents import controllers as ctl
-from agents.baselines import FixedGainsTuner, GainPoint, GridError, best_point, parse_values
+from agents.baselines import best_point, parse_values
 from agents.controllers import ControllerSpecError, parse_controller
 from agents.metrics import episode_metrics, mean_ci95, pct_change, track_mask
 from agents.rows import ROW_KEYS, ResultRow
 from agents.sb3_tuner import ModelLoadError, load_sb3_tuner
 from surftrack_env.profiles import Profile, SegmentBuilder
+from surftrack_env.tuners.fixed import FixedGainsTuner, GainPoint, GridError
 from train import evaluate
 
 
@@ -176,12 +178,13 @@ def test_unknown_controller_lists_valid_forms() -> None:
     assert parse_controller("model:runs/x").kind == "sb3"
 
 
-def test_missing_optional_module_is_a_clear_error(monkeypatch) -> None:
-    monkeypatch.setitem(
-        ctl._LEARNED, "onnx", ("agents.not_there", ("OnnxPolicyTuner",), "--onnx", "agents/x.py")
-    )
-    with pytest.raises(ControllerSpecError, match=r"--onnx needs agents/x.py"):
-        ctl.preflight([parse_controller("onnx:/tmp/p.onnx")])
+def test_missing_optional_module_is_a_clear_error(monkeypatch, tmp_path) -> None:
+    from _driver_fixtures import write_dummy_policy
+
+    path = write_dummy_policy(tmp_path, np.array([-0.6, 0.0, 0.0, 0.0]))
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import onnxruntime fails
+    with pytest.raises(ControllerSpecError, match=r"--onnx: .*'onnxruntime'.*not installed"):
+        ctl.preflight([parse_controller(f"onnx:{path}")])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -461,8 +464,8 @@ def test_grid_gain_grid_and_validation_selection(tmp_path, tiny_csv) -> None:
 
 
 def _schedule(path: Path, prof: Profile) -> Path:
-    from agents.schedule import GainSchedule
     from surftrack_env.controller import ControllerGains
+    from surftrack_env.tuners.schedule import GainSchedule
     from surftrack_env.tuning import TuningLimits
 
     b = ControllerGains.paper_exp1()

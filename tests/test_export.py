@@ -19,13 +19,14 @@ import yaml
 
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
 from agents.export import export_onnx, load_model
-from agents.onnx_policy import OnnxPolicy, OnnxPolicyError, OnnxPolicyTuner
 from agents.rollout import make_env_kwargs, run_episode
 from agents.rows import TRACK_PHASE
-from agents.schedule import GainSchedule, ScheduleError, ScheduleTuner, reduce_to_grid, smooth
+from agents.schedule_build import reduce_to_grid, schedule_from_samples, smooth
 from surftrack_env.controller import ControllerGains
 from surftrack_env.observation import OBS_DIM, OBS_VERSION
 from surftrack_env.profiles import SegmentBuilder
+from surftrack_env.tuners.onnx_policy import OnnxPolicy, OnnxPolicyError, OnnxPolicyTuner
+from surftrack_env.tuners.schedule import GainSchedule, ScheduleError, ScheduleTuner
 from surftrack_env.tuning import TuningLimits
 from train.export import main as export_main
 
@@ -251,7 +252,7 @@ def test_onnx_tuner_checks_env(exported: Path):
 def test_onnx_policy_does_not_import_torch(exported: Path):
     code = (
         "import sys, numpy as np\n"
-        "from agents.onnx_policy import OnnxPolicy, OnnxPolicyTuner\n"
+        "from surftrack_env.tuners.onnx_policy import OnnxPolicy, OnnxPolicyTuner\n"
         f"p = OnnxPolicy.load({str(exported / 'policy.onnx')!r})\n"
         "a, g = p(np.zeros(22, np.float32))\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'stable_baselines3')]\n"
@@ -436,7 +437,7 @@ def test_smoothing_and_bounding():
     const = np.full(grid.size, 1.88)
     assert np.array_equal(smooth(grid, const, "savgol", 2.0), const)
     b = ControllerGains.paper_exp1()
-    s = GainSchedule.from_samples(
+    s = schedule_from_samples(
         grid,
         {"eps": step, "kp": np.full(grid.size, 5.0), "ki": const * 0 + b.ki, "kd": const * 0},
         grid_mm=0.5,

@@ -25,8 +25,8 @@ from agents.finetune import (
     scaled_learning_rate,
 )
 from agents.sb3_factory import _SpacesOnlyEnv
-from agents.schedule import GainSchedule
 from agents.training import TrainRequest, _plan, train
+from surftrack_env.tuners.schedule import GainSchedule
 from train.export import main as export_main
 from train.train import main
 

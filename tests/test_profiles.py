@@ -25,7 +25,9 @@ from surftrack_env.profiles import (
     builtin_names,
     get_profile,
     load_profile_set,
+    reserved_seeds,
 )
+from surftrack_env.profiles import reserved as reserved_mod
 from surftrack_env.profiles import sets as prof_mod
 
 R_BALL = 7.0
@@ -474,7 +476,7 @@ def test_sample_training_skips_reserved_checksums(monkeypatch):
 def test_sample_training_never_reserved():
     g = ProfileGenerator()
     reserved = g.reserved_sha256()
-    assert len(reserved) == sum(len(r) for r in prof_mod.reserved_seeds())
+    assert len(reserved) == sum(len(r) for r in reserved_seeds())
     rng = np.random.default_rng(0)
     for _ in range(20):
         p = g.sample_training(rng)
@@ -493,7 +495,7 @@ def test_sample_training_never_reserved():
 def test_committed_sets_match_manifest(name, seeds, n_min):
     profs = load_profile_set(name)
     assert len(profs) >= n_min
-    manifest = json.loads((prof_mod._set_dir(name) / "manifest.json").read_text())
+    manifest = json.loads((reserved_mod._set_dir(name) / "manifest.json").read_text())
     assert [e["seed"] for e in manifest["profiles"]] == list(seeds)
     assert GeneratorConfig.from_dict(manifest["generator_config"]) == GeneratorConfig()
     layered = [p.layer_height_mm > 0 for p in profs]
@@ -511,7 +513,7 @@ def test_committed_sets_match_manifest(name, seeds, n_min):
 
 
 def test_set_checksum_mismatch_raises(tmp_path, monkeypatch):
-    src = prof_mod._set_dir("validation")
+    src = reserved_mod._set_dir("validation")
     dst = tmp_path / "validation"
     shutil.copytree(src, dst)
     csv = dst / "validation_02.csv"
@@ -536,7 +538,7 @@ def test_write_sets_to_folder(tmp_path):
     assert [p.name for p in paths] == ["manifest.json"] * len(prof_mod.set_names())
     for set_name in prof_mod.set_names():
         mine = json.loads((tmp_path / set_name / "manifest.json").read_text())
-        committed = json.loads((prof_mod._set_dir(set_name) / "manifest.json").read_text())
+        committed = json.loads((reserved_mod._set_dir(set_name) / "manifest.json").read_text())
         assert [e["sha256"] for e in mine["profiles"]] == [
             e["sha256"] for e in committed["profiles"]
         ]

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from agents.rule import FEATURES, GainRule
-from agents.schedule import GainSchedule
+from surftrack_env.tuners.rule import FEATURES, GainRule
+from surftrack_env.tuners.schedule import GainSchedule
 from train.main_job import REFERENCES, _reference_args
 
 SCHEDULES = sorted(REFERENCES.glob("schedule_*.json"))

@@ -21,11 +21,18 @@ import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
 from agents.cma_search import CmaSettings
 from agents.controllers import ModelLoadError, parse_controller, preflight
 from agents.rollout import make_env_kwargs
-from agents.rule import FEATURES, GainRule, OutputLaw, RuleError, RulePolicy, RuleTuner
 from agents.rule_opt import RuleOptConfig, RuleSpace, optimize_rule, training_profiles
 from surftrack_env.controller import ControllerGains
 from surftrack_env.observation import OBS_DIM
 from surftrack_env.profiles import GeneratorConfig, committed_checksums
+from surftrack_env.tuners.rule import (
+    FEATURES,
+    GainRule,
+    OutputLaw,
+    RuleError,
+    RulePolicy,
+    RuleTuner,
+)
 from surftrack_env.tuning import TuningLimits, TuningSpace
 
 FAST = FAST_ENV

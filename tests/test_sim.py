@@ -271,7 +271,7 @@ def test_paper_exp1_calibration_effect():
         cell = PolishingCell(prof, CellConfig.ideal(), ControllerGains.paper_exp1(eps=eps))
         cell.reset(seed=0)
         log = cell.run()
-        m = log["phase"] == 1
+        m = log["phase"] == Phase.TRACK
         for a, b in prof.trim_windows_mm:
             m &= ~((log["x_d_mm"] >= a) & (log["x_d_mm"] <= b))
         var[eps] = log["force_meas_n"][m].var()

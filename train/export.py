@@ -22,11 +22,12 @@ import sys
 from pathlib import Path
 
 from agents.export import ExportError, export_onnx, export_schedule, load_model, slug
-from agents.onnx_policy import MIN_OPSET, OnnxPolicyError
 from agents.sb3_tuner import ModelLoadError
-from agents.schedule import SMOOTHING_METHODS, ScheduleError
+from agents.schedule_build import SMOOTHING_METHODS
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import ProfileError, get_profile
+from surftrack_env.tuners.onnx_policy import MIN_OPSET, OnnxPolicyError
+from surftrack_env.tuners.schedule import ScheduleError
 from surftrack_env.util import configure_logging
 
 

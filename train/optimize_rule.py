@@ -29,10 +29,10 @@ from typing import Any
 
 from agents.baselines import GridError, parse_values
 from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
-from agents.rule import FEATURES, OUTPUTS, RuleError
 from agents.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import TRAINING_FAMILIES, GeneratorConfig, ProfileError
+from surftrack_env.tuners.rule import FEATURES, OUTPUTS, RuleError
 from surftrack_env.util import ConfigValueError, add_key_value_option, parse_key_values
 
 

@@ -36,10 +36,12 @@ from pathlib import Path
 from typing import Any
 
 from ..controller import ControllerGains
+from ..observation import obs_dim
 from ..profiles import Profile, ProfileError, get_profile
+from ..tuners import load_tuner
 from ..util import configure_logging
 from .errors import DriverConfigError
-from .gains import FixedGains, GainSource, PolicyGains, ScheduleGains
+from .gains import FixedGains, GainSource, gain_source
 from .loop import DEFAULT_P_B_WORKPIECE_M, DriveConfig, Driver
 from .rdt import RDT_PORT
 from .realtime import set_realtime_priority
@@ -170,60 +172,36 @@ def _gain_source(
         raise UsageError(
             "--eps/--kp/--ki/--kd are fixed gains: do not combine with a schedule/onnx/rule"
         )
-    if args.schedule is not None:
+    base = ControllerGains.paper_exp2() if settings == "exp2" else ControllerGains.paper_exp1()
+    files = [
+        (k, f)
+        for k, f in (("schedule", args.schedule), ("onnx", args.onnx), ("rule", args.rule))
+        if f
+    ]
+    if files:
+        kind, path = files[0]
         try:
-            from agents.schedule import GainSchedule
-        except ImportError as exc:  # pragma: no cover - the package ships agents/
-            raise UsageError(f"--schedule needs agents.schedule: {exc}") from exc
-        try:
-            sched = GainSchedule.load(args.schedule, profile=profile)
+            tuner = load_tuner(Path(path), kind=kind, profile=profile, name=f"{kind}:{path}")
+        except ImportError as exc:  # onnxruntime missing from the environment
+            raise UsageError(f"--{kind} needs the package {exc.name!r}: {exc}") from exc
         except ValueError as exc:
-            raise UsageError(f"schedule {args.schedule}: {exc}") from exc
-        return ScheduleGains(sched, name=f"schedule:{args.schedule}"), sched.force_d_n, sched.dx_mm
-    if args.onnx is not None:
-        try:
-            from agents.onnx_policy import OnnxPolicy
-        except ImportError as exc:  # pragma: no cover
-            raise UsageError(f"--onnx needs agents.onnx_policy and onnxruntime: {exc}") from exc
-        try:
-            policy = OnnxPolicy.load(args.onnx)
-        except ValueError as exc:
-            raise UsageError(f"policy {args.onnx}: {exc}") from exc
-        from ..observation import obs_dim
-
-        version = policy.tuner_env_kwargs["observation_version"]
-        if policy.obs_shape != (obs_dim(version),):
+            raise UsageError(f"{kind} {path}: {exc}") from exc
+        version = tuner.env_kwargs.get("observation_version")
+        shape = getattr(tuner, "observation_shape", None)
+        if version is not None and shape is not None and tuple(shape) != (obs_dim(version),):
             raise UsageError(
-                f"policy {args.onnx} takes observations of shape {policy.obs_shape}; the driver "
+                f"{kind} {path} takes observations of shape {tuple(shape)}; the driver "
                 f"builds ({obs_dim(version)},) for its observation version {version} "
                 "(surftrack_env.observation)"
             )
-        return (
-            PolicyGains(policy, decision_interval=args.decision_interval, name=f"onnx:{args.onnx}"),
-            None,
-            None,
-        )
-    base = ControllerGains.paper_exp2() if settings == "exp2" else ControllerGains.paper_exp1()
-    if args.rule is not None:
         try:
-            from agents.rule import GainRule, RulePolicy
-        except ImportError as exc:  # pragma: no cover - the package ships agents/
-            raise UsageError(f"--rule needs agents.rule: {exc}") from exc
-        try:
-            rule = GainRule.load(args.rule)
-        except ValueError as exc:
-            raise UsageError(f"rule {args.rule}: {exc}") from exc
-        # the rule's outputs are ε and multipliers of the experiment's base gains; it reads
-        # only the CAD features of the observation the driver builds
-        return (
-            PolicyGains(
-                RulePolicy(rule, base),
-                decision_interval=args.decision_interval,
-                name=f"rule:{args.rule}",
-            ),
-            None,
-            None,
-        )
+            # a schedule looked up at x_d every cycle; a policy or the curvature rule deciding on
+            # the observation the driver builds (the rule's multipliers scale ``base``)
+            source = gain_source(tuner, base, decision_interval=args.decision_interval)
+        except DriverConfigError as exc:
+            raise UsageError(f"{kind} {path}: {exc}") from exc
+        # what a schedule was made for (F_d [N], Δx [mm]); None = any
+        return source, tuner.env_kwargs.get("force_d_n"), tuner.env_kwargs.get("dx_mm")
     try:
         gains = ControllerGains(
             eps=PAPER_EPS[settings] if args.eps is None else args.eps,

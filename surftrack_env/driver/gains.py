@@ -12,9 +12,10 @@ The driver (:mod:`.loop`) asks its :class:`GainSource` for
   with the last approach force; then one per interval of track cycles).
 
 No file format is read here: :class:`ScheduleGains` takes anything with ``at(x_mm) ->
-ControllerGains`` (``agents.schedule.GainSchedule``) and :class:`PolicyGains` anything callable
-``obs -> (action, ControllerGains)`` with a ``tuning`` (``agents.onnx_policy.OnnxPolicy``), so the
-driver does not import the agents package (the CLI does, lazily).
+ControllerGains`` (``surftrack_env.tuners.GainSchedule``) and :class:`PolicyGains` anything
+callable ``obs -> (action, ControllerGains)`` with a ``tuning``
+(``surftrack_env.tuners.OnnxPolicy``, ``RulePolicy``); :func:`gain_source` makes the one or the
+other of a tuner of :func:`surftrack_env.tuners.load_tuner` (its ``cell_policy``).
 
 Units: gains as in :class:`~surftrack_env.controller.ControllerGains`; x in mm in {P}.
 """
@@ -31,7 +32,7 @@ from ..controller import ControllerGains
 from ..observation import OBS_VERSION, ObservationError, check_observation_version
 from .errors import DriverConfigError
 
-__all__ = ["FixedGains", "GainSource", "PolicyGains", "ScheduleGains"]
+__all__ = ["FixedGains", "GainSource", "PolicyGains", "ScheduleGains", "gain_source"]
 
 
 class GainSource:
@@ -96,7 +97,7 @@ class ScheduleGains(GainSource):
     """Gains looked up every cycle at the controller's x_d [mm] (``GainSchedule.at``).
 
     Args:
-        schedule: anything with ``at(x_mm) -> ControllerGains`` (``agents.schedule.GainSchedule``).
+        schedule: anything with ``at(x_mm) -> ControllerGains`` (``tuners.GainSchedule``).
         name: shown in reports.
     """
 
@@ -120,7 +121,7 @@ class PolicyGains(GainSource):
     Args:
         policy: callable ``obs -> (action, ControllerGains)`` with a ``tuning``
             (:class:`~surftrack_env.tuning.TuningSpace`) and optionally ``env_kwargs`` (the
-            training env's): ``agents.onnx_policy.OnnxPolicy``.
+            training env's): ``tuners.OnnxPolicy``, ``tuners.RulePolicy``.
         decision_interval: cycles per decision; default the policy's (``tuner_env_kwargs`` or
             the training env's; 25 when unknown).
         initial_eps: ε before the first decision; default the policy's ``initial_eps`` (0 when
@@ -186,3 +187,37 @@ class PolicyGains(GainSource):
             "initial_action": self.action.tolist(),
             "observation_version": self.observation_version,
         }
+
+
+def gain_source(
+    tuner: Any,
+    base: ControllerGains,
+    decision_interval: int | None = None,
+    name: str | None = None,
+) -> GainSource:
+    """The driver's gain source of a tuner (:func:`surftrack_env.tuners.load_tuner`).
+
+    The tuner's ``cell_policy(base)`` is either looked up every cycle (``at(x_mm)``: a schedule,
+    fixed gains) or decides on the observation every ``decision_interval`` track cycles (a
+    callable with a ``tuning``: an ONNX policy, the curvature rule).
+
+    Args:
+        tuner: a tuner with ``cell_policy(base)``.
+        base: the experiment's base gains [controller units] (what multipliers scale).
+        decision_interval: deciding policies: cycles per decision (default the policy's).
+        name: shown in reports (default the tuner's ``name``).
+
+    Raises:
+        DriverConfigError: the tuner has no ``cell_policy`` or it gives neither form.
+    """
+    make = getattr(tuner, "cell_policy", None)
+    if not callable(make):
+        raise DriverConfigError(
+            f"{type(tuner).__name__} has no cell_policy(base); build tuners with "
+            "surftrack_env.tuners.load_tuner"
+        )
+    policy = make(base)
+    label = name or getattr(tuner, "name", None)
+    if isinstance(policy, _Schedule):
+        return ScheduleGains(policy, name=label)
+    return PolicyGains(policy, decision_interval=decision_interval, name=label)

@@ -91,20 +91,25 @@ from .builder import SegmentBuilder, builtin_names
 from .cli import main
 from .freeform import FAMILIES, HELDOUT_FAMILIES, TRAINING_FAMILIES, check_families
 from .generator import GeneratorConfig, ProfileGenerator
-from .geometry import BALL_RADIUS_MM, SAMPLE_SPACING_MM, Profile, ProfileError, Region
-from .io import read_profile_csv, write_profile_csv
-from .sets import (
+from .geometry import (
+    BALL_RADIUS_MM,
+    SAMPLE_SPACING_MM,
+    Profile,
+    ProfileError,
+    Region,
+    read_profile_csv,
+)
+from .io import write_profile_csv
+from .reserved import (
     HELDOUT_SEEDS,
     HELDOUT_SETS,
     HELDOUT_WAVE_SEEDS,
     VALIDATION_SEEDS,
     committed_checksums,
-    get_profile,
-    load_profile_set,
     reserved_seeds,
     set_names,
-    write_sets,
 )
+from .sets import get_profile, load_profile_set, write_sets
 
 __all__ = [
     "BALL_RADIUS_MM",

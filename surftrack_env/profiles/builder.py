@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import SAMPLE_SPACING_MM, Profile, ProfileError, Region, _q
+from .base import ProfileError, Region, _q
+from .geometry import SAMPLE_SPACING_MM, Profile
 
 logger = logging.getLogger(__name__)
 

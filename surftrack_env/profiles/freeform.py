@@ -34,7 +34,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .geometry import Profile, ProfileError, _q
+from .base import ProfileError, _q
+from .geometry import Profile
 from .io import _regions_from_curvature
 
 if TYPE_CHECKING:

@@ -25,6 +25,7 @@ from .freeform import (
     family_rng,
 )
 from .geometry import BALL_RADIUS_MM, SAMPLE_SPACING_MM, Profile, ProfileError
+from .reserved import committed_checksums, reserved_seeds
 
 logger = logging.getLogger(__name__)
 
@@ -315,8 +316,6 @@ class ProfileGenerator:
     def reserved_sha256(self) -> frozenset[str]:
         """Checksums of the committed held-out and validation profiles (from their manifests)."""
         if self._reserved_sha is None:
-            from .sets import committed_checksums  # sets builds on the generator (write_sets)
-
             self._reserved_sha = committed_checksums()
         return self._reserved_sha
 
@@ -329,8 +328,6 @@ class ProfileGenerator:
         family. The seed is never one of a committed set's seeds, and a profile whose sha256 is
         in a committed set is never returned (it is redrawn).
         """
-        from .sets import reserved_seeds
-
         reserved = self.reserved_sha256()
         seeds = reserved_seeds()
         fams = self.training_families

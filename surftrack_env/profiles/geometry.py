@@ -13,9 +13,12 @@ import math
 import os
 from bisect import bisect_right
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
+
+from .base import _CSV_HEADER, ProfileError, Region, _fmt
+from .io import read_profile, sidecar_metadata, write_profile_csv
 
 logger = logging.getLogger(__name__)
 
@@ -24,30 +27,13 @@ logger = logging.getLogger(__name__)
 BALL_RADIUS_MM = 7.0
 #: CAD sample spacing of built-in and generated profiles [mm] (see the module docstring).
 SAMPLE_SPACING_MM = 0.5
-#: Header of the profile CSV; also a line of the checksum's canonical text.
-_CSV_HEADER = "x_mm,z_mm"
 _HASH_VERSION = "surftrack-profile-sha/1"
-_DECIMALS = 6
 _OFFSET_POINTS_PER_CHORD = 8
-
-
-class ProfileError(ValueError):
-    """A profile, profile file, profile set or generator configuration is invalid."""
 
 
 # ---------------------------------------------------------------------------------------------
 # small helpers
 # ---------------------------------------------------------------------------------------------
-
-
-def _q(v: float) -> float:
-    """Round to the canonical 6-decimal grid through text (so files round-trip bit-exactly)."""
-    return float(f"{v:.{_DECIMALS}f}") + 0.0
-
-
-def _fmt(v: float) -> str:
-    """Canonical fixed-precision text of a float (no '-0.000000')."""
-    return f"{round(float(v), _DECIMALS) + 0.0:.{_DECIMALS}f}"
 
 
 def _readonly(a: Any) -> np.ndarray:
@@ -104,26 +90,6 @@ class _Linear:
 # ---------------------------------------------------------------------------------------------
 # Region and Profile
 # ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Region:
-    """A convex (crest, κ < 0) or concave (valley, κ > 0) stretch of a profile, x0 < x1 [mm]."""
-
-    kind: Literal["convex", "concave"]
-    x0_mm: float
-    x1_mm: float
-
-    def __post_init__(self) -> None:
-        if self.kind not in ("convex", "concave"):
-            raise ProfileError(f"region kind {self.kind!r} is not 'convex' or 'concave'")
-        x0, x1 = float(self.x0_mm), float(self.x1_mm)
-        if not (math.isfinite(x0) and math.isfinite(x1) and x0 < x1):
-            raise ProfileError(
-                f"region ({self.kind}, {self.x0_mm}, {self.x1_mm}) needs finite x0_mm < x1_mm"
-            )
-        object.__setattr__(self, "x0_mm", x0)
-        object.__setattr__(self, "x1_mm", x1)
 
 
 @dataclass(frozen=True)
@@ -481,8 +447,6 @@ class Profile:
 
     def metadata(self) -> dict[str, Any]:
         """The JSON sidecar content (see :meth:`to_csv`)."""
-        from .io import sidecar_metadata  # io builds on this module
-
         return sidecar_metadata(self)
 
     def to_csv(self, path: str | os.PathLike[str]) -> None:
@@ -493,8 +457,6 @@ class Profile:
         [x0, x1]), ``regions`` (list of {kind, x0_mm, x1_mm}), ``layer_height_mm`` and ``sha256``.
         Both files are written atomically (:func:`surftrack_env.profiles.io.write_profile_csv`).
         """
-        from .io import write_profile_csv
-
         write_profile_csv(self, path)
 
     @classmethod
@@ -510,6 +472,9 @@ class Profile:
             ProfileError: naming the file, the 1-based line and the fix for a malformed CSV, or
                 the key for a malformed sidecar.
         """
-        from .io import read_profile_csv
+        return read_profile(path, cls, name=name)
 
-        return read_profile_csv(path, name=name, cls=cls)
+
+def read_profile_csv(path: str | os.PathLike[str], name: str | None = None) -> Profile:
+    """Read a profile CSV and its optional sidecar: :meth:`Profile.from_csv`."""
+    return Profile.from_csv(path, name=name)

@@ -12,12 +12,17 @@ import math
 import os
 from io import StringIO
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from ..util import atomic_write_text
-from .geometry import _CSV_HEADER, Profile, ProfileError, Region, _fmt
+from .base import _CSV_HEADER, ProfileError, Region, _fmt
+
+if TYPE_CHECKING:  # for annotations only: geometry builds on this module
+    from .geometry import Profile
+
+P = TypeVar("P", bound="Profile")
 
 logger = logging.getLogger(__name__)
 
@@ -61,10 +66,9 @@ def write_profile_csv(profile: Profile, path: str | os.PathLike[str]) -> None:
     )
 
 
-def read_profile_csv(
-    path: str | os.PathLike[str], name: str | None = None, cls: type[Profile] = Profile
-) -> Profile:
-    """Read a profile CSV and its optional sidecar (see :meth:`Profile.from_csv`).
+def read_profile(path: str | os.PathLike[str], cls: type[P], name: str | None = None) -> P:
+    """Read a profile CSV and its optional sidecar into a ``cls`` (:class:`Profile`; see
+    :meth:`Profile.from_csv`).
 
     Raises:
         ProfileError: naming the file, the 1-based line and the fix for a malformed CSV, or

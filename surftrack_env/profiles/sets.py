@@ -1,6 +1,7 @@
-"""The committed held-out and validation sets under ``assets/profiles/<set>/``: seeds, manifests,
-loading with checksum verification, regeneration (:func:`write_sets`), and :func:`get_profile`
-(built-ins, set members and CSV paths by spec).
+"""The committed held-out and validation sets under ``assets/profiles/<set>/``: loading with
+checksum verification, regeneration (:func:`write_sets`), and :func:`get_profile` (built-ins, set
+members and CSV paths by spec). Their seeds and manifests are :mod:`.reserved`'s (re-exported
+here).
 """
 
 from __future__ import annotations
@@ -9,46 +10,26 @@ import dataclasses
 import functools
 import json
 import logging
-from importlib.resources import files
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 from ..util import atomic_write_text
 from .builder import _BUILTINS, _builtin, builtin_names
 from .generator import GeneratorConfig, ProfileGenerator
 from .geometry import Profile, ProfileError
+from .reserved import (
+    _MANIFEST_FORMAT,
+    _SET_FAMILY,
+    _SET_SEEDS,
+    HELDOUT_SEEDS,
+    HELDOUT_WAVE_SEEDS,
+    VALIDATION_SEEDS,
+    _read_manifest,
+    _set_dir,
+    set_names,
+)
 
 logger = logging.getLogger(__name__)
-
-
-#: Seeds whose profiles form the committed held-out test set; never drawn for training.
-HELDOUT_SEEDS = range(1_000_000, 1_000_024)
-#: Seeds whose profiles form the committed validation set; never drawn for training.
-VALIDATION_SEEDS = range(2_000_000, 2_000_012)
-#: Seeds of the held-out *family* set ``heldout_wave``: wave profiles (a family training never
-#: draws, :data:`~.freeform.HELDOUT_FAMILIES`); never drawn for training either.
-HELDOUT_WAVE_SEEDS = range(3_000_000, 3_000_008)
-
-_SET_SEEDS: dict[str, range] = {
-    "heldout": HELDOUT_SEEDS,
-    "validation": VALIDATION_SEEDS,
-    "heldout_wave": HELDOUT_WAVE_SEEDS,
-}
-#: The generator family of each set (the segments family unless named here).
-_SET_FAMILY: dict[str, str] = {"heldout_wave": "wave"}
-#: Sets that only the final evaluation may use (never training, never model selection).
-HELDOUT_SETS: tuple[str, ...] = ("heldout", "heldout_wave")
-_MANIFEST_FORMAT = "surftrack-profile-set/1"
-
-
-def set_names() -> tuple[str, ...]:
-    """Names of the committed profile sets."""
-    return tuple(_SET_SEEDS)
-
-
-def reserved_seeds() -> tuple[range, ...]:
-    """The generator seeds of every committed set (training never draws them)."""
-    return tuple(_SET_SEEDS.values())
 
 
 def get_profile(spec: str) -> Profile:
@@ -83,46 +64,6 @@ def get_profile(spec: str) -> Profile:
         f"heldout:0..{len(HELDOUT_SEEDS) - 1}, validation:0..{len(VALIDATION_SEEDS) - 1}, "
         f"heldout_wave:0..{len(HELDOUT_WAVE_SEEDS) - 1}, or a path to a .csv file"
     )
-
-
-def _set_dir(set_name: str) -> Path:
-    return Path(str(files("assets").joinpath("profiles", set_name)))
-
-
-def _read_manifest(folder: Path) -> dict[str, Any]:
-    path = folder / "manifest.json"
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ProfileError(
-            f"{path} not found; run 'python -m surftrack_env.profiles --write-sets'"
-        ) from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ProfileError(f"{path}: cannot read manifest ({exc})") from None
-    if (
-        not isinstance(manifest, dict)
-        or manifest.get("format") != _MANIFEST_FORMAT
-        or not isinstance(manifest.get("profiles"), list)
-    ):
-        raise ProfileError(f"{path}: not a {_MANIFEST_FORMAT} manifest")
-    for e in manifest["profiles"]:
-        if not (isinstance(e, dict) and {"name", "seed", "file", "sha256"} <= set(e)):
-            raise ProfileError(f"{path}: entry {e!r} needs keys name, seed, file, sha256")
-    return manifest
-
-
-def committed_checksums() -> frozenset[str]:
-    """sha256 of every profile in the committed sets' manifests (a missing set is logged and
-    skipped), the checksums a training draw must avoid."""
-    shas: set[str] = set()
-    for set_name in _SET_SEEDS:
-        try:
-            manifest = _read_manifest(_set_dir(set_name))
-        except ProfileError as exc:
-            logger.warning("reserved set %s unavailable (%s)", set_name, exc)
-            continue
-        shas.update(e["sha256"] for e in manifest["profiles"])
-    return frozenset(shas)
 
 
 def load_profile_set(name: Literal["heldout", "validation", "heldout_wave"]) -> list[Profile]:

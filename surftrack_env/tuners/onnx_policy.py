@@ -35,14 +35,14 @@ from typing import Any
 
 import numpy as np
 
-from surftrack_env.controller import ControllerGains
-from surftrack_env.observation import (
+from ..controller import ControllerGains
+from ..observation import (
     LEGACY_OBS_VERSION,
     ObservationError,
     check_observation_version,
 )
-from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
-from surftrack_env.util import json_field, read_json, sha256_file
+from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
+from ..util import json_field, read_json, sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -385,6 +385,8 @@ class OnnxPolicyTuner:
         name: shown in reports (default ``"onnx:<file>"``).
     """
 
+    kind = "onnx"
+
     def __init__(self, policy: OnnxPolicy, name: str | None = None) -> None:
         self.policy = policy
         self.name = name or f"onnx:{policy.path}"
@@ -429,3 +431,8 @@ class OnnxPolicyTuner:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Action in [−1, 1] (float32) for one raw observation."""
         return self.policy.predict(np.asarray(obs).reshape(-1)).astype(np.float32)
+
+    def cell_policy(self, base: ControllerGains) -> OnnxPolicy:
+        """What a cell without the env runs (``surftrack-drive``): the policy, deciding on the
+        driver's observation; ``base`` is unused (the sidecar's tuning holds its base gains)."""
+        return self.policy

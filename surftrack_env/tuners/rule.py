@@ -46,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from surftrack_env.controller import ControllerGains
-from surftrack_env.observation import OBS_DIM, OBS_DIMS, version_of_dim
-from surftrack_env.tuning import ACTION_MODES, TuningLimits, TuningSpace
-from surftrack_env.util import atomic_write_text
+from ..controller import ControllerGains
+from ..observation import OBS_DIM, OBS_DIMS, version_of_dim
+from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
+from ..util import atomic_write_text
 
 __all__ = [
     "FEATURES",
@@ -353,6 +353,8 @@ class RuleTuner:
         name: shown in reports (default ``"rule"``).
     """
 
+    kind = "rule"
+
     def __init__(self, rule: GainRule, name: str | None = None) -> None:
         self.rule = rule
         self.name = name or "rule"
@@ -393,6 +395,11 @@ class RuleTuner:
         if not self._ready:
             raise RuleError("reset", "call reset(env) before act()")
         return self.rule.action(obs).astype(np.float32)
+
+    def cell_policy(self, base: ControllerGains) -> RulePolicy:
+        """What a cell without the env runs (``surftrack-drive``): the rule deciding on the
+        driver's observation, its multipliers scaling ``base`` (the experiment's gains)."""
+        return RulePolicy(self.rule, base)
 
 
 class RulePolicy:

@@ -1,9 +1,10 @@
 """Gain schedules: ε, K_p, K_i, K_d as functions of the path position x_d [mm].
 
 A schedule is what a real cell can run without a neural network: the export
-(:mod:`agents.export`) rolls a trained tuner out in the simulator on a profile whose CAD is known
-ahead, records the gains it applied against x_d, and reduces them to a table on a regular x grid.
-The driver then calls :meth:`GainSchedule.at` every control cycle (10 ms).
+(:mod:`agents.export`, with :mod:`agents.schedule_build`) rolls a trained tuner out in the
+simulator on a profile whose CAD is known ahead, records the gains it applied against x_d, and
+reduces them to a table on a regular x grid. The driver then calls :meth:`GainSchedule.at` every
+control cycle (10 ms). This module only reads, checks, writes and runs a schedule (numpy only).
 
 Units (``docs/conventions.md``): x [mm], ε [1], K_p [(mm/s)/N], K_i [(mm/s)/N per cycle-sum],
 K_d [(mm/s)·s/N], F_d [N], Δx [mm per cycle], Δt [s]. x is the controller's x_d in the workpiece
@@ -46,22 +47,22 @@ from typing import Any
 
 import numpy as np
 
-from surftrack_env.controller import ControllerGains
-from surftrack_env.profiles import Profile, get_profile
-from surftrack_env.tuning import ACTION_MODES, TuningLimits
-from surftrack_env.util import atomic_write_text, json_field, read_json
+from ..controller import ControllerGains
+from ..profiles import Profile, get_profile
+from ..tuning import ACTION_MODES, TuningLimits
+from ..util import atomic_write_text, json_field, read_json
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "GAIN_COLUMNS",
+    "LIMIT_REL_TOL",
     "SCHEDULE_SCHEMA",
-    "SMOOTHING_METHODS",
     "UNITS",
     "GainSchedule",
     "ScheduleError",
     "ScheduleTuner",
-    "reduce_to_grid",
-    "smooth",
+    "gain_bounds",
 ]
 
 SCHEDULE_SCHEMA = "surftrack-gain-schedule/1"
@@ -79,10 +80,10 @@ UNITS: dict[str, str] = {
 INTERPOLATION = "linear in x_mm, held constant outside [x_mm[0], x_mm[-1]]"
 COLUMNS = ("x_mm", "eps", "kp", "ki", "kd")
 GAIN_COLUMNS = ("kp", "ki", "kd")
-SMOOTHING_METHODS = ("none", "moving_average", "savgol")
 _LIMIT_OF = {"kp": "kp_scale", "ki": "ki_scale", "kd": "kd_scale"}
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
-_REL_TOL = 1e-9  # tolerance of the limit checks (relative to the bound), for float round-off
+#: Tolerance of the limit checks, relative to the bound (float round-off).
+LIMIT_REL_TOL = 1e-9
 
 
 class ScheduleError(ValueError):
@@ -265,8 +266,8 @@ class GainSchedule:
             elif (a < 0).any():
                 i = int(np.argmax(a < 0))
                 raise ScheduleError(f"table.{name}[{i}]", f"gain {a[i]} is negative; gains are ≥ 0")
-            tol_lo = _REL_TOL * max(abs(lo), 1e-12)
-            tol_hi = _REL_TOL * max(abs(hi), 1e-12)
+            tol_lo = LIMIT_REL_TOL * max(abs(lo), 1e-12)
+            tol_hi = LIMIT_REL_TOL * max(abs(hi), 1e-12)
             out = np.flatnonzero((a < lo - tol_lo) | (a > hi + tol_hi))
             if out.size:
                 i = int(out[0])
@@ -316,65 +317,6 @@ class GainSchedule:
 
     def __len__(self) -> int:
         return len(self._xl)
-
-    # -- construction from a roll-out ----------------------------------------------------------
-
-    @classmethod
-    def from_samples(
-        cls,
-        x_mm: np.ndarray,
-        values: dict[str, np.ndarray],
-        *,
-        grid_mm: float = 0.5,
-        smoothing: str = "none",
-        window_mm: float = 0.0,
-        polyorder: int = 2,
-        **meta: Any,
-    ) -> GainSchedule:
-        """Reduce per-cycle samples (x_d, ε, K_p, K_i, K_d) to a bounded, optionally smoothed table.
-
-        1. :func:`reduce_to_grid` on a regular grid of ``grid_mm`` [mm];
-        2. :func:`smooth` each column over ``window_mm`` [mm] (``smoothing`` in
-           :data:`SMOOTHING_METHODS`);
-        3. clip each column to :meth:`bounds` (declared limits × base gains; in mode ``"eps"``
-           the PID gains are set to the base gains).
-
-        Args:
-            x_mm: x_d of each sample [mm], non-decreasing.
-            values: ``{"eps", "kp", "ki", "kd"}`` → per-sample values.
-            grid_mm: table spacing [mm] (> 0).
-            smoothing, window_mm, polyorder: see :func:`smooth`.
-            **meta: the remaining :class:`GainSchedule` fields (action_mode, base_gains, limits,
-                profile_name, profile_sha256, force_d_n, dx_mm, dt_s, source_model_sha256,
-                export_command, …).
-        """
-        missing = [c for c in ("eps", *GAIN_COLUMNS) if c not in values]
-        if missing:
-            raise ScheduleError(f"samples.{missing[0]}", "missing column in the samples")
-        grid, table = reduce_to_grid(x_mm, values, grid_mm)
-        table = {c: smooth(grid, table[c], smoothing, window_mm, polyorder) for c in table}
-        bounds = gain_bounds(meta["action_mode"], meta["base_gains"], meta["limits"])
-        n_clipped = {}
-        for c, (lo, hi) in bounds.items():
-            clipped = np.clip(table[c], lo, hi)
-            n_clipped[c] = int(np.count_nonzero(np.abs(clipped - table[c]) > _REL_TOL * max(hi, 1)))
-            table[c] = clipped
-        if any(n_clipped.values()):
-            log.info("schedule bounded to the declared limits: clipped points %s", n_clipped)
-        processing = dict(meta.pop("processing", {}))
-        processing.update(
-            {
-                "grid_mm": float(grid_mm),
-                "reduction": "mean of the samples nearest each grid x (cell average); "
-                "empty cells linearly interpolated",
-                "smoothing": {"method": smoothing, "window_mm": float(window_mm)}
-                | ({"polyorder": int(polyorder)} if smoothing == "savgol" else {}),
-                "bounded": True,
-                "clipped_points": n_clipped,
-                "n_samples": int(np.asarray(x_mm).size),
-            }
-        )
-        return cls(x_mm=grid, **table, processing=processing, **meta)
 
     # -- files -----------------------------------------------------------------------------------
 
@@ -577,109 +519,6 @@ def _numbers(values: list, name: str) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# reduction and smoothing
-# ---------------------------------------------------------------------------------------------
-
-
-def reduce_to_grid(
-    x_mm: np.ndarray, values: dict[str, np.ndarray], grid_mm: float
-) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Average per-cycle samples onto a regular x grid.
-
-    The grid runs from the first sample's x in steps of ``grid_mm`` and ends at the last
-    sample's x (the last step may be shorter). Each sample goes to its nearest grid node; a node's
-    value is the mean of its samples — the cell average of the piecewise-constant gains, since the
-    samples are equally spaced in x at constant Δx. Nodes without samples (grid finer than the
-    sample spacing) are linearly interpolated between their neighbours.
-
-    Args:
-        x_mm: sample positions [mm], finite, non-decreasing, spanning > 0.
-        values: column name → per-sample values (same length as ``x_mm``).
-        grid_mm: grid spacing [mm] > 0.
-
-    Returns:
-        (grid x [mm], column name → grid values).
-    """
-    x = np.asarray(x_mm, dtype=np.float64).reshape(-1)
-    if not (math.isfinite(grid_mm) and grid_mm > 0):
-        raise ScheduleError("grid_mm", f"must be > 0 mm, got {grid_mm}")
-    if x.size < 2 or not np.all(np.isfinite(x)) or (np.diff(x) < 0).any():
-        raise ScheduleError(
-            "samples.x_mm", "need ≥ 2 finite, non-decreasing positions (one tracking pass)"
-        )
-    x0, x1 = float(x[0]), float(x[-1])
-    if x1 - x0 <= 0:
-        raise ScheduleError(
-            "samples.x_mm", f"the samples do not advance along x (all at {x0} mm); is Δx = 0?"
-        )
-    n = math.floor((x1 - x0) / grid_mm + 1e-9)
-    grid = x0 + grid_mm * np.arange(n + 1)
-    if x1 - grid[-1] > 1e-9 * max(1.0, abs(x1)):
-        grid = np.append(grid, x1)
-    mids = 0.5 * (grid[1:] + grid[:-1])
-    idx = np.searchsorted(mids, x, side="right")
-    counts = np.bincount(idx, minlength=grid.size)
-    have = counts > 0
-    out = {}
-    for name, v in values.items():
-        v = np.asarray(v, dtype=np.float64).reshape(-1)
-        if v.shape != x.shape:
-            raise ScheduleError(f"samples.{name}", f"has {v.size} samples, x_mm has {x.size}")
-        sums = np.bincount(idx, weights=v, minlength=grid.size)
-        col = np.empty(grid.size)
-        col[have] = sums[have] / counts[have]
-        if not have.all():
-            col[~have] = np.interp(grid[~have], grid[have], col[have])
-        out[name] = col
-    return grid, out
-
-
-def smooth(
-    x_mm: np.ndarray,
-    y: np.ndarray,
-    method: str = "none",
-    window_mm: float = 0.0,
-    polyorder: int = 2,
-) -> np.ndarray:
-    """Smooth a column over x with a window of ``window_mm`` [mm] on a regular grid ``x_mm``.
-
-    The window covers n = the odd number of grid points nearest ``window_mm / spacing + 1``
-    (so a 2 mm window on a 0.5 mm grid is 5 points: ±1 mm around each x), capped at the table
-    length.
-
-    - ``"moving_average"``: centred mean of the n points; the ends are padded with the end values.
-    - ``"savgol"``: Savitzky–Golay fit of degree ``polyorder`` over the n points
-      (``scipy.signal.savgol_filter``, ``mode="interp"``); keeps peaks better than the mean.
-    - ``"none"``: returned unchanged.
-
-    Constant columns are returned unchanged (bit-exact), whatever the method.
-    """
-    y = np.asarray(y, dtype=np.float64)
-    if method not in SMOOTHING_METHODS:
-        raise ScheduleError("smoothing", f"must be one of {SMOOTHING_METHODS}, got {method!r}")
-    if method == "none" or y.size < 3 or np.all(y == y[0]):
-        return y.copy()
-    if not (math.isfinite(window_mm) and window_mm >= 0):
-        raise ScheduleError("window_mm", f"must be ≥ 0 mm, got {window_mm}")
-    x = np.asarray(x_mm, dtype=np.float64)
-    spacing = float(np.median(np.diff(x)))
-    n = round(window_mm / spacing) + 1
-    n = min(n if n % 2 else n + 1, y.size if y.size % 2 else y.size - 1)
-    if n < 3:
-        log.warning("smoothing window %.3g mm covers < 3 grid points; not smoothed", window_mm)
-        return y.copy()
-    if method == "moving_average":
-        pad = n // 2
-        yp = np.pad(y, pad, mode="edge")
-        return np.convolve(yp, np.full(n, 1.0 / n), mode="valid")
-    if not 0 <= polyorder < n:
-        raise ScheduleError("polyorder", f"must be in [0, {n - 1}] for a {n}-point window")
-    from scipy.signal import savgol_filter
-
-    return savgol_filter(y, n, polyorder, mode="interp")
-
-
-# ---------------------------------------------------------------------------------------------
 # the Tuner for evaluate.py
 # ---------------------------------------------------------------------------------------------
 
@@ -700,6 +539,8 @@ class ScheduleTuner:
             interval replays it without a half-interval lag. ``0`` = the literal current x.
         check_profile: refuse (at :meth:`reset`) an env whose profile checksum differs.
     """
+
+    kind = "schedule"
 
     def __init__(
         self,
@@ -803,3 +644,9 @@ class ScheduleTuner:
         gains = self.schedule.at(self.x_mm(obs) + self._lead)
         a = self._env.tuning.action_for(gains)
         return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+    def cell_policy(self, base: ControllerGains) -> GainSchedule:
+        """What a cell without the env runs (``surftrack-drive``): the schedule itself, looked up
+        at the controller's x_d [mm] every cycle; ``base`` is unused (the table holds absolute
+        gains)."""
+        return self.schedule
