@@ -1,25 +1,27 @@
-"""Speed benchmark: control cycles per second of SurfTrack-v0 against the raw physics of the scene.
+"""Speed benchmark: control cycles per second of SurfTrack-v0 on both plants, and the engine alone.
 
 ``python -m surftrack_env.bench [--profile exp1] [--eps 0.12] [--reps 3] [--breakdown]
-[--json out.json]`` (also ``surftrack-bench``; pin it to one core with ``taskset -c 0``) runs, in
-this one process:
+[--plants pybullet,servo] [--json out.json]`` (also ``surftrack-bench``; pin it to one core with
+``taskset -c 0``) runs, in this one process:
 
-1. **env**: full episodes of ``SurfTrack-v0`` on the profile at a fixed ε (after the reset),
-   timing every control cycle the env runs;
-2. **physics replay** (the raw physics of the same scene): the engine alone, driven with the
+1. **env**, per plant: full episodes of ``SurfTrack-v0`` on the profile at a fixed ε (after the
+   reset), timing every control cycle the env runs, on the PyBullet plant (the reference) and on
+   the servo plant (``plant="servo"``: the same servo without the engine, sim/servo.py); the
+   ratio of their cycles per second is the servo plant's speed-up;
+2. **physics replay** (the PyBullet plant's raw physics): the engine alone, driven with the
    episode's own inputs — per control cycle the joint targets that reached the servo and the
-   contact force on the arm, recorded from the episode, set through the engine's API
-   (``setJointMotorControlArray``, ``applyExternalForce``) and stepped (``stepSimulation``), with
-   no env code in between. Moving targets cost the engine ≈ 7 µs a cycle more than held ones, so
-   the replay, not stepping a frozen scene, is the physics the episode asked for;
-3. **static stepping** (the former reference): ``stepSimulation`` of the scene with the targets
-   held, for comparison with earlier figures.
+   contact force on the arm, recorded from the episode through the robot's and the world's public
+   calls, set through the engine's API (``setJointMotorControlArray``, ``applyExternalForce``)
+   and stepped (``stepSimulation``), with no env code in between.
 
-Each measurement is repeated ``--reps`` times, interleaved, and the fastest repetition is kept (a
-shared machine only ever adds time). Reported: cycles/s, the real-time factor, the env's overhead
-over the physics replay (controller, kinematics, contact, sensor, logging, the Gymnasium wrapper:
-everything that is not the engine), peak memory. ``--breakdown`` adds µs per part of the cycle,
-timed around each stage over one more episode (the timers add ≈ 0.1 µs per stage).
+Each measurement is repeated ``--reps`` times, interleaved across the plants, and the fastest
+repetition is kept (a shared machine only ever adds time). Reported per plant: cycles/s, the
+real-time factor, µs per cycle; for PyBullet also the env's overhead over the physics replay
+(controller, kinematics, contact, sensor, logging, the Gymnasium wrapper: everything that is not
+the engine); peak memory. ``--breakdown`` adds µs per part of the cycle, per plant, timed around
+each stage over one more episode (the timers add ≈ 0.1 µs per stage). The JSON's top-level
+figures are the PyBullet plant's (as before the servo plant existed); ``plants`` holds both and
+``servo_speedup`` their ratio.
 """
 
 from __future__ import annotations
@@ -33,10 +35,10 @@ from collections import defaultdict
 from typing import Any
 
 import numpy as np
-import pybullet as p
 
 from .controller import ControllerGains
 from .env import SurfTrackEnv
+from .sim.cell import PLANTS
 
 
 def _episode(env: SurfTrackEnv, action: np.ndarray) -> tuple[float, int]:
@@ -53,23 +55,27 @@ def _episode(env: SurfTrackEnv, action: np.ndarray) -> tuple[float, int]:
 
 
 def _record_inputs(env: SurfTrackEnv, action: np.ndarray) -> list[tuple[list[float], Any]]:
-    """The engine's inputs per control cycle of one episode: (servo targets, contact force)."""
+    """The engine's inputs per control cycle of one episode (PyBullet plant): (the servo target
+    that reached the motors, the contact force on the arm), through the public ``robot.send``
+    and ``world.step``: the target that reaches the servo is the one sent
+    ``cmd_latency_cycles`` cycles earlier (the start pose before that)."""
     env.reset(seed=0)
     cell = env.cell
     robot, world = cell.robot, cell.world
+    lat = cell.config.robot.cmd_latency_cycles
+    sent: list[list[float]] = [cell.q_start.tolist()] * lat
     inputs: list[tuple[list[float], Any]] = []
-    apply_target, step = robot._apply_target, world.step
-    target: list[list[float]] = [[]]
+    send, step = robot.send, world.step
 
-    def rec_target(q: np.ndarray) -> None:
-        target[0] = np.asarray(q, dtype=float).tolist()
-        apply_target(q)
+    def rec_send(q: np.ndarray) -> None:
+        sent.append(np.asarray(q, dtype=float).tolist())
+        send(q)
 
     def rec_step(n: int = 1, external_force: tuple | None = None) -> None:
-        inputs.append((target[0], external_force))
+        inputs.append((sent[-1 - lat], external_force))
         step(n, external_force)
 
-    robot._apply_target = rec_target  # type: ignore[method-assign]
+    robot.send = rec_send  # type: ignore[method-assign]
     world.step = rec_step  # type: ignore[method-assign]
     try:
         while True:
@@ -77,7 +83,7 @@ def _record_inputs(env: SurfTrackEnv, action: np.ndarray) -> list[tuple[list[flo
             if term or trunc:
                 break
     finally:
-        del robot._apply_target, world.step
+        del robot.send, world.step
     return inputs
 
 
@@ -85,16 +91,15 @@ def _replay(env: SurfTrackEnv, inputs: list[tuple[list[float], Any]]) -> float:
     """Wall s of the engine alone on the recorded inputs, from the same start state."""
     env.reset(seed=0)
     cell = env.cell
-    robot = cell.robot
-    cid = cell.world.client._client
+    robot, client = cell.robot, cell.world.client
     calls = cell.config.substeps // cell.world.engine_substeps
-    body, joints, mode = robot.body, robot.joints, p.POSITION_CONTROL
-    forces, pg, vg = robot._forces, robot._pg, robot._vg
-    set_motors, apply, step, frame = (
-        p.setJointMotorControlArray,
-        p.applyExternalForce,
-        p.stepSimulation,
-        p.WORLD_FRAME,
+    body, joints = robot.body, robot.joints
+    forces, pg, vg = robot.motor_settings
+    mode, frame = client.POSITION_CONTROL, client.WORLD_FRAME
+    set_motors, apply, step = (
+        client.setJointMotorControlArray,
+        client.applyExternalForce,
+        client.stepSimulation,
     )
     t0 = time.perf_counter()
     for target, f_ext in inputs:
@@ -106,26 +111,11 @@ def _replay(env: SurfTrackEnv, inputs: list[tuple[list[float], Any]]) -> float:
             forces=forces,
             positionGains=pg,
             velocityGains=vg,
-            physicsClientId=cid,
         )
         for _ in range(calls):
             if f_ext is not None:
-                apply(f_ext[0], f_ext[1], f_ext[2], f_ext[3], frame, physicsClientId=cid)
-            step(physicsClientId=cid)
-    return time.perf_counter() - t0
-
-
-def _static(env: SurfTrackEnv, action: np.ndarray, cycles: int) -> float:
-    """Wall s of `cycles` control periods of stepping with the targets held (mid-profile)."""
-    env.reset(seed=0)
-    for _ in range(50):
-        env.step(action)
-    cell = env.cell
-    cid = cell.world.client._client
-    calls = cell.config.substeps // cell.world.engine_substeps
-    t0 = time.perf_counter()
-    for _ in range(cycles * calls):
-        p.stepSimulation(physicsClientId=cid)
+                apply(f_ext[0], f_ext[1], f_ext[2], f_ext[3], frame)
+            step()
     return time.perf_counter() - t0
 
 
@@ -150,7 +140,12 @@ def breakdown(env: SurfTrackEnv, action: np.ndarray) -> dict[str, float]:
     stages = [
         (cell.controller, "step", "controller (eqs. 3-28, FK, Jacobian, DLS)"),
         (cell.robot, "send", "robot link + servo targets"),
-        (cell.world, "step", "engine (stepSimulation + contact force)"),
+    ]
+    if cell.world is not None:
+        stages.append((cell.world, "step", "engine (stepSimulation + contact force)"))
+    else:
+        stages.append((cell.robot, "step_period", "servo (kernels/servo.py)"))
+    stages += [
         (cell.robot, "sample_state", "joint state read"),
         (cell.sensor, "sample", "sensor model"),
         (cell.log, "append", "log row"),
@@ -175,64 +170,97 @@ def breakdown(env: SurfTrackEnv, action: np.ndarray) -> dict[str, float]:
     return out
 
 
+def _measure_plant(env: SurfTrackEnv, cycles: int, walls: list[float]) -> dict[str, Any]:
+    cell = env.cell
+    sim_s = cycles * cell.config.dt_s
+    us = min(walls) / cycles * 1e6
+    return {
+        "episode_cycles": cycles,
+        "simulated_s": sim_s,
+        "env_wall_s": min(walls),
+        "env_cycles_per_s": 1e6 / us,
+        "real_time_factor": sim_s / min(walls),
+        "env_us_per_cycle": us,
+    }
+
+
 def run_benchmark(
     profile: str = "exp1",
     eps: float = 0.12,
-    raw_cycles: int = 3000,
     realism: str = "as_printed",
     reps: int = 3,
     with_breakdown: bool = False,
+    plants: tuple[str, ...] = PLANTS,
 ) -> dict:
-    """Measure and return the figures (see the module docstring)."""
-    env = SurfTrackEnv(profile=profile, action_mode="eps", realism=realism)
-    t0 = time.perf_counter()
-    env.reset(seed=0)
-    t_reset = time.perf_counter() - t0
-    base = env.tuning.base
-    a = env.tuning.action_for(ControllerGains(eps=eps, kp=base.kp, ki=base.ki, kd=base.kd))
-    a = a.astype(np.float32)
-    _episode(env, a)  # warm-up: compiled kernels loaded, caches filled
-    inputs = _record_inputs(env, a)
-    t_env, t_replay, t_static = [], [], []
-    cycles = 0
+    """Measure and return the figures (see the module docstring).
+
+    Raises:
+        ValueError: an unknown plant, or the servo plant with the ideal cell.
+    """
+    bad = [pl for pl in plants if pl not in PLANTS]
+    if bad or not plants:
+        raise ValueError(f"plants must be a non-empty subset of {PLANTS}, got {plants!r}")
+    if realism != "as_printed":
+        plants = tuple(pl for pl in plants if pl == "pybullet") or ("pybullet",)
+    envs: dict[str, SurfTrackEnv] = {}
+    actions: dict[str, np.ndarray] = {}
+    t_reset: dict[str, float] = {}
+    for pl in plants:
+        env = envs[pl] = SurfTrackEnv(profile=profile, action_mode="eps", realism=realism, plant=pl)
+        t0 = time.perf_counter()
+        env.reset(seed=0)
+        t_reset[pl] = time.perf_counter() - t0
+        base = env.tuning.base
+        a = env.tuning.action_for(ControllerGains(eps=eps, kp=base.kp, ki=base.ki, kd=base.kd))
+        actions[pl] = a.astype(np.float32)
+        _episode(env, actions[pl])  # warm-up: compiled kernels loaded, caches filled
+    inputs = _record_inputs(envs["pybullet"], actions["pybullet"]) if "pybullet" in envs else []
+    walls: dict[str, list[float]] = {pl: [] for pl in plants}
+    cycles: dict[str, int] = {}
+    t_replay: list[float] = []
     for _ in range(max(1, reps)):
-        t, cycles = _episode(env, a)
-        t_env.append(t)
-        t_replay.append(_replay(env, inputs))
-        t_static.append(_static(env, a, raw_cycles))
-    parts = breakdown(env, a) if with_breakdown else None
-    cell = env.cell
-    sim_s = cycles * cell.config.dt_s
-    env_us = min(t_env) / cycles * 1e6
-    replay_us = min(t_replay) / len(inputs) * 1e6
-    static_us = min(t_static) / raw_cycles * 1e6
-    env.close()
+        for pl in plants:
+            t, cycles[pl] = _episode(envs[pl], actions[pl])
+            walls[pl].append(t)
+        if inputs:
+            t_replay.append(_replay(envs["pybullet"], inputs))
+    per_plant: dict[str, dict[str, Any]] = {}
+    for pl in plants:
+        r = per_plant[pl] = _measure_plant(envs[pl], cycles[pl], walls[pl])
+        r["reset_wall_s"] = t_reset[pl]
+        if with_breakdown:
+            r["breakdown_us"] = breakdown(envs[pl], actions[pl])
+    ref_env = envs[plants[0]]
+    cfg = ref_env.cell.config
+    for env in envs.values():
+        env.close()
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     result: dict[str, Any] = {
         "profile": profile,
         "realism": realism,
         "reps": reps,
-        "episode_cycles": cycles,
-        "simulated_s": sim_s,
-        "env_wall_s": min(t_env),
-        "reset_wall_s": t_reset,
-        "env_cycles_per_s": 1e6 / env_us,
-        "real_time_factor": sim_s / min(t_env),
-        "env_us_per_cycle": env_us,
-        "physics_us_per_cycle": replay_us,
-        "physics_cycles_per_s": 1e6 / replay_us,
-        "overhead_pct_of_physics": 100.0 * (env_us - replay_us) / replay_us,
-        "static_physics_us_per_cycle": static_us,
-        "overhead_pct_of_static_physics": 100.0 * (env_us - static_us) / static_us,
+        "plants": per_plant,
         "peak_rss_mb": peak_kb / 1024.0,
-        "physics_hz": cell.config.world.physics_hz,
-        "engine_substeps": cell.world.engine_substeps,
-        "solver_iterations": cell.config.world.solver_iterations,
-        "control_hz": cell.config.control_hz,
+        "physics_hz": cfg.world.physics_hz,
+        "solver_iterations": cfg.world.solver_iterations,
+        "control_hz": cfg.control_hz,
         "python": sys.version.split()[0],
     }
-    if parts is not None:
-        result["breakdown_us"] = parts
+    if "pybullet" in per_plant:
+        ref = per_plant["pybullet"]
+        result.update({k: v for k, v in ref.items() if k != "breakdown_us"})
+        if "breakdown_us" in ref:
+            result["breakdown_us"] = ref["breakdown_us"]
+        replay_us = min(t_replay) / len(inputs) * 1e6
+        result["physics_us_per_cycle"] = replay_us
+        result["physics_cycles_per_s"] = 1e6 / replay_us
+        result["overhead_pct_of_physics"] = (
+            100.0 * (ref["env_us_per_cycle"] - replay_us) / replay_us
+        )
+    if "pybullet" in per_plant and "servo" in per_plant:
+        result["servo_speedup"] = (
+            per_plant["servo"]["env_cycles_per_s"] / per_plant["pybullet"]["env_cycles_per_s"]
+        )
     return result
 
 
@@ -240,42 +268,48 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", default="exp1", help="profile spec (default exp1)")
     ap.add_argument("--eps", type=float, default=0.12, help="fixed ε of the run (default 0.12)")
-    ap.add_argument("--raw-cycles", type=int, default=3000, help="cycles of static stepping")
     ap.add_argument("--realism", default="as_printed", choices=("as_printed", "ideal"))
+    ap.add_argument(
+        "--plants",
+        default=",".join(PLANTS),
+        help="comma-separated plants to measure (default both: pybullet,servo; the ideal cell "
+        "runs on pybullet alone)",
+    )
     ap.add_argument("--reps", type=int, default=3, help="interleaved repetitions (fastest kept)")
     ap.add_argument("--breakdown", action="store_true", help="also µs per part of the cycle")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
-    if args.reps < 1 or args.raw_cycles < 1:
-        ap.error("--reps and --raw-cycles must be >= 1")
-    r = run_benchmark(
-        args.profile, args.eps, args.raw_cycles, args.realism, args.reps, args.breakdown
-    )
+    if args.reps < 1:
+        ap.error("--reps must be >= 1")
+    plants = tuple(pl.strip() for pl in args.plants.split(",") if pl.strip())
+    if not plants or any(pl not in PLANTS for pl in plants):
+        ap.error(f"--plants must name plants of {PLANTS}, got {args.plants!r}")
+    r = run_benchmark(args.profile, args.eps, args.realism, args.reps, args.breakdown, plants)
     print(
-        f"SurfTrack-v0 ({r['realism']}) on {r['profile']}: {r['episode_cycles']} control cycles "
-        f"({r['simulated_s']:.1f} s simulated) in {r['env_wall_s']:.2f} s wall "
-        f"(fastest of {r['reps']})"
+        f"SurfTrack-v0 ({r['realism']}) on {r['profile']}, fastest of {r['reps']}; "
+        f"{r['control_hz']:.0f} Hz control, {r['physics_hz']:.0f} Hz physics"
     )
-    print(
-        f"  env:       {r['env_cycles_per_s']:8.0f} cycles/s  {r['env_us_per_cycle']:6.1f} µs/cycle"
-        f"  real-time factor {r['real_time_factor']:.1f}x"
-    )
-    print(
-        f"  physics:   {r['physics_cycles_per_s']:8.0f} cycles/s  "
-        f"{r['physics_us_per_cycle']:6.1f} µs/cycle (the engine replaying the episode's inputs)"
-    )
-    print(
-        f"  overhead:  {r['overhead_pct_of_physics']:.0f} % of the physics time "
-        f"(static stepping {r['static_physics_us_per_cycle']:.1f} µs/cycle: "
-        f"{r['overhead_pct_of_static_physics']:.0f} %)"
-    )
-    print(
-        f"  engine: {r['physics_hz']:.0f} Hz, {r['engine_substeps']} substeps per call, "
-        f"{r['solver_iterations']} solver iterations; peak RSS {r['peak_rss_mb']:.0f} MB; "
-        f"reset {r['reset_wall_s'] * 1e3:.0f} ms"
-    )
-    for label, us in r.get("breakdown_us", {}).items():
-        print(f"    {label:48s} {us:7.1f} µs/cycle")
+    for pl, m in r["plants"].items():
+        print(
+            f"  {pl:9s} {m['env_cycles_per_s']:8.0f} cycles/s  {m['env_us_per_cycle']:6.1f} "
+            f"µs/cycle  real-time factor {m['real_time_factor']:6.1f}x  "
+            f"({m['episode_cycles']} cycles, {m['simulated_s']:.1f} s simulated in "
+            f"{m['env_wall_s']:.2f} s; reset {m['reset_wall_s'] * 1e3:.0f} ms)"
+        )
+    if "servo_speedup" in r:
+        print(f"  servo plant / PyBullet plant: {r['servo_speedup']:.2f}x the cycles per second")
+    if "physics_us_per_cycle" in r:
+        print(
+            f"  PyBullet engine alone (replay of the episode's inputs): "
+            f"{r['physics_cycles_per_s']:.0f} cycles/s, {r['physics_us_per_cycle']:.1f} µs/cycle;"
+            f" the env's overhead {r['overhead_pct_of_physics']:.0f} % of it"
+        )
+    print(f"  peak RSS {r['peak_rss_mb']:.0f} MB")
+    for pl, m in r["plants"].items():
+        if "breakdown_us" in m:
+            print(f"  breakdown, {pl} plant:")
+            for label, us in m["breakdown_us"].items():
+                print(f"    {label:48s} {us:7.1f} µs/cycle")
     if args.json:
         from .util import atomic_write_text
 

@@ -381,14 +381,17 @@ class TX90Kinematics:
         (RNEA at rest), from the URDF's inertials. The servo plant's torque limit uses them."""
         q = self._q(q_rad)
         model, data = self._model, self._data
-        g_saved = model.gravity.linear.copy()
+        m_jj = np.diag(pin.crba(model, data, q)).copy()
+        g_z = float(model.gravity.linear[2])
+        if g_z == -float(gravity_m_s2):
+            return m_jj, np.array(pin.computeGeneralizedGravity(model, data, q))
+        saved = model.gravity.linear.copy()
         model.gravity.linear = np.array([0.0, 0.0, -float(gravity_m_s2)])
         try:
-            M = pin.crba(model, data, q)
-            g = pin.computeGeneralizedGravity(model, data, q)
+            g = np.array(pin.computeGeneralizedGravity(model, data, q))
         finally:
-            model.gravity.linear = g_saved
-        return np.array(np.diag(M), dtype=float), np.array(g, dtype=float)
+            model.gravity.linear = saved
+        return m_jj, g
 
     # ------------------------------------------------------------------ limits
     def within_limits(self, q_rad: np.ndarray, margin_rad: float = 0.0) -> bool:

@@ -5,7 +5,8 @@ numba compiles a kernel at its first call and caches the machine code next to th
 checkout therefore spends ≈ 13 s compiling on its first run. ``make setup`` runs this module, and
 the test session runs it before its first test, so that processes started with a deadline (a
 virtual cell, a training worker) never compile: one short episode of each cell — as-printed and
-ideal, tracking and lift-off — calls every kernel with the array types it always sees.
+ideal, on both plants where they apply, tracking and lift-off — calls every kernel with the array
+types it always sees.
 """
 
 from __future__ import annotations
@@ -29,8 +30,12 @@ def warm_up() -> float:
         .flat(8.0)
         .build("warmup", contact_start_mm=2.5, contact_end_mm=4.0, trim_windows_mm=())
     )
-    for realism in ("as_printed", "ideal"):
-        env = SurfTrackEnv(profile=profile, realism=realism, action_mode="eps_gains")
+    for realism, plant in (
+        ("as_printed", "pybullet"),
+        ("ideal", "pybullet"),
+        ("as_printed", "servo"),
+    ):
+        env = SurfTrackEnv(profile=profile, realism=realism, plant=plant, action_mode="eps_gains")
         try:
             env.reset(seed=0)
             action = np.zeros(env.action_space.shape, dtype=np.float32)

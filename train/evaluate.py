@@ -6,6 +6,10 @@ Examples::
     python train/evaluate.py --profiles exp1,exp2 --eps 0,0.12,0.15,0.5 --seeds 5 --jobs 2 \\
         --out runs/eval_paper
 
+    # the same on a Ray cluster (`ray start --head` here, `ray start --address …` elsewhere)
+    python train/evaluate.py --profiles exp1,exp2 --eps 0,0.12,0.15,0.5 --seeds 5 --ray auto \\
+        --out runs/eval_paper
+
     # a trained model and an exported schedule against the best fixed ε on the held-out set
     python train/evaluate.py --profiles heldout --grid 0:0.6:0.05 --model runs/ppo_1 \\
         --schedule runs/ppo_1/schedule.json --seeds 3 --jobs 2 --out runs/eval_heldout
@@ -100,13 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--env-kwargs",
         "SurfTrack-v0 kwarg, value as YAML, e.g. 'cell:{stiffness_n_mm: 18}' (repeatable)",
     )
+    from agents.plant_option import add_plant_argument
+
+    add_plant_argument(g, default="pybullet")
     r = p.add_argument_group("how")
-    r.add_argument(
-        "--jobs",
-        type=int,
-        default=max(1, min(8, (os.cpu_count() or 2) - 1)),
-        help="worker processes (1 = in this process)",
-    )
+    from agents.pools import add_executor_arguments
+
+    add_executor_arguments(r, default_jobs=max(1, min(8, (os.cpu_count() or 2) - 1)))
     r.add_argument("--out", default=None, help="output folder (default runs/eval_<time>)")
     r.add_argument("--save-logs", action="store_true", help="write every episode's log (npz)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -173,7 +177,10 @@ def build_config(args: argparse.Namespace):
                 "(a gain schedule runs only on the profile it was exported for)"
             )
     val_profiles = resolve_profiles([args.val_profiles]) if "validation" in select else []
+    from agents.plant_option import with_plant
+
     env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True)
+    env_kwargs = with_plant(env_kwargs, args.plant)
     validate_env_kwargs(env_kwargs, unique, profiles[0])
     out = Path(args.out or f"runs/eval_{datetime.now().strftime('%Y%m%d_%H%M%S')}")
     seeds = [args.seed_offset + i for i in range(args.seeds)]
@@ -187,6 +194,7 @@ def build_config(args: argparse.Namespace):
         val_seeds=[args.seed_offset + i for i in range(args.val_seeds)],
         env_kwargs=env_kwargs,
         jobs=args.jobs,
+        ray=args.ray,
         out_dir=out,
         save_logs=args.save_logs,
     )
@@ -240,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
         return 2
     from agents.evaluation import run_evaluation
+    from agents.pools import ExecutorError
     from agents.report import build_meta, clear_outputs, write_outputs
 
     out = cfg.out_dir
@@ -248,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     partial = out / "results.partial.jsonl"
     try:
         res = run_evaluation(cfg, progress=not args.no_progress, partial_path=partial)
+    except ExecutorError as exc:
+        print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(
             f"\ninterrupted: finished episodes are in {partial}; no report was written",

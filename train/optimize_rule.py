@@ -29,6 +29,7 @@ from typing import Any
 
 from agents.baselines import GridError, parse_values
 from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
+from agents.plant_option import with_plant
 from agents.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import TRAINING_FAMILIES, GeneratorConfig, ProfileError
@@ -101,7 +102,9 @@ def config_from_args(args: argparse.Namespace) -> RuleOptConfig:
         start_grid=tuple(parse_values(args.start_grid, "--start-grid")),
         start_eps=args.start_eps,
         settings=settings_from_args(args),
-        env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True),
+        env_kwargs=with_plant(
+            parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True), args.plant
+        ),
         generator=gcfg,
     )
 

@@ -27,6 +27,7 @@ from typing import Any
 
 from agents.baselines import GridError, parse_values
 from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
+from agents.plant_option import with_plant
 from agents.schedule_opt import GAINS, ScheduleOptConfig, ScheduleOptError, optimize_schedule
 from surftrack_env.env import EnvError
 from surftrack_env.util import ConfigValueError, parse_key_values
@@ -73,7 +74,9 @@ def config_from_args(args: argparse.Namespace) -> ScheduleOptConfig:
         start_grid=tuple(parse_values(args.start_grid, "--start-grid")),
         start_eps=args.start_eps,
         settings=settings_from_args(args),
-        env_kwargs=parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True),
+        env_kwargs=with_plant(
+            parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True), args.plant
+        ),
     )
 
 

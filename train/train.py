@@ -72,6 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="override env kwargs of gym.make('SurfTrack-v0', ...) (e.g. profile:exp1 "
         "randomize:False action_mode:eps)",
     )
+    p.add_argument(
+        "--plant",
+        choices=("pybullet", "servo"),
+        default=None,
+        help="what integrates the arm (the env kwarg plant): servo (the shipped hyperparameter "
+        "files' and a fine-tuning's default: the servo model without the engine, ≈ 5x faster) "
+        "or pybullet (the reference plant evaluations report on); a resumed run keeps its own",
+    )
     p.add_argument("-n", "--timesteps", type=int, default=None, help="total env steps")
     p.add_argument("--n-envs", type=int, default=None, help="parallel envs (subprocesses if > 1)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
@@ -214,6 +222,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         hyperparams = parse_key_values(args.hyperparams, "--hyperparams")
         env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
+        from agents.plant_option import with_plant
+
+        # fine-tuning runs on the servo plant unless told otherwise (a base run recorded before
+        # the plant existed would otherwise fine-tune on PyBullet); a training takes its
+        # hyperparameter file's (servo in the shipped ones); a resume keeps the run's own
+        plant = args.plant
+        if plant is None and args.finetune is not None and "plant" not in env_kwargs:
+            plant = "servo"
+        if plant is not None and args.resume is not None:
+            raise TrainConfigError("--plant cannot change on --resume (the run keeps its own)")
+        env_kwargs = with_plant(env_kwargs, plant)
         # what a training and a search read alike from the command line, besides the options
         # of the same name as a request's field
         shared = {

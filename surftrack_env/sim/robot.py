@@ -207,6 +207,12 @@ class SimRobot(RobotLink):
         self._apply_target(q)
         self._reset_link(q)
 
+    @property
+    def motor_settings(self) -> tuple[list[float], list[float], list[float]]:
+        """(force limits [N·m] as given to the engine per call, position gains, velocity gains) of
+        the six motors (for a replay of the engine alone: surftrack_env/bench.py)."""
+        return list(self._forces), list(self._pg), list(self._vg)
+
     def _apply_target(self, q: np.ndarray) -> None:
         p.setJointMotorControlArray(  # raw call: bullet_client's wrapper costs ~1 µs a call
             self.body,

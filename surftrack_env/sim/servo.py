@@ -40,8 +40,8 @@ log = logging.getLogger(__name__)
 __all__ = ["DYNAMICS_REFRESH_CYCLES", "ServoRobot"]
 
 #: control periods between refreshes of the joint inertias and gravity torques of the torque
-#: limit (0.1 s: the arm moves < 0.2 mm at the feed; they enter only a saturated step)
-DYNAMICS_REFRESH_CYCLES = 10
+#: limit (0.5 s: the arm moves < 1 mm at the feed; they enter only a saturated step)
+DYNAMICS_REFRESH_CYCLES = 50
 
 
 class ServoRobot(RobotLink):

@@ -11,6 +11,7 @@ SurfTrack-v0:
     profile: generator
     randomize: true
     action_mode: eps_gains
+    plant: servo           # the servo plant (≈ 5x the PyBullet plant; docs/physics.md), evaluations report on pybullet
   learning_rate: 0.0003
   buffer_size: 100000
   batch_size: 256
