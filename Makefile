@@ -4,13 +4,15 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test test-all lint bench run clean
+.PHONY: setup test test-all lint bench run base-check clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# CPU build of torch first, so nothing pulls a multi-GB CUDA wheel.
 	$(BIN)/python -m pip install --quiet "torch==2.13.0"
+	# [dev] = everything: the base install (the cell, the driver, the tuners), [train], the test
+	# tools and the zoo; a robot PC installs the base alone (`pip install .`, see base-check)
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 	# compile the per-cycle kernels once (numba caches them on disk; ≈ 15 s)
 	$(BIN)/python -m surftrack_env.warmup
@@ -33,6 +35,11 @@ lint: $(STAMP)
 ## The main job: train the default PPO tuner, evaluate it against the baselines, export it.
 run: $(STAMP)
 	$(BIN)/python train/main_job.py --out runs/main
+
+## The base install (`pip install .`, no extras) in a fresh venv: no torch, and the driver's dry run
+## against the virtual cell works in it (CI runs it after the tests).
+base-check:
+	PY=$(PY) .ci/base_install_check
 
 bench: $(STAMP)
 	$(BIN)/python -m surftrack_env.bench

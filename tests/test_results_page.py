@@ -1,0 +1,66 @@
+"""benchmarks/results.py: docs/results.md is generated from run folders, any subset of kinds,
+and a kind it has never seen still appears (with its command and date)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def results():
+    spec = importlib.util.spec_from_file_location("results_page", ROOT / "benchmarks/results.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _eval_run(folder: Path) -> Path:
+    rows = [
+        {"profile": "exp1", "controller": c, "role": "baseline", "seed": s, "mean_n": 15.0,
+         "var_n2": v + 0.001 * s, "var_change_vs_eps0_pct": d, "terminated": False}
+        for c, v, d in (("eps=0", 0.0617, 0.0), ("eps=0.12", 0.0368, -40.3))
+        for s in (0, 1)
+    ]  # fmt: skip
+    folder.mkdir()
+    doc = {
+        "meta": {"created": "2026-12-21T10:00:00+00:00", "command": "surftrack-evaluate --x"},
+        "rows": rows,
+    }
+    (folder / "results.json").write_text(json.dumps(doc))
+    return folder
+
+
+def test_page_from_an_evaluation_a_bench_and_an_unknown_kind(results, tmp_path) -> None:
+    ev = _eval_run(tmp_path / "eval")
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"profile": "exp1", "plants": {"pybullet": {"env_cycles_per_s": 5432.1}}, "peak_rss_mb": 310.0}))  # fmt: skip
+    ident = tmp_path / "ident"
+    ident.mkdir()
+    (ident / "identification.json").write_text(
+        json.dumps({"kind": "identification", "command": "python x.py", "stiffness_n_mm": 19.5})
+    )
+    runs = results.load_runs([ev, bench, ident])
+    assert [r.kind for r in runs] == ["evaluation", "bench", "identification"]
+    page = results.render(runs, [str(ev), str(bench), str(ident)])
+    assert "surftrack-evaluate --x" in page and "2026-12-21T10:00:00" in page
+    assert "| exp1 | eps=0.12 | baseline | 2 | 15.0 | 0.0373 | -40.3 % |" in page  # seed mean
+    assert "5432" in page and "python -m surftrack_env.bench --json" in page  # command inferred
+    assert "## Cell identification" in page and "| stiffness_n_mm | 19.5 |" in page
+    # any subset of kinds
+    assert "## Speed" not in results.render(results.load_runs([ev]), [str(ev)])
+
+
+def test_a_folder_without_a_measurement_is_an_error(results, tmp_path) -> None:
+    (tmp_path / "x.json").write_text("{}")
+    with pytest.raises(results.ResultsError, match=r"no results\.json"):
+        results.load_runs([tmp_path])
+    with pytest.raises(results.ResultsError, match="'kind'"):
+        results.load_runs([tmp_path / "x.json"])
