@@ -12,8 +12,10 @@ The shared machinery of ``train/optimize_schedule.py`` (a per-profile gain sched
 - :func:`penalised_variance`: the episode's cost [N²]: that variance, or for a safety
   termination (or an episode without counted samples) ``F_d² · (2 − coverage)``, more than any
   tracked variance and smaller the further the episode went;
-- :class:`EpisodePool`: episodes in this process (``jobs=1``) or a ``spawn`` pool (one env per
-  profile and worker, kept between generations);
+- :class:`EpisodePool`: episodes on :mod:`agents.pools`' executor — this process (``jobs=1``),
+  a ``spawn`` pool or a Ray cluster (``ray``) — one env per profile and worker process, kept
+  between generations; every episode carries its own seed, so the costs do not depend on where
+  it ran;
 - :func:`run_cma`: the ask–evaluate–tell loop of the ``cma`` package in normalised coordinates
   (every parameter in [−1, 1], ``bounds`` handled by ``cma``), a checkpoint after every
   generation (the ``cma`` state is pickled with its random generator, so a resumed run continues
@@ -40,7 +42,6 @@ import sys
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +52,8 @@ import numpy as np
 from surftrack_env.profiles import Profile
 from surftrack_env.util import add_key_value_option, atomic_path, atomic_write_text, to_jsonable
 
-from .pools import close_pool, spawn_pool
+from .plant_option import add_plant_argument
+from .pools import Executor, ExecutorError, ExecutorSpec, add_executor_arguments, open_executor
 
 log = logging.getLogger(__name__)
 
@@ -221,36 +223,42 @@ def score_episode(task: EpisodeTask) -> EpisodeScore:
 
 
 class EpisodePool:
-    """Scores episodes in this process (``jobs=1``) or in ``jobs`` spawned worker processes.
+    """Scores episodes in this process (``jobs=1``), in ``jobs`` spawned worker processes or
+    on a Ray cluster (``ray``: see :class:`agents.pools.ExecutorSpec`).
 
-    Use as a context manager; :meth:`map` keeps the order of the tasks.
+    Use as a context manager; :meth:`map` keeps the order of the tasks; :attr:`executor` says
+    where they ran.
     """
 
-    def __init__(self, jobs: int = 1) -> None:
+    def __init__(self, jobs: int = 1, ray: str | None = None) -> None:
         if not (isinstance(jobs, int) and jobs >= 1):
             raise CmaError(f"jobs must be an integer ≥ 1, got {jobs!r}")
         self.jobs = jobs
-        self._pool: ProcessPoolExecutor | None = None
+        self.ray = ray
+        self._executor: Executor | None = None
+        self.executor: dict[str, Any] = {}
         self.n_episodes = 0
 
     def __enter__(self) -> EpisodePool:
-        if self.jobs > 1:
-            self._pool = spawn_pool(self.jobs)
+        try:
+            self._executor = open_executor(ExecutorSpec(jobs=self.jobs, ray=self.ray))
+        except ExecutorError as exc:
+            raise CmaError(str(exc)) from None
+        self.executor = self._executor.provenance
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if self._pool is None:
-            close_envs()
-            return
-        close_pool(self._pool, exc_type is not None)
+        if self._executor is not None:
+            self._executor.close(failed=exc_type is not None)
+            self._executor = None
+        close_envs()  # the envs of this process (jobs=1)
 
     def map(self, tasks: Sequence[EpisodeTask]) -> list[EpisodeScore]:
-        """Scores of ``tasks``, in order."""
+        """Scores of ``tasks``, in order (one task per episode: each worker keeps its envs)."""
         self.n_episodes += len(tasks)
-        if self._pool is None:
+        if self._executor is None:
             return [score_episode(t) for t in tasks]
-        # one task per profile and seed in a chunk keeps each worker on its cached envs
-        return list(self._pool.map(score_episode, tasks, chunksize=1))
+        return self._executor.map(score_episode, tasks)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -465,11 +473,12 @@ def add_cma_arguments(p: argparse.ArgumentParser, default_budget: int) -> None:
         "--sigma0", type=float, default=0.25, help="initial step (parameters in [-1, 1])"
     )
     g.add_argument("--cma-seed", type=int, default=1, help="CMA-ES random seed (≥ 1)")
-    g.add_argument("--jobs", type=int, default=1, help="episode worker processes")
+    add_executor_arguments(g, default_jobs=1)
     g.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pkl")
     add_key_value_option(
         g, "--env-kwargs", "SurfTrack-v0 kwarg, value as YAML, e.g. 'realism:ideal' (repeatable)"
     )
+    add_plant_argument(g, default="servo")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
@@ -514,6 +523,7 @@ def search_main(
             config(args),
             out,
             jobs=args.jobs,
+            ray=args.ray,
             progress=not args.no_progress,
             resume=args.resume,
             command=command,
@@ -572,12 +582,14 @@ class SearchOptions(TypedDict, total=False):
 
     Keys:
         jobs: worker processes for the episodes (1, the default: in this process).
+        ray: run the episodes on Ray (:class:`agents.pools.ExecutorSpec`; default None: no).
         progress: show a progress bar over the generations (default True).
         resume: continue from the checkpoint in the output folder (default False).
         command: the command line, recorded in the result and the best file (default "").
     """
 
     jobs: int
+    ray: str | None
     progress: bool
     resume: bool
     command: str
@@ -633,6 +645,7 @@ def run_search(
     search: Callable[[SearchRun], None],
     *,
     jobs: int = 1,
+    ray: str | None = None,
     progress: bool = True,
     resume: bool = False,
     command: str = "",
@@ -667,7 +680,8 @@ def run_search(
     }
     result_path = out_dir / RESULT_FILE
     restore_start(result, result_path, resume)
-    with EpisodePool(jobs) as pool, recorded_run(result, result_path, t0):
+    with EpisodePool(jobs, ray) as pool, recorded_run(result, result_path, t0):
+        result["executor"] = pool.executor  # where the episodes ran (provenance)
         search(SearchRun(pool, result, out_dir, out_dir / best_file, progress, resume, command))
     return result
 

@@ -8,8 +8,10 @@
    baselines);
 2. **jobs** (:func:`make_jobs`): one :class:`Job` per controller × profile × seed, profile-major
    (workers keep their env); jobs that name the same setting share one episode;
-3. **run** (:class:`Runner`): a ``spawn`` process pool, one env per process (rebuilt only when
-   the profile or env kwargs change); each finished row is appended to
+3. **run** (:class:`Runner`): one task per episode on :mod:`agents.pools`' executor (this
+   process, a ``spawn`` process pool, or a Ray cluster), one env per worker process (rebuilt
+   only when the profile or env kwargs change); every episode is seeded by its own key, so the
+   rows do not depend on where it ran; each finished row is appended to
    ``results.partial.jsonl`` at once;
 4. **select** the best fixed setting: on the validation profiles before the target episodes
    (:func:`select_on_validation`, ``best-eps[validation]`` and, with a gain grid,
@@ -33,7 +35,6 @@ import math
 import re
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,7 +56,7 @@ from surftrack_env.util import atomic_path, to_jsonable
 from .baselines import GainPoint, best_point
 from .controllers import ControllerSpec, build_tuner
 from .metrics import episode_metrics, pct_change
-from .pools import close_pool, spawn_pool
+from .pools import Executor, ExecutorSpec, open_executor
 from .rollout import make_env_kwargs, run_episode
 from .rows import ROW_KEYS, TRACK_PHASE, ResultRow
 
@@ -228,7 +229,10 @@ class EvalConfig:
         seeds: episode seeds of the target profiles.
         val_seeds: seeds of the validation selection.
         env_kwargs: the user's env kwargs (before each tuner's requirements).
-        jobs: worker processes (1 = in this process).
+        jobs: worker processes (1 = in this process); with ``ray`` and no cluster to join,
+            the CPUs of the local Ray cluster.
+        ray: run on Ray (:class:`agents.pools.ExecutorSpec`): None no, ``""`` ``RAY_ADDRESS``
+            or a new local cluster, ``"auto"`` or an address joins that cluster.
         out_dir: where partial results (and logs) go.
         save_logs: write each episode's full log as ``logs/<profile>/<controller>_s<seed>.npz``.
     """
@@ -242,6 +246,7 @@ class EvalConfig:
     val_seeds: list[int] = field(default_factory=lambda: [0])
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     jobs: int = 1
+    ray: str | None = None
     out_dir: Path = Path("runs/eval")
     save_logs: bool = False
 
@@ -258,6 +263,8 @@ class EvalResult:
     val_rows: list[ResultRow]
     wall_s: float
     n_episodes: int
+    #: where the episodes ran (:attr:`agents.pools.Executor.provenance`)
+    executor: dict[str, Any] = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -468,28 +475,31 @@ def run_job(job: Job) -> JobResult:
 
 
 class Runner:
-    """Stage 3: runs jobs (deduplicated by :attr:`Job.key`) in a pool, appending finished rows to
-    the partial file; :meth:`result` gives a job's :class:`JobResult`."""
+    """Stage 3: runs jobs (deduplicated by :attr:`Job.key`) on the executor of ``cfg.jobs`` /
+    ``cfg.ray``, appending finished rows to the partial file; :meth:`result` gives a job's
+    :class:`JobResult`, :attr:`executor` where they ran."""
 
     def __init__(self, cfg: EvalConfig, partial: Path | None, progress: bool) -> None:
         self.cfg = cfg
         self.partial = partial
         self.progress = progress
         self.done: dict[tuple, JobResult] = {}
-        self._pool: ProcessPoolExecutor | None = None
+        self._executor: Executor | None = None
+        self.executor: dict[str, Any] = {}
         if partial is not None:
             partial.parent.mkdir(parents=True, exist_ok=True)
             partial.write_text("")
 
     def __enter__(self) -> Runner:
-        if self.cfg.jobs > 1:
-            self._pool = spawn_pool(self.cfg.jobs)
+        ex = open_executor(ExecutorSpec(jobs=self.cfg.jobs, ray=self.cfg.ray))
+        self._executor = ex
+        self.executor = ex.provenance
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if self._pool is None:
-            return
-        close_pool(self._pool, exc_type is not None)
+        if self._executor is not None:
+            self._executor.close(failed=exc_type is not None)
+            self._executor = None
 
     def _record(self, job: Job, result: JobResult) -> None:
         self.done[job.key] = result
@@ -512,23 +522,16 @@ class Runner:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(todo), desc=desc, unit="ep", disable=not self.progress, leave=True)
+        ex = self._executor
+        if ex is None:  # used without ``with``: in this process
+            ex = open_executor(ExecutorSpec())
         try:
-            if self._pool is None:
-                for j in todo:
-                    self._record(j, run_job(j))
-                    bar.set_postfix_str(f"{j.profile.name} {j.spec.label} s{j.seed}", refresh=False)
-                    bar.update()
-            else:
-                pending: dict[Future, Job] = {self._pool.submit(run_job, j): j for j in todo}
-                while pending:
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        j = pending.pop(fut)
-                        self._record(j, fut.result())
-                        bar.set_postfix_str(
-                            f"{j.profile.name} {j.spec.label} s{j.seed}", refresh=False
-                        )
-                        bar.update()
+            # one bar for every worker of the pool or the cluster: results arrive here
+            for i, result in ex.imap_unordered(run_job, todo):
+                j = todo[i]
+                self._record(j, result)
+                bar.set_postfix_str(f"{j.profile.name} {j.spec.label} s{j.seed}", refresh=False)
+                bar.update()
         finally:
             bar.close()
 
@@ -722,4 +725,5 @@ def run_evaluation(
         val_rows=val_rows,
         wall_s=time.perf_counter() - t0,
         n_episodes=n_episodes,
+        executor=runner.executor,
     )

@@ -121,6 +121,18 @@ def _env_defaults() -> dict[str, Any]:
     return to_jsonable({"kwargs": kw, "cell": dataclasses.asdict(CellConfig())})
 
 
+def _where(executor: Mapping[str, Any], jobs: int) -> str:
+    """Where the episodes ran, in words ("2 processes", "Ray at HOST:PORT, 4 workers on 2
+    nodes")."""
+    if executor.get("kind") == "ray":
+        return (
+            f"Ray at {executor.get('address')}, {executor.get('workers')} workers on "
+            f"{executor.get('nodes')} node{'s' if executor.get('nodes', 1) != 1 else ''}"
+        )
+    n = int(executor.get("workers", jobs))
+    return f"{n} process{'es' if n > 1 else ''}"
+
+
 def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = None) -> dict:
     """Provenance: command, versions, git commit, env kwargs, profiles, controllers, timings."""
     commit = _git("rev-parse", "HEAD")
@@ -180,6 +192,8 @@ def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = No
         meta["selections"] = to_jsonable(res.selections)
         meta["wall_s"] = res.wall_s
         meta["n_episodes"] = res.n_episodes
+        # where the episodes ran: kind (inline, processes, ray), workers, nodes, Ray's address
+        meta["executor"] = to_jsonable(res.executor)
         meta["n_errors"] = sum(1 for r in res.rows if r.error)
     return meta
 
@@ -572,7 +586,7 @@ def _render(
         f"- created {meta.get('created')} · git {str(git.get('commit') or 'n/a')[:10]}"
         + (" (uncommitted changes)" if git.get("dirty") else "")
         + f" · surftrack {meta['versions'].get('surftrack')} · wall {res.wall_s:.0f} s for "
-        f"{res.n_episodes} episodes ({cfg.jobs} process{'es' if cfg.jobs > 1 else ''})",
+        f"{res.n_episodes} episodes ({_where(res.executor, cfg.jobs)})",
         f"- seeds: {', '.join(map(str, cfg.seeds))}; env kwargs: "
         f"`{json.dumps(to_jsonable(cfg.env_kwargs)) if cfg.env_kwargs else 'defaults'}` (paper settings: "
         "exp2's F_d and gains for exp2, exp1's for every other profile)",
