@@ -96,16 +96,25 @@ import numpy as np
 from .kernels import control as _k
 
 __all__ = [
+    "STATE_FEEDBACK_PRESETS",
     "ControllerConfig",
     "ControllerError",
     "ControllerGains",
     "CycleResult",
     "PriorVelocityController",
     "rotation_log",
+    "theta_c_weights",
 ]
 
 _F64 = np.dtype(np.float64)
-_StateFeedback = Literal["commanded", "measured", "mixed"]
+_StateFeedback = Literal["commanded", "measured", "mixed"] | tuple[float, float, float]
+#: the named choices of θ_c as its measured weight in each use: (FK and φ, eq. (16)'s x_c,
+#: eq. (28)'s base and the Jacobian); 0 = the previous command θ_d(n−1), 1 = q_meas
+STATE_FEEDBACK_PRESETS: dict[str, tuple[float, float, float]] = {
+    "commanded": (0.0, 0.0, 0.0),
+    "measured": (1.0, 1.0, 1.0),
+    "mixed": (1.0, 1.0, 0.0),
+}
 _ContactPoint = Literal["ball_normal", "tool_centre"]
 _ForceFrame = Literal["tool", "task"]
 _IntegralForm = Literal["error_sum", "term_sum"]
@@ -183,6 +192,31 @@ def _positive(name: str, value: object, *, allow_inf: bool = False) -> float:
     if v <= 0.0:
         raise ControllerError(f"{name} must be {allowed}, got {v!r}")
     return v
+
+
+def _state_feedback(value: object) -> str | tuple[float, float, float]:
+    """A preset name of :data:`STATE_FEEDBACK_PRESETS`, or three measured weights in [0, 1]."""
+    if isinstance(value, str):
+        return _choice("ControllerConfig.state_feedback", value, tuple(STATE_FEEDBACK_PRESETS))
+    try:
+        w = tuple(float(x) for x in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        w = ()
+    if len(w) != 3 or not all(0.0 <= x <= 1.0 for x in w):
+        raise ControllerError(
+            "ControllerConfig.state_feedback must be one of "
+            f"{tuple(STATE_FEEDBACK_PRESETS)} or three weights in [0, 1] (the measured share of "
+            f"θ_c in FK and φ, eq. (16)'s x_c and eq. (28)'s base), got {value!r}"
+        )
+    return w  # type: ignore[return-value]
+
+
+def theta_c_weights(state_feedback: str | tuple[float, float, float]) -> tuple[float, ...]:
+    """The measured weight of θ_c in (FK and φ, eq. (16)'s x_c, eq. (28)'s base) of a
+    ``state_feedback`` setting (a preset or the weights themselves)."""
+    if isinstance(state_feedback, str):
+        return STATE_FEEDBACK_PRESETS[state_feedback]
+    return tuple(float(x) for x in state_feedback)
 
 
 def _choice(name: str, value: object, options: tuple[str, ...]) -> str:
@@ -281,7 +315,10 @@ class ControllerConfig:
         R_B_task: (3, 3) task frame in {B}: x = feed, z into the workpiece. Default Rx(π).
         R_B_tool_desired: (3, 3) R_d held constant by eq. (15); ``None`` (default) = the tool
             orientation at :meth:`PriorVelocityController.reset`.
-        state_feedback: ``"commanded"`` | ``"measured"`` | ``"mixed"`` (module docstring).
+        state_feedback: ``"commanded"`` | ``"measured"`` | ``"mixed"`` (module docstring), or
+            three weights (w_fk, w_x16, w_base) in [0, 1]: θ_c in each use is θ_d(n−1) +
+            w (q_meas − θ_d(n−1)) — FK and φ, eq. (16)'s x_c, eq. (28)'s base and the Jacobian
+            (:data:`STATE_FEEDBACK_PRESETS` names three of them).
         contact_point: ``"ball_normal"`` | ``"tool_centre"``.
         force_frame: ``"tool"`` (eq. (4) on ᵀF, as published) | ``"task"``.
         tool_alignment_tol_rad: with ``force_frame="tool"``, the largest angle allowed between R_d
@@ -344,11 +381,7 @@ class ControllerConfig:
                 "R_B_tool_desired",
                 _rotation("ControllerConfig.R_B_tool_desired", self.R_B_tool_desired),
             )
-        _choice(
-            "ControllerConfig.state_feedback",
-            self.state_feedback,
-            ("commanded", "measured", "mixed"),
-        )
+        s(self, "state_feedback", _state_feedback(self.state_feedback))
         _choice(
             "ControllerConfig.contact_point", self.contact_point, ("ball_normal", "tool_centre")
         )
@@ -622,9 +655,7 @@ class PriorVelocityController:
         par[_k.P_V_MAX] = config.max_tool_speed_mm_s
         par[_k.P_DEADBAND] = config.dphi_deadband_rad
         par[_k.P_MAX_TRACK] = config.max_tracking_error_rad
-        par[_k.P_MODE] = {"commanded": _k.MODE_COMMANDED, "measured": _k.MODE_MEASURED}.get(
-            config.state_feedback, _k.MODE_MIXED
-        )
+        par[_k.P_W_FK], par[_k.P_W_X16], par[_k.P_W_BASE] = theta_c_weights(config.state_feedback)
         par[_k.P_BALL_NORMAL] = config.contact_point == "ball_normal"
         par[_k.P_TASK_FORCE] = config.force_frame == "task"
         par[_k.P_TERM_SUM] = config.integral_form == "term_sum"
@@ -858,13 +889,28 @@ class PriorVelocityController:
     ) -> int:  # fmt: skip
         """The cycle with any :class:`KinematicsLike` (its ``tool_pose_jacobian``)."""
         kin = self._kin.tool_pose_jacobian
-        mode = self._cfg.state_feedback
+        w_fk, w_x, w_b = theta_c_weights(self._cfg.state_feedback)
         try:
-            p_c, R_c, J = kin(theta_prev if mode == "commanded" else qm)
-            if mode == "mixed":  # FK from q_meas, the increment at θ_c = θ_d(n−1)
-                J = kin(theta_prev)[2]
+            p_c, R_c, J = kin(_k.theta_c(theta_prev, qm, w_fk))
+            p_b = p_c
+            if w_b != w_fk:
+                p_b, _, J = kin(_k.theta_c(theta_prev, qm, w_b))
+            x16 = p_c[0] if w_x == w_fk else (p_b[0] if w_x == w_b else None)
+            if x16 is None:
+                x16 = kin(_k.theta_c(theta_prev, qm, w_x))[0][0]
         except ValueError as exc:
             raise ControllerError(f"kinematics.tool_pose_jacobian failed: {exc}") from exc
         return _k.cycle(
-            theta_prev, qm, f, p_c, R_c, J, self._state, self._par, self._consts, theta_d, out
+            theta_prev,
+            qm,
+            f,
+            p_c,
+            R_c,
+            J,
+            float(x16),
+            self._state,
+            self._par,
+            self._consts,
+            theta_d,
+            out,
         )

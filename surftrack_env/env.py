@@ -305,6 +305,11 @@ class SurfTrackEnv(gym.Env):
             "friction",
             "cmd_latency_cycles",
             "state_latency_cycles",
+            "state_refresh_cycles",
+            "state_refresh_jitter_cycles",
+            "stale_read",
+            "cmd_interpolation",
+            "roughness_scale",
             "sensor_latency_cycles",
             "position_gain",
             "sensor_noise_scale",
@@ -347,8 +352,18 @@ class SurfTrackEnv(gym.Env):
             base.contact, stiffness_n_mm=float, damping_n_s_mm=float, friction=float
         )
         robot = overridden(
-            base.robot, position_gain=float, cmd_latency_cycles=int, state_latency_cycles=int
+            base.robot,
+            position_gain=float,
+            cmd_latency_cycles=int,
+            state_latency_cycles=int,
+            state_refresh_cycles=int,
+            state_refresh_jitter_cycles=int,
+            stale_read=str,
+            cmd_interpolation=str,
         )
+        part = base.part
+        if "roughness_scale" in o:
+            part = part.with_roughness(float(o["roughness_scale"]))
         s = base.sensor
         ns = float(o.get("sensor_noise_scale", 1.0))
         if not (0.0 <= ns <= 20.0):
@@ -359,6 +374,7 @@ class SurfTrackEnv(gym.Env):
         world = overridden(base.world, physics_hz=float, solver_iterations=int, batch_substeps=bool)
         cfg = replace(
             base,
+            part=part,
             world=world,
             robot=robot,
             contact=contact,

@@ -44,7 +44,7 @@ N_STATE = 6
     P_V_MAX,
     P_DEADBAND,
     P_MAX_TRACK,
-    P_MODE,
+    P_W_FK,
     P_BALL_NORMAL,
     P_TASK_FORCE,
     P_TERM_SUM,
@@ -53,9 +53,13 @@ N_STATE = 6
     P_LAMBDA,
     P_PW_X,
     P_PW_Z,
-) = range(21)
-N_PAR = 21
-MODE_COMMANDED, MODE_MEASURED, MODE_MIXED = 0, 1, 2
+    P_W_X16,
+    P_W_BASE,
+) = range(23)
+N_PAR = 23
+# θ_c in each of its uses is θ_d(n−1) + w (q_meas − θ_d(n−1)): w = 0 the previous command, 1 the
+# measured joints (ControllerConfig.state_feedback); P_W_FK: FK, R_c and φ; P_W_X16: eq. (16)'s
+# x_c; P_W_BASE: eq. (27)'s Jacobian and eq. (28)'s base
 # outputs (CycleResult's scalar fields in order, then v_d_B (3), w_d (3))
 (
     O_CYCLE,
@@ -135,6 +139,26 @@ def rotation_log(A: np.ndarray) -> tuple[float, float, float, float]:
 
 
 @njit
+def _blend1(commanded: float, measured: float, w: float) -> float:
+    """One joint of θ_c: the command (w = 0), the measurement (w = 1) or their blend."""
+    if w == 0.0:
+        return commanded
+    if w == 1.0:
+        return measured
+    return commanded + w * (measured - commanded)
+
+
+@njit
+def theta_c(theta_prev: np.ndarray, q_meas: np.ndarray, w: float) -> np.ndarray:
+    """θ_c = θ_d(n−1) + w (q_meas − θ_d(n−1)) (exactly θ_d(n−1) at w = 0, q_meas at w = 1)."""
+    if w == 0.0:
+        return theta_prev
+    if w == 1.0:
+        return q_meas
+    return theta_prev + w * (q_meas - theta_prev)
+
+
+@njit
 def cycle(
     theta_prev: np.ndarray,
     q_meas: np.ndarray,
@@ -142,6 +166,7 @@ def cycle(
     p_c: np.ndarray,
     R_c: np.ndarray,
     J: np.ndarray,
+    x16_B_m: float,
     state: np.ndarray,
     par: np.ndarray,
     consts: Consts,
@@ -150,8 +175,9 @@ def cycle(
 ) -> int:
     """One control cycle: θ_d into `theta_d`, the intermediates into `out`.
 
-    The kinematics comes in: (p_c [m], R_c) the tool pose of the FK joints (θ_c or q_meas, as
-    ``state_feedback`` says) and J the tool Jacobian (6, 6) at θ_c.
+    The kinematics comes in: (p_c [m], R_c) the tool pose of the FK joints, J the tool Jacobian
+    (6, 6) at eq. (28)'s base joints and `x16_B_m` the ball centre's x in {B} [m] that eq. (16)
+    reads — each from θ_c as ``state_feedback`` weighs it for that use (:func:`theta_c`).
 
     `state` is advanced only when the cycle succeeds (status ``OK``); ``ERR_INPUT``: q_meas or
     the wrench `f_S` (3 or 6 values, the force first) is not finite; ``ERR_TRACKING``: the
@@ -169,8 +195,8 @@ def cycle(
     if track > par[P_MAX_TRACK]:
         return ERR_TRACKING
 
-    # 1. θ_c: θ_d(n−1), or q_meas with state_feedback = "measured"
-    measured = int(par[P_MODE]) == MODE_MEASURED
+    # 1. θ_c of eq. (28)'s base: θ_d(n−1), q_meas or a blend (state_feedback)
+    w_base = par[P_W_BASE]
 
     # 2. FK → ball centre (x_c, z_c) in {P} [mm] and R_c; contact point m_x; φ; Δφ
     x_c = (p_c[0] - par[P_PW_X]) * 1000.0
@@ -214,7 +240,8 @@ def cycle(
 
     # 5. eqs. (14)–(19)
     x_d = state[S_XD] + par[P_DX]
-    v_refer = (x_d - x_c) * inv_dt
+    x_c16 = (x16_B_m - par[P_PW_X]) * 1000.0
+    v_refer = (x_d - x_c16) * inv_dt
     v_feed = v_refer * cphi
     v_pri = v_refer * abs(sphi)
     db = par[P_DEADBAND]
@@ -250,7 +277,7 @@ def cycle(
         dq = dq / ratio
     lim_clamped = False
     for i in range(n_j):
-        t = (q_meas[i] if measured else theta_prev[i]) + dq[i]
+        t = _blend1(theta_prev[i], q_meas[i], w_base) + dq[i]
         if t < q_lo[i] or t > q_hi[i]:
             lim_clamped = True
             t = min(max(t, q_lo[i]), q_hi[i])
@@ -304,13 +331,26 @@ def cycle_chain(
     out: np.ndarray,
 ) -> int:
     """:func:`cycle` with the kinematics of a serial chain (:mod:`.chain`) computed here: the
-    tool pose from θ_d(n−1) (``commanded``) or q_meas, the Jacobian at θ_c."""
-    mode = int(par[P_MODE])
-    fk_q = theta_prev if mode == MODE_COMMANDED else q_meas
+    tool pose at θ_c of the FK use, the Jacobian at θ_c of eq. (28)'s base, eq. (16)'s x_c at its
+    own θ_c (one FK per distinct weight)."""
+    w_fk, w_x, w_b = par[P_W_FK], par[P_W_X16], par[P_W_BASE]
+    n_j = theta_prev.shape[0]
     p_c = np.empty(3)
     R_c = np.empty((3, 3))
-    J = np.empty((6, fk_q.shape[0]))
-    pose_jacobian_into(fk_q, chain, p_c, R_c, J)
-    if mode == MODE_MIXED:  # FK from q_meas, the increment at θ_c = θ_d(n−1)
-        pose_jacobian_into(theta_prev, chain, np.empty(3), np.empty((3, 3)), J)
-    return cycle(theta_prev, q_meas, f_S, p_c, R_c, J, state, par, consts, theta_d, out)
+    J = np.empty((6, n_j))
+    pose_jacobian_into(theta_c(theta_prev, q_meas, w_fk), chain, p_c, R_c, J)
+    p_b = p_c
+    if w_b != w_fk:
+        p_b = np.empty(3)
+        pose_jacobian_into(theta_c(theta_prev, q_meas, w_b), chain, p_b, np.empty((3, 3)), J)
+    if w_x == w_fk:
+        x16 = p_c[0]
+    elif w_x == w_b:
+        x16 = p_b[0]
+    else:
+        p_x = np.empty(3)
+        pose_jacobian_into(
+            theta_c(theta_prev, q_meas, w_x), chain, p_x, np.empty((3, 3)), np.empty((6, n_j))
+        )
+        x16 = p_x[0]
+    return cycle(theta_prev, q_meas, f_S, p_c, R_c, J, x16, state, par, consts, theta_d, out)

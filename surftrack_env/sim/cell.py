@@ -222,6 +222,7 @@ class PolishingCell(Plant):
         self.last_result = None
         self._last_record: CycleRecord | None = None
         self._q_cmd = self.q_start.copy()
+        self._stale_is_command = cfg.robot.stale_read == "commanded"
 
     # ------------------------------------------------------------------ the narrow interface
     @property
@@ -293,7 +294,10 @@ class PolishingCell(Plant):
         if self.episode.done:
             raise RuntimeError("episode finished: call reset()")
         cfg = self.config
-        q_meas = self.robot.read_q()
+        robot = self.robot
+        q_meas = robot.read_q()
+        if not robot.read_fresh and self._stale_is_command:  # a polled read, used once
+            q_meas = self._q_cmd
         f_meas_S = self._sensor_q[0]
         episode = self.episode
         if episode.phase is Phase.RETRACT:

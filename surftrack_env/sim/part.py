@@ -111,6 +111,15 @@ class PartConfig:
         kw["layer_roughness_factor"] = (1.0, 1.0)
         return cls(**kw)
 
+    def with_roughness(self, scale: float) -> PartConfig:
+        """The surface's roughness — waviness and line texture, not the form error, the
+        registration or the layer steps — × `scale` (the identification's unknown; the
+        datasheet-free ranges of as_printed_part.md are its 1)."""
+        if not (math.isfinite(scale) and 0.0 <= scale <= 10.0):
+            raise PartConfigError(f"roughness scale must be in [0, 10], got {scale!r}")
+        names = ("waviness_rms_mm", "texture_ra_layered_mm", "texture_ra_wall_mm")
+        return replace(self, **{n: tuple(scale * x for x in getattr(self, n)) for n in names})
+
     def scaled(self, factor: float) -> PartConfig:
         """Every mechanism's magnitude × `factor` (for sensitivity studies; the layer roughness
         factor's excess over 1 is scaled)."""

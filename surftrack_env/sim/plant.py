@@ -332,7 +332,11 @@ class Plant:
         else:
             # as-printed: one engine call per control period (the contact force is held over
             # it); ideal: the contact planes are engine contacts, read per step, one call a step
-            batch = self.part is not None and cfg.world.batch_substeps
+            batch = (
+                self.part is not None
+                and cfg.world.batch_substeps
+                and cfg.robot.cmd_interpolation == "hold"  # the CS8's: a target per step
+            )
             self.world.reset(engine_substeps=cfg.substeps if batch else 1)
             self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
             self.workpiece = Workpiece(
@@ -357,7 +361,7 @@ class Plant:
             )
         self._sensor_rng = np.random.default_rng(seed)
         self.sensor = ForceSensorModel(cfg.sensor, rng=self._sensor_rng)
-        self.robot.reset(self.q_start)
+        self.robot.reset(self.q_start, seed=None if seed is None else [int(seed), 0x4C494E4B])
         self._q_true = self.q_start.copy()
         self._f_ext_B = None
         # the as-printed per-cycle path's fixed inputs (kernels/contact.py)
@@ -450,7 +454,7 @@ class Plant:
             assert self.world is not None and self.workpiece is not None  # ideal: pybullet plant
             p_ball, _ = self.kin.tool_pose(self._q_true)
             self.workpiece.update_contacts(p_ball, self.ball_radius_mm)
-            self.world.step(self.config.substeps)
+            self._engine_period(None)
             self.robot.sample_state()
             self._q_true = self.robot.latest_q
             wrench, fn_true, n_c = self.true_wrench_S()
@@ -461,7 +465,7 @@ class Plant:
         if self.world is None:
             self.robot.step_period()  # type: ignore[union-attr]
         else:
-            self.world.step(self.config.substeps, self._f_ext_B)
+            self._engine_period(self._f_ext_B)
         self.robot.sample_state()
         q = self._q_true = self.robot.latest_q
         wrench = np.empty(6)
@@ -486,6 +490,20 @@ class Plant:
             n_c = 0
         self.force_true_n, self.n_contacts = fn, n_c
         return wrench, fn, n_c
+
+    def _engine_period(self, external_force: tuple | None) -> None:
+        """The PyBullet plant's physics steps of one control period: in one engine call with the
+        target held, or one step per target under the CS8's interpolator."""
+        assert self.world is not None
+        n = self.config.substeps
+        targets = self.robot.servo_targets(n, 1.0 / self.config.world.physics_hz)
+        if targets is None:
+            self.world.step(n, external_force)
+            return
+        robot: SimRobot = self.robot  # type: ignore[assignment]
+        for k in range(n):
+            robot._apply_target(targets[k])
+            self.world.step(1, external_force)
 
     @property
     def q_true_rad(self) -> np.ndarray:

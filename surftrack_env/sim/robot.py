@@ -35,6 +35,12 @@ URDF_NAME = "tx90_polish.urdf"
 TOOL_LINKS_BELOW_SENSOR = ("tool_clamp", "spindle", "tool_ball")
 
 _POSITION = operator.itemgetter(0)  # a joint state's position
+#: what a cycle reads between two refreshes of a polled joint read (RobotConfig.stale_read)
+STALE_READS = ("hold", "commanded")
+#: how a joint target reaches the servo (RobotConfig.cmd_interpolation)
+CMD_INTERPOLATIONS = ("hold", "cs8_4ms")
+#: the CS8's interpolation period [s] (250 Hz; as_printed_part.md, "Controller link")
+CS8_INTERPOLATION_S = 0.004
 
 
 @dataclass(frozen=True)
@@ -47,6 +53,18 @@ class RobotConfig(LimitedConfig, error=SimConfigError):
         effort_scale: motor torque limit as a multiple of the URDF effort.
         cmd_latency_cycles: control cycles between sending a target and the servo acting on it.
         state_latency_cycles: age, in control cycles, of the joint angles a cycle reads.
+        state_refresh_cycles: the joint read refreshes every this many control cycles (1: every
+            cycle, as before; the paper polls the joints over SOAP, and a public CS8 driver polls
+            at 10–20 Hz: 5–10 cycles; docs/physics.md "The robot link").
+        state_refresh_jitter_cycles: each interval between refreshes is drawn uniformly from
+            ``state_refresh_cycles`` ± this (at least 1 cycle; seeded by the episode).
+        stale_read: what a cycle reads between refreshes: ``"hold"`` the last fresh reading (a
+            polled value, as SOAP returns it), ``"commanded"`` the driver's previous command in
+            its place (a driver that uses a reading only once).
+        cmd_interpolation: how a target reaches the servo: ``"hold"`` (default: held from the
+            period's start) or ``"cs8_4ms"`` (the CS8's 250 Hz interpolator: the servo target
+            moves from the previous target to the new one over one control period, updated at
+            4 ms ticks; as_printed_part.md, "Controller link").
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
@@ -55,6 +73,8 @@ class RobotConfig(LimitedConfig, error=SimConfigError):
         "effort_scale": (0.1, 100.0),
         "cmd_latency_cycles": Interval(0, 20, integer=True),
         "state_latency_cycles": Interval(0, 20, integer=True),
+        "state_refresh_cycles": Interval(1, 20, integer=True),
+        "state_refresh_jitter_cycles": Interval(0, 10, integer=True),
     }
 
     position_gain: float = 0.2
@@ -62,6 +82,34 @@ class RobotConfig(LimitedConfig, error=SimConfigError):
     effort_scale: float = 1.0
     cmd_latency_cycles: int = 1
     state_latency_cycles: int = 1
+    state_refresh_cycles: int = 1
+    state_refresh_jitter_cycles: int = 0
+    stale_read: str = "hold"
+    cmd_interpolation: str = "hold"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.stale_read not in STALE_READS:
+            raise SimConfigError(
+                f"stale_read must be one of {STALE_READS}, got {self.stale_read!r}"
+            )
+        if self.cmd_interpolation not in CMD_INTERPOLATIONS:
+            raise SimConfigError(
+                f"cmd_interpolation must be one of {CMD_INTERPOLATIONS}, got "
+                f"{self.cmd_interpolation!r}"
+            )
+        if self.state_refresh_jitter_cycles >= max(self.state_refresh_cycles, 1) and (
+            self.state_refresh_jitter_cycles > 0
+        ):
+            raise SimConfigError(
+                f"state_refresh_jitter_cycles ({self.state_refresh_jitter_cycles}) must be less "
+                f"than state_refresh_cycles ({self.state_refresh_cycles})"
+            )
+
+    @property
+    def polled(self) -> bool:
+        """The joint read is not fresh every cycle (a poll period or jitter is set)."""
+        return self.state_refresh_cycles > 1 or self.state_refresh_jitter_cycles > 0
 
 
 def tool_mass_below_sensor(urdf_path: Path) -> tuple[float, np.ndarray]:
@@ -103,7 +151,7 @@ class RobotLink:
 
     config: RobotConfig
 
-    def _reset_link(self, q: np.ndarray) -> None:
+    def _reset_link(self, q: np.ndarray, seed: int | list[int] | None = None) -> None:
         q = np.array(q, dtype=float)
         q.flags.writeable = False
         self._cmd_q: collections.deque[np.ndarray] = collections.deque(
@@ -112,6 +160,20 @@ class RobotLink:
         self._state_q: collections.deque[np.ndarray] = collections.deque(
             [q] * (self.config.state_latency_cycles + 1)
         )
+        #: the last three targets that reached the servo, oldest first (the CS8 interpolator's)
+        self._targets = (q, q, q)
+        self._n_sent = 0
+        self._read = q
+        #: the last read was refreshed in this cycle (False between a polled read's refreshes)
+        self.read_fresh = True
+        self._poll_rng = np.random.default_rng(seed)
+        self._until_refresh = self._draw_refresh_interval()
+
+    def _draw_refresh_interval(self) -> int:
+        c = self.config
+        j = c.state_refresh_jitter_cycles
+        n = c.state_refresh_cycles + (int(self._poll_rng.integers(-j, j + 1)) if j else 0)
+        return max(1, n)
 
     def _apply_target(self, q: np.ndarray) -> None:
         raise NotImplementedError
@@ -127,14 +189,25 @@ class RobotLink:
             q = q.copy()
             q.flags.writeable = False
         self._cmd_q.append(q)
-        self._apply_target(self._cmd_q.popleft())
+        reached = self._cmd_q.popleft()
+        self._targets = (self._targets[1], self._targets[2], reached)
+        self._n_sent += 1
+        self._apply_target(reached)
 
     def sample_state(self) -> None:
-        """Record the joint angles at the end of a control cycle (enter the state link)."""
+        """Record the joint angles at the end of a control cycle (enter the state link), and
+        refresh the read when the poll is due."""
         q = self.true_q()
         q.setflags(write=False)
         self._state_q.append(q)
         self._state_q.popleft()
+        self._until_refresh -= 1
+        if self._until_refresh <= 0:
+            self._read = self._state_q[0]
+            self.read_fresh = True
+            self._until_refresh = self._draw_refresh_interval()
+        else:
+            self.read_fresh = False
 
     @property
     def latest_q(self) -> np.ndarray:
@@ -143,9 +216,34 @@ class RobotLink:
         return self._state_q[-1]
 
     def read_q(self) -> np.ndarray:
-        """Joint angles as the controller reads them: `state_latency_cycles` old [rad].
-        Read-only."""
-        return self._state_q[0]
+        """Joint angles as the controller reads them [rad]: sampled `state_latency_cycles` cycles
+        ago, at the last refresh of the poll (every cycle by default). Read-only; see
+        :attr:`read_fresh` and ``RobotConfig.stale_read``."""
+        return self._read
+
+    def servo_targets(self, substeps: int, physics_dt_s: float) -> np.ndarray | None:
+        """(substeps, 6) servo targets over the coming control period under the CS8's 4 ms
+        interpolator (``cmd_interpolation="cs8_4ms"``); None when the target is held.
+
+        The command that reaches the servo at the start T_n of period n is interpolated linearly
+        from the previous command, over one control period P: s(τ) = θ(n−1) + (τ − T_n)/P ·
+        (θ(n) − θ(n−1)) for τ in [T_n, T_n + P], so the setpoint is continuous; the servo sees
+        s at the last 4 ms tick (ticks on the clock since the reset, T_n = n·P)."""
+        if self.config.cmd_interpolation == "hold":
+            return None
+        q2, q1, q0 = self._targets  # θ(n−2), θ(n−1), θ(n)
+        dt_us = round(physics_dt_s * 1e6)
+        period_us = substeps * dt_us
+        tick_us = round(CS8_INTERPOLATION_S * 1e6)
+        start_us = (self._n_sent - 1) * period_us
+        out = np.empty((substeps, q0.shape[0]))
+        for k in range(substeps):
+            tau = ((start_us + k * dt_us) // tick_us) * tick_us
+            if tau >= start_us:
+                out[k] = q1 + ((tau - start_us) / period_us) * (q0 - q1)
+            else:  # the tick still belongs to the previous command's segment
+                out[k] = q2 + ((tau - start_us + period_us) / period_us) * (q1 - q2)
+        return out
 
 
 class SimRobot(RobotLink):
@@ -198,14 +296,15 @@ class SimRobot(RobotLink):
         self._cid = c._client  # the raw client id for the per-cycle calls
         self._reset_link(np.zeros(6))
 
-    def reset(self, q_rad: np.ndarray) -> None:
-        """Put the arm at `q_rad` at rest, servo holding it, latency queues filled with it."""
+    def reset(self, q_rad: np.ndarray, seed: int | list[int] | None = None) -> None:
+        """Put the arm at `q_rad` at rest, servo holding it, latency queues filled with it;
+        `seed` draws the poll's jitter (``state_refresh_jitter_cycles``)."""
         q = np.asarray(q_rad, dtype=float)
         c = self.world.client
         for j, qj in zip(self.joints, q, strict=True):
             c.resetJointState(self.body, j, float(qj), 0.0)
         self._apply_target(q)
-        self._reset_link(q)
+        self._reset_link(q, seed)
 
     @property
     def motor_settings(self) -> tuple[list[float], list[float], list[float]]:

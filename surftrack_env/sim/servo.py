@@ -31,9 +31,9 @@ import logging
 
 import numpy as np
 
-from ..kernels.servo import servo_period
+from ..kernels.servo import servo_interpolated, servo_period
 from ..kinematics import TX90Kinematics
-from .robot import RobotConfig, RobotLink
+from .robot import CS8_INTERPOLATION_S, RobotConfig, RobotLink
 
 log = logging.getLogger(__name__)
 
@@ -80,14 +80,15 @@ class ServoRobot(RobotLink):
         self.saturated_steps = 0
         self._reset_link(self._q)
 
-    def reset(self, q_rad: np.ndarray) -> None:
-        """Put the arm at `q_rad` at rest, servo holding it, latency queues filled with it."""
+    def reset(self, q_rad: np.ndarray, seed: int | list[int] | None = None) -> None:
+        """Put the arm at `q_rad` at rest, servo holding it, latency queues filled with it;
+        `seed` draws the poll's jitter (``state_refresh_jitter_cycles``)."""
         self._q = np.array(q_rad, dtype=float)
         self._v = np.zeros(6)
         self._target = self._q.copy()
         self.saturated_steps = 0
         self._refresh_dynamics()
-        self._reset_link(self._q)
+        self._reset_link(self._q, seed)
 
     def _refresh_dynamics(self) -> None:
         m_jj, g = self.kin.joint_inertia_and_gravity(self._q, self.gravity_m_s2)
@@ -112,17 +113,36 @@ class ServoRobot(RobotLink):
             self._refresh_dynamics()
         self._since_refresh += 1
         c = self.config
-        n = servo_period(
-            self._q,
-            self._v,
-            self._target,
-            self.substeps,
-            self.physics_dt_s,
-            c.position_gain,
-            c.velocity_gain,
-            self._dv_max,
-            self._a_free,
-        )
+        if c.cmd_interpolation == "hold":
+            n = servo_period(
+                self._q,
+                self._v,
+                self._target,
+                self.substeps,
+                self.physics_dt_s,
+                c.position_gain,
+                c.velocity_gain,
+                self._dv_max,
+                self._a_free,
+            )
+        else:  # the CS8's interpolator (RobotLink.servo_targets, compiled)
+            q_older, q_prev, q_new = self._targets
+            dt_us = round(self.physics_dt_s * 1e6)
+            n = servo_interpolated(
+                self._q,
+                self._v,
+                q_older,
+                q_prev,
+                q_new,
+                (self._n_sent - 1) * self.substeps * dt_us,
+                dt_us,
+                self.substeps,
+                round(CS8_INTERPOLATION_S * 1e6),
+                c.position_gain,
+                c.velocity_gain,
+                self._dv_max,
+                self._a_free,
+            )
         if n:
             # expected in the approach's first periods (a command step demands more than the
             # motor gives); logged once an episode, counted always
