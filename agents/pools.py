@@ -109,11 +109,14 @@ class ExecutorSpec:
         ray: None: no Ray; ``""``: ``RAY_ADDRESS`` or a new local cluster; ``"auto"`` or an
             address: join that cluster.
         max_retries: how often Ray re-runs a task whose worker process or node died (≥ 0).
+        inline_single: ``jobs=1`` without Ray runs in this process (False: in one worker
+            process, as a benchmark compares like with like).
     """
 
     jobs: int = 1
     ray: str | None = None
     max_retries: int = 3
+    inline_single: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.jobs, int) and self.jobs >= 1):
@@ -140,7 +143,7 @@ class Executor:
         self.address: str | None = None
         if spec.ray is not None:
             self._open_ray(spec)
-        elif spec.jobs > 1:
+        elif spec.jobs > 1 or not spec.inline_single:
             self._pool = spawn_pool(spec.jobs)
 
     # -- set-up --------------------------------------------------------------------------------
@@ -191,7 +194,7 @@ class Executor:
         """Tasks that run at once: the pool's processes, the Ray cluster's CPUs (now), 1 inline."""
         if self._ray is not None:
             return int(self._ray.cluster_resources().get("CPU", 0))
-        return self.spec.jobs if self._pool is not None else 1
+        return self.spec.jobs
 
     @property
     def nodes(self) -> int:
