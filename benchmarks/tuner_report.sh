@@ -5,20 +5,35 @@
 # evaluation ≈ 42 min). Every step whose output exists is skipped, so a stopped run resumes.
 #
 #   bash benchmarks/tuner_report.sh [OUT]          # default runs/tuner_report → OUT/eval/report.md
+#   RAY=auto bash benchmarks/tuner_report.sh [OUT] # on a running Ray cluster (docs/training.md,
+#                                                  # "Running on several machines"; OUT shared)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 OUT=${1:-runs/tuner_report}
 step() { echo "=== $(date +%T) $*"; }
+# the executor of every parallel step: 2 local processes, or the Ray cluster at $RAY
+if [ -n "${RAY:-}" ]; then EXEC=(--ray "$RAY"); else EXEC=(--jobs 2); fi
 
-for s in 0 1 2; do                       # the main job's training, three seeds
-  step "train seed $s"
+TRAIN=()                                 # the main job's training, three seeds
+for s in 0 1 2; do
   [ -f "$OUT/train_s$s/ppo_1/best_model.zip" ] ||
-    $PY train/train.py --algo ppo --seed "$s" --log-folder "$OUT/train_s$s"
+    TRAIN+=(";;" $PY train/train.py --algo ppo --seed "$s" --log-folder "$OUT/train_s$s")
 done
+if [ ${#TRAIN[@]} -gt 0 ]; then
+  step "train the seeds not trained yet"
+  if [ -n "${RAY:-}" ]; then               # the seeds side by side, 2 CPUs each (2 envs)
+    $PY -m agents.pools --ray "$RAY" --cpus 2 -- "${TRAIN[@]}"
+  else
+    for s in 0 1 2; do
+      [ -f "$OUT/train_s$s/ppo_1/best_model.zip" ] ||
+        $PY train/train.py --algo ppo --seed "$s" --log-folder "$OUT/train_s$s"
+    done
+  fi
+fi
 step rule
 [ -f "$OUT/rule/rule.json" ] ||
-  $PY train/optimize_rule.py --profiles 6 --test-profiles 4 --budget 60 --popsize 10 --jobs 2 \
+  $PY train/optimize_rule.py --profiles 6 --test-profiles 4 --budget 60 --popsize 10 "${EXEC[@]}" \
     --features abs_kappa,abs_kappa_ahead,layer_height --no-progress --out "$OUT/rule"
 SCHED=()
 for pb in exp1=80 exp2=300 heldout:4=60 heldout:6=60 heldout:11=60 heldout:0=60 heldout:2=60 heldout:17=60; do
@@ -26,7 +41,7 @@ for pb in exp1=80 exp2=300 heldout:4=60 heldout:6=60 heldout:11=60 heldout:0=60 
   step "cma $p ($b candidates)"
   [ -f "$o/schedule.json" ] ||
     $PY train/optimize_schedule.py --profile "$p" --knots 12 --free eps,kp --budget "$b" --popsize 10 \
-      --seeds 2 --test-seeds 3 --start-grid 0.2,0.3,0.4,0.5,0.6 --jobs 2 --no-progress --out "$o"
+      --seeds 2 --test-seeds 3 --start-grid 0.2,0.3,0.4,0.5,0.6 "${EXEC[@]}" --no-progress --out "$o"
   SCHED+=(--schedule "$o/schedule.json")
 done
 step "export seed 0 (the main job's), fine-tune it on exp2"
@@ -42,5 +57,5 @@ step evaluate
     --schedule "$B/export/schedule_exp1.json" --schedule "$B/export/schedule_exp2.json" \
     --schedule "$FT/export/schedule_exp2.json" \
     --model "$B" --model "$OUT/train_s1/ppo_1" --model "$OUT/train_s2/ppo_1" --model "$FT" \
-    --load-best --seeds 3 --seed-offset 1000 --jobs 2 --no-progress --out "$OUT/eval"
+    --load-best --seeds 3 --seed-offset 1000 "${EXEC[@]}" --no-progress --out "$OUT/eval"
 step "done: $OUT/eval/report.md"
