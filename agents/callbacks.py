@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
-from surftrack_env.util import atomic_path
+from surftrack_env.common.files import atomic_path
 
 __all__ = ["EpisodeStatsCallback", "LoggingEvalCallback", "SaveVecNormalizeCallback"]
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from surftrack_env.util import load_yaml
+from surftrack_env.common.config_text import load_yaml
 
 from .sb3_factory import TrainConfigError, with_legacy_defaults
 

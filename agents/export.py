@@ -43,6 +43,8 @@ import gymnasium as gym
 import numpy as np
 
 import surftrack_env  # registers SurfTrack-v0
+from surftrack_env.common.files import atomic_write_bytes, atomic_write_text, sha256_file
+from surftrack_env.common.jsonio import to_jsonable
 from surftrack_env.tuners.onnx_policy import (
     INPUT_NAME,
     MIN_OPSET,
@@ -51,7 +53,6 @@ from surftrack_env.tuners.onnx_policy import (
     OnnxPolicy,
 )
 from surftrack_env.tuners.schedule import GainSchedule
-from surftrack_env.util import atomic_write_bytes, atomic_write_text, sha256_file, to_jsonable
 
 from .controllers import env_spaces
 from .rollout import run_episode

@@ -32,7 +32,8 @@ import optuna
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import sync_envs_normalization
 
-from surftrack_env.util import atomic_write_text, to_jsonable
+from surftrack_env.common.files import atomic_write_text
+from surftrack_env.common.jsonio import to_jsonable
 
 from . import sb3_factory as factory
 from .callbacks import LoggingEvalCallback

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from surftrack_env.common.files import atomic_path
 from surftrack_env.profiles import BALL_RADIUS_MM, Profile
-from surftrack_env.util import atomic_path
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,7 @@ What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
 - hyperparameter files ``train/hyperparams/<algo>.yml`` in rl-baselines3-zoo's format (a top-level
   ``SurfTrack-v0:`` entry holding ``n_timesteps``, ``policy``, ``n_envs``, ``normalize``,
   ``env_kwargs``, ``policy_kwargs`` and the algorithm's keyword arguments), their command-line
-  overrides (``key:value``, :func:`surftrack_env.util.parse_key_values`) and their validation
+  overrides (``key:value``, :func:`surftrack_env.common.config_text.parse_key_values`) and their validation
   in one place, :func:`resolve_spec`: keys against the algorithm's ``__init__`` signature, a few
   ranges, then SB3 itself constructs the model on an env with SurfTrack-v0's spaces, so that a
   typo, a wrong type or a refused combination fails *before* any process or simulation starts
@@ -20,7 +20,7 @@ What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
 
 Hyperparameter values in files and on the command line
 ------------------------------------------------------
-Files and ``key:value`` items are read by :func:`surftrack_env.util.load_yaml` (safe YAML with
+Files and ``key:value`` items are read by :func:`surftrack_env.common.config_text.load_yaml` (safe YAML with
 ``1e-4`` read as a float, as YAML 1.2 does; write ``0.0001`` or ``1.0e-4`` in files that rl-zoo's
 plain PyYAML also reads). ``policy_kwargs`` and ``normalize`` may be mappings or rl-zoo strings such
 as ``"dict(net_arch=[64, 64], activation_fn=nn.ReLU)"``, evaluated as rl-zoo does (with ``dict``,
@@ -52,13 +52,9 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from stable_baselines3.common.utils import LinearSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
-from surftrack_env.util import (
-    ConfigValueError,
-    atomic_write_text,
-    load_yaml,
-    parse_key_values,
-    to_jsonable,
-)
+from surftrack_env.common.config_text import ConfigValueError, load_yaml, parse_key_values
+from surftrack_env.common.files import atomic_write_text
+from surftrack_env.common.jsonio import to_jsonable
 
 log = logging.getLogger(__name__)
 
@@ -166,7 +162,7 @@ _Dumper.add_representer(list, _represent_list)
 
 
 def dump_yaml(obj: Any) -> str:
-    """YAML text of ``obj`` (plain types, see :func:`~surftrack_env.util.to_jsonable`; keys in
+    """YAML text of ``obj`` (plain types, see :func:`~surftrack_env.common.jsonio.to_jsonable`; keys in
     insertion order)."""
     return yaml.dump(
         to_jsonable(obj), Dumper=_Dumper, sort_keys=False, default_flow_style=False, width=100

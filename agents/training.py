@@ -44,7 +44,7 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 
-from surftrack_env.util import atomic_path, atomic_write_text, sha256_file
+from surftrack_env.common.files import atomic_path, atomic_write_text, sha256_file
 
 from .callbacks import EpisodeStatsCallback, LoggingEvalCallback, SaveVecNormalizeCallback
 from .checkpoints import (

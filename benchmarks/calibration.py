@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.table:
         _print_table(rows)
     if a.json:
-        from surftrack_env.util import atomic_write_text
+        from surftrack_env.common.files import atomic_write_text
 
         atomic_write_text(a.json, json.dumps(rows, indent=2))
     return 0

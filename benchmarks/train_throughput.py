@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     if args.json:
-        from surftrack_env.util import atomic_write_text
+        from surftrack_env.common.files import atomic_write_text
 
         atomic_write_text(args.json, json.dumps(rows, indent=2))
     return 0

@@ -26,8 +26,8 @@ from agents.training import (
     find_checkpoint,
     train,
 )
+from surftrack_env.common.config_text import ConfigValueError, parse_key_values, parse_value
 from surftrack_env.observation import OBS_DIM, OBS_VERSION
-from surftrack_env.util import ConfigValueError, parse_key_values, parse_value
 from train.train import main
 
 SCRIPT = REPO / "train" / "train.py"

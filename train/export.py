@@ -24,11 +24,11 @@ from pathlib import Path
 from agents.export import ExportError, export_onnx, export_schedule, load_model, slug
 from agents.sb3_tuner import ModelLoadError
 from agents.schedule_build import SMOOTHING_METHODS
+from surftrack_env.common.logs import configure_logging
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import ProfileError, get_profile
 from surftrack_env.tuners.onnx_policy import MIN_OPSET, OnnxPolicyError
 from surftrack_env.tuners.schedule import ScheduleError
-from surftrack_env.util import configure_logging
 
 
 def build_parser() -> argparse.ArgumentParser:

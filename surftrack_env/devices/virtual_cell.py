@@ -71,12 +71,12 @@ from typing import Any
 
 import numpy as np
 
+from ..common.logs import configure_logging
 from ..driver.errors import DriverConfigError
 from ..driver.rdt import cutoff_for_filter_code
 from ..driver.realtime import TimingRecorder, freeze_gc, set_realtime_priority, sleep_until
 from ..experiments import EXPERIMENTS
 from ..profiles import Profile, get_profile
-from ..util import configure_logging
 from .netft import NETFT_PORT, NetFTServer
 from .service import ThreadedService
 from .val3 import MOTION_PORT, STATE_PORT, SimpleMessageServer

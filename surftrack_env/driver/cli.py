@@ -35,11 +35,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..common.logs import configure_logging
 from ..controller import ControllerGains
 from ..observation import obs_dim
 from ..profiles import Profile, ProfileError, get_profile
 from ..tuners import load_tuner
-from ..util import configure_logging
 from .errors import DriverConfigError
 from .gains import FixedGains, GainSource, gain_source
 from .loop import DEFAULT_P_B_WORKPIECE_M, DriveConfig, Driver

@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
+from ..common.limits import positive_number
 from ..episode import EpisodeConfig
 from ..profiles import Profile
-from ..util import positive_number
 from .errors import DriverConfigError
 
 __all__ = [

@@ -45,7 +45,7 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-from ..util import Interval, Limit, LimitedConfig, positive_number
+from ..common.limits import Interval, Limit, LimitedConfig, positive_number
 from .errors import DriverConfigError, SafetyStop
 
 __all__ = [

@@ -10,7 +10,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from ..util import configure_logging
+from ..common.logs import configure_logging
 from .sets import _SET_SEEDS, get_profile, load_profile_set, write_sets
 
 logger = logging.getLogger(__name__)

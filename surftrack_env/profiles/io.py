@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from ..util import atomic_write_text
+from ..common.files import atomic_write_text
 from .base import _CSV_HEADER, ProfileError, Region, _fmt
 
 if TYPE_CHECKING:  # for annotations only: geometry builds on this module

@@ -13,7 +13,7 @@ import logging
 from pathlib import Path
 from typing import Literal
 
-from ..util import atomic_write_text
+from ..common.files import atomic_write_text
 from .builder import _BUILTINS, _builtin, builtin_names
 from .generator import GeneratorConfig, ProfileGenerator
 from .geometry import Profile, ProfileError

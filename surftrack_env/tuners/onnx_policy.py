@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from ..common.files import sha256_file
+from ..common.jsonio import json_field, read_json
 from ..controller import ControllerGains
 from ..observation import (
     LEGACY_OBS_VERSION,
@@ -42,7 +44,6 @@ from ..observation import (
     check_observation_version,
 )
 from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
-from ..util import json_field, read_json, sha256_file
 
 log = logging.getLogger(__name__)
 

@@ -46,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
+from ..common.files import atomic_write_text
 from ..controller import ControllerGains
 from ..observation import OBS_DIM, OBS_DIMS, version_of_dim
 from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
-from ..util import atomic_write_text
 
 __all__ = [
     "FEATURES",

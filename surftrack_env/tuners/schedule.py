@@ -47,10 +47,11 @@ from typing import Any
 
 import numpy as np
 
+from ..common.files import atomic_write_text
+from ..common.jsonio import json_field, read_json
 from ..controller import ControllerGains
 from ..profiles import Profile, get_profile
 from ..tuning import ACTION_MODES, TuningLimits
-from ..util import atomic_write_text, json_field, read_json
 
 log = logging.getLogger(__name__)
 
