@@ -311,6 +311,23 @@ def _bench(run: Run) -> list[str]:
     return out
 
 
+@renderer("base_install")
+def _base_install(run: Run) -> list[str]:
+    d = run.doc
+    runs = ", ".join(str(x) for x in d.get("dry_runs", [])) or "—"
+    return [
+        "`pip install .` (no extras) into a fresh venv, then `surftrack-virtual-cell --free-ports` "
+        "and `surftrack-drive --dry-run --max-duration 1` against it with each gain source; the "
+        "check fails if torch, Stable-Baselines3, optuna, tensorboard, cma, matplotlib or tqdm is "
+        "installed, or if the driver imports agents/.",
+        "",
+        *_table(
+            ["install [s]", "whole check [s]", "dry runs", "platform"],
+            [[d.get("install_s"), d.get("total_s"), runs, str(d.get("platform", "—"))]],
+        ),
+    ]
+
+
 def _generic(run: Run) -> list[str]:
     items = list(_flatten(run.doc))
     if not items:
@@ -342,7 +359,9 @@ def render(runs: list[Run], argv: list[str]) -> str:
         f"`{cmd} > docs/results.md`; each section gives the command that measured it and when.",
         "To add a measurement, run its command and add its folder or file to that line.",
         "Measurements whose runs are gone (older ablations) are in",
-        "[docs/history.md](history.md), each with its command and date.",
+        "[docs/history.md](history.md), each with its command and date. Unless a section says",
+        "otherwise, everything ran on the project's shared 2-core machine: timings depend on what",
+        "else ran there at the time.",
         "",
     ]
     seen: dict[str, int] = {}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every tuner and reference in one evaluation (docs/training.md, "Every tuner and reference in one
+# Every tuner and reference in one evaluation (docs/history.md, "Every tuner and reference in one
 # evaluation"). Not a test: ≈ 3 h on 2 cores from nothing (3 trainings ≈ 17 min each, the rule
 # ≈ 7–15 min, 8 CMA-ES searches ≈ 45 min with exp2's 300 candidates, a fine-tuning ≈ 5 min, the
 # evaluation ≈ 42 min). Every step whose output exists is skipped, so a stopped run resumes.
