@@ -1,4 +1,4 @@
-"""The curvature rule: its file and formula (agents/rule.py), its optimisation over training
+"""The curvature rule: its file and formula (surftrack_env/tuners/rule.py), its optimisation over training
 profiles (train/optimize_rule.py, agents/rule_opt.py) with a tiny budget on short generated
 parts, and the rule as a controller in evaluate.py and in the real driver (virtual cell).
 

@@ -8,8 +8,8 @@ Examples::
         --force-d-n 10 --dx-mm 0.01 --no-onnx
 
 Writes into ``--out`` (default ``<run folder>/export``): ``schedule_<profile>.json`` and
-``schedule_<profile>.csv`` (agents/schedule.py), ``policy.onnx`` and ``policy.json``
-(agents/onnx_policy.py). See agents/export.py for what is done.
+``schedule_<profile>.csv`` (surftrack_env/tuners/schedule.py), ``policy.onnx`` and ``policy.json``
+(surftrack_env/tuners/onnx_policy.py). See agents/export.py for what is done.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ Examples::
         --rule runs/rule/rule.json --seeds 3
     surftrack-drive --profile exp1 --rule runs/rule/rule.json ...
 
-Writes into ``--out``: ``rule.json`` (``surftrack-gain-rule/1``, agents/rule.py),
+Writes into ``--out``: ``rule.json`` (``surftrack-gain-rule/1``, surftrack_env/tuners/rule.py),
 ``result.json`` (training profiles, start, search, the check on ``--test-profiles`` fresh training
 draws), ``progress.jsonl``, ``checkpoint.pkl``. The held-out and validation sets are never used.
 Exit status: 0 done, 2 bad input, 130 interrupted (the best rule so far and the checkpoint stay).
