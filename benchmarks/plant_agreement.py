@@ -66,7 +66,8 @@ def _compare(rows: dict[str, list[dict[str, Any]]], group: str) -> list[dict[str
     by: dict[tuple[str, str], dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
     for plant, rs in rows.items():
         for r in rs:
-            if r.get("role") == "grid" or r.get("var_n2") is None:
+            # the oracle's rows repeat a fixed ε's episodes: each setting once
+            if r.get("role") in ("grid", "best_eps", "best_gains") or r.get("var_n2") is None:
                 continue
             by[(r["profile"], r["controller"])][plant][int(r["seed"])] = r
     out = []

@@ -1,12 +1,14 @@
 """Training throughput: PPO decisions per second with 1, 2 and 4 training envs.
 
-    python benchmarks/train_throughput.py [--n-envs 1,2,4] [--rollouts 2] [--json out.json]
+    python benchmarks/train_throughput.py [--n-envs 1,2,4] [--rollouts 2] [--plants servo,pybullet]
+        [--json out.json]
 
 Builds the main job's PPO exactly as ``train/train.py --algo ppo`` does (train/hyperparams/ppo.yml:
 the generator's profiles, domain randomisation, VecNormalize; ``SubprocVecEnv`` for more than one
 env), warms it up with one rollout, then times ``learn`` over ``--rollouts`` more rollouts and
 updates (n_envs × n_steps decisions each) — env stepping, the policy's forward passes and PPO's
-updates together, as a training run spends them — and prints decisions/s per setting. Run it on
+updates together, as a training run spends them — and prints decisions/s per setting, on each
+plant of ``--plants`` (the shipped hyperparameters train on ``servo``). Run it on
 an otherwise idle machine: every env is a process, so other load takes cores from them.
 """
 
@@ -18,15 +20,18 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.sb3_factory import build_model, load_hyperparams, make_train_env, resolve_spec
 
 
-def measure(n_envs: int, rollouts: int, seed: int = 0) -> dict[str, float]:
-    """Decisions/s of PPO training with `n_envs` envs over `rollouts` rollouts + updates."""
+def measure(n_envs: int, rollouts: int, plant: str, seed: int = 0) -> dict[str, Any]:
+    """Decisions/s of PPO training with `n_envs` envs on `plant` over `rollouts` rollouts +
+    updates."""
     block = load_hyperparams("ppo")
+    block["env_kwargs"] = {**block.get("env_kwargs", {}), "plant": plant}
     spec = resolve_spec("ppo", block, n_envs=n_envs)
     norm = spec.normalize_kwargs if spec.normalize else None
     venv = make_train_env(spec.env_kwargs, spec.n_envs, seed, normalize_kwargs=norm)
@@ -39,7 +44,7 @@ def measure(n_envs: int, rollouts: int, seed: int = 0) -> dict[str, float]:
         wall = time.perf_counter() - t0
     finally:
         venv.close()
-    return {"n_envs": n_envs, "decisions": per_rollout * rollouts, "wall_s": wall,
+    return {"n_envs": n_envs, "plant": plant, "decisions": per_rollout * rollouts, "wall_s": wall,
             "decisions_per_s": per_rollout * rollouts / wall}  # fmt: skip
 
 
@@ -47,17 +52,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n-envs", default="1,2,4", help="comma-separated env counts")
     ap.add_argument("--rollouts", type=int, default=2, help="timed rollouts per setting")
+    ap.add_argument("--plants", default="servo,pybullet", help="comma-separated plants")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
+    plants = [v.strip() for v in args.plants.split(",") if v.strip()]
+    if not plants or any(pl not in ("servo", "pybullet") for pl in plants):
+        ap.error("--plants takes servo and/or pybullet")
     counts = [int(v) for v in args.n_envs.split(",") if v.strip()]
     if not counts or min(counts) < 1 or args.rollouts < 1:
         ap.error("--n-envs needs positive integers and --rollouts >= 1")
     rows = []
-    for n in counts:
-        r = measure(n, args.rollouts)
+    for n, plant in ((n, pl) for n in counts for pl in plants):
+        r = measure(n, args.rollouts, plant)
         rows.append(r)
         print(
-            f"PPO, {n} env(s): {r['decisions_per_s']:6.1f} decisions/s "
+            f"PPO, {n} env(s), {plant} plant: {r['decisions_per_s']:6.1f} decisions/s "
             f"({r['decisions']} decisions in {r['wall_s']:.1f} s, {os.cpu_count()} cores)",
             flush=True,
         )

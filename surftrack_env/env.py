@@ -313,6 +313,7 @@ class SurfTrackEnv(gym.Env):
             "sensor_latency_cycles",
             "position_gain",
             "sensor_noise_scale",
+            "noise_at_output",
             "physics_hz",
             "solver_iterations",
             "batch_substeps",
@@ -369,7 +370,9 @@ class SurfTrackEnv(gym.Env):
         if not (0.0 <= ns <= 20.0):
             raise EnvError(f"sensor_noise_scale must be in [0, 20], got {ns}")
         sensor = replace(
-            s.scaled_noise(ns), filter_cutoff_hz=o.get("filter_cutoff_hz", s.filter_cutoff_hz)
+            s.scaled_noise(ns),
+            filter_cutoff_hz=o.get("filter_cutoff_hz", s.filter_cutoff_hz),
+            noise_at_output=bool(o.get("noise_at_output", s.noise_at_output)),
         )
         world = overridden(base.world, physics_hz=float, solver_iterations=int, batch_substeps=bool)
         cfg = replace(

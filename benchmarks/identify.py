@@ -1,0 +1,234 @@
+"""Identify the cell: fit its unknowns to the paper's fifteen numbers (agents/identification.py).
+
+    python benchmarks/identify.py --jobs 2 [--trials 240] [--seeds 2] [--out runs/identify]
+    python benchmarks/identify.py --jobs 2 --out runs/identify            # resumes the study
+    python benchmarks/identify.py --jobs 2 --out runs/identify --trials 0  # re-confirm, re-report
+
+Optuna's TPE sampler (multivariate, categorical choices included) on SQLite storage
+(``OUT/identify.db``, resumable: a second run continues the study), ``--jobs`` candidates at a
+time with their episodes in a spawned process pool, on the servo plant (``--plant``). Every
+candidate runs the paper's five runs (exp1 ε 0, 0.12; exp2 ε 0, 0.15, 0.5) with ``--seeds``
+seeds. Then the ``--top`` best are re-run with ``--confirm-seeds`` seeds; the plausible cells are
+the confirmed ones within ``PLAUSIBLE_MARGIN`` × the best confirmed cost. Ctrl-C keeps every
+finished candidate (the unfinished ones are marked failed) and writes the report of what is there.
+
+Writes ``OUT/identification.json`` (every candidate, the confirmed ones, the best fit's 15
+residuals, the plausible set) and ``OUT/identification.md`` (the tables of docs/physics.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from agents.identification import (  # noqa: E402
+    PAPER,
+    PLAUSIBLE_MARGIN,
+    SEARCH_SPACE,
+    cost,
+    plausible,
+    run_job,
+)
+from surftrack_env.util import atomic_write_text  # noqa: E402
+
+log = logging.getLogger("identify")
+
+SETTINGS = list(PAPER)  # the five runs; exp2's are the long ones
+
+
+def _suggest(trial: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, p in SEARCH_SPACE.items():
+        if p.kind == "float":
+            out[name] = trial.suggest_float(name, p.low, p.high, log=p.log)
+        elif p.kind == "int":
+            out[name] = trial.suggest_int(name, int(p.low), int(p.high))
+        else:
+            out[name] = trial.suggest_categorical(name, list(p.choices))
+    return out
+
+
+def _evaluate(pool: Any, candidates: list[dict[str, Any]], seeds: list[int], plant: str) -> list:
+    """Every candidate's five runs × `seeds`, in the pool (or here): one :func:`cost` each."""
+    jobs = [(c, exp, eps, s, plant) for c in candidates for (exp, eps) in SETTINGS for s in seeds]
+    results = list(pool.map(run_job, jobs)) if pool is not None else [run_job(j) for j in jobs]
+    out = []
+    n = len(SETTINGS) * len(seeds)
+    for i, _c in enumerate(candidates):
+        chunk = results[i * n : (i + 1) * n]
+        stats = {
+            key: chunk[k * len(seeds) : (k + 1) * len(seeds)] for k, key in enumerate(SETTINGS)
+        }
+        res = cost(stats)
+        res["per_seed_cost"] = [
+            cost({key: [stats[key][j]] for key in SETTINGS})["cost"] for j in range(len(seeds))
+        ]
+        res["terminated"] = sum(bool(r.get("terminated")) for r in chunk)
+        out.append(res)
+    return out
+
+
+def _markdown(best: dict[str, Any], confirmed: list[dict[str, Any]], plaus: list, n: int) -> str:
+    lines = [
+        f"Best fit (cost {best['cost']:.3f} on {best['seeds']} seeds; {n} candidates searched):",
+        "",
+        "| unknown | value | range | source |",
+        "|---|---|---|---|",
+    ]
+    for name, p in SEARCH_SPACE.items():
+        v = best["params"][name]
+        rng = f"{p.low:g}–{p.high:g}" if p.kind != "cat" else " / ".join(map(str, p.choices))
+        val = f"{v:.3g}" if isinstance(v, float) else str(v)
+        lines.append(f"| {name} | {val} | {rng} | {p.source} |")
+    lines += [
+        "",
+        "| number | paper | fit | residual |",
+        "|---|---|---|---|",
+    ]
+    for (exp, eps), (v_p, lo_p, hi_p) in PAPER.items():
+        name = f"{exp}_eps{eps:g}"
+        s, r = best["sim"], best["residuals"]
+        lines.append(
+            f"| {exp} ε {eps:g} variance N² | {v_p:.4f} | {s[name + '_var']:.4f} | "
+            f"ln ratio {r[name + '_lnvar']:+.2f} (×{math.exp(r[name + '_lnvar']):.2f}) |"
+        )
+        for edge, paper_v in (("min", lo_p), ("max", hi_p)):
+            lines.append(
+                f"| {exp} ε {eps:g} {edge} N | {paper_v:.1f} | {s[name + '_' + edge]:.2f} | "
+                f"{s[name + '_' + edge] - paper_v:+.2f} N ({r[name + '_' + edge]:+.2f} band) |"
+            )
+    lines += [
+        "",
+        f"Plausible cells (confirmed cost ≤ {PLAUSIBLE_MARGIN} × the best): {len(plaus)} of "
+        f"{len(confirmed)} confirmed.",
+        "",
+        "| cost | " + " | ".join(SEARCH_SPACE) + " |",
+        "|---|" + "---|" * len(SEARCH_SPACE),
+    ]
+    for c in plaus:
+        vals = [
+            f"{c['params'][k]:.3g}" if isinstance(c["params"][k], float) else str(c["params"][k])
+            for k in SEARCH_SPACE
+        ]
+        lines.append(f"| {c['cost']:.3f} | " + " | ".join(vals) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="runs/identify", help="output folder (the study lives here)")
+    ap.add_argument("--trials", type=int, default=240, help="candidates to add to the study")
+    ap.add_argument("--seeds", type=int, default=2, help="episode seeds per candidate")
+    ap.add_argument("--top", type=int, default=12, help="candidates re-run with more seeds")
+    ap.add_argument("--confirm-seeds", type=int, default=5, help="seeds of the confirmation")
+    ap.add_argument("--jobs", type=int, default=2, help="episode worker processes")
+    ap.add_argument("--plant", choices=("servo", "pybullet"), default="servo")
+    ap.add_argument("--sampler-seed", type=int, default=0, help="TPE's seed")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.trials < 0 or args.seeds < 1 or args.jobs < 1 or args.top < 1:
+        ap.error("--trials ≥ 0, --seeds, --jobs and --top ≥ 1")
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    import optuna
+    from tqdm import tqdm
+
+    from agents.pools import close_pool, spawn_pool
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    storage = f"sqlite:///{(out / 'identify.db').resolve()}"
+    import warnings
+
+    with warnings.catch_warnings():  # multivariate/group are "experimental" in Optuna's words
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        sampler = optuna.samplers.TPESampler(
+            seed=args.sampler_seed, multivariate=True, group=True, n_startup_trials=24
+        )
+    study = optuna.create_study(
+        study_name="identify", storage=storage, sampler=sampler, load_if_exists=True
+    )
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        study.tell(t.number, state=optuna.trial.TrialState.FAIL)  # interrupted last time
+    seeds = list(range(args.seeds))
+    pool = spawn_pool(args.jobs) if args.jobs > 1 else None
+    failed = False
+    t0 = time.perf_counter()
+    pending: list[Any] = []
+    try:
+        bar = tqdm(total=args.trials, desc="identify", disable=args.no_progress)
+        done = 0
+        while done < args.trials:
+            batch = min(args.jobs, args.trials - done)
+            pending = [study.ask() for _ in range(batch)]
+            cands = [_suggest(t) for t in pending]
+            for t, res in zip(pending, _evaluate(pool, cands, seeds, args.plant), strict=True):
+                for k in ("residuals", "sim"):
+                    t.set_user_attr(k, res[k])
+                t.set_user_attr("terminated", res["terminated"])
+                study.tell(t, res["cost"])
+            pending = []
+            done += batch
+            bar.update(batch)
+            bar.set_postfix(best=f"{study.best_value:.3f}")
+        bar.close()
+        complete = [
+            t
+            for t in study.get_trials(deepcopy=False)
+            if t.state == optuna.trial.TrialState.COMPLETE
+        ]
+        top = sorted(complete, key=lambda t: t.value)[: args.top]
+        log.info("confirming the %d best with %d seeds", len(top), args.confirm_seeds)
+        conf_seeds = list(range(100, 100 + args.confirm_seeds))
+        cands = [dict(t.params) for t in top]
+        confirmed = [
+            {"trial": t.number, "search_cost": t.value, "params": dict(t.params), **res,
+             "seeds": len(conf_seeds)}
+            for t, res in zip(top, _evaluate(pool, cands, conf_seeds, args.plant), strict=True)
+        ]  # fmt: skip
+    except KeyboardInterrupt:
+        failed = True
+        for t in pending:
+            study.tell(t, state=optuna.trial.TrialState.FAIL)
+        log.warning("interrupted: the finished candidates are in %s", out / "identify.db")
+        return 130
+    finally:
+        if pool is not None:
+            close_pool(pool, failed)
+    plaus = plausible(confirmed)
+    best = plaus[0]
+    all_trials = [
+        {"trial": t.number, "cost": t.value, "params": t.params, **t.user_attrs} for t in complete
+    ]
+    doc = {
+        "objective": "mean ln²(var_sim/var_paper) + mean ((edge_sim − edge_paper)/band_paper)²",
+        "plant": args.plant,
+        "seeds": args.seeds,
+        "confirm_seeds": args.confirm_seeds,
+        "plausible_margin": PLAUSIBLE_MARGIN,
+        "n_trials": len(complete),
+        "wall_s": time.perf_counter() - t0,
+        "best": best,
+        "confirmed": confirmed,
+        "plausible": plaus,
+        "trials": all_trials,
+    }
+    atomic_write_text(out / "identification.json", json.dumps(doc, indent=1, default=str))
+    text = _markdown(best, confirmed, plaus, len(complete))
+    atomic_write_text(out / "identification.md", text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
