@@ -37,16 +37,25 @@ def _cycle(profile, seed: int) -> None:
         env.close()
 
 
-@pytest.mark.skipif(not _STATM.exists(), reason="RSS read from /proc (Linux)")
-def test_200_env_cycles_keep_rss_flat() -> None:
+def _growth_mb(n: int) -> float:
+    """RSS growth [MiB] of `n` cycles after a warm-up (run in a fresh process: the test process
+    may hold other tests' threads, a Ray session's among them, that allocate as they please)."""
     profiles = load_profile_set("heldout")[:6]
     for i in range(2 * len(profiles)):  # every profile seen once: its tables and caches built
         _cycle(profiles[i % len(profiles)], i)
     gc.collect()
     before = _rss_mb()
-    for i in range(200):
+    for i in range(n):
         _cycle(profiles[i % len(profiles)], i)
     gc.collect()
-    grown = _rss_mb() - before
+    return _rss_mb() - before
+
+
+@pytest.mark.skipif(not _STATM.exists(), reason="RSS read from /proc (Linux)")
+def test_200_env_cycles_keep_rss_flat() -> None:
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(1) as pool:
+        grown = pool.apply(_growth_mb, (200,))
     # the leak grew ≈ 1.6–2.4 MB per cycle (≥ 300 MB here); without it ≈ 3 MB in all
     assert grown < 20.0, f"200 env create/close cycles grew RSS by {grown:.1f} MB"
