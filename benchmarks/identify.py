@@ -5,8 +5,9 @@
     python benchmarks/identify.py --jobs 2 --out runs/identify --trials 0  # re-confirm, re-report
 
 Optuna's TPE sampler (multivariate, categorical choices included) on SQLite storage
-(``OUT/identify.db``, resumable: a second run continues the study), ``--jobs`` candidates at a
-time with their episodes in a spawned process pool, on the servo plant (``--plant``). Every
+(``OUT/identify.db``, resumable: a second run continues the study), as many candidates at a
+time with their episodes on the project's executor (``--jobs N`` spawned processes, or ``--ray
+[ADDRESS]`` a Ray cluster; agents/pools.py), on the servo plant (``--plant``). Every
 candidate runs the paper's five runs (exp1 ε 0, 0.12; exp2 ε 0, 0.15, 0.5) with ``--seeds``
 seeds. Then the ``--top`` best are re-run with ``--confirm-seeds`` seeds; the plausible cells are
 the confirmed ones within ``PLAUSIBLE_MARGIN`` × the best confirmed cost. Ctrl-C keeps every
@@ -39,6 +40,12 @@ from agents.identification import (  # noqa: E402
     plausible,
     run_job,
 )
+from agents.pools import (  # noqa: E402
+    ExecutorError,
+    add_executor_arguments,
+    open_executor,
+    spec_from_args,
+)
 from surftrack_env.util import atomic_write_text  # noqa: E402
 
 log = logging.getLogger("identify")
@@ -58,10 +65,11 @@ def _suggest(trial: Any) -> dict[str, Any]:
     return out
 
 
-def _evaluate(pool: Any, candidates: list[dict[str, Any]], seeds: list[int], plant: str) -> list:
-    """Every candidate's five runs × `seeds`, in the pool (or here): one :func:`cost` each."""
+def _evaluate(ex: Any, candidates: list[dict[str, Any]], seeds: list[int], plant: str) -> list:
+    """Every candidate's five runs × `seeds` on the executor (one task an episode): one
+    :func:`cost` each."""
     jobs = [(c, exp, eps, s, plant) for c in candidates for (exp, eps) in SETTINGS for s in seeds]
-    results = list(pool.map(run_job, jobs)) if pool is not None else [run_job(j) for j in jobs]
+    results = ex.map(run_job, jobs)
     out = []
     n = len(SETTINGS) * len(seeds)
     for i, _c in enumerate(candidates):
@@ -131,18 +139,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=2, help="episode seeds per candidate")
     ap.add_argument("--top", type=int, default=12, help="candidates re-run with more seeds")
     ap.add_argument("--confirm-seeds", type=int, default=5, help="seeds of the confirmation")
-    ap.add_argument("--jobs", type=int, default=2, help="episode worker processes")
     ap.add_argument("--plant", choices=("servo", "pybullet"), default="servo")
     ap.add_argument("--sampler-seed", type=int, default=0, help="TPE's seed")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_executor_arguments(ap, default_jobs=2)
     args = ap.parse_args(argv)
     if args.trials < 0 or args.seeds < 1 or args.jobs < 1 or args.top < 1:
         ap.error("--trials ≥ 0, --seeds, --jobs and --top ≥ 1")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     import optuna
     from tqdm import tqdm
-
-    from agents.pools import close_pool, spawn_pool
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     out = Path(args.out)
@@ -161,7 +167,12 @@ def main(argv: list[str] | None = None) -> int:
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)  # interrupted last time
     seeds = list(range(args.seeds))
-    pool = spawn_pool(args.jobs) if args.jobs > 1 else None
+    try:
+        ex = open_executor(spec_from_args(args))
+    except ExecutorError as exc:
+        print(f"identify.py: error: {exc}", file=sys.stderr)
+        return 2
+    batch_size = max(1, ex.workers)
     failed = False
     t0 = time.perf_counter()
     pending: list[Any] = []
@@ -169,10 +180,10 @@ def main(argv: list[str] | None = None) -> int:
         bar = tqdm(total=args.trials, desc="identify", disable=args.no_progress)
         done = 0
         while done < args.trials:
-            batch = min(args.jobs, args.trials - done)
+            batch = min(batch_size, args.trials - done)
             pending = [study.ask() for _ in range(batch)]
             cands = [_suggest(t) for t in pending]
-            for t, res in zip(pending, _evaluate(pool, cands, seeds, args.plant), strict=True):
+            for t, res in zip(pending, _evaluate(ex, cands, seeds, args.plant), strict=True):
                 for k in ("residuals", "sim"):
                     t.set_user_attr(k, res[k])
                 t.set_user_attr("terminated", res["terminated"])
@@ -194,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         confirmed = [
             {"trial": t.number, "search_cost": t.value, "params": dict(t.params), **res,
              "seeds": len(conf_seeds)}
-            for t, res in zip(top, _evaluate(pool, cands, conf_seeds, args.plant), strict=True)
+            for t, res in zip(top, _evaluate(ex, cands, conf_seeds, args.plant), strict=True)
         ]  # fmt: skip
     except KeyboardInterrupt:
         failed = True
@@ -203,8 +214,8 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("interrupted: the finished candidates are in %s", out / "identify.db")
         return 130
     finally:
-        if pool is not None:
-            close_pool(pool, failed)
+        provenance = ex.provenance
+        ex.close(failed)
     plaus = plausible(confirmed)
     best = plaus[0]
     all_trials = [
@@ -213,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = {
         "objective": "mean ln²(var_sim/var_paper) + mean ((edge_sim − edge_paper)/band_paper)²",
         "plant": args.plant,
+        "executor": provenance,
         "seeds": args.seeds,
         "confirm_seeds": args.confirm_seeds,
         "plausible_margin": PLAUSIBLE_MARGIN,

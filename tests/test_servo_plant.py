@@ -171,3 +171,18 @@ def test_the_servo_plant_serves_an_externally_driven_cell():
         finally:
             cell.close()
     assert np.abs(out["servo"] - out["pybullet"]).max() < 5e-6
+
+
+def test_the_real_driver_runs_end_to_end_on_a_servo_plant_virtual_cell(tmp_path):
+    """The unchanged driver over both protocols against the virtual cell on the servo plant."""
+    from _driver_fixtures import GAINS, make_driver, run_driver, short_profile, virtual_cell
+
+    from surftrack_env.driver.gains import FixedGains
+
+    profile = short_profile()
+    with virtual_cell(profile, config=CellConfig(plant="servo")) as cell:
+        assert cell.cell.world is None  # the servo plant: no engine behind the protocols
+        driver = make_driver(profile, cell, FixedGains(GAINS), tmp_path / "drive.csv")
+        res = run_driver(driver)
+    assert res.completed, (res.reason, res.detail)
+    assert abs(res.track["mean_n"] - 15.0) < 0.3

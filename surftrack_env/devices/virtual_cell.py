@@ -477,6 +477,13 @@ def _parser() -> argparse.ArgumentParser:
         choices=("as_printed", "ideal"),
         help="the as-printed cell (default) or the ideal one (docs/physics.md)",
     )
+    p.add_argument(
+        "--plant",
+        default="pybullet",
+        choices=("pybullet", "servo"),
+        help="what integrates the arm: PyBullet (default) or the servo model without the engine "
+        "(as-printed only; docs/physics.md, 'The servo plant')",
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
     p.add_argument(
         "--sensor-port",
@@ -553,7 +560,7 @@ def build_cell_config(args: argparse.Namespace) -> Any:
     settings = args.settings
     if settings == "auto":
         settings = "exp2" if args.profile == "exp2" else "exp1"
-    cfg = CellConfig.for_experiment(settings, args.realism)
+    cfg = CellConfig.for_experiment(settings, args.realism, plant=args.plant)
     contact = cfg.contact
     robot = cfg.robot
     if args.cmd_latency_cycles is not None:
