@@ -86,6 +86,41 @@ def _evaluate(ex: Any, candidates: list[dict[str, Any]], seeds: list[int], plant
     return out
 
 
+#: θ_c's measured weight in (FK and φ, eq. 16's x_c, eq. 28's base): every combination
+THETA_CHOICES = [(a, b, c) for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)]
+
+
+def _theta_table(ex: Any, best: dict[str, Any], seeds: list[int], args: Any) -> list[dict]:
+    """The paper's table on the best cell under every θ_c choice (the rest of the cell kept)."""
+    log.info("the paper's table on the best cell for each of %d θ_c choices", len(THETA_CHOICES))
+    cands = [dict(best, theta_fk=a, theta_x16=b, theta_base=c) for a, b, c in THETA_CHOICES]
+    rows = []
+    for w, res in zip(THETA_CHOICES, _evaluate(ex, cands, seeds, args.plant), strict=True):
+        rows.append({"theta_c": list(w), "cost": res["cost"], "sim": res["sim"],
+                     "terminated": res["terminated"]})  # fmt: skip
+    return rows
+
+
+def _theta_markdown(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    names = [f"{e}_eps{x:g}" for e, x in PAPER]
+    lines = [
+        "",
+        "The paper's table on the best cell for each θ_c choice (measured weight in FK and φ, "
+        "eq. 16's x_c, eq. 28's base; variance N², seed mean):",
+        "",
+        "| θ_c (fk, x16, base) | cost | " + " | ".join(names) + " | terminated |",
+        "|---|---|" + "---|" * len(names) + "---|",
+        "| paper | 0 | " + " | ".join(f"{v[0]:.4f}" for v in PAPER.values()) + " | 0 |",
+    ]
+    for r in rows:
+        w = ", ".join(f"{x:g}" for x in r["theta_c"])
+        vals = " | ".join(f"{r['sim'][n + '_var']:.4f}" for n in names)
+        lines.append(f"| ({w}) | {r['cost']:.3f} | {vals} | {r['terminated']} |")
+    return "\n".join(lines) + "\n"
+
+
 def _markdown(best: dict[str, Any], confirmed: list[dict[str, Any]], plaus: list, n: int) -> str:
     lines = [
         f"Best fit (cost {best['cost']:.3f} on {best['seeds']} seeds; {n} candidates searched):",
@@ -140,6 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top", type=int, default=12, help="candidates re-run with more seeds")
     ap.add_argument("--confirm-seeds", type=int, default=5, help="seeds of the confirmation")
     ap.add_argument("--plant", choices=("servo", "pybullet"), default="servo")
+    ap.add_argument(
+        "--no-theta-table",
+        action="store_true",
+        help="skip the paper's table of the best cell under each θ_c choice (8 × 25 episodes)",
+    )
     ap.add_argument("--sampler-seed", type=int, default=0, help="TPE's seed")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_executor_arguments(ap, default_jobs=2)
@@ -207,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
              "seeds": len(conf_seeds)}
             for t, res in zip(top, _evaluate(ex, cands, conf_seeds, args.plant), strict=True)
         ]  # fmt: skip
+        best_params = min(confirmed, key=lambda c: c["cost"])["params"]
+        theta_table = [] if args.no_theta_table else _theta_table(ex, best_params, conf_seeds, args)
     except KeyboardInterrupt:
         failed = True
         for t in pending:
@@ -233,10 +275,11 @@ def main(argv: list[str] | None = None) -> int:
         "best": best,
         "confirmed": confirmed,
         "plausible": plaus,
+        "theta_table": theta_table,
         "trials": all_trials,
     }
     atomic_write_text(out / "identification.json", json.dumps(doc, indent=1, default=str))
-    text = _markdown(best, confirmed, plaus, len(complete))
+    text = _markdown(best, confirmed, plaus, len(complete)) + _theta_markdown(theta_table)
     atomic_write_text(out / "identification.md", text)
     print(text)
     return 0
