@@ -24,6 +24,7 @@ TRAIN_ONLY = (
     "cma",
     "sb3_contrib",
     "rl_zoo3",
+    "ray",
 )
 
 
