@@ -53,9 +53,34 @@ log = logging.getLogger("identify")
 SETTINGS = list(PAPER)  # the five runs; exp2's are the long ones
 
 
-def _suggest(trial: Any) -> dict[str, Any]:
+def _parse_fix(text: str) -> dict[str, Any]:
+    """``--fix name=value,...`` → the pinned unknowns (values cast to their kind)."""
     out: dict[str, Any] = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        name, sep, value = item.partition("=")
+        p = SEARCH_SPACE.get(name.strip())
+        if not sep or p is None:
+            raise ValueError(
+                f"--fix {item!r}: give NAME=VALUE with NAME one of {', '.join(SEARCH_SPACE)}"
+            )
+        if p.kind == "cat":
+            match = [c for c in p.choices if str(c) == value.strip() or repr(c) == value.strip()]
+            if not match:
+                raise ValueError(f"--fix {name}: one of {p.choices}, got {value!r}")
+            out[name] = match[0]
+        else:
+            v = float(value)
+            if not p.low <= v <= p.high:
+                raise ValueError(f"--fix {name}: in [{p.low:g}, {p.high:g}], got {v:g}")
+            out[name] = int(v) if p.kind == "int" else v
+    return out
+
+
+def _suggest(trial: Any, fixed: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = dict(fixed)
     for name, p in SEARCH_SPACE.items():
+        if name in fixed:
+            continue
         if p.kind == "float":
             out[name] = trial.suggest_float(name, p.low, p.high, log=p.log)
         elif p.kind == "int":
@@ -99,6 +124,22 @@ def _theta_table(ex: Any, best: dict[str, Any], seeds: list[int], args: Any) -> 
         rows.append({"theta_c": list(w), "cost": res["cost"], "sim": res["sim"],
                      "terminated": res["terminated"]})  # fmt: skip
     return rows
+
+
+def _coverage_markdown(trials: list[dict[str, Any]], fixed: dict[str, Any]) -> str:
+    """What the search sampled of each unknown: the range or the count of each choice."""
+    lines = ["", f"What the search sampled ({len(trials)} candidates):", ""]
+    lines += ["| unknown | range | sampled |", "|---|---|---|"]
+    for name, p in SEARCH_SPACE.items():
+        vals = [t["params"][name] for t in trials if name in t["params"]]
+        if name in fixed:
+            lines.append(f"| {name} | — | fixed at {fixed[name]} |")
+        elif p.kind == "cat":
+            counts = ", ".join(f"{c}: {sum(v == c for v in vals)}" for c in p.choices)
+            lines.append(f"| {name} | {' / '.join(map(str, p.choices))} | {counts} |")
+        else:
+            lines.append(f"| {name} | {p.low:g}–{p.high:g} | {min(vals):.3g}–{max(vals):.3g} |")
+    return "\n".join(lines) + "\n"
 
 
 def _theta_markdown(rows: list[dict]) -> str:
@@ -181,6 +222,12 @@ def main(argv: list[str] | None = None) -> int:
         help="skip the paper's table of the best cell under each θ_c choice (8 × 25 episodes)",
     )
     ap.add_argument("--sampler-seed", type=int, default=0, help="TPE's seed")
+    ap.add_argument(
+        "--fix",
+        default="",
+        help="pin unknowns, e.g. theta_fk=0.0,theta_x16=0.0,theta_base=0.0 (a study of its own: "
+        "a family of the categorical choices searched on its own)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_executor_arguments(ap, default_jobs=2)
     args = ap.parse_args(argv)
@@ -201,8 +248,14 @@ def main(argv: list[str] | None = None) -> int:
         sampler = optuna.samplers.TPESampler(
             seed=args.sampler_seed, multivariate=True, group=True, n_startup_trials=24
         )
+    try:
+        fixed = _parse_fix(args.fix)
+    except ValueError as exc:
+        print(f"identify.py: error: {exc}", file=sys.stderr)
+        return 2
+    name = "identify" + "".join(f"-{k}={v}" for k, v in sorted(fixed.items()))
     study = optuna.create_study(
-        study_name="identify", storage=storage, sampler=sampler, load_if_exists=True
+        study_name=name, storage=storage, sampler=sampler, load_if_exists=True
     )
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)  # interrupted last time
@@ -222,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         while done < args.trials:
             batch = min(batch_size, args.trials - done)
             pending = [study.ask() for _ in range(batch)]
-            cands = [_suggest(t) for t in pending]
+            cands = [_suggest(t, fixed) for t in pending]
             for t, res in zip(pending, _evaluate(ex, cands, seeds, args.plant), strict=True):
                 for k in ("residuals", "sim"):
                     t.set_user_attr(k, res[k])
@@ -241,9 +294,9 @@ def main(argv: list[str] | None = None) -> int:
         top = sorted(complete, key=lambda t: t.value)[: args.top]
         log.info("confirming the %d best with %d seeds", len(top), args.confirm_seeds)
         conf_seeds = list(range(100, 100 + args.confirm_seeds))
-        cands = [dict(t.params) for t in top]
+        cands = [{**fixed, **t.params} for t in top]
         confirmed = [
-            {"trial": t.number, "search_cost": t.value, "params": dict(t.params), **res,
+            {"trial": t.number, "search_cost": t.value, "params": {**fixed, **t.params}, **res,
              "seeds": len(conf_seeds)}
             for t, res in zip(top, _evaluate(ex, cands, conf_seeds, args.plant), strict=True)
         ]  # fmt: skip
@@ -261,10 +314,13 @@ def main(argv: list[str] | None = None) -> int:
     plaus = plausible(confirmed)
     best = plaus[0]
     all_trials = [
-        {"trial": t.number, "cost": t.value, "params": t.params, **t.user_attrs} for t in complete
+        {"trial": t.number, "cost": t.value, "params": {**fixed, **t.params}, **t.user_attrs}
+        for t in complete
     ]
     doc = {
         "objective": "mean ln²(var_sim/var_paper) + mean ((edge_sim − edge_paper)/band_paper)²",
+        "study": name,
+        "fixed": fixed,
         "plant": args.plant,
         "executor": provenance,
         "seeds": args.seeds,
@@ -279,7 +335,11 @@ def main(argv: list[str] | None = None) -> int:
         "trials": all_trials,
     }
     atomic_write_text(out / "identification.json", json.dumps(doc, indent=1, default=str))
-    text = _markdown(best, confirmed, plaus, len(complete)) + _theta_markdown(theta_table)
+    text = (
+        _markdown(best, confirmed, plaus, len(complete))
+        + _coverage_markdown(all_trials, fixed)
+        + _theta_markdown(theta_table)
+    )
     atomic_write_text(out / "identification.md", text)
     print(text)
     return 0

@@ -361,7 +361,8 @@ def test_baseline_cli_run_writes_everything(tmp_path, tiny_csv) -> None:
     assert not (out / "results.partial.jsonl").exists()
     doc = json.loads((out / "results.json").read_text())
     assert {"versions", "env_kwargs", "git", "profiles", "controllers"} <= set(doc["meta"])
-    assert doc["meta"]["env_kwargs"] == {"cell": {"stiffness_n_mm": 19}}
+    # the plant is recorded with the env kwargs (the reference plant: evaluate.py's default)
+    assert doc["meta"]["env_kwargs"] == {"cell": {"stiffness_n_mm": 19}, "plant": "pybullet"}
     rows = doc["rows"]
     assert {r["controller"] for r in rows} == {"eps=0", "eps=0.12", "best-eps[oracle]"}
     for r in rows:

@@ -228,10 +228,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the plant existed would otherwise fine-tune on PyBullet); a training takes its
         # hyperparameter file's (servo in the shipped ones); a resume keeps the run's own
         plant = args.plant
-        if plant is None and args.finetune is not None and "plant" not in env_kwargs:
-            plant = "servo"
         if plant is not None and args.resume is not None:
             raise TrainConfigError("--plant cannot change on --resume (the run keeps its own)")
+        if plant is None and args.finetune is not None and args.resume is None:
+            plant = None if "plant" in env_kwargs else "servo"
         env_kwargs = with_plant(env_kwargs, plant)
         # what a training and a search read alike from the command line, besides the options
         # of the same name as a request's field
