@@ -23,8 +23,10 @@ import argparse
 import json
 import logging
 import math
+import shlex
 import sys
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -318,6 +320,9 @@ def main(argv: list[str] | None = None) -> int:
         for t in complete
     ]
     doc = {
+        "kind": "identification",
+        "command": shlex.join(["python", "benchmarks/identify.py", *(argv or sys.argv[1:])]),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "objective": "mean ln²(var_sim/var_paper) + mean ((edge_sim − edge_paper)/band_paper)²",
         "study": name,
         "fixed": fixed,

@@ -27,8 +27,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shlex
 import sys
 from collections import defaultdict
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -223,9 +225,14 @@ def main(argv: list[str] | None = None) -> int:
     traj = joint_trajectories()
     text = _markdown(table, traj)
     atomic_write_text(out / "agreement.md", text)
-    atomic_write_text(
-        out / "agreement.json", json.dumps({"table": table, "trajectories": traj}, indent=2)
-    )
+    doc = {
+        "kind": "plant_agreement",
+        "command": shlex.join(["python", "benchmarks/plant_agreement.py", *(argv or sys.argv[1:])]),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "table": table,
+        "trajectories": traj,
+    }
+    atomic_write_text(out / "agreement.json", json.dumps(doc, indent=2))
     print(text)
     return 0
 

@@ -328,6 +328,68 @@ def _base_install(run: Run) -> list[str]:
     ]
 
 
+@renderer("identification")
+def _identification(run: Run) -> list[str]:
+    d = run.doc
+    best = d.get("best") or {}
+    sim, res = best.get("sim", {}), best.get("residuals", {})
+    fixed = d.get("fixed") or {}
+    out = [
+        f"The cell's unknowns fitted to the paper's 15 numbers (benchmarks/identify.py; "
+        f"{d.get('n_trials', '?')} candidates on the {d.get('plant', '?')} plant, "
+        f"{d.get('seeds', '?')} seeds each, the best re-run with {d.get('confirm_seeds', '?')}"
+        + (f"; fixed: {', '.join(f'{k}={v}' for k, v in fixed.items())}" if fixed else "")
+        + f"). Best cost {_num(best.get('cost'))}; plausible cells (≤ "
+        f"{_num(d.get('plausible_margin'))} × the best): {len(d.get('plausible', []))}.",
+        "",
+    ]
+    rows = []
+    for name in sorted({k.rsplit("_", 1)[0] for k in sim}):
+        rows.append(
+            [
+                name,
+                sim.get(f"{name}_var"),
+                res.get(f"{name}_lnvar"),
+                sim.get(f"{name}_min"),
+                sim.get(f"{name}_max"),
+            ]
+        )
+    out += _table(["run", "var [N²]", "ln(var/paper)", "min [N]", "max [N]"], rows)
+    params = best.get("params", {})
+    if params:
+        out += ["", *_table(["unknown", "best fit"], sorted(params.items()))]
+    return out
+
+
+@renderer("plant_agreement")
+def _plant_agreement(run: Run) -> list[str]:
+    table = run.doc.get("table", [])
+    ok = sum(bool(r.get("ok")) for r in table)
+    out = [
+        "The servo plant against the PyBullet plant, the same seeds (variance seed means; ok ="
+        " within 1 % or the seed-to-seed spread, means within 1e-3 N): "
+        f"{ok}/{len(table)} settings ok.",
+        "",
+    ]
+    body = [
+        [
+            r.get("group"),
+            r.get("profile"),
+            r.get("controller"),
+            r.get("var_pybullet_n2"),
+            r.get("var_servo_n2"),
+            _pct(100.0 * r["var_rel_diff"]) if r.get("var_rel_diff") is not None else "—",
+            _pct(100.0 * r["seed_spread"]) if r.get("seed_spread") is not None else "—",
+            "yes" if r.get("ok") else "no",
+        ]
+        for r in table
+    ]
+    return out + _table(
+        ["set", "profile", "controller", "var PyBullet", "var servo", "Δ", "seed spread", "ok"],
+        body,
+    )
+
+
 def _generic(run: Run) -> list[str]:
     items = list(_flatten(run.doc))
     if not items:
