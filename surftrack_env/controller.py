@@ -89,10 +89,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import FrozenInstanceError, dataclass, field
-from typing import Literal, Protocol, runtime_checkable
+from typing import ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from .common.limits import Choice, Interval, Limit, LimitedConfig
 from .kernels import control as _k
 
 __all__ = [
@@ -164,40 +165,18 @@ class ProfileLike(Protocol):
 # --------------------------------------------------------------------------------------------------
 
 
-def _finite_float(name: str, value: object, allowed: str) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ControllerError(f"{name} must be a real number {allowed}, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ControllerError(f"{name} must be finite {allowed}, got {v!r}")
-    return v
-
-
-def _nonneg(name: str, value: object, *, allow_inf: bool = False) -> float:
-    allowed = "in [0, inf]" if allow_inf else "in [0, inf)"
-    if allow_inf and isinstance(value, (int, float)) and value == math.inf:
-        return math.inf
-    v = _finite_float(name, value, allowed)
-    if v < 0.0:
-        raise ControllerError(f"{name} must be {allowed}, got {v!r}")
-    return v
-
-
-def _positive(name: str, value: object, *, allow_inf: bool = False) -> float:
-    allowed = "in (0, inf]" if allow_inf else "in (0, inf)"
-    if allow_inf and isinstance(value, (int, float)) and value == math.inf:
-        return math.inf
-    v = _finite_float(name, value, allowed)
-    if v <= 0.0:
-        raise ControllerError(f"{name} must be {allowed}, got {v!r}")
-    return v
+#: the limits of one value checked outside a config (the controller's setters, reset's x_start)
+_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
+_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
+_FINITE = Interval(-math.inf, math.inf, lo_open=True, hi_open=True)
 
 
 def _state_feedback(value: object) -> str | tuple[float, float, float]:
     """A preset name of :data:`STATE_FEEDBACK_PRESETS`, or three measured weights in [0, 1]."""
     if isinstance(value, str):
-        return _choice("ControllerConfig.state_feedback", value, tuple(STATE_FEEDBACK_PRESETS))
+        return Choice(tuple(STATE_FEEDBACK_PRESETS)).check(
+            "ControllerConfig.state_feedback", value, ControllerError
+        )
     try:
         w = tuple(float(x) for x in value)  # type: ignore[union-attr]
     except (TypeError, ValueError):
@@ -217,12 +196,6 @@ def theta_c_weights(state_feedback: str | tuple[float, float, float]) -> tuple[f
     if isinstance(state_feedback, str):
         return STATE_FEEDBACK_PRESETS[state_feedback]
     return tuple(float(x) for x in state_feedback)
-
-
-def _choice(name: str, value: object, options: tuple[str, ...]) -> str:
-    if value not in options:
-        raise ControllerError(f"{name} must be one of {options}, got {value!r}")
-    return value  # type: ignore[return-value]
 
 
 def _vector(name: str, value: object, n: int) -> np.ndarray:
@@ -265,7 +238,7 @@ def _rx_pi() -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class ControllerGains:
+class ControllerGains(LimitedConfig, error=ControllerError, prefix="ControllerGains.", coerce=True):
     """Gains of eqs. (13) and (19); a learned tuner may hand new ones every cycle.
 
     Frozen: change them with ``dataclasses.replace`` and
@@ -278,18 +251,17 @@ class ControllerGains:
         kd: K_d ≥ 0 in (mm/s)·s/N, multiplies [ΔF(n) − ΔF(n−1)]/Δt.
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "eps": Interval(0.0, 1.0),
+        "kp": _NON_NEGATIVE,
+        "ki": _NON_NEGATIVE,
+        "kd": _NON_NEGATIVE,
+    }
+
     eps: float
     kp: float
     ki: float
     kd: float
-
-    def __post_init__(self) -> None:
-        eps = _finite_float("ControllerGains.eps", self.eps, "in [0, 1]")
-        if not 0.0 <= eps <= 1.0:
-            raise ControllerError(f"ControllerGains.eps must be in [0, 1], got {eps!r}")
-        object.__setattr__(self, "eps", eps)
-        for name in ("kp", "ki", "kd"):
-            object.__setattr__(self, name, _nonneg(f"ControllerGains.{name}", getattr(self, name)))
 
     @classmethod
     def paper_exp1(cls, eps: float = 0.0) -> ControllerGains:
@@ -303,7 +275,9 @@ class ControllerGains:
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
-class ControllerConfig:
+class ControllerConfig(
+    LimitedConfig, error=ControllerError, prefix="ControllerConfig.", coerce=True
+):
     """Everything the paper fixes per experiment or leaves open (see the module docstring).
 
     Attributes:
@@ -343,6 +317,24 @@ class ControllerConfig:
     ``joint_limit_margin_rad`` 0.02 rad (1.1°).
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "force_d_n": _POSITIVE,
+        "dx_mm": _NON_NEGATIVE,
+        "dt_s": _POSITIVE,
+        "ball_radius_mm": _POSITIVE,
+        "contact_point": Choice(("ball_normal", "tool_centre")),
+        "force_frame": Choice(("tool", "task")),
+        "integral_form": Choice(("error_sum", "term_sum")),
+        "tool_alignment_tol_rad": Interval(0.0, math.pi),
+        "integral_limit_mm_s": Interval(0.0, math.inf),
+        "max_tool_speed_mm_s": Interval(0.0, math.inf, lo_open=True),
+        "joint_speed_fraction": Interval(0.0, 1.0, lo_open=True),
+        "joint_limit_margin_rad": _NON_NEGATIVE,
+        "dphi_deadband_rad": _NON_NEGATIVE,
+        "max_tracking_error_rad": Interval(0.0, math.inf, lo_open=True),
+        "damping": Interval(0.0, math.inf, hi_open=True, optional=True),
+    }
+
     p_B_workpiece_m: np.ndarray
     force_d_n: float = 15.0
     dx_mm: float = 0.012
@@ -370,10 +362,7 @@ class ControllerConfig:
             "p_B_workpiece_m",
             _vector("ControllerConfig.p_B_workpiece_m", self.p_B_workpiece_m, 3),
         )
-        s(self, "force_d_n", _positive("ControllerConfig.force_d_n", self.force_d_n))
-        s(self, "dx_mm", _nonneg("ControllerConfig.dx_mm", self.dx_mm))
-        s(self, "dt_s", _positive("ControllerConfig.dt_s", self.dt_s))
-        s(self, "ball_radius_mm", _positive("ControllerConfig.ball_radius_mm", self.ball_radius_mm))
+        super().__post_init__()
         s(self, "R_B_task", _rotation("ControllerConfig.R_B_task", self.R_B_task))
         if self.R_B_tool_desired is not None:
             s(
@@ -382,60 +371,6 @@ class ControllerConfig:
                 _rotation("ControllerConfig.R_B_tool_desired", self.R_B_tool_desired),
             )
         s(self, "state_feedback", _state_feedback(self.state_feedback))
-        _choice(
-            "ControllerConfig.contact_point", self.contact_point, ("ball_normal", "tool_centre")
-        )
-        _choice("ControllerConfig.force_frame", self.force_frame, ("tool", "task"))
-        _choice("ControllerConfig.integral_form", self.integral_form, ("error_sum", "term_sum"))
-        tol = _nonneg("ControllerConfig.tool_alignment_tol_rad", self.tool_alignment_tol_rad)
-        if tol > math.pi:
-            raise ControllerError(
-                f"ControllerConfig.tool_alignment_tol_rad must be in [0, pi], got {tol!r}"
-            )
-        s(self, "tool_alignment_tol_rad", tol)
-        s(
-            self,
-            "integral_limit_mm_s",
-            _nonneg(
-                "ControllerConfig.integral_limit_mm_s", self.integral_limit_mm_s, allow_inf=True
-            ),
-        )
-        s(
-            self,
-            "max_tool_speed_mm_s",
-            _positive(
-                "ControllerConfig.max_tool_speed_mm_s", self.max_tool_speed_mm_s, allow_inf=True
-            ),
-        )
-        frac = _finite_float(
-            "ControllerConfig.joint_speed_fraction", self.joint_speed_fraction, "in (0, 1]"
-        )
-        if not 0.0 < frac <= 1.0:
-            raise ControllerError(
-                f"ControllerConfig.joint_speed_fraction must be in (0, 1], got {frac!r}"
-            )
-        s(self, "joint_speed_fraction", frac)
-        s(
-            self,
-            "joint_limit_margin_rad",
-            _nonneg("ControllerConfig.joint_limit_margin_rad", self.joint_limit_margin_rad),
-        )
-        s(
-            self,
-            "dphi_deadband_rad",
-            _nonneg("ControllerConfig.dphi_deadband_rad", self.dphi_deadband_rad),
-        )
-        s(
-            self,
-            "max_tracking_error_rad",
-            _positive(
-                "ControllerConfig.max_tracking_error_rad",
-                self.max_tracking_error_rad,
-                allow_inf=True,
-            ),
-        )
-        if self.damping is not None:
-            s(self, "damping", _nonneg("ControllerConfig.damping", self.damping))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -709,7 +644,7 @@ class PriorVelocityController:
 
     @force_d_n.setter
     def force_d_n(self, value: float) -> None:
-        self._force_d_n = _positive("force_d_n", value)
+        self._force_d_n = _POSITIVE.check("force_d_n", value, ControllerError)
         self._par[_k.P_FD] = self._force_d_n
 
     @property
@@ -719,7 +654,7 @@ class PriorVelocityController:
 
     @dx_mm.setter
     def dx_mm(self, value: float) -> None:
-        self._dx_mm = _nonneg("dx_mm", value)
+        self._dx_mm = _NON_NEGATIVE.check("dx_mm", value, ControllerError)
         self._par[_k.P_DX] = self._dx_mm
 
     # ---- state --------------------------------------------------------------------------------
@@ -811,7 +746,7 @@ class PriorVelocityController:
         if x_start_mm is None:
             x0 = (float(p[0]) - float(self._cfg.p_B_workpiece_m[0])) * 1000.0
         else:
-            x0 = _finite_float("x_start_mm", x_start_mm, "in mm")
+            x0 = _FINITE.check("x_start_mm", x_start_mm, ControllerError)
         q.flags.writeable = False
         self._theta = self._theta_cmd = q
         self._R_d = R_d

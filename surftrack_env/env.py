@@ -60,7 +60,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -74,6 +73,7 @@ from .kernels.stats import interval_stats
 from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .sim.cell import PLANTS, REALISMS, CellConfig, Phase, PolishingCell
+from .sim.plant import CELL_OPTIONS, split_cell_options
 from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
 
 log = logging.getLogger(__name__)
@@ -298,34 +298,8 @@ class SurfTrackEnv(gym.Env):
         self._last_log: dict[str, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ configuration
-    _CELL_KEYS: ClassVar[frozenset[str]] = frozenset(
-        {
-            "stiffness_n_mm",
-            "damping_n_s_mm",
-            "friction",
-            "cmd_latency_cycles",
-            "state_latency_cycles",
-            "state_refresh_cycles",
-            "state_refresh_jitter_cycles",
-            "stale_read",
-            "cmd_interpolation",
-            "roughness_scale",
-            "sensor_latency_cycles",
-            "position_gain",
-            "sensor_noise_scale",
-            "noise_at_output",
-            "physics_hz",
-            "solver_iterations",
-            "batch_substeps",
-            "state_feedback",
-            "contact_point",
-            "approach_gap_mm",
-            "settle_s",
-            "p_B_workpiece_m",
-            "filter_cutoff_hz",
-            "part_seed",
-        }
-    )
+    #: the flat cell options the env takes (``cell={...}``): :data:`~.sim.plant.CELL_OPTIONS`
+    _CELL_KEYS: ClassVar[frozenset[str]] = CELL_OPTIONS
 
     def _check_cell_overrides(self, cell: dict[str, Any]) -> dict[str, Any]:
         unknown = set(cell) - self._CELL_KEYS
@@ -343,56 +317,11 @@ class SurfTrackEnv(gym.Env):
     def _cell_config(
         o: dict[str, Any], force_d_n: float, realism: str, settings: str, plant: str = "pybullet"
     ) -> tuple[CellConfig, dict[str, Any]]:
-        base = CellConfig.for_experiment(settings, realism, plant=plant)
-
-        def overridden(cfg: Any, **casts: Callable[[Any], Any]) -> Any:
-            """`cfg` with each named field taken from the overrides `o` when given (cast)."""
-            return replace(cfg, **{k: cast(o.get(k, getattr(cfg, k))) for k, cast in casts.items()})
-
-        contact = overridden(
-            base.contact, stiffness_n_mm=float, damping_n_s_mm=float, friction=float
-        )
-        robot = overridden(
-            base.robot,
-            position_gain=float,
-            cmd_latency_cycles=int,
-            state_latency_cycles=int,
-            state_refresh_cycles=int,
-            state_refresh_jitter_cycles=int,
-            stale_read=str,
-            cmd_interpolation=str,
-        )
-        part = base.part
-        if "roughness_scale" in o:
-            part = part.with_roughness(float(o["roughness_scale"]))
-        s = base.sensor
-        ns = float(o.get("sensor_noise_scale", 1.0))
-        if not (0.0 <= ns <= 20.0):
-            raise EnvError(f"sensor_noise_scale must be in [0, 20], got {ns}")
-        sensor = replace(
-            s.scaled_noise(ns),
-            filter_cutoff_hz=o.get("filter_cutoff_hz", s.filter_cutoff_hz),
-            noise_at_output=bool(o.get("noise_at_output", s.noise_at_output)),
-        )
-        world = overridden(base.world, physics_hz=float, solver_iterations=int, batch_substeps=bool)
-        cfg = replace(
-            base,
-            part=part,
-            world=world,
-            robot=robot,
-            contact=contact,
-            sensor=sensor,
-            sensor_latency_cycles=int(o.get("sensor_latency_cycles", base.sensor_latency_cycles)),
-            approach_gap_mm=float(o.get("approach_gap_mm", base.approach_gap_mm)),
-            settle_s=float(o.get("settle_s", base.settle_s)),
-            p_B_workpiece_m=tuple(o.get("p_B_workpiece_m", base.p_B_workpiece_m)),
-            part_seed=o.get("part_seed", base.part_seed),
-        )
-        ctrl = {"force_d_n": force_d_n}
-        for k in ("state_feedback", "contact_point"):
-            if k in o:
-                ctrl[k] = o[k]
-        return cfg, ctrl
+        """The cell of the settings with the flat options `o` applied by the config that owns
+        each (:meth:`CellConfig.with_overrides`), and the controller's overrides."""
+        cell, ctrl = split_cell_options(o)
+        cfg = CellConfig.for_experiment(settings, realism, plant=plant).with_overrides(**cell)
+        return cfg, {"force_d_n": force_d_n, **ctrl}
 
     def _draw_randomized(self, rng: np.random.Generator) -> tuple[dict[str, Any], float, float]:
         r = self.randomization

@@ -13,8 +13,12 @@ Rules (times in s since the start of the approach, forces in N, x in mm in {P}):
   touchdown, or at the latest ``settle_timeout_s`` after touchdown. No touchdown within
   ``approach_timeout_s`` raises :class:`ApproachTimeoutError`.
 * ``TRACK`` (Δx per cycle): → ``RETRACT`` once x_d ≥ ``contact_end_mm``.
-* ``RETRACT`` (lift-off, the caller moves the tool up): → ``DONE`` ``retract_s`` after the
+* ``RETRACT`` (lift-off: the tool moves straight up at ``retract_speed_mm_s``,
+  :class:`~surftrack_env.episode_runner.EpisodeRunner`): → ``DONE`` ``retract_s`` after the
   retract began.
+
+The defaults of these rules are :class:`EpisodeConfig`'s, and only there: the simulated cell's
+``CellConfig`` and the driver's ``DriveConfig`` read theirs from :data:`EPISODE_DEFAULTS`.
 
 Outside these rules a caller may end an episode early: :meth:`EpisodeSequencer.retract` (a stop
 request or a force limit in ``APPROACH``/``TRACK``: lift off now) and
@@ -28,14 +32,16 @@ starts is the first ``TRACK`` cycle; the one on which x_d reaches the contact en
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import ClassVar
 
-from .util import Interval, Limit, LimitedConfig
+from .common.limits import Interval, Limit, LimitedConfig
 
 __all__ = [
+    "EPISODE_DEFAULTS",
     "PHASES",
     "ApproachTimeoutError",
     "EpisodeConfig",
@@ -82,6 +88,8 @@ class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
         settle_timeout_s: the feed starts at the latest this long after touchdown [s].
         approach_timeout_s: no touchdown within this time → :class:`ApproachTimeoutError` [s].
         retract_s: duration of the lift-off [s].
+        retract_speed_mm_s: speed of the lift-off, straight up [mm/s] (the runner's command;
+            the sequencer only times the retract).
         touchdown_fraction: touchdown is F_n > this × F_d (0.5).
         settle_band_fraction: "in band" is |F_n − F_d| ≤ this × F_d (0.05).
     """
@@ -93,6 +101,7 @@ class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
         "settle_timeout_s": Interval(0.0, math.inf, hi_open=True),
         "approach_timeout_s": Interval(0.0, math.inf, hi_open=True),
         "retract_s": Interval(0.0, math.inf, hi_open=True),
+        "retract_speed_mm_s": Interval(0.0, math.inf, lo_open=True, hi_open=True),
         "touchdown_fraction": Interval(0.0, 1.0, lo_open=True, hi_open=True),
         "settle_band_fraction": Interval(0.0, 1.0, lo_open=True, hi_open=True),
     }
@@ -103,8 +112,19 @@ class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
     settle_timeout_s: float = 5.0
     approach_timeout_s: float = 3.0
     retract_s: float = 0.3
+    retract_speed_mm_s: float = 10.0
     touchdown_fraction: float = 0.5
     settle_band_fraction: float = 0.05
+
+
+#: The episode rules' defaults, field name → value (settle_s, settle_timeout_s,
+#: approach_timeout_s, retract_s [s], retract_speed_mm_s [mm/s], touchdown_fraction,
+#: settle_band_fraction): the one definition the cell's and the driver's configs read.
+EPISODE_DEFAULTS: dict[str, float] = {
+    f.name: f.default
+    for f in dataclasses.fields(EpisodeConfig)
+    if f.default is not dataclasses.MISSING
+}
 
 
 class EpisodeSequencer:

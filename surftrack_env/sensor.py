@@ -41,11 +41,13 @@ would alias — the cell's contact dynamics put nothing significant there).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from scipy.signal import butter, lfilter, lfilter_zi
 
+from .common.limits import Choice, Interval, Limit, LimitedConfig
 from .kernels import sensor as _ks
 
 _F64 = np.dtype(np.float64)
@@ -57,9 +59,31 @@ class SensorConfigError(ValueError):
     """A sensor parameter is out of its allowed range."""
 
 
+_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
+_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
+
+
 @dataclass(frozen=True)
-class SensorConfig:
-    """Parameters of the force-sensor model (units in the names)."""
+class SensorConfig(LimitedConfig, error=SensorConfigError):
+    """Parameters of the force-sensor model (units in the names).
+
+    ``filter_cutoff_hz`` must be below the Nyquist rate ``rate_hz / 2``, or None (no filter).
+    """
+
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "rate_hz": _POSITIVE,
+        "filter_order": Choice((1, 2, 3, 4)),
+        "noise_force_n": _NON_NEGATIVE,
+        "noise_force_z_n": _NON_NEGATIVE,
+        "noise_torque_nm": _NON_NEGATIVE,
+        "bias_force_n": _NON_NEGATIVE,
+        "bias_torque_nm": _NON_NEGATIVE,
+        "drift_force_n_per_sqrt_s": _NON_NEGATIVE,
+        "range_force_n": _POSITIVE,
+        "range_torque_nm": _POSITIVE,
+        "resolution_force_n": _NON_NEGATIVE,
+        "resolution_torque_nm": _NON_NEGATIVE,
+    }
 
     rate_hz: float = 100.0
     filter_cutoff_hz: float | None = 15.0  # None: no filter
@@ -101,23 +125,12 @@ class SensorConfig:
         )
 
     def __post_init__(self) -> None:
-        if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
-            raise SensorConfigError(f"rate_hz must be > 0, got {self.rate_hz}")
+        super().__post_init__()
         if self.filter_cutoff_hz is not None and not (0 < self.filter_cutoff_hz < self.rate_hz / 2):
             raise SensorConfigError(
                 f"filter_cutoff_hz must be in (0, rate_hz/2 = {self.rate_hz / 2}) or None, "
                 f"got {self.filter_cutoff_hz}"
             )
-        if self.filter_order not in (1, 2, 3, 4):
-            raise SensorConfigError(f"filter_order must be 1..4, got {self.filter_order}")
-        for f in fields(self):
-            if f.name in ("rate_hz", "filter_cutoff_hz", "filter_order", "noise_at_output"):
-                continue
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v >= 0):
-                raise SensorConfigError(f"{f.name} must be finite and >= 0, got {v}")
-        if self.range_force_n <= 0 or self.range_torque_nm <= 0:
-            raise SensorConfigError("range_force_n and range_torque_nm must be > 0")
 
 
 class ForceSensorModel:

@@ -1,7 +1,8 @@
-"""Checks of configured numbers: :func:`positive_number` (finite, > 0 or ≥ 0, raising the caller's
-error type with the caller's name of the field), and :class:`Interval`, :func:`check_limits`,
-:class:`LimitedConfig`: the range checks of a configuration dataclass's fields, declared once as a
-table (``LIMITS``) and run by one ``__post_init__``.
+"""The one way a configuration is validated: the allowed values of each field declared once, as a
+table (``LIMITS``) of :class:`Interval` (a range of numbers) and :class:`Choice` (named options),
+and checked by one ``__post_init__`` (:class:`LimitedConfig`, :func:`check_limits`). A single value
+outside a dataclass is checked with the same objects (``Interval(...).check(name, value, error)``;
+:func:`positive_number`). Every message names the field, its allowed values and the value given.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Interval", "Limit", "LimitedConfig", "check_limits", "positive_number"]
+__all__ = ["Choice", "Interval", "Limit", "LimitedConfig", "check_limits", "positive_number"]
 
 
 def positive_number(
@@ -27,14 +28,12 @@ def positive_number(
     """`value` as a float when it is a finite real number > 0 (≥ 0 with `allow_zero`).
 
     Raises:
-        error: "`name` must be a finite number > 0, got `value`" (``≥ 0`` with `allow_zero`);
-            a string or None is not a number.
+        error: "`name` must be in (0, inf), got `value`" (``[0, inf)`` with `allow_zero`;
+            "must be finite in …" for NaN or inf, "must be a real number in …" for a string or
+            None).
     """
-    v = float(value) if isinstance(value, numbers.Real) else math.nan
-    if not (math.isfinite(v) and (v >= 0 if allow_zero else v > 0)):
-        bound = "≥ 0" if allow_zero else "> 0"
-        raise error(f"{name} must be a finite number {bound}, got {value!r}")
-    return v
+    interval = _NON_NEGATIVE if allow_zero else _POSITIVE
+    return float(interval.check(name, value, error))
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -42,7 +41,10 @@ class Interval:
     """The allowed values of one configured number: from `lo` to `hi` (each end included unless
     `lo_open` / `hi_open`; ±inf for no bound), a whole number where `integer`.
 
-    ``str(interval)`` is the interval as a message writes it: ``[0.1, 10000.0]``, ``(0, 1]``.
+    ``optional``: ``None`` is allowed too (the field's "not set").
+
+    ``str(interval)`` is the interval as a message writes it: ``[0.1, 10000]``, ``(0, 1]``,
+    ``[0, inf)``.
     """
 
     lo: float
@@ -50,11 +52,12 @@ class Interval:
     lo_open: bool = False
     hi_open: bool = False
     integer: bool = False
+    optional: bool = False
 
     def __str__(self) -> str:
         left = "(" if self.lo_open else "["
         right = ")" if self.hi_open else "]"
-        return f"{left}{self.lo}, {self.hi}{right}"
+        return f"{left}{_number_text(self.lo)}, {_number_text(self.hi)}{right}"
 
     def contains(self, value: Any) -> bool:
         """`value` is a real number (an integer where :attr:`integer`) within the interval; NaN
@@ -67,9 +70,61 @@ class Interval:
         below = v < self.hi if self.hi_open else v <= self.hi
         return above and below
 
+    def check(self, name: str, value: Any, error: type[Exception] = ValueError) -> Any:
+        """`value` when it is within the interval (or None where :attr:`optional`), as a float
+        (an int where :attr:`integer`); else `error` naming `name`.
 
-#: ``Interval(lo, hi)`` or the pair ``(lo, hi)`` (both ends included).
-Limit = Interval | tuple[float, float]
+        Raises:
+            error: "`name` must be in `interval`, got `value`" ("must be an integer in" for an
+                integer interval; "must be finite in" for NaN or an excluded ±inf; "must be a
+                real number in" for a string, None or another non-number).
+        """
+        if value is None and self.optional:
+            return None
+        if self.contains(value):
+            return int(value) if self.integer else float(value)
+        kind = "an integer in" if self.integer else "in"
+        if not isinstance(value, numbers.Real):
+            kind = "an integer in" if self.integer else "a real number in"
+        elif not math.isfinite(float(value)):
+            kind = "finite in"
+        suffix = " or None" if self.optional else ""
+        raise error(f"{name} must be {kind} {self}{suffix}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Choice:
+    """The allowed values of one configured option: one of `options` (``None`` too where
+    `optional`)."""
+
+    options: tuple[Any, ...]
+    optional: bool = False
+
+    def check(self, name: str, value: Any, error: type[Exception] = ValueError) -> Any:
+        """`value` when it is one of :attr:`options` (or None where :attr:`optional`).
+
+        Raises:
+            error: "`name` must be one of `options`, got `value`".
+        """
+        if (value is None and self.optional) or value in self.options:
+            return value
+        suffix = " or None" if self.optional else ""
+        raise error(f"{name} must be one of {self.options}{suffix}, got {value!r}")
+
+
+def _number_text(x: float) -> str:
+    """A bound as a message writes it: ``0``, ``1``, ``0.1``, ``inf``."""
+    x = float(x)
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return str(int(x)) if x.is_integer() and abs(x) < 1e15 else repr(x)
+
+
+_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
+_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
+
+#: :class:`Interval`, :class:`Choice`, or the pair ``(lo, hi)`` (both ends included).
+Limit = Interval | Choice | tuple[float, float]
 
 
 def check_limits(
@@ -77,24 +132,27 @@ def check_limits(
     limits: Mapping[str, Limit],
     error: type[Exception] = ValueError,
     prefix: str = "",
-) -> None:
-    """Check each attribute of `obj` named in `limits` against its interval, in table order.
+) -> dict[str, Any]:
+    """Check each attribute of `obj` named in `limits` against its limit, in table order.
 
     Args:
-        limits: attribute name → :class:`Interval` (or ``(lo, hi)``, both ends included).
+        limits: attribute name → :class:`Interval`, :class:`Choice` (or ``(lo, hi)``, both ends
+            included).
         error: the caller's exception type.
         prefix: put before the name in the message (e.g. ``"EpisodeConfig."``).
 
+    Returns:
+        name → the checked value (an interval's as a float, or an int where integer).
+
     Raises:
-        error: "`prefix``name` must be in [lo, hi], got `value`" (``must be an integer in`` for an
-            integer interval) for the first attribute outside its interval.
+        error: the first attribute outside its limit (see :meth:`Interval.check`,
+            :meth:`Choice.check`).
     """
+    checked: dict[str, Any] = {}
     for name, limit in limits.items():
-        interval = limit if isinstance(limit, Interval) else Interval(*limit)
-        v = getattr(obj, name)
-        if not interval.contains(v):
-            kind = "an integer in" if interval.integer else "in"
-            raise error(f"{prefix}{name} must be {kind} {interval}, got {v!r}")
+        rule = limit if isinstance(limit, Interval | Choice) else Interval(*limit)
+        checked[name] = rule.check(f"{prefix}{name}", getattr(obj, name), error)
+    return checked
 
 
 class LimitedConfig:
@@ -108,6 +166,10 @@ class LimitedConfig:
             LIMITS: ClassVar[dict[str, Limit]] = {"velocity_gain": (0.0, 1.0)}
             velocity_gain: float = 1.0
 
+    With ``coerce=True`` in the class statement the checked values are stored back: a number of
+    an interval as a float (an int where the interval is integer), so ``force_d_n=15`` is kept as
+    ``15.0``.
+
     A subclass with further checks (between fields, of other types) extends ``__post_init__``
     and calls ``super().__post_init__()`` first.
     """
@@ -117,9 +179,15 @@ class LimitedConfig:
     LIMITS: ClassVar[Mapping[str, Limit]] = {}
     _limit_error: ClassVar[type[Exception]] = ValueError
     _limit_prefix: ClassVar[str] = ""
+    _limit_coerce: ClassVar[bool] = False
 
     def __init_subclass__(
-        cls, *, error: type[Exception] | None = None, prefix: str | None = None, **kwargs: Any
+        cls,
+        *,
+        error: type[Exception] | None = None,
+        prefix: str | None = None,
+        coerce: bool | None = None,
+        **kwargs: Any,
     ) -> None:
         # unset keywords keep the base's (a ``slots=True`` dataclass is re-created without them)
         super().__init_subclass__(**kwargs)
@@ -127,6 +195,11 @@ class LimitedConfig:
             cls._limit_error = error
         if prefix is not None:
             cls._limit_prefix = prefix
+        if coerce is not None:
+            cls._limit_coerce = coerce
 
     def __post_init__(self) -> None:
-        check_limits(self, self.LIMITS, self._limit_error, self._limit_prefix)
+        checked = check_limits(self, self.LIMITS, self._limit_error, self._limit_prefix)
+        if self._limit_coerce:
+            for name, value in checked.items():
+                object.__setattr__(self, name, value)

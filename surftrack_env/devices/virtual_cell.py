@@ -554,27 +554,22 @@ def _port(given: int | None, standard: int, free: bool) -> int:
 
 def build_cell_config(args: argparse.Namespace) -> Any:
     """The CellConfig of the CLI options (defaults: the calibrated as-printed cell, with the
-    series stiffness of the experiment of ``--settings``)."""
+    series stiffness of the experiment of ``--settings``): the flags are flat cell options, set
+    by :meth:`~surftrack_env.sim.plant.CellConfig.with_overrides` as the env's ``cell={...}``."""
     from ..sim.cell import CellConfig
 
     settings = args.settings
     if settings == "auto":
         settings = "exp2" if args.profile == "exp2" else "exp1"
-    cfg = CellConfig.for_experiment(settings, args.realism, plant=args.plant)
-    contact = cfg.contact
-    robot = cfg.robot
-    if args.cmd_latency_cycles is not None:
-        robot = replace(robot, cmd_latency_cycles=args.cmd_latency_cycles)
-    if args.stiffness_n_mm is not None:
-        contact = replace(contact, stiffness_n_mm=args.stiffness_n_mm)
-    if args.friction is not None:
-        contact = replace(contact, friction=args.friction)
-    kw: dict[str, Any] = {"robot": robot, "contact": contact}
-    if args.sensor_latency_cycles is not None:
-        kw["sensor_latency_cycles"] = args.sensor_latency_cycles
-    if args.workpiece is not None:
-        kw["p_B_workpiece_m"] = tuple(args.workpiece)
-    return replace(cfg, **kw)
+    options = {
+        "cmd_latency_cycles": args.cmd_latency_cycles,
+        "stiffness_n_mm": args.stiffness_n_mm,
+        "friction": args.friction,
+        "sensor_latency_cycles": args.sensor_latency_cycles,
+        "p_B_workpiece_m": args.workpiece,
+    }
+    base = CellConfig.for_experiment(settings, args.realism, plant=args.plant)
+    return base.with_overrides(**{k: v for k, v in options.items() if v is not None})
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,12 +11,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from ..common.limits import positive_number
-from ..episode import EpisodeConfig
+from ..common.limits import Interval, Limit, LimitedConfig
+from ..episode import EPISODE_DEFAULTS, EpisodeConfig
 from ..profiles import Profile
 from .errors import DriverConfigError
 
@@ -37,10 +37,16 @@ DEFAULT_P_B_WORKPIECE_M = (0.46, 0.05, 0.30)
 R_B_TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 """The tool's orientation during a run in {B}: tool z down, tool x = base x (the cell's R_d)."""
 
+_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
+_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
+_FRACTION = Interval(0.0, 1.0, lo_open=True, hi_open=True)
+_OPTIONAL_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True, optional=True)
+
 
 @dataclass(frozen=True)
-class DriveConfig:
-    """What the driver runs (defaults: the paper's setting and the simulated cell's sequence).
+class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig."):
+    """What the driver runs (defaults: the paper's setting and the episode's rules,
+    :data:`~surftrack_env.episode.EPISODE_DEFAULTS`, as the simulated cell's).
 
     Attributes:
         force_d_n: desired normal force F_d [N] (> 0).
@@ -75,19 +81,56 @@ class DriveConfig:
         dry_run: compute and log, send no motion command (see :mod:`.loop`).
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        **{
+            name: _POSITIVE
+            for name in (
+                "force_d_n",
+                "dx_mm",
+                "dt_s",
+                "ball_radius_mm",
+                "settle_timeout_s",
+                "approach_timeout_s",
+                "retract_speed_mm_s",
+                "max_bias_residual_n",
+                "connect_timeout_s",
+                "start_tolerance_x_mm",
+                "max_start_gap_mm",
+                "tool_vertical_tol_rad",
+            )
+        },
+        **{
+            name: _NON_NEGATIVE
+            for name in (
+                "settle_s",
+                "retract_s",
+                "filter_settle_s",
+                "bias_check_s",
+                "sensor_grace_s",
+                "state_grace_s",
+                "spin_s",
+            )
+        },
+        "reply_timeout_s": _OPTIONAL_POSITIVE,
+        "max_duration_s": _OPTIONAL_POSITIVE,
+        "settle_band": _FRACTION,
+        "contact_fraction": _FRACTION,
+        "velocity_fraction": Interval(0.0, 1.0, lo_open=True),
+    }
+
     force_d_n: float = 15.0
     dx_mm: float = 0.012
     dt_s: float = 0.010
     p_B_workpiece_m: tuple[float, float, float] = DEFAULT_P_B_WORKPIECE_M
     ball_radius_mm: float = 7.0
     controller_overrides: dict[str, Any] = field(default_factory=dict)
-    settle_s: float = 0.5
-    settle_band: float = 0.05
-    settle_timeout_s: float = 5.0
-    approach_timeout_s: float = 3.0
-    contact_fraction: float = 0.5
-    retract_speed_mm_s: float = 10.0
-    retract_s: float = 0.3
+    settle_s: float = EPISODE_DEFAULTS["settle_s"]
+    settle_band: float = EPISODE_DEFAULTS["settle_band_fraction"]
+    settle_timeout_s: float = EPISODE_DEFAULTS["settle_timeout_s"]
+    approach_timeout_s: float = EPISODE_DEFAULTS["approach_timeout_s"]
+    contact_fraction: float = EPISODE_DEFAULTS["touchdown_fraction"]
+    retract_speed_mm_s: float = EPISODE_DEFAULTS["retract_speed_mm_s"]
+    retract_s: float = EPISODE_DEFAULTS["retract_s"]
     sensor_period_ms: int = 10
     sensor_filter_code: int = 4
     filter_settle_s: float = 0.1
@@ -106,43 +149,7 @@ class DriveConfig:
     dry_run: bool = False
 
     def __post_init__(self) -> None:
-        positive = (
-            "force_d_n",
-            "dx_mm",
-            "dt_s",
-            "ball_radius_mm",
-            "settle_timeout_s",
-            "approach_timeout_s",
-            "retract_speed_mm_s",
-            "max_bias_residual_n",
-            "connect_timeout_s",
-            "start_tolerance_x_mm",
-            "max_start_gap_mm",
-            "tool_vertical_tol_rad",
-        )
-        non_negative = (
-            "settle_s",
-            "retract_s",
-            "filter_settle_s",
-            "bias_check_s",
-            "sensor_grace_s",
-            "state_grace_s",
-            "spin_s",
-        )
-        optional = ("reply_timeout_s", "max_duration_s")
-        for names, allow_zero in ((positive, False), (non_negative, True), (optional, False)):
-            for name in names:
-                v = getattr(self, name)
-                if v is not None or name not in optional:
-                    positive_number(
-                        f"DriveConfig.{name}", v, allow_zero=allow_zero, error=DriverConfigError
-                    )
-        if not 0 < self.settle_band < 1 or not 0 < self.contact_fraction < 1:
-            raise DriverConfigError("settle_band and contact_fraction must be in (0, 1)")
-        if not 0 < self.velocity_fraction <= 1:
-            raise DriverConfigError(
-                f"velocity_fraction must be in (0, 1], got {self.velocity_fraction!r}"
-            )
+        super().__post_init__()
         if self.sensor_grace_s >= self.dt_s:
             raise DriverConfigError("sensor_grace_s must be shorter than the cycle dt_s")
         pw = tuple(float(v) for v in self.p_B_workpiece_m)
@@ -190,6 +197,7 @@ class DriveConfig:
             if self.dry_run
             else self.approach_timeout_s,
             retract_s=self.retract_s,
+            retract_speed_mm_s=self.retract_speed_mm_s,
             touchdown_fraction=self.contact_fraction,
             settle_band_fraction=self.settle_band,
         )

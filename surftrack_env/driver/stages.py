@@ -36,8 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from ..controller import ControllerConfig, ControllerError, CycleResult, PriorVelocityController
-from ..episode import PHASES, ApproachTimeoutError, EpisodeSequencer, Phase
+from ..controller import ControllerConfig, ControllerError, CycleResult
+from ..episode import PHASES, ApproachTimeoutError, Phase
+from ..episode_runner import EpisodeRunner
 from ..observation import OBS_VERSION, ObservationBuilder
 from ..profiles import Profile
 from .config import DriveConfig
@@ -156,16 +157,16 @@ class CycleStages:
         self._stop_request = stop_request
         self._stop_request_reason = stop_request_reason
         x0 = monitor.tool_position_mm(q0)[0]
-        ctrl = PriorVelocityController(kinematics, profile, gains.initial(x0), controller_config)
-        ctrl.reset(q0, x_start_mm=x0)
-        ctrl.dx_mm = 0.0
-        self.controller = ctrl
+        episode_config = cfg.episode_config(profile)
+        self.runner = EpisodeRunner(
+            kinematics, profile, gains.initial(x0), controller_config, episode_config, q0, x0
+        )
+        self.controller = self.runner.controller
         monitor.reset()
-        self.episode = EpisodeSequencer(cfg.episode_config(profile))
+        self.episode = self.runner.sequencer
         self.run_limit_s = cfg.run_limit_s(profile)
         self.end_reason, self.end_detail = StopReason.COMPLETED, "profile finished"
         self._trims = tuple((float(lo), float(hi)) for lo, hi in profile.trim_windows_mm)
-        self._twist_up = np.array([0.0, 0.0, cfg.retract_speed_mm_s * 1e-3, 0.0, 0.0, 0.0])
         self._state_limit_s = monitor.limits.max_state_age_s
         self._refresh = getattr(robot, "wait_joint_state_newer", None)
         self._q_prev = np.array(q0, dtype=float)
@@ -184,19 +185,29 @@ class CycleStages:
         # F_n of the cycles labelled TRACK outside the trim windows (the run's statistics)
         self._track_f = np.empty(int(self.run_limit_s / cfg.dt_s) + 1000)
         self._n_track = 0
-        self._warm_up(q0, x0, controller_config)
+        self._warm_up(q0, x0, controller_config, episode_config)
 
-    def _warm_up(self, q0: np.ndarray, x0_mm: float, controller_config: ControllerConfig) -> None:
-        """Run each computation of a cycle once before the loop, on a throwaway controller: the
+    def _warm_up(
+        self,
+        q0: np.ndarray,
+        x0_mm: float,
+        controller_config: ControllerConfig,
+        episode_config: Any,
+    ) -> None:
+        """Run each computation of a cycle once before the loop, on a throwaway runner: the
         first call of a compiled kernel loads it (40–130 ms measured on the soak's host), which
         would otherwise land in the first cycle and in the first retract cycle."""
-        spare = PriorVelocityController(
-            self.kin, self.profile, self.gains.initial(x0_mm), controller_config
+        spare = EpisodeRunner(
+            self.kin,
+            self.profile,
+            self.gains.initial(x0_mm),
+            controller_config,
+            episode_config,
+            q0,
+            x0_mm,
         )
-        spare.reset(q0, x_start_mm=x0_mm)
-        spare.dx_mm = 0.0
-        spare.step(q0, np.zeros(3))
-        self.kin.joint_increment(q0, self._twist_up, self.config.dt_s)
+        spare.command(q0, np.zeros(3), q0)
+        spare.retract_command(q0)
 
     # ------------------------------------------------------------------ the cycle
 
@@ -342,19 +353,19 @@ class CycleStages:
         flags: CycleFlag,
     ) -> tuple[np.ndarray | None, CycleFlag]:
         """This cycle's joint target (``None`` once done), checked by the monitor."""
-        cfg = self.config
         ctrl = self.controller
-        phase = self.episode.phase
-        dry = cfg.dry_run
+        runner = self.runner
+        phase = runner.phase
+        dry = self.config.dry_run
         if phase is Phase.APPROACH or phase is Phase.TRACK:
             g = self.gains.per_cycle(ctrl.x_d_mm)
             if g is not None:
                 ctrl.set_gains(g)
             if dry:  # the arm does not move: re-anchor at the measured joints
-                ctrl.reset(q_meas, x_start_mm=ctrl.x_d_mm)
-                if phase is Phase.APPROACH:
-                    ctrl.dx_mm = 0.0
-            res = self._res = ctrl.step(q_meas, f_S)
+                runner.reanchor(q_meas)
+        q_cmd, res = runner.command(q_meas, f_S, q_meas if dry else self._q_prev)
+        if res is not None:  # approach and track: the controller's step
+            self._res = res
             q_cmd = np.array(res.q_cmd_rad, dtype=float)
             flags |= controller_flags(res)
             row.update(
@@ -363,13 +374,8 @@ class CycleStages:
                 z_c_mm=res.z_c_mm,
                 force_n=res.force_n_n,
             )
-        elif phase is Phase.RETRACT:
-            base = q_meas if dry else self._q_prev
-            q_cmd = base + self.kin.joint_increment(base, self._twist_up, cfg.dt_s)
-            if self._res is not None:
-                row["x_d_mm"] = ctrl.x_d_mm
-        else:  # done (a dry run's end)
-            q_cmd = None
+        elif phase is Phase.RETRACT and self._res is not None:
+            row["x_d_mm"] = ctrl.x_d_mm
         gn = ctrl.gains
         row.update(eps=gn.eps, kp=gn.kp, ki=gn.ki, kd=gn.kd)
         if q_cmd is not None:
@@ -417,7 +423,7 @@ class CycleStages:
         f_n = res.force_n_n if res is not None else math.nan
         touched = ep.t_contact_s is not None
         try:
-            phase = ep.update(t_s, f_n, ctrl.x_d_mm)
+            phase = self.runner.update(t_s, f_n, ctrl.x_d_mm)
         except ApproachTimeoutError as exc:
             raise RunStop(
                 StopReason.APPROACH_TIMEOUT,
@@ -429,8 +435,7 @@ class CycleStages:
         if was is Phase.APPROACH:
             if not touched and ep.t_contact_s is not None:
                 log.info("touchdown at %.3f s (F_n = %.2f N)", t_s, f_n)
-            if phase is Phase.TRACK:
-                ctrl.dx_mm = cfg.dx_mm
+            if phase is Phase.TRACK:  # the runner switched the feed on
                 row["event"] = "track"
                 log.info("settled at %.3f s: tracking", t_s)
                 if interval is not None:

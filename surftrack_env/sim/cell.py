@@ -36,7 +36,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..controller import ControllerConfig, ControllerGains, PriorVelocityController
-from ..episode import PHASES, ApproachTimeoutError, EpisodeConfig, EpisodeSequencer, Phase
+from ..episode import PHASES, ApproachTimeoutError, EpisodeSequencer, Phase
+from ..episode_runner import EpisodeRunner
 from ..kernels import chain as _chain
 from ..kinematics import TX90Kinematics
 from ..profiles import Profile
@@ -202,21 +203,14 @@ class PolishingCell(Plant):
         w0 = self.true_wrench_S()[0]
         self.sensor.tare(w0)
         self._sensor_q = [self.sensor.sample(w0)] * (cfg.sensor_latency_cycles + 1)
-        self.controller = PriorVelocityController(
-            self.kin, self.profile, gains or self._gains0, self.controller_config
-        )
-        self._dx_nominal = self.controller_config.dx_mm
-        self.controller.reset(self.q_start, x_start_mm=self.profile.contact_start_mm)
-        self.controller.dx_mm = 0.0
-        self.episode = EpisodeSequencer(
-            EpisodeConfig(
-                force_d_n=self.controller.force_d_n,
-                contact_end_mm=self.profile.contact_end_mm,
-                settle_s=cfg.settle_s,
-                settle_timeout_s=cfg.settle_timeout_s,
-                approach_timeout_s=cfg.approach_timeout_s,
-                retract_s=cfg.retract_s,
-            )
+        self._runner = EpisodeRunner(
+            self.kin,
+            self.profile,
+            gains or self._gains0,
+            self.controller_config,
+            cfg.episode_config(self.controller_config.force_d_n, self.profile.contact_end_mm),
+            self.q_start,
+            x_start_mm=self.profile.contact_start_mm,
         )
         self.log = CycleLog()
         self.last_result = None
@@ -226,14 +220,24 @@ class PolishingCell(Plant):
 
     # ------------------------------------------------------------------ the narrow interface
     @property
+    def controller(self) -> PriorVelocityController:
+        """The paper's controller of the episode (built at :meth:`reset`)."""
+        return self._runner.controller
+
+    @property
+    def episode(self) -> EpisodeSequencer:
+        """The episode's sequencer (built at :meth:`reset`)."""
+        return self._runner.sequencer
+
+    @property
     def phase(self) -> Phase:
         """The episode's current phase."""
-        return self.episode.phase
+        return self._runner.phase
 
     @property
     def done(self) -> bool:
         """The episode has finished (retract completed)."""
-        return self.episode.done
+        return self._runner.sequencer.done
 
     @property
     def gains(self) -> ControllerGains:
@@ -291,23 +295,18 @@ class PolishingCell(Plant):
     # ------------------------------------------------------------------ one cycle
     def step_cycle(self) -> CycleRecord:
         """Run one control cycle; returns the cycle's record (also appended to :attr:`log`)."""
-        if self.episode.done:
+        if self._runner.sequencer.done:
             raise RuntimeError("episode finished: call reset()")
-        cfg = self.config
         robot = self.robot
         q_meas = robot.read_q()
         if not robot.read_fresh and self._stale_is_command:  # a polled read, used once
             q_meas = self._q_cmd
-        f_meas_S = self._sensor_q[0]
-        episode = self.episode
-        if episode.phase is Phase.RETRACT:
-            twist = np.array([0.0, 0.0, cfg.retract_speed_mm_s * 1e-3, 0.0, 0.0, 0.0])
-            q_prev = self.controller.q_cmd_rad if self.last_result is None else self._q_cmd
-            q_cmd = q_prev + self.kin.joint_increment(q_prev, twist, self._dt_s)
+        runner = self._runner
+        q_prev = self.controller.q_cmd_rad if self.last_result is None else self._q_cmd
+        q_cmd, res = runner.command(q_meas, self._sensor_q[0], q_prev)
+        if res is None:  # the retract: the log repeats the last controller step's values
             res = self.last_result
         else:
-            res = self.controller.step(q_meas, f_meas_S)
-            q_cmd = res.q_cmd_rad
             self.last_result = res
         self._q_cmd = q_cmd
         wrench, fn_true, n_c = self.advance(q_cmd)
@@ -315,15 +314,12 @@ class PolishingCell(Plant):
         self._sensor_q.append(sample)
         self._sensor_q.pop(0)
         self.t_s += self._dt_s
-        was = episode.phase
         try:
-            phase = episode.update(self.t_s, res.force_n_n, res.x_d_mm)
+            phase = runner.update(self.t_s, res.force_n_n, res.x_d_mm)
         except ApproachTimeoutError as exc:
             raise SimConfigError(
                 f"{exc} at the contact start of {self.profile.name!r}; check approach_gap_mm"
             ) from exc
-        if was is Phase.APPROACH and phase is Phase.TRACK:
-            self.controller.dx_mm = self._dx_nominal
         g = self.controller.gains
         row = (
             self.t_s,

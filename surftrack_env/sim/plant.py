@@ -23,17 +23,19 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
+from ..common.limits import Choice, Interval, Limit, LimitedConfig
 from ..controller import ControllerConfig
+from ..episode import EPISODE_DEFAULTS, EpisodeConfig
 from ..kernels import contact as _kc
 from ..kinematics import KinematicsError, TX90Kinematics
 from ..profiles import Profile
 from ..sensor import ForceSensorModel, SensorConfig
-from ..util import Interval, Limit, LimitedConfig
 from .compliant import CompliantContact
 from .contact import ComplianceConfig, ContactConfig
 from .part import AsPrintedPart, PartConfig, PartSpec
@@ -45,12 +47,15 @@ from .world import SimConfigError, World, WorldConfig
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "CELL_CONTROLLER_OPTIONS",
+    "CELL_OPTIONS",
     "PLANTS",
     "REALISMS",
     "SENSOR_HALF_HEIGHT_MM",
     "CellConfig",
     "Plant",
     "ReachError",
+    "split_cell_options",
 ]
 
 REALISMS = ("as_printed", "ideal")
@@ -70,6 +75,72 @@ DEFAULT_FORCE_D_N: float = _CONTROLLER_DEFAULTS["force_d_n"]
 
 class ReachError(SimConfigError):
     """The TX90 cannot reach the whole profile with the tool held vertical."""
+
+
+def _same(value: Any) -> Any:
+    return value
+
+
+def _point(value: Any) -> tuple[float, ...]:
+    return tuple(float(v) for v in value)
+
+
+#: The flat cell options (the env's ``cell={...}``, the virtual cell's flags, hyperparameter
+#: files) that set one field: option → (the sub-configuration of :class:`CellConfig` that owns the
+#: field of that name, or ``""`` for CellConfig itself; the cast of the given value).
+_OPTION_FIELDS: dict[str, tuple[str, Callable[[Any], Any]]] = {
+    "stiffness_n_mm": ("contact", float),
+    "damping_n_s_mm": ("contact", float),
+    "friction": ("contact", float),
+    "position_gain": ("robot", float),
+    "cmd_latency_cycles": ("robot", int),
+    "state_latency_cycles": ("robot", int),
+    "state_refresh_cycles": ("robot", int),
+    "state_refresh_jitter_cycles": ("robot", int),
+    "stale_read": ("robot", str),
+    "cmd_interpolation": ("robot", str),
+    "physics_hz": ("world", float),
+    "solver_iterations": ("world", int),
+    "batch_substeps": ("world", bool),
+    "filter_cutoff_hz": ("sensor", _same),
+    "noise_at_output": ("sensor", bool),
+    "sensor_latency_cycles": ("", int),
+    "approach_gap_mm": ("", float),
+    "settle_s": ("", float),
+    "p_B_workpiece_m": ("", _point),
+    "part_seed": ("", _same),
+}
+#: Flat options that scale a sub-configuration as a whole: option → (its range; the scale of
+#: the part's roughness, :meth:`~.part.PartConfig.with_roughness`, or of every noise figure of
+#: the sensor, :meth:`~surftrack_env.sensor.SensorConfig.scaled_noise`).
+_OPTION_SCALES: dict[str, Interval] = {
+    "roughness_scale": Interval(0.0, 10.0),
+    "sensor_noise_scale": Interval(0.0, 20.0),
+}
+#: Flat cell options that configure the controller the cell builds (ControllerConfig fields,
+#: :class:`~.cell.PolishingCell`'s ``controller=``), not :class:`CellConfig`.
+CELL_CONTROLLER_OPTIONS: frozenset[str] = frozenset({"state_feedback", "contact_point"})
+#: Every flat cell option: :meth:`CellConfig.with_overrides`' and the controller's.
+CELL_OPTIONS: frozenset[str] = (
+    frozenset(_OPTION_FIELDS) | frozenset(_OPTION_SCALES) | CELL_CONTROLLER_OPTIONS
+)
+
+
+def split_cell_options(options: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Flat cell options split into (:meth:`CellConfig.with_overrides`' options, the
+    controller's overrides).
+
+    Raises:
+        SimConfigError: an option that is not one of :data:`CELL_OPTIONS`.
+    """
+    unknown = set(options) - CELL_OPTIONS
+    if unknown:
+        raise SimConfigError(
+            f"unknown cell option(s) {sorted(unknown)}; valid: {sorted(CELL_OPTIONS)}"
+        )
+    cell = {k: v for k, v in options.items() if k not in CELL_CONTROLLER_OPTIONS}
+    controller = {k: v for k, v in options.items() if k in CELL_CONTROLLER_OPTIONS}
+    return cell, controller
 
 
 @dataclass(frozen=True)
@@ -95,22 +166,27 @@ class CellConfig(LimitedConfig, error=SimConfigError):
         sensor_latency_cycles: age of the force sample a cycle reads (UDP, DAQ buffering).
         p_B_workpiece_m: origin of the workpiece frame {P} in the base frame.
         approach_gap_mm: initial gap between the ball and the part at the contact start.
-        settle_s: the feed starts once the measured force has stayed within ±5 % of F_d for this
-            long after touchdown (the loop holds x meanwhile) …
-        settle_timeout_s: … or, at the latest, this long after touchdown.
-        approach_timeout_s: no contact within this time → SimConfigError.
-        retract_speed_mm_s, retract_s: lift-off at the end.
+        settle_s, settle_timeout_s, approach_timeout_s, retract_speed_mm_s, retract_s: the
+            episode's rules (:class:`~surftrack_env.episode.EpisodeConfig`, whose defaults
+            these are; :meth:`episode_config`): the feed starts once the measured force has
+            stayed within ±5 % of F_d for ``settle_s`` after touchdown, or at the latest
+            ``settle_timeout_s`` after it; no contact within ``approach_timeout_s`` →
+            SimConfigError; the lift-off at the end [s, mm/s].
+
+    Flat options (the env's ``cell={...}``): :meth:`with_overrides`.
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
-        "control_hz": (1.0, 1000.0),
+        "realism": Choice(REALISMS),
+        "plant": Choice(PLANTS),
+        "control_hz": Interval(1.0, 1000.0),
         "sensor_latency_cycles": Interval(0, 20, integer=True),
-        "approach_gap_mm": (0.0, 20.0),
-        "settle_s": (0.0, 30.0),
-        "settle_timeout_s": (0.0, 60.0),
-        "approach_timeout_s": (0.1, 60.0),
-        "retract_speed_mm_s": (0.1, 200.0),
-        "retract_s": (0.0, 10.0),
+        "approach_gap_mm": Interval(0.0, 20.0),
+        "settle_s": Interval(0.0, 30.0),
+        "settle_timeout_s": Interval(0.0, 60.0),
+        "approach_timeout_s": Interval(0.1, 60.0),
+        "retract_speed_mm_s": Interval(0.1, 200.0),
+        "retract_s": Interval(0.0, 10.0),
     }
 
     realism: str = "as_printed"
@@ -126,18 +202,14 @@ class CellConfig(LimitedConfig, error=SimConfigError):
     sensor_latency_cycles: int = 1
     p_B_workpiece_m: tuple[float, float, float] = (0.46, 0.05, 0.30)
     approach_gap_mm: float = 0.5
-    settle_s: float = 0.5
-    settle_timeout_s: float = 5.0
-    approach_timeout_s: float = 3.0
-    retract_speed_mm_s: float = 10.0
-    retract_s: float = 0.3
+    settle_s: float = EPISODE_DEFAULTS["settle_s"]
+    settle_timeout_s: float = EPISODE_DEFAULTS["settle_timeout_s"]
+    approach_timeout_s: float = EPISODE_DEFAULTS["approach_timeout_s"]
+    retract_speed_mm_s: float = EPISODE_DEFAULTS["retract_speed_mm_s"]
+    retract_s: float = EPISODE_DEFAULTS["retract_s"]
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.realism not in REALISMS:
-            raise SimConfigError(f"realism must be one of {REALISMS}, got {self.realism!r}")
-        if self.plant not in PLANTS:
-            raise SimConfigError(f"plant must be one of {PLANTS}, got {self.plant!r}")
         if self.plant == "servo" and self.realism != "as_printed":
             raise SimConfigError(
                 "plant='servo' needs realism='as_printed': the ideal cell's contact is PyBullet's"
@@ -188,6 +260,70 @@ class CellConfig(LimitedConfig, error=SimConfigError):
             return base
         contact = dataclasses.replace(base.contact, stiffness_n_mm=exp.series_stiffness_n_mm)
         return dataclasses.replace(base, contact=contact)
+
+    def with_overrides(self, **options: Any) -> CellConfig:
+        """This cell with flat options applied, each to the sub-configuration that owns it: the
+        contact's ``stiffness_n_mm``, ``damping_n_s_mm``, ``friction``; the robot's
+        ``position_gain``, ``cmd_latency_cycles``, ``state_latency_cycles``,
+        ``state_refresh_cycles``, ``state_refresh_jitter_cycles``, ``stale_read``,
+        ``cmd_interpolation``; the world's ``physics_hz``, ``solver_iterations``,
+        ``batch_substeps``; the sensor's ``filter_cutoff_hz``, ``noise_at_output`` and
+        ``sensor_noise_scale`` (every noise figure × it, [0, 20]); the part's
+        ``roughness_scale`` ([0, 10]); and the cell's own ``sensor_latency_cycles``,
+        ``approach_gap_mm``, ``settle_s``, ``p_B_workpiece_m``, ``part_seed``. Every result is
+        validated by its configuration.
+
+        Raises:
+            SimConfigError: an unknown option, a controller option (``state_feedback``,
+                ``contact_point``: :func:`split_cell_options`), or a value of the wrong kind;
+                the sub-configurations raise their own errors (ValueError) for a value out of
+                range.
+        """
+        cell, controller = split_cell_options(options)
+        if controller:
+            raise SimConfigError(
+                f"{sorted(controller)} configure the controller, not the cell: pass them to "
+                "PolishingCell(controller=...) (split_cell_options separates them)"
+            )
+        changes: dict[str, Any] = {}
+        subs: dict[str, dict[str, Any]] = {"contact": {}, "robot": {}, "world": {}, "sensor": {}}
+        scales: dict[str, float] = {}
+        for key, value in cell.items():
+            owner, cast = _OPTION_FIELDS.get(key, ("scale", float))
+            try:
+                v = cast(value)
+            except (TypeError, ValueError):
+                raise SimConfigError(
+                    f"cell option {key}={value!r}: expected a value of type {cast.__name__}"
+                ) from None
+            if owner == "scale":
+                scales[key] = _OPTION_SCALES[key].check(key, v, SimConfigError)
+            else:
+                (subs[owner] if owner else changes)[key] = v
+        if "roughness_scale" in scales:
+            changes["part"] = self.part.with_roughness(scales["roughness_scale"])
+        sensor = self.sensor
+        if "sensor_noise_scale" in scales:
+            sensor = sensor.scaled_noise(scales["sensor_noise_scale"])
+        if subs["sensor"] or sensor is not self.sensor:
+            changes["sensor"] = dataclasses.replace(sensor, **subs.pop("sensor"))
+        for owner, kw in subs.items():
+            if kw and owner != "sensor":
+                changes[owner] = dataclasses.replace(getattr(self, owner), **kw)
+        return dataclasses.replace(self, **changes) if changes else self
+
+    def episode_config(self, force_d_n: float, contact_end_mm: float) -> EpisodeConfig:
+        """The episode's rules on this cell at F_d `force_d_n` [N], tracking to x_d =
+        `contact_end_mm` [mm in {P}]."""
+        return EpisodeConfig(
+            force_d_n=force_d_n,
+            contact_end_mm=contact_end_mm,
+            settle_s=self.settle_s,
+            settle_timeout_s=self.settle_timeout_s,
+            approach_timeout_s=self.approach_timeout_s,
+            retract_s=self.retract_s,
+            retract_speed_mm_s=self.retract_speed_mm_s,
+        )
 
     @property
     def substeps(self) -> int:

@@ -1,0 +1,120 @@
+"""One rule in one place: the episode defaults, the flat cell options, the per-phase command and
+the one validation mechanism (issue 26, item 3)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from surftrack_env.common.limits import Choice, Interval, LimitedConfig
+from surftrack_env.controller import ControllerConfig, ControllerGains
+from surftrack_env.driver.config import DriveConfig
+from surftrack_env.episode import EPISODE_DEFAULTS, EpisodeConfig, Phase
+from surftrack_env.episode_runner import EpisodeRunner
+from surftrack_env.sim.plant import (
+    CELL_CONTROLLER_OPTIONS,
+    CELL_OPTIONS,
+    CellConfig,
+    split_cell_options,
+)
+from surftrack_env.sim.world import SimConfigError
+
+
+def test_episode_defaults_are_the_episode_configs() -> None:
+    cell, drive = CellConfig(), DriveConfig()
+    for name in ("settle_s", "settle_timeout_s", "approach_timeout_s", "retract_s"):
+        assert getattr(cell, name) == getattr(drive, name) == EPISODE_DEFAULTS[name]
+    assert cell.retract_speed_mm_s == drive.retract_speed_mm_s == 10.0
+    assert drive.settle_band == EPISODE_DEFAULTS["settle_band_fraction"]
+    assert drive.contact_fraction == EPISODE_DEFAULTS["touchdown_fraction"]
+    ep = cell.episode_config(15.0, 40.0)
+    assert dataclasses.replace(ep, force_d_n=1.0, contact_end_mm=0.0) == EpisodeConfig(
+        force_d_n=1.0, contact_end_mm=0.0
+    )
+
+
+def test_cell_options_go_to_the_config_that_owns_them() -> None:
+    base = CellConfig()
+    cfg = base.with_overrides(
+        stiffness_n_mm=18,
+        cmd_latency_cycles=2,
+        stale_read="commanded",
+        physics_hz=2000,
+        noise_at_output=True,
+        sensor_noise_scale=2.0,
+        roughness_scale=0.5,
+        sensor_latency_cycles=0,
+        p_B_workpiece_m=[0.5, 0.0, 0.3],
+        part_seed=3,
+    )
+    assert cfg.contact.stiffness_n_mm == 18.0
+    assert cfg.robot.cmd_latency_cycles == 2 and cfg.robot.stale_read == "commanded"
+    assert cfg.world.physics_hz == 2000.0
+    assert cfg.sensor.noise_at_output
+    assert cfg.sensor.noise_force_z_n == pytest.approx(2 * base.sensor.noise_force_z_n)
+    assert cfg.part.waviness_rms_mm == tuple(0.5 * x for x in base.part.waviness_rms_mm)
+    assert (cfg.sensor_latency_cycles, cfg.p_B_workpiece_m, cfg.part_seed) == (
+        0,
+        (0.5, 0.0, 0.3),
+        3,
+    )
+    assert base.with_overrides() is base
+
+
+def test_cell_options_refuse_unknown_controller_and_out_of_range() -> None:
+    with pytest.raises(SimConfigError, match=r"unknown cell option\(s\) \['stiffness'\]"):
+        CellConfig().with_overrides(stiffness=1.0)
+    with pytest.raises(SimConfigError, match="configure the controller"):
+        CellConfig().with_overrides(state_feedback="measured")
+    with pytest.raises(SimConfigError, match=r"sensor_noise_scale must be in \[0, 20\]"):
+        CellConfig().with_overrides(sensor_noise_scale=30.0)
+    with pytest.raises(SimConfigError, match="cmd_latency_cycles='x'"):
+        CellConfig().with_overrides(cmd_latency_cycles="x")
+    cell, ctrl = split_cell_options({"friction": 0.2, "contact_point": "tool_centre"})
+    assert cell == {"friction": 0.2} and ctrl == {"contact_point": "tool_centre"}
+    assert CELL_CONTROLLER_OPTIONS <= CELL_OPTIONS
+
+
+def test_limits_one_mechanism() -> None:
+    assert str(Interval(0.0, math.inf, hi_open=True)) == "[0, inf)"
+    assert Interval(0.0, 1.0).check("a", 1) == 1.0
+    with pytest.raises(ValueError, match=r"a must be finite in \[0, 1\]"):
+        Interval(0.0, 1.0).check("a", math.nan)
+    with pytest.raises(ValueError, match=r"a must be a real number in"):
+        Interval(0.0, 1.0).check("a", "x")
+    assert Interval(0.0, 1.0, optional=True).check("a", None) is None
+    with pytest.raises(ValueError, match=r"b must be one of \('p', 'q'\), got 'r'"):
+        Choice(("p", "q")).check("b", "r")
+    for cls in (ControllerGains, ControllerConfig, CellConfig, DriveConfig, EpisodeConfig):
+        assert issubclass(cls, LimitedConfig)
+    assert isinstance(ControllerGains(eps=0, kp=1, ki=0, kd=0).kp, float)
+
+
+def test_runner_commands_each_phase() -> None:
+    from surftrack_env.kinematics import TX90Kinematics
+    from surftrack_env.profiles import Profile
+
+    kin = TX90Kinematics()
+    r_down = np.diag([1.0, -1.0, -1.0])
+    p_tool = np.array([0.5, 0.05, 0.35])
+    q0 = kin.inverse_kinematics(p_tool, r_down, np.array([0.0, 0.4, 1.8, 0.0, 1.0, math.pi]))
+    x = np.arange(-100.0, 300.5, 0.5)
+    profile = Profile("line", x, 0.0 * x, -100.0, 300.0, (), ())
+    p_w = p_tool - np.array([0.0, 0.0, 0.007])
+    cc = ControllerConfig(p_B_workpiece_m=p_w, force_d_n=10.0, dx_mm=0.012)
+    ep = EpisodeConfig(force_d_n=10.0, contact_end_mm=0.05, settle_s=0.0, retract_s=0.02)
+    runner = EpisodeRunner(kin, profile, ControllerGains.paper_exp1(), cc, ep, q0, 0.0)
+    assert runner.phase is Phase.APPROACH and runner.controller.dx_mm == 0.0
+    q_cmd, res = runner.command(q0, np.array([0.0, 0.0, 10.0]), q0)
+    assert res is not None and np.array_equal(q_cmd, res.q_cmd_rad)
+    assert runner.update(0.01, 10.0, res.x_d_mm) is Phase.TRACK
+    assert runner.controller.dx_mm == 0.012  # the feed on at the first track cycle
+    assert runner.update(0.02, 10.0, 0.06) is Phase.RETRACT
+    q_up, res = runner.command(q0, np.zeros(3), q0)
+    assert res is None
+    assert kin.tool_pose(q_up)[0][2] == pytest.approx(kin.tool_pose(q0)[0][2] + 1e-4, abs=1e-6)
+    assert runner.update(0.04, 0.0, 0.06) is Phase.DONE
+    assert runner.command(q0, np.zeros(3), q0) == (None, None)
