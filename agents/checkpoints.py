@@ -18,7 +18,8 @@ from typing import Any
 
 from surftrack_env.common.config_text import load_yaml
 
-from .sb3_factory import TrainConfigError, with_legacy_defaults
+from .sb3_envs import with_legacy_defaults
+from .sb3_factory import TrainConfigError
 
 __all__ = [
     "Checkpoint",

@@ -35,6 +35,7 @@ from stable_baselines3.common.vec_env import sync_envs_normalization
 from surftrack_env.common.files import atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
 
+from . import sb3_envs as envs
 from . import sb3_factory as factory
 from .callbacks import LoggingEvalCallback
 
@@ -249,7 +250,7 @@ def optimize(req: HPORequest) -> optuna.Study:
         algo, block, req.hyperparams, req.env_kwargs, req.trial_timesteps, req.n_envs
     )
     profiles = list(req.eval_profiles or factory.DEFAULT_EVAL_PROFILES)
-    env_kwargs = factory.checked_env_kwargs(base.env_kwargs, profiles)
+    env_kwargs = envs.checked_env_kwargs(base.env_kwargs, profiles)
     n_eval = req.n_eval_episodes or len(profiles)
     full_budget = int(block.get("n_timesteps", req.trial_timesteps))
     base_block = {**block, **req.hyperparams}
@@ -271,8 +272,8 @@ def optimize(req: HPORequest) -> optuna.Study:
         trial.set_user_attr("hyperparams", to_jsonable(spec.hyperparams))
         seed = (req.seed or 0) + 1_000 * trial.number
         norm_kw = spec.normalize_kwargs if spec.normalize else None
-        venv = factory.make_train_env(env_kwargs, spec.n_envs, seed, normalize_kwargs=norm_kw)
-        eval_env = factory.make_eval_env(env_kwargs, profiles, seed + 10_000, norm_kw)
+        venv = envs.make_train_env(env_kwargs, spec.n_envs, seed, normalize_kwargs=norm_kw)
+        eval_env = envs.make_eval_env(env_kwargs, profiles, seed + 10_000, norm_kw)
         try:
             model = factory.build_model(spec, venv, seed, req.device, verbose=0)
             cb = TrialEvalCallback(
@@ -298,7 +299,7 @@ def optimize(req: HPORequest) -> optuna.Study:
                 log.warning("trial %d diverged (%s): pruned", trial.number, exc)
             raise optuna.TrialPruned() from exc
         finally:
-            factory.close_vec_env(venv)
+            envs.close_vec_env(venv)
             eval_env.close()
 
     callbacks = []

@@ -37,7 +37,7 @@ from gymnasium import spaces
 
 from surftrack_env.observation import OBS_DIMS, ObservationError, obs_dim, version_of_dim
 
-from .sb3_factory import with_legacy_defaults
+from .sb3_envs import with_legacy_defaults
 
 log = logging.getLogger(__name__)
 

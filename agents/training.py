@@ -28,8 +28,7 @@ import platform
 import re
 import shutil
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +43,7 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 
-from surftrack_env.common.files import atomic_path, atomic_write_text, sha256_file
+from surftrack_env.common.files import atomic_path, atomic_write_text
 
 from .callbacks import EpisodeStatsCallback, LoggingEvalCallback, SaveVecNormalizeCallback
 from .checkpoints import (
@@ -52,42 +51,15 @@ from .checkpoints import (
     CheckpointNotFoundError,
     CorruptCheckpointError,
     ResumeError,
-    check_budget,
-    check_statistics,
     find_checkpoint,
 )
 from .finetune import (
-    DEFAULT_EVAL_PART_SEEDS,
-    FINETUNE_EVAL_FREQ,
-    FINETUNE_TIMESTEPS,
     FinetuneError,
-    FinetuneSource,
-    check_finetune_profile,
-    check_model_spaces,
-    check_overrides,
-    check_part_seeds,
-    find_finetune_source,
-    finetune_name,
     new_named_dir,
-    scaled_learning_rate,
 )
-from .sb3_factory import (
-    DEFAULT_EVAL_PROFILES,
-    ENV_ID,
-    TrainSpec,
-    build_model,
-    checked_env_kwargs,
-    close_vec_env,
-    dump_yaml,
-    get_algo,
-    load_hyperparams,
-    make_eval_env,
-    make_part_eval_env,
-    make_train_env,
-    reserved_set,
-    resolve_env_kwargs,
-    resolve_spec,
-)
+from .sb3_envs import close_vec_env, make_eval_env, make_part_eval_env, make_train_env
+from .sb3_factory import ENV_ID, build_model, dump_yaml, get_algo
+from .train_plan import TrainPlan, TrainRequest, plan_run
 
 log = logging.getLogger(__name__)
 
@@ -104,68 +76,6 @@ __all__ = [
     "train",
     "versions",
 ]
-
-
-@dataclass
-class TrainRequest:
-    """What ``train/train.py`` asks for (command-line values; None = the default/the run's).
-
-    Attributes:
-        algo: algorithm (default ``"ppo"``; on resume, the run's).
-        hyperparams_file: zoo-style YAML (default ``train/hyperparams/<algo>.yml``).
-        hyperparams, env_kwargs: overrides (``--hyperparams``, ``--env-kwargs``).
-        n_timesteps: total env steps (on resume: the new total, default the run's).
-        n_envs: parallel training envs.
-        seed: base seed (default 0; on resume, the run's). Env ``rank`` is seeded
-            ``seed + done steps + rank``.
-        log_folder: parent of the run folders (default ``runs``; on resume, the parent of the
-            resumed run's folder).
-        resume: run folder or checkpoint ``.zip`` to continue from.
-        finetune: run folder or model ``.zip`` to fine-tune on ``finetune_profile``
-            (:mod:`agents.finetune`; ``n_timesteps`` then counts the fine-tuning's own steps,
-            default :data:`~agents.finetune.FINETUNE_TIMESTEPS`).
-        finetune_profile: the part (CSV path or profile spec) of a fine-tuning run.
-        eval_part_seeds: printed parts of a fine-tuning run's selection episodes (default
-            :data:`~agents.finetune.DEFAULT_EVAL_PART_SEEDS`; on resume, the run's).
-        update_normalization: a fine-tuning run keeps updating the loaded VecNormalize
-            statistics (default: frozen).
-        eval_freq: evaluate every this many env steps (≤ 0: no evaluation, no best model;
-            None: 20 000, a fine-tuning run 10 000).
-        n_eval_episodes: episodes per evaluation (default: one per evaluation profile).
-        eval_profiles: profile specs of the evaluation envs (default
-            :data:`~agents.sb3_factory.DEFAULT_EVAL_PROFILES`; never held-out ones).
-        save_freq: checkpoint every this many env steps (≤ 0: only on Ctrl-C; None: as
-            ``eval_freq``'s default).
-        device: torch device.
-        progress_bar: show SB3's tqdm/rich progress bar.
-        verbose: SB3 verbosity (1 prints its rollout tables).
-        command, args: the command line and the parsed arguments (written to the run folder).
-        callbacks: extra SB3 callbacks (tests use one that raises KeyboardInterrupt).
-    """
-
-    algo: str | None = None
-    hyperparams_file: str | os.PathLike[str] | None = None
-    hyperparams: dict[str, Any] = field(default_factory=dict)
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    n_timesteps: int | None = None
-    n_envs: int | None = None
-    seed: int | None = None
-    log_folder: str | os.PathLike[str] | None = None
-    resume: str | os.PathLike[str] | None = None
-    finetune: str | os.PathLike[str] | None = None
-    finetune_profile: str | None = None
-    eval_part_seeds: Sequence[int] | None = None
-    update_normalization: bool = False
-    eval_freq: int | None = None
-    n_eval_episodes: int | None = None
-    eval_profiles: Sequence[str] | None = None
-    save_freq: int | None = None
-    device: str = "cpu"
-    progress_bar: bool = True
-    verbose: int = 0
-    command: str = ""
-    args: dict[str, Any] = field(default_factory=dict)
-    callbacks: list[BaseCallback] = field(default_factory=list)
 
 
 @dataclass
@@ -242,265 +152,6 @@ def _atomic_save(saver: Any, path: Path) -> None:
         saver(str(tmp))
 
 
-# ---------------------------------------------------------------------------------------------
-# the run
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Plan:
-    algo: str
-    spec: TrainSpec
-    seed: int
-    eval_profiles: list[str]
-    source: Checkpoint | None
-    eval_freq: int = 20_000
-    save_freq: int = 20_000
-    #: fine-tuning: the model to start from (its step count restarts at 0) …
-    init: FinetuneSource | None = None
-    #: … the hyperparameters changed from the loaded model's (processed, for ``cls.load``)
-    load_kwargs: dict[str, Any] = field(default_factory=dict)
-    #: a fine-tuning run (new or resumed): selection parts, statistics, folder name, record
-    eval_part_seeds: list[int] | None = None
-    vecnormalize_training: bool = True
-    run_name: str | None = None
-    finetune: dict[str, Any] | None = None
-
-
-def _freqs(req: TrainRequest, finetune: bool) -> tuple[int, int]:
-    default = FINETUNE_EVAL_FREQ if finetune else 20_000
-    ev = req.eval_freq if req.eval_freq is not None else default
-    sv = req.save_freq if req.save_freq is not None else default
-    return int(ev), int(sv)
-
-
-def _plan(req: TrainRequest) -> _Plan:
-    """Resolve and validate everything a run needs, creating no process and no file."""
-    if req.finetune is not None:
-        if req.resume is not None:
-            raise FinetuneError(
-                "--finetune and --resume cannot be combined; to continue a fine-tuning run, "
-                "--resume its folder"
-            )
-        return _plan_finetune(req)
-    if (req.finetune_profile is not None or req.eval_part_seeds is not None) and req.resume is None:
-        raise FinetuneError(
-            "--profile and --eval-part-seeds belong to --finetune RUN (a training run uses "
-            "--env-kwargs profile:... and --eval-profiles)"
-        )
-    if req.update_normalization:
-        raise FinetuneError("--update-normalization belongs to --finetune RUN")
-    src = find_checkpoint(req.resume) if req.resume is not None else None
-    if src is not None and src.config.get("finetune"):
-        return _plan_resume_finetune(req, src)
-    if req.finetune_profile is not None or req.eval_part_seeds is not None:
-        raise FinetuneError(
-            "--profile and --eval-part-seeds belong to --finetune RUN; --resume of a training "
-            "run keeps its own profiles"
-        )
-    eval_freq, save_freq = _freqs(req, False)
-    if src is not None:
-        cfg = src.config
-        algo = str(cfg["algo"]).lower()
-        get_algo(algo)
-        if req.algo is not None and req.algo.lower() != algo:
-            raise ResumeError(
-                f"--resume {req.resume}: the run was trained with {algo}, not {req.algo}"
-            )
-        if req.hyperparams or req.env_kwargs or req.hyperparams_file is not None:
-            raise ResumeError(
-                "a resumed run keeps the hyperparameters and env kwargs of its config.yml; drop "
-                "--hyperparams/--env-kwargs/--conf-file, or start a new run to change them"
-            )
-        total = req.n_timesteps if req.n_timesteps is not None else int(cfg["n_timesteps"])
-        check_budget(src, total)
-        block = {**dict(cfg["hyperparams"]), "env_kwargs": dict(cfg["env_kwargs"])}
-        spec = resolve_spec(algo, block, n_timesteps=total, n_envs=req.n_envs)
-        seed = int(req.seed if req.seed is not None else cfg["seed"])
-        prev_eval = (cfg.get("eval") or {}).get("profiles")
-        profiles = list(req.eval_profiles or prev_eval or DEFAULT_EVAL_PROFILES)
-        check_statistics(spec.normalize, src.vecnormalize_path, f"--resume {src.model_path}")
-    else:
-        algo = (req.algo or "ppo").lower()
-        get_algo(algo)
-        block = load_hyperparams(algo, req.hyperparams_file)
-        spec = resolve_spec(
-            algo, block, req.hyperparams, req.env_kwargs, req.n_timesteps, req.n_envs
-        )
-        seed = int(req.seed if req.seed is not None else 0)
-        profiles = list(req.eval_profiles or DEFAULT_EVAL_PROFILES)
-    spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles if eval_freq > 0 else ())
-    return _Plan(algo, spec, seed, profiles, src, eval_freq, save_freq)
-
-
-def _default_learning_rate(algo: str, hyperparams: dict[str, Any]) -> Any:
-    if "learning_rate" in hyperparams:
-        return hyperparams["learning_rate"]
-    import inspect
-
-    return inspect.signature(get_algo(algo).__init__).parameters["learning_rate"].default
-
-
-def _plan_finetune(req: TrainRequest) -> _Plan:
-    """A new fine-tuning run (:mod:`agents.finetune`): checked without a process or a file."""
-    base = find_finetune_source(req.finetune)  # type: ignore[arg-type]
-    cfg = base.config
-    algo = str(cfg["algo"]).lower()
-    cls = get_algo(algo)
-    if req.algo is not None and req.algo.lower() != algo:
-        raise FinetuneError(
-            f"--finetune {base.model_path}: the run was trained with {algo}, not {req.algo}; "
-            "fine-tuning continues the run's algorithm (drop --algo)"
-        )
-    if req.hyperparams_file is not None:
-        raise FinetuneError(
-            "--finetune uses the run's hyperparameters (config.yml); drop --conf-file and change "
-            "single values with --hyperparams"
-        )
-    if req.eval_profiles:
-        raise FinetuneError(
-            "--finetune selects its best model on the part itself, on held-out printed parts "
-            "(--eval-part-seeds); drop --eval-profiles"
-        )
-    check_overrides(req.hyperparams, req.env_kwargs)
-    profile_spec, prof = check_finetune_profile(req.finetune_profile)
-    run_hp = dict(cfg["hyperparams"])
-    overrides = dict(req.hyperparams)
-    base_lr = _default_learning_rate(algo, run_hp)
-    if "learning_rate" not in overrides:
-        overrides["learning_rate"] = scaled_learning_rate(base_lr)
-    if issubclass(cls, OffPolicyAlgorithm) and "learning_starts" not in overrides:
-        overrides["learning_starts"] = 0  # no random warm-up of a trained policy
-    env_over = {**req.env_kwargs, "profile": profile_spec}
-    env_over.setdefault("randomize", True)
-    block = {**run_hp, "env_kwargs": dict(cfg["env_kwargs"])}
-    total = req.n_timesteps if req.n_timesteps is not None else FINETUNE_TIMESTEPS
-    spec = resolve_spec(algo, block, overrides, env_over, total, req.n_envs)
-    spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
-    check_model_spaces(base.model_path, spec.env_kwargs)
-    check_statistics(
-        spec.normalize, base.vecnormalize_path, f"--finetune {base.model_path}", FinetuneError
-    )
-    eval_freq, save_freq = _freqs(req, True)
-    seeds = check_part_seeds(
-        req.eval_part_seeds if req.eval_part_seeds is not None else DEFAULT_EVAL_PART_SEEDS
-    )
-    if prof.part_seed is not None and prof.part_seed in seeds:
-        log.warning(
-            "the selection part seeds include the profile's own printed part (part_seed %d), "
-            "the one evaluate.py tests on: the selection is then not held out from that test",
-            prof.part_seed,
-        )
-    reserved = reserved_set(prof)
-    if reserved is not None:
-        log.warning(
-            "fine-tuning on %s, a profile of the committed %s set: it is no longer held out for "
-            "the fine-tuned model (the base model's held-out results are unaffected)",
-            prof.name,
-            reserved,
-        )
-    load_kwargs: dict[str, Any] = {
-        k: spec.algo_kwargs[k] for k in overrides if k in spec.algo_kwargs
-    }
-    if spec.action_noise is not None and ({"noise_type", "noise_std"} & set(overrides)):
-        load_kwargs["action_noise"] = spec.action_noise  # built in _load_for_finetune
-    seed = int(req.seed if req.seed is not None else cfg["seed"])
-    name = finetune_name(base.run_dir, prof.name)
-    record = {
-        "name": name,
-        "from": {
-            "run": str(base.run_dir),
-            "model": str(base.model_path),
-            "model_sha256": sha256_file(base.model_path),
-            "vecnormalize": str(base.vecnormalize_path) if base.vecnormalize_path else None,
-            "num_timesteps": base.num_timesteps,
-            "algo": algo,
-        },
-        "profile": {
-            "spec": profile_spec,
-            "name": prof.name,
-            "sha256": prof.sha256,
-            "part_seed": prof.part_seed,
-            "reserved_set": reserved,
-        },
-        "learning_rate": spec.hyperparams.get("learning_rate"),
-        "base_learning_rate": base_lr,
-        "update_normalization": bool(req.update_normalization),
-        "eval_part_seeds": seeds,
-    }
-    return _Plan(
-        algo,
-        spec,
-        seed,
-        [profile_spec],
-        None,
-        eval_freq,
-        save_freq,
-        init=base,
-        load_kwargs=load_kwargs,
-        eval_part_seeds=seeds,
-        vecnormalize_training=bool(req.update_normalization),
-        run_name=name,
-        finetune=record,
-    )
-
-
-def _plan_resume_finetune(req: TrainRequest, src: Checkpoint) -> _Plan:
-    """``--resume`` of a fine-tuning run: its own part, selection parts and statistics rule."""
-    cfg = src.config
-    ft = dict(cfg["finetune"])
-    algo = str(cfg["algo"]).lower()
-    get_algo(algo)
-    if req.algo is not None and req.algo.lower() != algo:
-        raise ResumeError(f"--resume {req.resume}: the run was trained with {algo}, not {req.algo}")
-    if req.hyperparams or req.env_kwargs or req.hyperparams_file is not None:
-        raise ResumeError(
-            "a resumed run keeps the hyperparameters and env kwargs of its config.yml; drop "
-            "--hyperparams/--env-kwargs/--conf-file"
-        )
-    if req.eval_profiles:
-        raise ResumeError(
-            "a fine-tuning run selects on its part (--eval-part-seeds); drop --eval-profiles"
-        )
-    if req.finetune_profile is not None:
-        raise ResumeError("a resumed fine-tuning run keeps its part; drop --profile")
-    total = req.n_timesteps if req.n_timesteps is not None else int(cfg["n_timesteps"])
-    check_budget(src, total)
-    block = {**dict(cfg["hyperparams"]), "env_kwargs": dict(cfg["env_kwargs"])}
-    spec = resolve_spec(algo, block, n_timesteps=total, n_envs=req.n_envs)
-    profile_spec, prof = check_finetune_profile(spec.env_kwargs.get("profile"))
-    want = (ft.get("profile") or {}).get("sha256")
-    if want and prof.sha256 != want:
-        raise ResumeError(
-            f"--resume {src.run_dir}: the part {profile_spec} changed since the run started "
-            f"(sha256 {prof.sha256[:12]}… vs {str(want)[:12]}…); start a new --finetune"
-        )
-    spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
-    check_statistics(spec.normalize, src.vecnormalize_path, f"--resume {src.model_path}")
-    prev = (cfg.get("eval") or {}).get("part_seeds") or ft.get("eval_part_seeds")
-    seeds = check_part_seeds(
-        req.eval_part_seeds
-        if req.eval_part_seeds is not None
-        else (prev or DEFAULT_EVAL_PART_SEEDS)
-    )
-    eval_freq, save_freq = _freqs(req, True)
-    seed = int(req.seed if req.seed is not None else cfg["seed"])
-    ft["eval_part_seeds"] = seeds
-    return _Plan(
-        algo,
-        spec,
-        seed,
-        [profile_spec],
-        src,
-        eval_freq,
-        save_freq,
-        eval_part_seeds=seeds,
-        vecnormalize_training=bool(ft.get("update_normalization", False)),
-        run_name=str(ft.get("name") or f"{src.run_dir.name}"),
-        finetune=ft,
-    )
-
-
 def _load_for_resume(src: Checkpoint, algo: str, env: VecEnv, device: str) -> BaseAlgorithm:
     cls = get_algo(algo)
     try:
@@ -518,7 +169,7 @@ def _load_for_resume(src: Checkpoint, algo: str, env: VecEnv, device: str) -> Ba
     return model
 
 
-def _load_for_finetune(plan: _Plan, env: VecEnv, device: str) -> BaseAlgorithm:
+def _load_for_finetune(plan: TrainPlan, env: VecEnv, device: str) -> BaseAlgorithm:
     """The trained model on the fine-tuning envs, with the changed hyperparameters."""
     init = plan.init
     assert init is not None
@@ -575,7 +226,7 @@ def train(req: TrainRequest) -> TrainResult:
         TrainConfigError (AlgorithmError, HyperparameterError, ResumeError...): bad input,
             raised before any simulation.
     """
-    plan = _plan(req)
+    plan = plan_run(req)
     spec, algo, src, init = plan.spec, plan.algo, plan.source, plan.init
     done = src.num_timesteps if src is not None else 0
     env_seed = plan.seed + done

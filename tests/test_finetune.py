@@ -25,7 +25,8 @@ from agents.finetune import (
     scaled_learning_rate,
 )
 from agents.sb3_factory import _SpacesOnlyEnv
-from agents.training import TrainRequest, _plan, train
+from agents.train_plan import plan_run
+from agents.training import TrainRequest, train
 from surftrack_env.tuners.schedule import GainSchedule
 from train.export import main as export_main
 from train.train import main
@@ -190,7 +191,7 @@ def test_ctrl_c_and_resume_of_a_finetuning_run(base_run: Path, parts: dict[str, 
 
 def test_a_held_out_profile_may_be_fine_tuned_on(base_run: Path) -> None:
     """Only planned (no simulation): the committed held-out set is allowed, and recorded."""
-    plan = _plan(TrainRequest(finetune=base_run, finetune_profile="heldout:4", n_envs=1))
+    plan = plan_run(TrainRequest(finetune=base_run, finetune_profile="heldout:4", n_envs=1))
     assert plan.finetune is not None
     assert plan.finetune["profile"]["reserved_set"] == "heldout"
     assert plan.finetune["eval_part_seeds"] == list(DEFAULT_EVAL_PART_SEEDS)

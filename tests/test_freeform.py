@@ -146,7 +146,8 @@ def test_heldout_wave_set():
     assert get_profile("heldout_wave:3").sha256 == profs[3].sha256
     assert {p.sha256 for p in profs} <= committed_checksums()
     # neither training nor model selection may use the set
-    from agents.sb3_factory import HyperparameterError, check_profile_use
+    from agents.sb3_envs import check_profile_use
+    from agents.sb3_factory import HyperparameterError
 
     for purpose in ("train", "eval"):
         with pytest.raises(HyperparameterError, match="heldout_wave"):
