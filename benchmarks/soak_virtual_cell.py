@@ -111,30 +111,12 @@ def burn() -> int:  # pragma: no cover - a load process
 def fixed_schedule(profile: Any, path: Path) -> Path:
     """A ``surftrack-gain-schedule/1`` JSON with the paper's gains at every x (fixed values)."""
     from surftrack_env.controller import ControllerGains
-    from surftrack_env.tuners.schedule import GainSchedule
-    from surftrack_env.tuning import TuningLimits
+    from surftrack_env.devices.reference import constant_schedule
 
     method, eps, fd = PAPER[profile.name]
     base = getattr(ControllerGains, method)()
-    x = np.linspace(profile.contact_start_mm, profile.contact_end_mm, 9)
-    sched = GainSchedule(
-        x_mm=x,
-        eps=np.full_like(x, eps),
-        kp=np.full_like(x, base.kp),
-        ki=np.full_like(x, base.ki),
-        kd=np.full_like(x, base.kd),
-        action_mode="eps_gains",
-        base_gains=base,
-        limits=TuningLimits(),
-        profile_name=profile.name,
-        profile_sha256=profile.sha256,
-        force_d_n=fd,
-        dx_mm=DX_MM,
-        dt_s=0.01,
-        source_model_sha256="0" * 64,
-        export_command="benchmarks/soak_virtual_cell.py fixed_schedule (paper gains at every x)",
-        contact_mm=(profile.contact_start_mm, profile.contact_end_mm),
-    )
+    command = "benchmarks/soak_virtual_cell.py fixed_schedule (paper gains at every x)"
+    sched = constant_schedule(profile, base, eps, fd, DX_MM, command)
     sched.save(path)
     return path
 

@@ -89,13 +89,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import FrozenInstanceError
+from typing import Any
 
 import numpy as np
 
+from .common.limits import FINITE, NON_NEGATIVE, POSITIVE, Interval
 from .controller_config import (
-    _FINITE,
-    _NON_NEGATIVE,
-    _POSITIVE,
     STATE_FEEDBACK_PRESETS,
     ControllerConfig,
     ControllerError,
@@ -238,6 +237,28 @@ def rotation_log(R: np.ndarray) -> tuple[np.ndarray, float]:
 # --------------------------------------------------------------------------------------------------
 # the controller
 # --------------------------------------------------------------------------------------------------
+
+
+class _SetPoint:
+    """A set-point of :class:`PriorVelocityController` the caller may change between cycles
+    (F_d, Δx): validated by its interval and mirrored into the kernel's parameter at `index`."""
+
+    def __init__(self, index: int, interval: Interval, doc: str) -> None:
+        self.index = index
+        self.interval = interval
+        self.__doc__ = doc
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+        self.attr = f"_{name}"
+
+    def __get__(self, obj: Any, objtype: type | None = None) -> Any:
+        return self if obj is None else getattr(obj, self.attr)
+
+    def __set__(self, obj: Any, value: float) -> None:
+        v = self.interval.check(self.name, value, ControllerError)
+        setattr(obj, self.attr, v)
+        obj._par[self.index] = v
 
 
 class PriorVelocityController:
@@ -385,25 +406,8 @@ class PriorVelocityController:
         par[_k.P_KI] = gains.ki
         par[_k.P_KD] = gains.kd
 
-    @property
-    def force_d_n(self) -> float:
-        """Desired normal force F_d [N], > 0."""
-        return self._force_d_n
-
-    @force_d_n.setter
-    def force_d_n(self, value: float) -> None:
-        self._force_d_n = _POSITIVE.check("force_d_n", value, ControllerError)
-        self._par[_k.P_FD] = self._force_d_n
-
-    @property
-    def dx_mm(self) -> float:
-        """Feed per cycle Δx [mm], ≥ 0 (eq. (14))."""
-        return self._dx_mm
-
-    @dx_mm.setter
-    def dx_mm(self, value: float) -> None:
-        self._dx_mm = _NON_NEGATIVE.check("dx_mm", value, ControllerError)
-        self._par[_k.P_DX] = self._dx_mm
+    force_d_n = _SetPoint(_k.P_FD, POSITIVE, "Desired normal force F_d [N], > 0.")
+    dx_mm = _SetPoint(_k.P_DX, NON_NEGATIVE, "Feed per cycle Δx [mm], ≥ 0 (eq. (14)).")
 
     # ---- state --------------------------------------------------------------------------------
 
@@ -494,7 +498,7 @@ class PriorVelocityController:
         if x_start_mm is None:
             x0 = (float(p[0]) - float(self._cfg.p_B_workpiece_m[0])) * 1000.0
         else:
-            x0 = _FINITE.check("x_start_mm", x_start_mm, ControllerError)
+            x0 = FINITE.check("x_start_mm", x_start_mm, ControllerError)
         q.flags.writeable = False
         self._theta = self._theta_cmd = q
         self._R_d = R_d

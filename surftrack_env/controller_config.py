@@ -16,7 +16,14 @@ from typing import ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from .common.limits import Choice, Interval, Limit, LimitedConfig
+from .common.limits import (
+    NON_NEGATIVE,
+    POSITIVE,
+    Choice,
+    Interval,
+    Limit,
+    LimitedConfig,
+)
 
 __all__ = [
     "STATE_FEEDBACK_PRESETS",
@@ -83,12 +90,6 @@ class ProfileLike(Protocol):
 # --------------------------------------------------------------------------------------------------
 # validation helpers
 # --------------------------------------------------------------------------------------------------
-
-
-#: the limits of one value checked outside a config (the controller's setters, reset's x_start)
-_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
-_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
-_FINITE = Interval(-math.inf, math.inf, lo_open=True, hi_open=True)
 
 
 def _state_feedback(value: object) -> str | tuple[float, float, float]:
@@ -173,9 +174,9 @@ class ControllerGains(LimitedConfig, error=ControllerError, prefix="ControllerGa
 
     LIMITS: ClassVar[dict[str, Limit]] = {
         "eps": Interval(0.0, 1.0),
-        "kp": _NON_NEGATIVE,
-        "ki": _NON_NEGATIVE,
-        "kd": _NON_NEGATIVE,
+        "kp": NON_NEGATIVE,
+        "ki": NON_NEGATIVE,
+        "kd": NON_NEGATIVE,
     }
 
     eps: float
@@ -238,10 +239,10 @@ class ControllerConfig(
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
-        "force_d_n": _POSITIVE,
-        "dx_mm": _NON_NEGATIVE,
-        "dt_s": _POSITIVE,
-        "ball_radius_mm": _POSITIVE,
+        "force_d_n": POSITIVE,
+        "dx_mm": NON_NEGATIVE,
+        "dt_s": POSITIVE,
+        "ball_radius_mm": POSITIVE,
         "contact_point": Choice(("ball_normal", "tool_centre")),
         "force_frame": Choice(("tool", "task")),
         "integral_form": Choice(("error_sum", "term_sum")),
@@ -249,8 +250,8 @@ class ControllerConfig(
         "integral_limit_mm_s": Interval(0.0, math.inf),
         "max_tool_speed_mm_s": Interval(0.0, math.inf, lo_open=True),
         "joint_speed_fraction": Interval(0.0, 1.0, lo_open=True),
-        "joint_limit_margin_rad": _NON_NEGATIVE,
-        "dphi_deadband_rad": _NON_NEGATIVE,
+        "joint_limit_margin_rad": NON_NEGATIVE,
+        "dphi_deadband_rad": NON_NEGATIVE,
         "max_tracking_error_rad": Interval(0.0, math.inf, lo_open=True),
         "damping": Interval(0.0, math.inf, hi_open=True, optional=True),
     }

@@ -33,12 +33,11 @@ starts is the first ``TRACK`` cycle; the one on which x_d reaches the contact en
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import ClassVar
+from typing import Any, ClassVar
 
-from .common.limits import Interval, Limit, LimitedConfig
+from .common.limits import FINITE, NON_NEGATIVE, OPEN_FRACTION, POSITIVE, Limit, LimitedConfig
 
 __all__ = [
     "EPISODE_DEFAULTS",
@@ -95,15 +94,12 @@ class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
-        "force_d_n": Interval(0.0, math.inf, lo_open=True, hi_open=True),
-        "contact_end_mm": Interval(-math.inf, math.inf, lo_open=True, hi_open=True),
-        "settle_s": Interval(0.0, math.inf, hi_open=True),
-        "settle_timeout_s": Interval(0.0, math.inf, hi_open=True),
-        "approach_timeout_s": Interval(0.0, math.inf, hi_open=True),
-        "retract_s": Interval(0.0, math.inf, hi_open=True),
-        "retract_speed_mm_s": Interval(0.0, math.inf, lo_open=True, hi_open=True),
-        "touchdown_fraction": Interval(0.0, 1.0, lo_open=True, hi_open=True),
-        "settle_band_fraction": Interval(0.0, 1.0, lo_open=True, hi_open=True),
+        "force_d_n": POSITIVE,
+        "contact_end_mm": FINITE,
+        **dict.fromkeys(("settle_s", "settle_timeout_s", "approach_timeout_s"), NON_NEGATIVE),
+        "retract_s": NON_NEGATIVE,
+        "retract_speed_mm_s": POSITIVE,
+        **dict.fromkeys(("touchdown_fraction", "settle_band_fraction"), OPEN_FRACTION),
     }
 
     force_d_n: float
@@ -115,6 +111,15 @@ class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
     retract_speed_mm_s: float = 10.0
     touchdown_fraction: float = 0.5
     settle_band_fraction: float = 0.05
+
+    @classmethod
+    def from_rules(cls, rules: Any, **given: Any) -> EpisodeConfig:
+        """The rules read from the attributes of `rules` that bear their names (a
+        ``CellConfig``, a ``DriveConfig``), `given` first (F_d, the contact end, a rule a
+        caller names otherwise); a rule neither has keeps its default."""
+        names = (f.name for f in dataclasses.fields(cls))
+        found = {n: getattr(rules, n) for n in names if n not in given and hasattr(rules, n)}
+        return cls(**found, **given)
 
 
 #: The episode rules' defaults, field name → value (settle_s, settle_timeout_s,

@@ -47,7 +47,13 @@ from typing import ClassVar
 import numpy as np
 from scipy.signal import butter, lfilter, lfilter_zi
 
-from .common.limits import Choice, Interval, Limit, LimitedConfig
+from .common.limits import (
+    NON_NEGATIVE,
+    POSITIVE,
+    Choice,
+    Limit,
+    LimitedConfig,
+)
 from .kernels import sensor as _ks
 
 _F64 = np.dtype(np.float64)
@@ -59,10 +65,6 @@ class SensorConfigError(ValueError):
     """A sensor parameter is out of its allowed range."""
 
 
-_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
-_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
-
-
 @dataclass(frozen=True)
 class SensorConfig(LimitedConfig, error=SensorConfigError):
     """Parameters of the force-sensor model (units in the names).
@@ -71,18 +73,18 @@ class SensorConfig(LimitedConfig, error=SensorConfigError):
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
-        "rate_hz": _POSITIVE,
+        "rate_hz": POSITIVE,
         "filter_order": Choice((1, 2, 3, 4)),
-        "noise_force_n": _NON_NEGATIVE,
-        "noise_force_z_n": _NON_NEGATIVE,
-        "noise_torque_nm": _NON_NEGATIVE,
-        "bias_force_n": _NON_NEGATIVE,
-        "bias_torque_nm": _NON_NEGATIVE,
-        "drift_force_n_per_sqrt_s": _NON_NEGATIVE,
-        "range_force_n": _POSITIVE,
-        "range_torque_nm": _POSITIVE,
-        "resolution_force_n": _NON_NEGATIVE,
-        "resolution_torque_nm": _NON_NEGATIVE,
+        "noise_force_n": NON_NEGATIVE,
+        "noise_force_z_n": NON_NEGATIVE,
+        "noise_torque_nm": NON_NEGATIVE,
+        "bias_force_n": NON_NEGATIVE,
+        "bias_torque_nm": NON_NEGATIVE,
+        "drift_force_n_per_sqrt_s": NON_NEGATIVE,
+        "range_force_n": POSITIVE,
+        "range_torque_nm": POSITIVE,
+        "resolution_force_n": NON_NEGATIVE,
+        "resolution_torque_nm": NON_NEGATIVE,
     }
 
     rate_hz: float = 100.0

@@ -15,7 +15,18 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Choice", "Interval", "Limit", "LimitedConfig", "check_limits", "positive_number"]
+__all__ = [
+    "FINITE",
+    "NON_NEGATIVE",
+    "OPEN_FRACTION",
+    "POSITIVE",
+    "Choice",
+    "Interval",
+    "Limit",
+    "LimitedConfig",
+    "check_limits",
+    "positive_number",
+]
 
 
 def positive_number(
@@ -32,7 +43,7 @@ def positive_number(
             "must be finite in …" for NaN or inf, "must be a real number in …" for a string or
             None).
     """
-    interval = _NON_NEGATIVE if allow_zero else _POSITIVE
+    interval = NON_NEGATIVE if allow_zero else POSITIVE
     return float(interval.check(name, value, error))
 
 
@@ -120,8 +131,14 @@ def _number_text(x: float) -> str:
     return str(int(x)) if x.is_integer() and abs(x) < 1e15 else repr(x)
 
 
-_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
-_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
+#: a finite number > 0
+POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
+#: a finite number ≥ 0
+NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
+#: any finite number
+FINITE = Interval(-math.inf, math.inf, lo_open=True, hi_open=True)
+#: a fraction strictly between 0 and 1
+OPEN_FRACTION = Interval(0.0, 1.0, lo_open=True, hi_open=True)
 
 #: :class:`Interval`, :class:`Choice`, or the pair ``(lo, hi)`` (both ends included).
 Limit = Interval | Choice | tuple[float, float]

@@ -6,6 +6,7 @@ cell: tests, ``benchmarks/driver_cycle.py``, ``benchmarks/e2e_virtual_cell.py``,
   in-process simulator and the normal-force statistics over the samples the evaluation counts,
   what a drive against the virtual cell should reproduce (``DriveResult.track``);
 - :func:`make_schedule`: a small ``eps_gains`` gain schedule over a profile;
+  :func:`constant_schedule`: fixed gains as a schedule;
 - :func:`write_dummy_policy`: a ``surftrack-onnx-policy/1`` policy (an SB3-shaped tanh MLP with a
   chosen constant action) for rehearsals and timing.
 
@@ -30,7 +31,14 @@ from ..profiles import Profile
 from ..tuners.schedule import GainSchedule
 from ..tuning import TuningLimits
 
-__all__ = ["make_schedule", "sim_log", "sim_track_stats", "track_stats", "write_dummy_policy"]
+__all__ = [
+    "constant_schedule",
+    "make_schedule",
+    "sim_log",
+    "sim_track_stats",
+    "track_stats",
+    "write_dummy_policy",
+]
 
 
 def sim_log(
@@ -55,6 +63,7 @@ def sim_log(
 def sim_track_stats(
     profile: Profile,
     gains: ControllerGains,
+    *,
     force_d_n: float = 15.0,
     dx_mm: float = 0.012,
     seed: int = 0,
@@ -80,12 +89,47 @@ def make_schedule(profile: Profile, force_d_n: float = 15.0, dx_mm: float = 0.01
     """An ``eps_gains`` schedule over the profile: ε 0.08 → 0.16, K_p 1.0 → 0.9 × base (F_d [N],
     Δx [mm per cycle] it claims to be made for)."""
     base = ControllerGains.paper_exp1()
-    x = np.linspace(profile.contact_start_mm, profile.contact_end_mm, 9)
+    x = _knots(profile)
     s = (x - x[0]) / (x[-1] - x[0])
+    eps, kp = 0.08 + 0.08 * s, base.kp * (1.0 - 0.1 * s)
+    command = "surftrack_env.devices.reference.make_schedule"
+    return _schedule(profile, x, eps, kp, base, force_d_n, dx_mm, command)
+
+
+def constant_schedule(
+    profile: Profile,
+    base: ControllerGains,
+    eps: float,
+    force_d_n: float = 15.0,
+    dx_mm: float = 0.012,
+    command: str = "surftrack_env.devices.reference.constant_schedule",
+) -> GainSchedule:
+    """An ``eps_gains`` schedule with ε = `eps` and `base`'s K_p, K_i, K_d at every x (F_d [N],
+    Δx [mm per cycle] it claims to be made for; `command` recorded as its export command)."""
+    x = _knots(profile)
+    kp = np.full_like(x, base.kp)
+    return _schedule(profile, x, np.full_like(x, eps), kp, base, force_d_n, dx_mm, command)
+
+
+def _knots(profile: Profile) -> np.ndarray:
+    """9 knots over the contact range [mm]."""
+    return np.linspace(profile.contact_start_mm, profile.contact_end_mm, 9)
+
+
+def _schedule(
+    profile: Profile,
+    x: np.ndarray,
+    eps: np.ndarray,
+    kp: np.ndarray,
+    base: ControllerGains,
+    force_d_n: float,
+    dx_mm: float,
+    command: str,
+) -> GainSchedule:
     return GainSchedule(
         x_mm=x,
-        eps=0.08 + 0.08 * s,
-        kp=base.kp * (1.0 - 0.1 * s),
+        eps=eps,
+        kp=kp,
         ki=np.full_like(x, base.ki),
         kd=np.full_like(x, base.kd),
         action_mode="eps_gains",
@@ -97,7 +141,7 @@ def make_schedule(profile: Profile, force_d_n: float = 15.0, dx_mm: float = 0.01
         dx_mm=dx_mm,
         dt_s=0.01,
         source_model_sha256="0" * 64,
-        export_command="surftrack_env.devices.reference.make_schedule",
+        export_command=command,
         contact_mm=(profile.contact_start_mm, profile.contact_end_mm),
     )
 

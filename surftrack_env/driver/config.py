@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..common.limits import Interval, Limit, LimitedConfig
+from ..common.limits import NON_NEGATIVE, OPEN_FRACTION, POSITIVE, Interval, Limit, LimitedConfig
 from ..episode import EPISODE_DEFAULTS, EpisodeConfig
 from ..profiles import Profile
 from .errors import DriverConfigError
@@ -37,10 +37,31 @@ DEFAULT_P_B_WORKPIECE_M = (0.46, 0.05, 0.30)
 R_B_TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 """The tool's orientation during a run in {B}: tool z down, tool x = base x (the cell's R_d)."""
 
-_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
-_NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
-_FRACTION = Interval(0.0, 1.0, lo_open=True, hi_open=True)
 _OPTIONAL_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True, optional=True)
+#: the fields that must be finite and > 0, and those that must be finite and ≥ 0
+_POSITIVE_FIELDS = [
+    "force_d_n",
+    "dx_mm",
+    "dt_s",
+    "ball_radius_mm",
+    "settle_timeout_s",
+    "approach_timeout_s",
+    "retract_speed_mm_s",
+    "max_bias_residual_n",
+    "connect_timeout_s",
+    "start_tolerance_x_mm",
+    "max_start_gap_mm",
+    "tool_vertical_tol_rad",
+]
+_NON_NEGATIVE_FIELDS = [
+    "settle_s",
+    "retract_s",
+    "filter_settle_s",
+    "bias_check_s",
+    "sensor_grace_s",
+    "state_grace_s",
+    "spin_s",
+]
 
 
 @dataclass(frozen=True)
@@ -82,39 +103,12 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
-        **{
-            name: _POSITIVE
-            for name in (
-                "force_d_n",
-                "dx_mm",
-                "dt_s",
-                "ball_radius_mm",
-                "settle_timeout_s",
-                "approach_timeout_s",
-                "retract_speed_mm_s",
-                "max_bias_residual_n",
-                "connect_timeout_s",
-                "start_tolerance_x_mm",
-                "max_start_gap_mm",
-                "tool_vertical_tol_rad",
-            )
-        },
-        **{
-            name: _NON_NEGATIVE
-            for name in (
-                "settle_s",
-                "retract_s",
-                "filter_settle_s",
-                "bias_check_s",
-                "sensor_grace_s",
-                "state_grace_s",
-                "spin_s",
-            )
-        },
+        **dict.fromkeys(_POSITIVE_FIELDS, POSITIVE),
+        **dict.fromkeys(_NON_NEGATIVE_FIELDS, NON_NEGATIVE),
         "reply_timeout_s": _OPTIONAL_POSITIVE,
         "max_duration_s": _OPTIONAL_POSITIVE,
-        "settle_band": _FRACTION,
-        "contact_fraction": _FRACTION,
+        "settle_band": OPEN_FRACTION,
+        "contact_fraction": OPEN_FRACTION,
         "velocity_fraction": Interval(0.0, 1.0, lo_open=True),
     }
 
@@ -188,16 +182,12 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         """The sequencer's rules for a run on ``profile``. In a dry run the approach timeout is
         the run's limit (:meth:`run_limit_s`): the run ends first, so the approach never times
         out (the arm does not move)."""
-        return EpisodeConfig(
-            force_d_n=self.force_d_n,
+        return EpisodeConfig.from_rules(
+            self,
             contact_end_mm=profile.contact_end_mm,
-            settle_s=self.settle_s,
-            settle_timeout_s=self.settle_timeout_s,
             approach_timeout_s=self.run_limit_s(profile)
             if self.dry_run
             else self.approach_timeout_s,
-            retract_s=self.retract_s,
-            retract_speed_mm_s=self.retract_speed_mm_s,
             touchdown_fraction=self.contact_fraction,
             settle_band_fraction=self.settle_band,
         )

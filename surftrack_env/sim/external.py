@@ -82,6 +82,7 @@ class ExternallyDrivenCell(Plant):
         self,
         profile: Profile,
         config: CellConfig | None = None,
+        *,
         gui: bool = False,
         kinematics: TX90Kinematics | None = None,
         controller: dict[str, Any] | None = None,

@@ -315,15 +315,7 @@ class CellConfig(LimitedConfig, error=SimConfigError):
     def episode_config(self, force_d_n: float, contact_end_mm: float) -> EpisodeConfig:
         """The episode's rules on this cell at F_d `force_d_n` [N], tracking to x_d =
         `contact_end_mm` [mm in {P}]."""
-        return EpisodeConfig(
-            force_d_n=force_d_n,
-            contact_end_mm=contact_end_mm,
-            settle_s=self.settle_s,
-            settle_timeout_s=self.settle_timeout_s,
-            approach_timeout_s=self.approach_timeout_s,
-            retract_s=self.retract_s,
-            retract_speed_mm_s=self.retract_speed_mm_s,
-        )
+        return EpisodeConfig.from_rules(self, force_d_n=force_d_n, contact_end_mm=contact_end_mm)
 
     @property
     def substeps(self) -> int:
