@@ -109,7 +109,7 @@ def _kind_of(doc: Any, path: Path) -> str | None:
     if isinstance(doc.get("meta"), Mapping) and isinstance(doc.get("rows"), list):
         return "evaluation"
     if isinstance(doc.get("plants"), Mapping) or "env_cycles_per_s" in doc:
-        return "bench"  # surftrack_env.bench --json records no kind
+        return "bench"  # a bench --json written before it recorded its kind
     return None
 
 

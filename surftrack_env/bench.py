@@ -29,13 +29,16 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import shlex
 import sys
 import time
 from collections import defaultdict
+from datetime import datetime, timezone
 from typing import Any
 
 import numpy as np
 
+from .common.files import atomic_write_text
 from .controller import ControllerGains
 from .env import SurfTrackEnv
 from .sim.cell import PLANTS
@@ -311,10 +314,21 @@ def main(argv: list[str] | None = None) -> int:
             for label, us in m["breakdown_us"].items():
                 print(f"    {label:48s} {us:7.1f} µs/cycle")
     if args.json:
-        from .util import atomic_write_text
-
-        atomic_write_text(args.json, json.dumps(r, indent=2))
+        atomic_write_text(args.json, json.dumps(json_document(r, argv), indent=2))
     return 0
+
+
+def json_document(figures: dict[str, Any], argv: list[str] | None = None) -> dict[str, Any]:
+    """The ``--json`` document: the figures of :func:`run_benchmark` with their provenance —
+    ``kind`` ("bench"), ``command`` (this run's command line, as ``benchmarks/results.py`` shows
+    it) and ``created`` (the UTC time of the run, ISO 8601)."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    return {
+        "kind": "bench",
+        "command": shlex.join(["python", "-m", "surftrack_env.bench", *args]),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        **figures,
+    }
 
 
 if __name__ == "__main__":

@@ -64,3 +64,20 @@ def test_a_folder_without_a_measurement_is_an_error(results, tmp_path) -> None:
         results.load_runs([tmp_path])
     with pytest.raises(results.ResultsError, match="'kind'"):
         results.load_runs([tmp_path / "x.json"])
+
+
+def test_the_bench_json_records_its_command_and_date(results, tmp_path) -> None:
+    from surftrack_env.bench import json_document
+
+    doc = json_document({"profile": "exp2", "plants": {"servo": {"env_cycles_per_s": 9876.5}}},
+                        ["--profile", "exp2", "--json", "b.json"])  # fmt: skip
+    assert doc["kind"] == "bench"
+    assert doc["command"] == "python -m surftrack_env.bench --profile exp2 --json b.json"
+    assert doc["created"][:4].isdigit() and "T" in doc["created"]  # ISO 8601, UTC
+    path = tmp_path / "b.json"
+    path.write_text(json.dumps(doc))
+    (run,) = results.load_runs([path])
+    assert run.command_recorded and run.created_recorded
+    page = results.render([run], [str(path)])
+    assert doc["command"] in page and f"measured: {doc['created']}" in page
+    assert "9876" in page and "| command |" not in page  # provenance is not a figure
