@@ -49,8 +49,10 @@ from typing import Any, TypedDict
 
 import numpy as np
 
+from surftrack_env.common.config_text import add_key_value_option
+from surftrack_env.common.files import atomic_path, atomic_write_text
+from surftrack_env.common.jsonio import to_jsonable
 from surftrack_env.profiles import Profile
-from surftrack_env.util import add_key_value_option, atomic_path, atomic_write_text, to_jsonable
 
 from .plant_option import add_plant_argument
 from .pools import Executor, ExecutorError, ExecutorSpec, add_executor_arguments, open_executor

@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from surftrack_env.common.files import atomic_path
+from surftrack_env.common.jsonio import to_jsonable
 from surftrack_env.profiles import (
     HELDOUT_SEEDS,
     HELDOUT_WAVE_SEEDS,
@@ -51,7 +53,6 @@ from surftrack_env.profiles import (
     get_profile,
     load_profile_set,
 )
-from surftrack_env.util import atomic_path, to_jsonable
 
 from .baselines import GainPoint, best_point
 from .controllers import ControllerSpec, build_tuner

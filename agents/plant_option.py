@@ -13,8 +13,8 @@ import argparse
 from collections.abc import Mapping
 from typing import Any
 
+from surftrack_env.common.config_text import ConfigValueError
 from surftrack_env.sim.cell import PLANTS
-from surftrack_env.util import ConfigValueError
 
 __all__ = ["PLANTS", "add_plant_argument", "with_plant"]
 

@@ -31,7 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from surftrack_env.util import atomic_write_text, to_jsonable
+from surftrack_env.common.files import atomic_write_text
+from surftrack_env.common.jsonio import to_jsonable
 
 from .evaluation import EvalConfig, EvalResult
 from .metrics import aggregate, pct_change

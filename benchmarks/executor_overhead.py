@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(doc, indent=2)
     print(text)
     if args.out is not None:
-        from surftrack_env.util import atomic_write_text
+        from surftrack_env.common.files import atomic_write_text
 
         atomic_write_text(args.out, text + "\n")
     return 0

@@ -48,7 +48,7 @@ from agents.pools import (  # noqa: E402
     open_executor,
     spec_from_args,
 )
-from surftrack_env.util import atomic_write_text  # noqa: E402
+from surftrack_env.common.files import atomic_write_text  # noqa: E402
 
 log = logging.getLogger("identify")
 

@@ -40,11 +40,11 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from surftrack_env.common.files import atomic_write_text  # noqa: E402
 from surftrack_env.controller import ControllerGains  # noqa: E402
 from surftrack_env.experiments import experiment  # noqa: E402
 from surftrack_env.profiles import get_profile  # noqa: E402
 from surftrack_env.sim.cell import CellConfig, PolishingCell  # noqa: E402
-from surftrack_env.util import atomic_write_text  # noqa: E402
 
 log = logging.getLogger("plant_agreement")
 

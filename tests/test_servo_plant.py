@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from agents.plant_option import with_plant
+from surftrack_env.common.config_text import ConfigValueError
 from surftrack_env.controller import ControllerGains
 from surftrack_env.env import EnvError, SurfTrackEnv
 from surftrack_env.kernels.servo import servo_period
@@ -16,7 +17,6 @@ from surftrack_env.sim.external import ExternallyDrivenCell
 from surftrack_env.sim.robot import RobotConfig
 from surftrack_env.sim.servo import ServoRobot
 from surftrack_env.sim.world import SimConfigError
-from surftrack_env.util import ConfigValueError
 
 
 def _curved():

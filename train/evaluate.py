@@ -39,7 +39,7 @@ DEFAULT_EPS = "0,0.12,0.15,0.5"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    from surftrack_env.util import add_key_value_option
+    from surftrack_env.common.config_text import add_key_value_option
 
     p = argparse.ArgumentParser(
         prog="surftrack-evaluate",
@@ -129,7 +129,7 @@ def build_config(args: argparse.Namespace):
     from agents.baselines import GainPoint, grid_points, parse_values
     from agents.controllers import ControllerSpec, parse_controller, preflight
     from agents.evaluation import EvalConfig, numbered, resolve_profiles, validate_env_kwargs
-    from surftrack_env.util import parse_key_values
+    from surftrack_env.common.config_text import parse_key_values
 
     if args.seeds < 1 or args.val_seeds < 1:
         raise ValueError("--seeds and --val-seeds must be ≥ 1")
@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     failed, 2 bad input, 130 interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    from surftrack_env.util import configure_logging
+    from surftrack_env.common.logs import configure_logging
 
     configure_logging(logging.DEBUG if args.verbose else logging.INFO, timestamps=False)
     if args.list:

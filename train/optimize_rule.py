@@ -31,10 +31,14 @@ from agents.baselines import GridError, parse_values
 from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
 from agents.plant_option import with_plant
 from agents.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
+from surftrack_env.common.config_text import (
+    ConfigValueError,
+    add_key_value_option,
+    parse_key_values,
+)
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import TRAINING_FAMILIES, GeneratorConfig, ProfileError
 from surftrack_env.tuners.rule import FEATURES, OUTPUTS, RuleError
-from surftrack_env.util import ConfigValueError, add_key_value_option, parse_key_values
 
 
 def build_parser() -> argparse.ArgumentParser:

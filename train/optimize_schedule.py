@@ -29,8 +29,8 @@ from agents.baselines import GridError, parse_values
 from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
 from agents.plant_option import with_plant
 from agents.schedule_opt import GAINS, ScheduleOptConfig, ScheduleOptError, optimize_schedule
+from surftrack_env.common.config_text import ConfigValueError, parse_key_values
 from surftrack_env.env import EnvError
-from surftrack_env.util import ConfigValueError, parse_key_values
 
 log = logging.getLogger("surftrack.optimize_schedule")
 

@@ -26,7 +26,8 @@ from typing import Any, TypeVar
 
 from agents.finetune import FINETUNE_TIMESTEPS
 from agents.sb3_factory import ALGOS, TrainConfigError
-from surftrack_env.util import ConfigValueError, configure_logging, parse_key_values
+from surftrack_env.common.config_text import ConfigValueError, parse_key_values
+from surftrack_env.common.logs import configure_logging
 
 log = logging.getLogger("train")
 

@@ -6,10 +6,10 @@
   :func:`~.jsonio.json_field`;
 - :mod:`.config_text`: YAML and ``key:value`` items (:func:`~.config_text.parse_key_values`,
   :class:`~.config_text.ConfigValueError`);
-- :mod:`.limits`: checks of configured numbers (:func:`~.limits.positive_number`,
-  :class:`~.limits.Interval`, :class:`~.limits.LimitedConfig`);
+- :mod:`.limits`: the one validation of a configuration (:class:`~.limits.LimitedConfig` with
+  :class:`~.limits.Interval` and :class:`~.limits.Choice` limits; :func:`~.limits.positive_number`);
 - :mod:`.logs`: :func:`~.logs.configure_logging`.
 
 Import from the module that does the job (``from surftrack_env.common.files import
-atomic_write_text``); ``surftrack_env.util`` re-exports all of them for older imports.
+atomic_write_text``).
 """

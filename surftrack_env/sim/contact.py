@@ -27,7 +27,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..util import Interval, Limit, LimitedConfig
+from ..common.limits import Interval, Limit, LimitedConfig
 
 
 class ContactConfigError(ValueError):

@@ -28,7 +28,7 @@ import pybullet as p
 
 from assets import asset_path
 
-from ..util import Interval, Limit, LimitedConfig
+from ..common.limits import Interval, Limit, LimitedConfig
 from .world import SimConfigError, World, quiet_c_stdout
 
 URDF_NAME = "tx90_polish.urdf"

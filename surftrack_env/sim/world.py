@@ -18,7 +18,7 @@ import numpy as np
 import pybullet as p
 from pybullet_utils import bullet_client
 
-from ..util import Limit, LimitedConfig
+from ..common.limits import Limit, LimitedConfig
 
 log = logging.getLogger(__name__)
 
