@@ -5,7 +5,7 @@ deterministic policy is rolled out once in the simulator on it — ``gym.make("S
 **training env_kwargs, profile=target, randomize=False)`` (plus the caller's overrides, e.g. the
 cell's F_d and Δx) — the gains it applied are read from ``env.unwrapped.episode_log()`` (x_d_mm,
 eps, kp, ki, kd of the track cycles run under the policy's gains,
-:func:`agents.rows.tuned_track_mask`), reduced to a table on a regular x grid, optionally smoothed,
+:func:`agents.evaluation.rows.tuned_track_mask`), reduced to a table on a regular x grid, optionally smoothed,
 bounded to the declared limits and written with :meth:`GainSchedule.save`. A roll-out that ends in
 a safety termination is refused: its schedule would stop mid-part.
 
@@ -21,7 +21,7 @@ plus the JSON sidecar of :mod:`surftrack_env.tuners.onnx_policy` (normalisation,
 env kwargs, checksums). After writing, the graph is run with onnxruntime on random observations
 and compared with the torch actor (:class:`ExportError` above 1e-5).
 
-The model is loaded with :func:`agents.sb3_tuner.load_sb3_tuner` (run folder or ``.zip``,
+The model is loaded with :func:`agents.training.sb3_tuner.load_sb3_tuner` (run folder or ``.zip``,
 VecNormalize statistics and config.yml found as evaluation finds them).
 """
 
@@ -54,11 +54,17 @@ from surftrack_env.tuners.onnx_policy import (
 )
 from surftrack_env.tuners.schedule import GainSchedule
 
-from .controllers import env_spaces
-from .rollout import run_episode
-from .rows import tuned_track_mask
-from .sb3_tuner import REQUIRED_ENV_KEYS, ModelLoadError, SB3Tuner, _read_config, load_sb3_tuner
+from .evaluation.controllers import env_spaces
+from .evaluation.rollout import run_episode
+from .evaluation.rows import tuned_track_mask
 from .schedule_build import SMOOTHING_METHODS, schedule_from_samples
+from .training.sb3_tuner import (
+    REQUIRED_ENV_KEYS,
+    ModelLoadError,
+    SB3Tuner,
+    _read_config,
+    load_sb3_tuner,
+)
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +122,7 @@ def load_model(
     """Load a run folder or model ``.zip`` for export (checks spaces against SurfTrack-v0).
 
     Args:
-        path: run folder or ``.zip`` (see :mod:`agents.sb3_tuner`).
+        path: run folder or ``.zip`` (see :mod:`agents.training.sb3_tuner`).
         prefer_best: in a run folder, export ``best_model.zip``.
         vecnormalize: an explicit VecNormalize pickle (overrides the one found beside the model).
         env_kwargs: env kwargs for a model without config.yml; merged over config.yml's otherwise.

@@ -10,7 +10,7 @@ fitted to all fifteen at once:
     J = mean over the 5 runs of ln²(var_sim / var_paper)
         + mean over the 10 edges of ((edge_sim − edge_paper) / band_paper)²
 
-with the simulated statistics the seed means (the paper's trim windows, ``agents.metrics``), and
+with the simulated statistics the seed means (the paper's trim windows, ``agents.evaluation.metrics``), and
 band_paper = max − min of that run in the paper. A ratio is capped at 10³ (a diverged run).
 
 :data:`SEARCH_SPACE` is the one table of the unknowns with their ranges and sources
@@ -152,7 +152,7 @@ def run_setting(
     from surftrack_env.controller import ControllerGains
     from surftrack_env.env import SurfTrackEnv
 
-    from .metrics import track_mask
+    from .evaluation.metrics import track_mask
 
     env = SurfTrackEnv(
         profile=experiment,

@@ -1,6 +1,6 @@
 """The one executor of every parallel job: in this process, a local spawn pool, or a Ray cluster.
 
-The evaluation (:mod:`agents.evaluation`), the CMA-ES searches (:mod:`agents.cma_search`) and the
+The evaluation (:mod:`agents.evaluation.pipeline`), the CMA-ES searches (:mod:`agents.searches.cma_search`) and the
 seeds of ``benchmarks/tuner_report.sh`` (:func:`run_commands`) hand their tasks — one episode, or
 one candidate's episodes — to an :class:`Executor` built from an :class:`ExecutorSpec`:
 
@@ -12,7 +12,7 @@ one candidate's episodes — to an :class:`Executor` built from an :class:`Execu
   re-run by Ray (``max_retries``); an exception raised by the task itself is not retried.
 
 Results never depend on where a task ran: every task carries its own seed (an episode's seed is
-part of its key), and the per-worker caches (:mod:`agents.evaluation`'s env, :mod:`agents.cma_search`'s
+part of its key), and the per-worker caches (:mod:`agents.evaluation.pipeline`'s env, :mod:`agents.searches.cma_search`'s
 envs) are module-level state of the worker process, which Ray keeps between the tasks it runs there
 — no PyBullet client travels between processes, only the task and its result.
 

@@ -41,7 +41,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     """
     import numpy as np
 
-    from agents.metrics import track_mask
+    from agents.evaluation.metrics import track_mask
     from surftrack_env.experiments import EXPERIMENTS
     from surftrack_env.profiles import get_profile
     from surftrack_env.sim.cell import CellConfig, PolishingCell

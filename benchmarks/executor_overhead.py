@@ -1,6 +1,6 @@
 """The executor's scaling and Ray's overhead per episode against the local process pool.
 
-Runs the same evaluation episodes (:func:`agents.evaluation.run_job`, a fixed ε on a short flat
+Runs the same evaluation episodes (:func:`agents.evaluation.pipeline.run_job`, a fixed ε on a short flat
 profile at 4× the paper's feed, one seed per episode) through :mod:`agents.pools`' executor:
 
 - the spawn pool with 1 and with 2 workers, and a local Ray cluster with 1 and 2 CPUs;
@@ -29,9 +29,9 @@ log = logging.getLogger("surftrack.executor_overhead")
 
 
 def _jobs(n: int, first_seed: int, dx_mm: float, length_mm: float) -> list[Any]:
-    from agents.baselines import GainPoint
-    from agents.controllers import ControllerSpec
-    from agents.evaluation import Job
+    from agents.evaluation.baselines import GainPoint
+    from agents.evaluation.controllers import ControllerSpec
+    from agents.evaluation.pipeline import Job
     from surftrack_env.profiles import SegmentBuilder
 
     prof = (
@@ -50,7 +50,7 @@ def _jobs(n: int, first_seed: int, dx_mm: float, length_mm: float) -> list[Any]:
 
 def _timed(backend: str, workers: int, args: argparse.Namespace, seed0: int) -> dict[str, Any]:
     """Seconds per episode of one backend and worker count (after its warm-up round)."""
-    from agents.evaluation import run_job
+    from agents.evaluation.pipeline import run_job
     from agents.pools import ExecutorSpec, open_executor
 
     # one worker is one worker process, not this process: like for like

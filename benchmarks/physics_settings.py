@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.metrics import episode_metrics
+from agents.evaluation.metrics import episode_metrics
 from surftrack_env.common.files import atomic_write_text
 from surftrack_env.controller import ControllerGains
 from surftrack_env.env import SurfTrackEnv

@@ -6,7 +6,7 @@ by hand.
 Each RUN is a folder or a JSON file that one of the project's commands wrote:
 
 - an evaluation folder (``train/evaluate.py --out RUN``, ``train/main_job.py``'s ``eval/``):
-  ``results.json`` (:mod:`agents.report`: ``meta`` with the command, date, git, platform; one row
+  ``results.json`` (:mod:`agents.evaluation.report`: ``meta`` with the command, date, git, platform; one row
   per profile × controller × seed) → the tuners against the baselines, per profile;
 - the speed benchmark (``python -m surftrack_env.bench --json FILE``) → cycles per second per
   plant, real-time factor, the engine alone, peak memory;

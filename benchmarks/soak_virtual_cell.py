@@ -152,7 +152,7 @@ def reference(profile: Any, gains: str, schedule: Path | None, seeds: int) -> di
         import gymnasium as gym
 
         import surftrack_env  # noqa: F401 - registers SurfTrack-v0
-        from agents.rollout import make_env_kwargs, run_episode
+        from agents.evaluation.rollout import make_env_kwargs, run_episode
         from surftrack_env.tuners.schedule import ScheduleTuner
 
         tuner = ScheduleTuner.load(schedule, profile=profile)

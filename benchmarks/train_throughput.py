@@ -24,8 +24,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.sb3_envs import make_train_env
-from agents.sb3_factory import build_model, load_hyperparams, resolve_spec
+from agents.training.sb3_envs import make_train_env
+from agents.training.sb3_factory import build_model, load_hyperparams, resolve_spec
 
 
 def measure(n_envs: int, rollouts: int, plant: str, seed: int = 0) -> dict[str, Any]:

@@ -63,13 +63,13 @@ FAST_ENV: dict[str, Any] = {"dx_mm": 0.048}
 
 
 def episode_var(tuner: Any, profile: Profile, seed: int, env_kwargs: dict | None = None) -> float:
-    """Track-phase variance of F_n [N²] of one episode of `tuner` (agents/metrics.py), run as
+    """Track-phase variance of F_n [N²] of one episode of `tuner` (agents/evaluation/metrics.py), run as
     evaluate.py runs it."""
     import gymnasium as gym
 
     import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
-    from agents.metrics import episode_metrics
-    from agents.rollout import make_env_kwargs, run_episode
+    from agents.evaluation.metrics import episode_metrics
+    from agents.evaluation.rollout import make_env_kwargs, run_episode
 
     kw = FAST_ENV if env_kwargs is None else env_kwargs
     env = gym.make("SurfTrack-v0", **make_env_kwargs(kw, tuner, profile))
@@ -112,7 +112,7 @@ def open_study_together(url: str, name: str = "race") -> int:
     (or load) the study at the same instant as the other workers; returns the studies seen."""
     import optuna
 
-    from agents.hpo import make_storage
+    from agents.training.hpo import make_storage
 
     _BARRIER.wait(timeout=120)
     storage = make_storage(url)

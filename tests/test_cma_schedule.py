@@ -1,5 +1,5 @@
-"""CMA-ES over a per-profile knot schedule (train/optimize_schedule.py, agents/schedule_opt.py)
-and the shared loop (agents/cma_search.py), with tiny budgets on a 22 mm flat profile.
+"""CMA-ES over a per-profile knot schedule (train/optimize_schedule.py, agents/searches/schedule_opt.py)
+and the shared loop (agents/searches/cma_search.py), with tiny budgets on a 22 mm flat profile.
 
 Episodes run at Δx = 0.048 mm per cycle (4× the paper's feed, ``FAST_ENV``) so that a whole
 search takes seconds; the numbers are not results.
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import FAST_ENV, episode_var, result_rows, short_flat_profile
 
-from agents.cma_search import (
+from agents.searches.cma_search import (
     CmaError,
     CmaSettings,
     EpisodeScore,
@@ -23,7 +23,7 @@ from agents.cma_search import (
     run_cma,
     score_episode,
 )
-from agents.schedule_opt import (
+from agents.searches.schedule_opt import (
     CellInfo,
     KnotSpace,
     ScheduleOptConfig,

@@ -30,8 +30,8 @@ from _driver_fixtures import (
     write_dummy_policy,
 )
 
-from agents.metrics import track_mask
-from agents.rows import tuned_track_mask
+from agents.evaluation.metrics import track_mask
+from agents.evaluation.rows import tuned_track_mask
 from surftrack_env.controller import ControllerGains
 from surftrack_env.devices import RobotFaults, SensorFaults
 from surftrack_env.driver.errors import DriverConfigError, SafetyStop
@@ -319,7 +319,7 @@ def test_e2e_fixed_gains_tracks_like_the_simulator(profile, tmp_path):
     rows = check_log(log_path, res)
     assert {r["phase"] for r in rows} == {"approach", "track", "retract", "done"}
     # one labelling convention: the drive log and the simulated cell's log of the same run label
-    # the transition cycles alike, and agents.metrics counts in the drive log what the driver did
+    # the transition cycles alike, and agents.evaluation.metrics counts in the drive log what the driver did
     drive = drive_log_columns(rows)
     check_transition_labels(drive["phase"], drive["x_d_mm"], profile)
     check_transition_labels(sim["phase"], sim["x_d_mm"], profile)

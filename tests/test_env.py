@@ -166,8 +166,8 @@ def test_touchdown_uses_conservative_gains_then_the_initial_action(short_profile
 def test_the_first_track_cycle_ran_as_the_approach_did(short_profile):
     """The labelling convention (the phase after the cycle's update): the cycle on which the feed
     starts is the first TRACK one, with the approach's gains and Δx = 0; a gain schedule
-    tabulates only the cycles after it (agents.rows.tuned_track_mask)."""
-    from agents.rows import tuned_track_mask
+    tabulates only the cycles after it (agents.evaluation.rows.tuned_track_mask)."""
+    from agents.evaluation.rows import tuned_track_mask
 
     env = SurfTrackEnv(profile=short_profile, initial_eps=0.12, approach_kp_scale=0.5)
     env.reset(seed=0)

@@ -19,12 +19,12 @@ import yaml
 from conftest import result_rows
 from gymnasium import spaces
 
-from agents import controllers as ctl
-from agents.baselines import best_point, parse_values
-from agents.controllers import ControllerSpecError, parse_controller
-from agents.metrics import episode_metrics, mean_ci95, pct_change, track_mask
-from agents.rows import ROW_KEYS, ResultRow
-from agents.sb3_tuner import ModelLoadError, load_sb3_tuner
+from agents.evaluation import controllers as ctl
+from agents.evaluation.baselines import best_point, parse_values
+from agents.evaluation.controllers import ControllerSpecError, parse_controller
+from agents.evaluation.metrics import episode_metrics, mean_ci95, pct_change, track_mask
+from agents.evaluation.rows import ROW_KEYS, ResultRow
+from agents.training.sb3_tuner import ModelLoadError, load_sb3_tuner
 from surftrack_env.profiles import Profile, SegmentBuilder
 from surftrack_env.tuners.fixed import FixedGainsTuner, GainPoint, GridError
 from train import evaluate
@@ -392,7 +392,7 @@ def test_baseline_cli_run_writes_everything(tmp_path, tiny_csv) -> None:
 
 
 def test_interrupted_run_leaves_no_report(tmp_path, tiny_csv, monkeypatch, capsys) -> None:
-    import agents.evaluation as ev
+    import agents.evaluation.pipeline as ev
 
     real = ev.run_job
     calls = {"n": 0}
@@ -513,7 +513,7 @@ def test_schedule_runs_only_on_its_profile(tmp_path, tiny_csv, capsys) -> None:
 
 
 def test_model_file_companions(tmp_path) -> None:
-    from agents.sb3_tuner import resolve_model_files
+    from agents.training.sb3_tuner import resolve_model_files
 
     run = tmp_path / "ppo_3"
     ck = run / "checkpoints"
@@ -542,7 +542,7 @@ def test_model_file_companions(tmp_path) -> None:
 def test_a_renamed_duplicate_profile_keeps_everything_but_its_name(tmp_path: Path) -> None:
     import dataclasses
 
-    from agents.evaluation import resolve_profiles
+    from agents.evaluation.pipeline import resolve_profiles
     from surftrack_env.profiles import get_profile
 
     p = get_profile("exp1")
@@ -556,7 +556,7 @@ def test_a_renamed_duplicate_profile_keeps_everything_but_its_name(tmp_path: Pat
 
 
 def test_duplicate_names_are_numbered() -> None:
-    from agents.evaluation import numbered
+    from agents.evaluation.pipeline import numbered
 
     assert numbered(["a", "b", "a", "a"], "#") == ["a", "b", "a#2", "a#3"]
     assert numbered(["eps=0", "eps=0"], " #") == ["eps=0", "eps=0 #2"]

@@ -18,9 +18,9 @@ import pytest
 import yaml
 
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
+from agents.evaluation.rollout import make_env_kwargs, run_episode
+from agents.evaluation.rows import TRACK_PHASE
 from agents.export import export_onnx, load_model
-from agents.rollout import make_env_kwargs, run_episode
-from agents.rows import TRACK_PHASE
 from agents.schedule_build import reduce_to_grid, schedule_from_samples, smooth
 from surftrack_env.controller import ControllerGains
 from surftrack_env.observation import OBS_DIM, OBS_VERSION

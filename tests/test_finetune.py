@@ -1,4 +1,4 @@
-"""train/train.py --finetune (agents/finetune.py): a trained run specialised to one part.
+"""train/train.py --finetune (agents/training/finetune.py): a trained run specialised to one part.
 
 Tiny budgets on short flat profiles (≈ 60 decisions per episode) in a tmp folder: a 64-step base
 run, a 64-step fine-tuning on a longer flat part, its export, Ctrl-C and resume, and the input
@@ -18,15 +18,15 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from agents.finetune import (
+from agents.training.finetune import (
     DEFAULT_EVAL_PART_SEEDS,
     FinetuneError,
     find_finetune_source,
     scaled_learning_rate,
 )
-from agents.sb3_factory import _SpacesOnlyEnv
-from agents.train_plan import plan_run
-from agents.training import TrainRequest, train
+from agents.training.plan import plan_run
+from agents.training.run import TrainRequest, train
+from agents.training.sb3_factory import _SpacesOnlyEnv
 from surftrack_env.tuners.schedule import GainSchedule
 from train.export import main as export_main
 from train.train import main

@@ -146,13 +146,13 @@ def test_heldout_wave_set():
     assert get_profile("heldout_wave:3").sha256 == profs[3].sha256
     assert {p.sha256 for p in profs} <= committed_checksums()
     # neither training nor model selection may use the set
-    from agents.sb3_envs import check_profile_use
-    from agents.sb3_factory import HyperparameterError
+    from agents.training.sb3_envs import check_profile_use
+    from agents.training.sb3_factory import HyperparameterError
 
     for purpose in ("train", "eval"):
         with pytest.raises(HyperparameterError, match="heldout_wave"):
             check_profile_use("heldout_wave:0", purpose)
     check_profile_use("generator:all", "train")
-    from agents.evaluation import resolve_profiles
+    from agents.evaluation.pipeline import resolve_profiles
 
     assert [p.name for p in resolve_profiles(["heldout_wave"])] == [p.name for p in profs]

@@ -1,5 +1,5 @@
 """The curvature rule: its file and formula (surftrack_env/tuners/rule.py), its optimisation over training
-profiles (train/optimize_rule.py, agents/rule_opt.py) with a tiny budget on short generated
+profiles (train/optimize_rule.py, agents/searches/rule_opt.py) with a tiny budget on short generated
 parts, and the rule as a controller in evaluate.py and in the real driver (virtual cell).
 
 Episodes run at Δx = 0.048 mm per cycle (``FAST_ENV``) on 40–45 mm parts; the numbers are not
@@ -18,10 +18,10 @@ import pytest
 from conftest import FAST_ENV, episode_var, result_rows, short_flat_profile
 
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
-from agents.cma_search import CmaSettings
-from agents.controllers import ModelLoadError, parse_controller, preflight
-from agents.rollout import make_env_kwargs
-from agents.rule_opt import RuleOptConfig, RuleSpace, optimize_rule, training_profiles
+from agents.evaluation.controllers import ModelLoadError, parse_controller, preflight
+from agents.evaluation.rollout import make_env_kwargs
+from agents.searches.cma_search import CmaSettings
+from agents.searches.rule_opt import RuleOptConfig, RuleSpace, optimize_rule, training_profiles
 from surftrack_env.controller import ControllerGains
 from surftrack_env.observation import OBS_DIM
 from surftrack_env.profiles import GeneratorConfig, committed_checksums

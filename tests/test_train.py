@@ -17,15 +17,15 @@ from _train_fixtures import InterruptAt
 from conftest import REPO, short_flat_profile, tensorboard_scalar_count, wait_for
 from stable_baselines3 import PPO
 
-from agents import sb3_factory as fac
-from agents.sb3_factory import HyperparameterError, parse_literal, resolve_spec
-from agents.training import (
+from agents.training import sb3_factory as fac
+from agents.training.run import (
     CheckpointNotFoundError,
     CorruptCheckpointError,
     TrainRequest,
     find_checkpoint,
     train,
 )
+from agents.training.sb3_factory import HyperparameterError, parse_literal, resolve_spec
 from surftrack_env.common.config_text import ConfigValueError, parse_key_values, parse_value
 from surftrack_env.observation import OBS_DIM, OBS_VERSION
 from train.train import main
@@ -126,7 +126,7 @@ def test_train_writes_the_run_folder_contract(short_csv: Path, tmp_path: Path) -
 
 def test_run_folder_loads_as_a_tuner(short_csv: Path, tmp_path: Path) -> None:
     """What evaluate.py does with a run folder: load it against the env's spaces and act."""
-    sb3_tuner = pytest.importorskip("agents.sb3_tuner")
+    sb3_tuner = pytest.importorskip("agents.training.sb3_tuner")
     import gymnasium as gym
 
     import surftrack_env  # noqa: F401

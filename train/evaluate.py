@@ -20,8 +20,8 @@ Examples::
 
 Outputs in ``--out``: ``report.md`` (written last), ``results.json``, ``results.csv``,
 ``plots/*.png``; ``results.partial.jsonl`` holds finished episodes while the run is in progress
-(it is kept, and no report is written, when the run is interrupted). See ``agents/evaluation.py``
-and ``agents/report.py`` for what is computed.
+(it is kept, and no report is written, when the run is interrupted). See ``agents/evaluation/pipeline.py``
+and ``agents/evaluation/report.py`` for what is computed.
 """
 
 from __future__ import annotations
@@ -121,14 +121,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def build_config(args: argparse.Namespace):
     """Resolve profiles, controllers (loading and checking every learned one), grids and env
-    kwargs into an :class:`agents.evaluation.EvalConfig` — everything that can fail before
+    kwargs into an :class:`agents.evaluation.pipeline.EvalConfig` — everything that can fail before
     simulating fails here."""
     from dataclasses import replace
     from datetime import datetime
 
-    from agents.baselines import GainPoint, grid_points, parse_values
-    from agents.controllers import ControllerSpec, parse_controller, preflight
-    from agents.evaluation import EvalConfig, numbered, resolve_profiles, validate_env_kwargs
+    from agents.evaluation.baselines import GainPoint, grid_points, parse_values
+    from agents.evaluation.controllers import ControllerSpec, parse_controller, preflight
+    from agents.evaluation.pipeline import (
+        EvalConfig,
+        numbered,
+        resolve_profiles,
+        validate_env_kwargs,
+    )
     from surftrack_env.common.config_text import parse_key_values
 
     if args.seeds < 1 or args.val_seeds < 1:
@@ -201,8 +206,8 @@ def build_config(args: argparse.Namespace):
 
 
 def _print_list() -> None:
-    from agents.controllers import SPEC_FORMS
-    from agents.evaluation import profile_choices
+    from agents.evaluation.controllers import SPEC_FORMS
+    from agents.evaluation.pipeline import profile_choices
 
     print("profiles:", profile_choices())
     print("controllers:")
@@ -212,7 +217,7 @@ def _print_list() -> None:
 
 
 def _summary(res, cfg) -> str:
-    from agents.report import summarise
+    from agents.evaluation.report import summarise
 
     summ = summarise(res.rows)
     lines = [f"{'profile':<14} {'controller':<28} {'var N²':>10} {'Δ vs ε=0':>9} {'term':>5}"]
@@ -247,9 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
         return 2
-    from agents.evaluation import run_evaluation
+    from agents.evaluation.pipeline import run_evaluation
+    from agents.evaluation.report import build_meta, clear_outputs, write_outputs
     from agents.pools import ExecutorError
-    from agents.report import build_meta, clear_outputs, write_outputs
 
     out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)

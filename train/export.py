@@ -22,8 +22,8 @@ import sys
 from pathlib import Path
 
 from agents.export import ExportError, export_onnx, export_schedule, load_model, slug
-from agents.sb3_tuner import ModelLoadError
 from agents.schedule_build import SMOOTHING_METHODS
+from agents.training.sb3_tuner import ModelLoadError
 from surftrack_env.common.logs import configure_logging
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import ProfileError, get_profile

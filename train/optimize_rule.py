@@ -27,10 +27,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from agents.baselines import GridError, parse_values
-from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
+from agents.evaluation.baselines import GridError, parse_values
 from agents.plant_option import with_plant
-from agents.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
+from agents.searches.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
+from agents.searches.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
 from surftrack_env.common.config_text import (
     ConfigValueError,
     add_key_value_option,

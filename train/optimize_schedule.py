@@ -13,7 +13,7 @@ Examples::
 Writes into ``--out``: ``schedule.json`` + ``schedule.csv`` (a ``surftrack-gain-schedule/1``
 file, as ``surftrack-export`` writes: ``evaluate.py --schedule`` and ``surftrack-drive --schedule``
 load it), ``result.json`` (start, search, the out-of-sample check on ``--test-seeds``),
-``progress.jsonl``, ``checkpoint.pkl``. See agents/schedule_opt.py. Exit status: 0 done, 2 bad
+``progress.jsonl``, ``checkpoint.pkl``. See agents/searches/schedule_opt.py. Exit status: 0 done, 2 bad
 input, 130 interrupted (the best schedule so far and the checkpoint stay).
 """
 
@@ -25,10 +25,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from agents.baselines import GridError, parse_values
-from agents.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
+from agents.evaluation.baselines import GridError, parse_values
 from agents.plant_option import with_plant
-from agents.schedule_opt import GAINS, ScheduleOptConfig, ScheduleOptError, optimize_schedule
+from agents.searches.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
+from agents.searches.schedule_opt import (
+    GAINS,
+    ScheduleOptConfig,
+    ScheduleOptError,
+    optimize_schedule,
+)
 from surftrack_env.common.config_text import ConfigValueError, parse_key_values
 from surftrack_env.env import EnvError
 

@@ -24,8 +24,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from agents.finetune import FINETUNE_TIMESTEPS
-from agents.sb3_factory import ALGOS, TrainConfigError
+from agents.training.finetune import FINETUNE_TIMESTEPS
+from agents.training.sb3_factory import ALGOS, TrainConfigError
 from surftrack_env.common.config_text import ConfigValueError, parse_key_values
 from surftrack_env.common.logs import configure_logging
 
@@ -245,7 +245,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.finetune is not None:
                 raise TrainConfigError("--finetune and --optimize cannot be combined")
             return _optimize(args, shared)
-        from agents.training import TrainRequest, train
+        from agents.training.run import TrainRequest, train
 
         result = train(
             _request(
@@ -281,7 +281,7 @@ def _request(cls: type[_Request], options: argparse.Namespace, /, **given: Any) 
 
 
 def _optimize(args: argparse.Namespace, shared: dict[str, Any]) -> int:
-    from agents.hpo import HPORequest, optimize
+    from agents.training.hpo import HPORequest, optimize
 
     if args.resume is not None:
         raise TrainConfigError("--resume and --optimize cannot be combined")

@@ -75,7 +75,7 @@ def sim_track_stats(
 
 def track_stats(log: Mapping[str, np.ndarray], profile: Profile) -> dict[str, float]:
     """Count, mean [N] and variance [N²] of the measured normal force over the samples the
-    evaluation counts (``agents.metrics.track_mask``: TRACK cycles with x_d outside every trim
+    evaluation counts (``agents.evaluation.metrics.track_mask``: TRACK cycles with x_d outside every trim
     window) of a cell's or an env's log (``phase``, ``x_d_mm``, ``force_meas_n``)."""
     x = np.asarray(log["x_d_mm"], dtype=float)
     keep = np.asarray(log["phase"]) == Phase.TRACK

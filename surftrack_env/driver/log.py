@@ -6,7 +6,7 @@ Formats: CSV (any suffix but ``.jsonl``; written and read with :mod:`csv`, heade
 (``.jsonl``: ``{"type": "header"|"cycle"|"summary", ...}``). Columns: :data:`LOG_COLUMNS`.
 :func:`read_drive_log` reads both back; :func:`drive_log_columns` turns the rows into the
 simulated cell's kind of log (column → array, ``phase`` as :class:`~surftrack_env.episode.Phase`
-integers), so ``agents.metrics`` selects a drive log's samples as it selects a simulated one's.
+integers), so ``agents.evaluation.metrics`` selects a drive log's samples as it selects a simulated one's.
 """
 
 from __future__ import annotations

@@ -144,7 +144,7 @@ class DriveResult:
         stop_sent: whether the stop (sequence −4) was sent and acknowledged.
         timing: the :class:`TimingReport`.
         track: force statistics over the cycles labelled track outside the profile's trim
-            windows (the samples ``agents.metrics`` counts in a log):
+            windows (the samples ``agents.evaluation.metrics`` counts in a log):
             {"n", "mean_n", "std_n", "var_n2", "max_n", "min_n"} (F_n [N]).
         sensor: the sensor client's counters; robot: the link's counters.
         log_path: the drive log.

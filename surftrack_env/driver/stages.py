@@ -475,7 +475,7 @@ class CycleStages:
 
     def track_stats(self) -> dict[str, float]:
         """F_n statistics over the cycles labelled track outside the profile's trim windows
-        (the samples ``agents.metrics`` counts): {"n", "mean_n", "std_n", "var_n2", "max_n",
+        (the samples ``agents.evaluation.metrics`` counts): {"n", "mean_n", "std_n", "var_n2", "max_n",
         "min_n"} [N, N²]."""
         f = self._track_f[: self._n_track]
         if f.size == 0:

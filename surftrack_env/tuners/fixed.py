@@ -6,7 +6,7 @@ A :class:`GainPoint` is one fixed setting (ε and multipliers of the base gains,
 paper's base gains of the experiment, chosen by the env's ``settings``). It also starts the episode
 with that ε (``initial_eps``), so the approach runs with it too, as on the real cell.
 
-Grids of points and the choice of the best one are the evaluation's (:mod:`agents.baselines`).
+Grids of points and the choice of the best one are the evaluation's (:mod:`agents.evaluation.baselines`).
 """
 
 from __future__ import annotations

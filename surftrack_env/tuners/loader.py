@@ -1,7 +1,7 @@
 """One factory for every tuner a cell runs: :func:`load_tuner`.
 
 The driver (``surftrack-drive --schedule/--onnx/--rule``), the evaluation
-(``agents.controllers.build_tuner``) and the CMA searches (``agents.cma_search.build_tuner``) all
+(``agents.evaluation.controllers.build_tuner``) and the CMA searches (``agents.searches.cma_search.build_tuner``) all
 build their tuners here, so a tuner kind is dispatched in one place (:data:`TUNER_KINDS`).
 
 What it takes (``spec``):
@@ -20,7 +20,7 @@ What it gives: a tuner with the env side of the Tuner protocol (docs/interfaces.
 callable ``obs -> (action, ControllerGains)`` with a ``tuning`` (deciding every
 ``decision_interval`` cycles), which :func:`surftrack_env.driver.gains.gain_source` turns into the
 driver's gain source. SB3 models are not among the kinds: they need torch (the ``[train]`` extra)
-and are loaded by ``agents.sb3_tuner``; export them to ONNX for a cell.
+and are loaded by ``agents.training.sb3_tuner``; export them to ONNX for a cell.
 
 numpy and onnxruntime only (onnxruntime imported when an ONNX policy is loaded).
 """

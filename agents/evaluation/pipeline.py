@@ -18,12 +18,12 @@
    ``best-eps+gains[validation]``), and per target profile on the very episodes it is scored on
    (:func:`select_oracle`, ``best-eps[oracle]`` / ``best-eps+gains[oracle]``, hence "oracle");
    the lowest (seed-)mean variance wins, a safety termination never does;
-5. **rows** (:func:`finish_rows`): every :class:`~agents.rows.ResultRow` gets its paired (same
+5. **rows** (:func:`finish_rows`): every :class:`~agents.evaluation.rows.ResultRow` gets its paired (same
    seed) variance change against ε = 0 and the best fixed ε.
 
-The controllers themselves are :mod:`agents.controllers` (specs, loading) and
-:mod:`agents.baselines` (fixed gains, grids, :func:`~agents.baselines.best_point`); the final
-files are :mod:`agents.report`'s.
+The controllers themselves are :mod:`agents.evaluation.controllers` (specs, loading) and
+:mod:`agents.evaluation.baselines` (fixed gains, grids, :func:`~agents.evaluation.baselines.best_point`); the final
+files are :mod:`agents.evaluation.report`'s.
 """
 
 from __future__ import annotations
@@ -54,10 +54,10 @@ from surftrack_env.profiles import (
     load_profile_set,
 )
 
+from ..pools import Executor, ExecutorSpec, open_executor
 from .baselines import GainPoint, best_point
 from .controllers import ControllerSpec, build_tuner
 from .metrics import episode_metrics, pct_change
-from .pools import Executor, ExecutorSpec, open_executor
 from .rollout import make_env_kwargs, run_episode
 from .rows import ROW_KEYS, TRACK_PHASE, ResultRow
 

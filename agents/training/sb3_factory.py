@@ -1,6 +1,6 @@
 """Stable-Baselines3 building blocks for training tuners on ``SurfTrack-v0`` (rl-zoo style).
 
-What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
+What lives here (``train/train.py`` and :mod:`agents.training.hpo` only compose it):
 
 - :data:`ALGOS`, the algorithm registry (``ppo``, ``sac``, ``td3``);
 - hyperparameter files ``train/hyperparams/<algo>.yml`` in rl-baselines3-zoo's format (a top-level
@@ -11,9 +11,9 @@ What lives here (``train/train.py`` and :mod:`agents.hpo` only compose it):
   ranges, then SB3 itself constructs the model on an env with SurfTrack-v0's spaces, so that a
   typo, a wrong type or a refused combination fails *before* any process or simulation starts
   (:class:`HyperparameterError`);
-- the environments of training and its evaluations are :mod:`agents.sb3_envs`'s;
+- the environments of training and its evaluations are :mod:`agents.training.sb3_envs`'s;
 - the model built from a spec (:func:`build_model`); the training callbacks are in
-  :mod:`agents.callbacks`.
+  :mod:`agents.training.callbacks`.
 
 Hyperparameter values in files and on the command line
 ------------------------------------------------------

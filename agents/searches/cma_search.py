@@ -1,13 +1,13 @@
 """CMA-ES over controller parameters, scored by the paper's normal-force variance.
 
 The shared machinery of ``train/optimize_schedule.py`` (a per-profile gain schedule,
-:mod:`agents.schedule_opt`) and ``train/optimize_rule.py`` (the curvature rule,
-:mod:`agents.rule_opt`):
+:mod:`agents.searches.schedule_opt`) and ``train/optimize_rule.py`` (the curvature rule,
+:mod:`agents.searches.rule_opt`):
 
 - :func:`score_episode`: one episode of a candidate controller (a gain schedule or a gain rule,
   passed as its JSON document so that it travels to a worker process) on one profile and seed, run
-  exactly as ``evaluate.py`` runs it (:func:`agents.rollout.run_episode` with the tuner's env
-  kwargs) and reduced by :func:`agents.metrics.episode_metrics` to the track-phase variance of
+  exactly as ``evaluate.py`` runs it (:func:`agents.evaluation.rollout.run_episode` with the tuner's env
+  kwargs) and reduced by :func:`agents.evaluation.metrics.episode_metrics` to the track-phase variance of
   the measured normal force;
 - :func:`penalised_variance`: the episode's cost [N²]: that variance, or for a safety
   termination (or an episode without counted samples) ``F_d² · (2 − coverage)``, more than any
@@ -54,8 +54,8 @@ from surftrack_env.common.files import atomic_path, atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
 from surftrack_env.profiles import Profile
 
-from .plant_option import add_plant_argument
-from .pools import Executor, ExecutorError, ExecutorSpec, add_executor_arguments, open_executor
+from ..plant_option import add_plant_argument
+from ..pools import Executor, ExecutorError, ExecutorSpec, add_executor_arguments, open_executor
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +128,7 @@ class EpisodeTask:
 
 @dataclass(frozen=True)
 class EpisodeScore:
-    """What an episode scored (the statistics of :func:`agents.metrics.episode_metrics`).
+    """What an episode scored (the statistics of :func:`agents.evaluation.metrics.episode_metrics`).
 
     Attributes:
         var_n2: track-phase variance of the measured F_n [N²] (None without counted samples).
@@ -206,8 +206,8 @@ def _env_for(kwargs: dict[str, Any]) -> Any:
 
 def score_episode(task: EpisodeTask) -> EpisodeScore:
     """Run one episode of the task's controller and score it (see the module docstring)."""
-    from .metrics import episode_metrics
-    from .rollout import make_env_kwargs, run_episode
+    from ..evaluation.metrics import episode_metrics
+    from ..evaluation.rollout import make_env_kwargs, run_episode
 
     tuner = build_tuner(task.kind, task.doc)
     kwargs = make_env_kwargs(dict(task.env_kwargs), tuner, task.profile)
@@ -652,8 +652,8 @@ def run_search(
     resume: bool = False,
     command: str = "",
 ) -> dict[str, Any]:
-    """The frame of an optimisation in `out_dir` (:mod:`agents.rule_opt`,
-    :mod:`agents.schedule_opt`): the result document — format, status, command, objective,
+    """The frame of an optimisation in `out_dir` (:mod:`agents.searches.rule_opt`,
+    :mod:`agents.searches.schedule_opt`): the result document — format, status, command, objective,
     `details` and the names of its files — with the start of the run being continued when
     resuming, then ``search(run)`` (a :class:`SearchRun` over a pool of `jobs` workers), which
     fills it; the document is written with its status and wall time however the search ends

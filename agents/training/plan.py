@@ -1,7 +1,7 @@
 """What a training run is asked for and how it is planned: :class:`TrainRequest` (the command
 line's values), :func:`plan_run` → :class:`TrainPlan` (a new run, a resume, a fine-tuning run or
 its resume: everything resolved and checked before any process or file is made).
-:func:`agents.training.train` runs the plan.
+:func:`agents.training.run.train` runs the plan.
 """
 
 from __future__ import annotations
@@ -68,18 +68,18 @@ class TrainRequest:
             resumed run's folder).
         resume: run folder or checkpoint ``.zip`` to continue from.
         finetune: run folder or model ``.zip`` to fine-tune on ``finetune_profile``
-            (:mod:`agents.finetune`; ``n_timesteps`` then counts the fine-tuning's own steps,
-            default :data:`~agents.finetune.FINETUNE_TIMESTEPS`).
+            (:mod:`agents.training.finetune`; ``n_timesteps`` then counts the fine-tuning's own steps,
+            default :data:`~agents.training.finetune.FINETUNE_TIMESTEPS`).
         finetune_profile: the part (CSV path or profile spec) of a fine-tuning run.
         eval_part_seeds: printed parts of a fine-tuning run's selection episodes (default
-            :data:`~agents.finetune.DEFAULT_EVAL_PART_SEEDS`; on resume, the run's).
+            :data:`~agents.training.finetune.DEFAULT_EVAL_PART_SEEDS`; on resume, the run's).
         update_normalization: a fine-tuning run keeps updating the loaded VecNormalize
             statistics (default: frozen).
         eval_freq: evaluate every this many env steps (≤ 0: no evaluation, no best model;
             None: 20 000, a fine-tuning run 10 000).
         n_eval_episodes: episodes per evaluation (default: one per evaluation profile).
         eval_profiles: profile specs of the evaluation envs (default
-            :data:`~agents.sb3_factory.DEFAULT_EVAL_PROFILES`; never held-out ones).
+            :data:`~agents.training.sb3_factory.DEFAULT_EVAL_PROFILES`; never held-out ones).
         save_freq: checkpoint every this many env steps (≤ 0: only on Ctrl-C; None: as
             ``eval_freq``'s default).
         device: torch device.
@@ -214,7 +214,7 @@ def _default_learning_rate(algo: str, hyperparams: dict[str, Any]) -> Any:
 
 
 def _plan_finetune(req: TrainRequest) -> TrainPlan:
-    """A new fine-tuning run (:mod:`agents.finetune`): checked without a process or a file."""
+    """A new fine-tuning run (:mod:`agents.training.finetune`): checked without a process or a file."""
     base = find_finetune_source(req.finetune)  # type: ignore[arg-type]
     cfg = base.config
     algo = str(cfg["algo"]).lower()

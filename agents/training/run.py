@@ -16,7 +16,7 @@ step and saves a checkpoint (model, statistics and, off-policy, the replay buffe
 checkpoint names and TensorBoard axes carry on, for the remaining ``n_timesteps − done`` steps.
 The best model so far and the evaluation history are carried over.
 
-``--finetune <run folder or .zip> --profile PART`` (:mod:`agents.finetune`) starts a new run
+``--finetune <run folder or .zip> --profile PART`` (:mod:`agents.training.finetune`) starts a new run
 folder ``<run>_ft_<part>`` from a trained model, on one part: the same layout, Ctrl-C and resume.
 """
 
@@ -57,9 +57,9 @@ from .finetune import (
     FinetuneError,
     new_named_dir,
 )
+from .plan import TrainPlan, TrainRequest, plan_run
 from .sb3_envs import close_vec_env, make_eval_env, make_part_eval_env, make_train_env
 from .sb3_factory import ENV_ID, build_model, dump_yaml, get_algo
-from .train_plan import TrainPlan, TrainRequest, plan_run
 
 log = logging.getLogger(__name__)
 

@@ -72,7 +72,7 @@ def episode_metrics(
         force_d_n: the set-point F_d [N] of the episode.
 
     Returns:
-        :class:`~agents.rows.EpisodeMetrics`: ``mean_n``, ``min_n``, ``max_n`` [N]; ``var_n2`` (population variance, ddof 0) [N²];
+        :class:`~agents.evaluation.rows.EpisodeMetrics`: ``mean_n``, ``min_n``, ``max_n`` [N]; ``var_n2`` (population variance, ddof 0) [N²];
         ``std_n`` [N]; ``band_n`` = (max − min)/2 [N] and ``fluct_pct`` = band / F_d · 100 (the
         paper's Table 3 "±" rate); ``rms_err_n`` = √mean((F − F_d)²) [N]; ``var_convex_n2`` and
         ``var_concave_n2`` (None without such a region or samples in it); ``contact_loss_s``: time
@@ -156,7 +156,7 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float | None, float | Non
 
 
 def aggregate(rows: Sequence[Any], keys: Sequence[str] = METRIC_KEYS) -> dict:
-    """Summary over seeds of rows (:class:`~agents.rows.ResultRow`) of one controller × profile.
+    """Summary over seeds of rows (:class:`~agents.evaluation.rows.ResultRow`) of one controller × profile.
 
     Returns ``{"n": seeds, "terminated": count, key: {"mean", "std", "ci95", "n"}, ...}``; a key
     whose values are all None maps to None (missing values are left out of the summary).

@@ -14,7 +14,7 @@ Text form (``--controller``), see :data:`SPEC_FORMS`:
 - ``rule:PATH`` — a curvature rule (``surftrack_env.tuners.RuleTuner``, ``train/optimize_rule.py``).
 
 Every kind but ``sb3`` is built by :func:`surftrack_env.tuners.load_tuner`, the factory the driver
-and the searches use too; SB3 models need torch and are loaded by :mod:`agents.sb3_tuner`.
+and the searches use too; SB3 models need torch and are loaded by :mod:`agents.training.sb3_tuner`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from surftrack_env.tuners import FixedGainsTuner, GainPoint, TunerError, load_tu
 from surftrack_env.tuners.loader import TUNER_KINDS
 from surftrack_env.tuning import ACTION_MODES
 
-from .sb3_tuner import ModelLoadError, load_sb3_tuner
+from ..training.sb3_tuner import ModelLoadError, load_sb3_tuner
 
 log = logging.getLogger(__name__)
 

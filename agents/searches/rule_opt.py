@@ -10,7 +10,7 @@ checksum) in the cell ``evaluate.py`` runs (``randomize=False`` unless ``env_kwa
 otherwise).
 
 Objective: the mean over profiles × episode seeds of ln(cost / F_d²), cost the episode's
-track-phase variance of the measured F_n (:func:`agents.cma_search.penalised_variance`) — the
+track-phase variance of the measured F_n (:func:`agents.searches.cma_search.penalised_variance`) — the
 logarithm of the geometric mean, the statistic the issue reports (ratio to the best fixed ε,
 geo-mean over profiles), so a smooth part with 0.02 N² counts as much as a layered one with
 0.5 N².
@@ -61,7 +61,7 @@ DEFAULT_FREE = ("eps", "kp_scale")
 RESERVED_ENV_KEYS = ("profile", "action_mode", "tuning_limits")
 OBJECTIVE = (
     "mean over training profiles × seeds of ln(cost / F_d²), cost = the track-phase variance of "
-    "the measured F_n [N²] (agents/metrics.py), or F_d²·(2 − coverage) for a safety termination"
+    "the measured F_n [N²] (agents/evaluation/metrics.py), or F_d²·(2 − coverage) for a safety termination"
 )
 
 
@@ -285,7 +285,7 @@ def optimize_rule(
     """Run the optimisation (module docstring) in `out_dir` and return the result document.
 
     Args:
-        options: how it runs (:class:`~agents.cma_search.SearchOptions`: ``jobs``,
+        options: how it runs (:class:`~agents.searches.cma_search.SearchOptions`: ``jobs``,
             ``progress``, ``resume``, ``command``).
 
     Raises:

@@ -34,8 +34,8 @@ import numpy as np
 from surftrack_env.common.files import atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
 
-from .evaluation import EvalConfig, EvalResult
 from .metrics import aggregate, pct_change
+from .pipeline import EvalConfig, EvalResult
 from .rows import ROW_KEYS, ResultRow
 
 log = logging.getLogger(__name__)
@@ -200,7 +200,7 @@ def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = No
 
 
 def summarise(rows: Sequence[ResultRow]) -> dict[tuple[str, str], dict[str, Any]]:
-    """(profile, controller) → :func:`~agents.metrics.aggregate` of its rows (errors left out),
+    """(profile, controller) → :func:`~agents.evaluation.metrics.aggregate` of its rows (errors left out),
     plus ``role``, ``kind``, ``eps`` and ``force_d_n``."""
     groups: dict[tuple[str, str], list[ResultRow]] = {}
     for r in rows:
@@ -680,7 +680,7 @@ def _csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def _plots(res: EvalResult, cfg: EvalConfig, out: Path) -> list[Path]:
-    from .evaluation import _safe
+    from .pipeline import _safe
     from .plots import plot_eps_grid, plot_force_vs_x, plot_gains_vs_x, plot_variance_bars
 
     summ = summarise(res.rows)

@@ -1,8 +1,8 @@
 """The typed records of an evaluation: one episode's statistics and one result row.
 
-:class:`EpisodeMetrics` is what :func:`agents.metrics.episode_metrics` computes from a log;
+:class:`EpisodeMetrics` is what :func:`agents.evaluation.metrics.episode_metrics` computes from a log;
 :class:`ResultRow` is one controller × profile × seed of ``results.json`` / ``results.csv``
-(:mod:`agents.evaluation` builds them, :mod:`agents.report` and the tests read them). The key lists
+(:mod:`agents.evaluation.pipeline` builds them, :mod:`agents.evaluation.report` and the tests read them). The key lists
 :data:`METRIC_KEYS` and :data:`ROW_KEYS` are derived from these classes, so each field is spelt
 once.
 
@@ -71,7 +71,7 @@ class _RowKey:
 
 @dataclass(frozen=True)
 class EpisodeMetrics:
-    """Normal-force statistics of one episode (see :func:`agents.metrics.episode_metrics`).
+    """Normal-force statistics of one episode (see :func:`agents.evaluation.metrics.episode_metrics`).
 
     Force statistics are None when no sample counts; units are in the names (N, N², s, %).
     """
@@ -99,7 +99,7 @@ class EpisodeMetrics:
     track_s: float = 0.0
 
 
-#: Per-episode numeric metrics that :func:`agents.metrics.aggregate` summarises over seeds.
+#: Per-episode numeric metrics that :func:`agents.evaluation.metrics.aggregate` summarises over seeds.
 METRIC_KEYS: tuple[str, ...] = tuple(
     f.name for f in dataclasses.fields(EpisodeMetrics) if f.name not in ("n_samples", "track_s")
 )

@@ -1,4 +1,4 @@
-"""SB3 callbacks of a training run (composed by :mod:`agents.training` and :mod:`agents.hpo`).
+"""SB3 callbacks of a training run (composed by :mod:`agents.training.run` and :mod:`agents.training.hpo`).
 
 - :class:`LoggingEvalCallback`: SB3's evaluation with each result through :mod:`logging` and
   TensorBoard per evaluation env, optionally scoring the starting model (fine-tuning);

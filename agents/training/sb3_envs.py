@@ -7,7 +7,7 @@ env per process, ``n_envs > 1``) or ``DummyVecEnv`` of
 :class:`~stable_baselines3.common.vec_env.VecNormalize` (:func:`make_train_env`), the evaluation
 envs over validation profiles or one part (:func:`make_eval_env`, :func:`make_part_eval_env`) and
 their orderly close (:func:`close_vec_env`). The algorithms, hyperparameters and the model are
-:mod:`agents.sb3_factory`'s.
+:mod:`agents.training.sb3_factory`'s.
 """
 
 from __future__ import annotations
@@ -263,7 +263,7 @@ def make_part_eval_env(
     ``part_seeds``, all on ``profile``, without domain randomisation (the cell's nominal
     parameters, only the part differs), so ``n_eval_episodes = len(part_seeds)`` runs each part
     once. The profile is the fine-tuning run's own (held-out ones included, see
-    :mod:`agents.finetune`). Normalised as :func:`make_eval_env`.
+    :mod:`agents.training.finetune`). Normalised as :func:`make_eval_env`.
     """
     cell = dict(env_kwargs.get("cell") or {})
     envs = [

@@ -4,8 +4,8 @@ What an engineer with this simulator would do for one part: ε and the K_p, K_i,
 at ``n_knots`` knots equally spaced over the profile's contact range, linear in x_d between them
 (a :class:`~surftrack_env.tuners.schedule.GainSchedule` whose table *is* the knots), chosen by CMA-ES to
 minimise the **mean over a few episode seeds of the track-phase variance of the measured normal
-force** (:func:`agents.metrics.episode_metrics`, the paper's statistic; a safety termination
-costs F_d²·(2 − coverage), :func:`agents.cma_search.penalised_variance`). The cell is the one
+force** (:func:`agents.evaluation.metrics.episode_metrics`, the paper's statistic; a safety termination
+costs F_d²·(2 − coverage), :func:`agents.searches.cma_search.penalised_variance`). The cell is the one
 ``evaluate.py`` runs (the as-printed cell by default, ``randomize=False``: the printed part is the
 profile's part seed, the episode seed draws the sensor noise), and every candidate runs through
 :class:`~surftrack_env.tuners.schedule.ScheduleTuner` — the very controller ``evaluate.py --schedule`` and the
@@ -62,7 +62,7 @@ KNOTS_RANGE = (2, 50)
 RESERVED_ENV_KEYS = ("profile", "action_mode", "randomize", "tuning_limits")
 OBJECTIVE = (
     "mean over the optimisation seeds of the track-phase variance of the measured F_n [N²] "
-    "(agents/metrics.py); a safety termination or an episode without counted samples costs "
+    "(agents/evaluation/metrics.py); a safety termination or an episode without counted samples costs "
     "F_d²·(2 − coverage)"
 )
 
@@ -360,7 +360,7 @@ def optimize_schedule(
     """Run the optimisation (module docstring) in `out_dir` and return the result document.
 
     Args:
-        options: how it runs (:class:`~agents.cma_search.SearchOptions`: ``jobs``,
+        options: how it runs (:class:`~agents.searches.cma_search.SearchOptions`: ``jobs``,
             ``progress``, ``resume``, ``command``).
 
     Raises:

@@ -87,7 +87,7 @@ def best_point(
     """The candidate with the lowest mean variance over `rows`.
 
     Args:
-        rows: result rows (:class:`~agents.rows.ResultRow`: ``point``, ``var_n2``,
+        rows: result rows (:class:`~agents.evaluation.rows.ResultRow`: ``point``, ``var_n2``,
             ``force_d_n``, ``terminated``), e.g. all seeds of one profile, or all validation
             profiles × seeds.
         candidates: points to choose among.
