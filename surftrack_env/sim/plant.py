@@ -624,10 +624,11 @@ class Plant:
         target held, or one step per target under the CS8's interpolator."""
         assert self.world is not None
         n = self.config.substeps
-        targets = self.robot.servo_targets(n, 1.0 / self.config.world.physics_hz)
-        if targets is None:
+        if self.config.robot.cmd_interpolation == "hold":
             self.world.step(n, external_force)
             return
+        targets = self.robot.servo_targets(n, 1.0 / self.config.world.physics_hz)
+        assert targets is not None
         robot: SimRobot = self.robot  # type: ignore[assignment]
         for k in range(n):
             robot._apply_target(targets[k])

@@ -166,13 +166,17 @@ class RobotLink:
         self._read = q
         #: the last read was refreshed in this cycle (False between a polled read's refreshes)
         self.read_fresh = True
-        self._poll_rng = np.random.default_rng(seed)
+        self._polled = self.config.polled
+        self._interpolated = self.config.cmd_interpolation != "hold"
+        self._poll_rng = np.random.default_rng(seed) if self._polled else None
         self._until_refresh = self._draw_refresh_interval()
 
     def _draw_refresh_interval(self) -> int:
         c = self.config
         j = c.state_refresh_jitter_cycles
-        n = c.state_refresh_cycles + (int(self._poll_rng.integers(-j, j + 1)) if j else 0)
+        n = c.state_refresh_cycles
+        if j and self._poll_rng is not None:
+            n += int(self._poll_rng.integers(-j, j + 1))
         return max(1, n)
 
     def _apply_target(self, q: np.ndarray) -> None:
@@ -190,8 +194,9 @@ class RobotLink:
             q.flags.writeable = False
         self._cmd_q.append(q)
         reached = self._cmd_q.popleft()
-        self._targets = (self._targets[1], self._targets[2], reached)
-        self._n_sent += 1
+        if self._interpolated:  # the CS8's interpolator ramps from the previous targets
+            self._targets = (self._targets[1], self._targets[2], reached)
+            self._n_sent += 1
         self._apply_target(reached)
 
     def sample_state(self) -> None:
@@ -201,6 +206,9 @@ class RobotLink:
         q.setflags(write=False)
         self._state_q.append(q)
         self._state_q.popleft()
+        if not self._polled:  # a fresh read every cycle
+            self._read = self._state_q[0]
+            return
         self._until_refresh -= 1
         if self._until_refresh <= 0:
             self._read = self._state_q[0]
@@ -229,7 +237,7 @@ class RobotLink:
         from the previous command, over one control period P: s(τ) = θ(n−1) + (τ − T_n)/P ·
         (θ(n) − θ(n−1)) for τ in [T_n, T_n + P], so the setpoint is continuous; the servo sees
         s at the last 4 ms tick (ticks on the clock since the reset, T_n = n·P)."""
-        if self.config.cmd_interpolation == "hold":
+        if not self._interpolated:
             return None
         q2, q1, q0 = self._targets  # θ(n−2), θ(n−1), θ(n)
         dt_us = round(physics_dt_s * 1e6)
