@@ -195,7 +195,7 @@ def get_algo(name: str) -> type[BaseAlgorithm]:
 def default_hyperparams_path(algo: str) -> Path:
     """``train/hyperparams/<algo>.yml`` (the ``train`` package is installed beside ``agents``;
     found by path because ``python train/train.py`` shadows the package name ``train``)."""
-    return Path(__file__).resolve().parents[1] / "train" / "hyperparams" / f"{algo.lower()}.yml"
+    return Path(__file__).resolve().parents[2] / "train" / "hyperparams" / f"{algo.lower()}.yml"
 
 
 def load_hyperparams(
