@@ -149,8 +149,11 @@ class SurfTrackEnv(gym.Env):
         decision_interval: control cycles per agent decision (default 25 = 0.25 s: two to three
             periods of the force loop's ~10 Hz oscillation, enough to see it, and 0.3 mm of travel).
         tuning_limits: declared limits (default :class:`TuningLimits`).
-        cell: overrides of the cell, e.g. ``{"stiffness_n_mm": 18, "cmd_latency_cycles": 2,
-            "friction": 0.3, "sensor_latency_cycles": 1, "part_seed": 7}``.
+        cell: flat options of the cell, e.g. ``{"stiffness_n_mm": 18, "cmd_latency_cycles": 2,
+            "friction": 0.3, "sensor_latency_cycles": 1, "part_seed": 7}``: each is applied to
+            the sub-configuration that owns it by :meth:`CellConfig.with_overrides` (the
+            controller's ``state_feedback`` and ``contact_point`` to the controller); the valid
+            keys are :data:`~surftrack_env.sim.plant.CELL_OPTIONS`.
         randomize: draw cell parameters and set-points per episode from `randomization` (and,
             as-printed, a new part seed).
         randomization: ranges overriding :data:`DEFAULT_RANDOMIZATION` (keys must be known).
