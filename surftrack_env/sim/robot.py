@@ -28,7 +28,7 @@ import pybullet as p
 
 from assets import asset_path
 
-from ..common.limits import Interval, Limit, LimitedConfig
+from ..common.limits import Choice, Interval, Limit, LimitedConfig
 from .world import SimConfigError, World, quiet_c_stdout
 
 URDF_NAME = "tx90_polish.urdf"
@@ -75,6 +75,8 @@ class RobotConfig(LimitedConfig, error=SimConfigError):
         "state_latency_cycles": Interval(0, 20, integer=True),
         "state_refresh_cycles": Interval(1, 20, integer=True),
         "state_refresh_jitter_cycles": Interval(0, 10, integer=True),
+        "stale_read": Choice(STALE_READS),
+        "cmd_interpolation": Choice(CMD_INTERPOLATIONS),
     }
 
     position_gain: float = 0.2
@@ -89,15 +91,6 @@ class RobotConfig(LimitedConfig, error=SimConfigError):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.stale_read not in STALE_READS:
-            raise SimConfigError(
-                f"stale_read must be one of {STALE_READS}, got {self.stale_read!r}"
-            )
-        if self.cmd_interpolation not in CMD_INTERPOLATIONS:
-            raise SimConfigError(
-                f"cmd_interpolation must be one of {CMD_INTERPOLATIONS}, got "
-                f"{self.cmd_interpolation!r}"
-            )
         if self.state_refresh_jitter_cycles >= max(self.state_refresh_cycles, 1) and (
             self.state_refresh_jitter_cycles > 0
         ):
