@@ -42,18 +42,18 @@ def test_page_from_an_evaluation_a_bench_and_an_unknown_kind(results, tmp_path) 
     ev = _eval_run(tmp_path / "eval")
     bench = tmp_path / "bench.json"
     bench.write_text(json.dumps({"profile": "exp1", "plants": {"pybullet": {"env_cycles_per_s": 5432.1}}, "peak_rss_mb": 310.0}))  # fmt: skip
-    ident = tmp_path / "ident"
-    ident.mkdir()
-    (ident / "identification.json").write_text(
-        json.dumps({"kind": "identification", "command": "python x.py", "stiffness_n_mm": 19.5})
+    soak = tmp_path / "soak"
+    soak.mkdir()
+    (soak / "soak.json").write_text(
+        json.dumps({"kind": "virtual_soak", "command": "python x.py", "stiffness_n_mm": 19.5})
     )
-    runs = results.load_runs([ev, bench, ident])
-    assert [r.kind for r in runs] == ["evaluation", "bench", "identification"]
-    page = results.render(runs, [str(ev), str(bench), str(ident)])
+    runs = results.load_runs([ev, bench, soak])
+    assert [r.kind for r in runs] == ["evaluation", "bench", "virtual_soak"]
+    page = results.render(runs, [str(ev), str(bench), str(soak)])
     assert "surftrack-evaluate --x" in page and "2026-12-21T10:00:00" in page
     assert "| exp1 | eps=0.12 | baseline | 2 | 15.0 | 0.0373 | -40.3 % |" in page  # seed mean
     assert "5432" in page and "python -m surftrack_env.bench --json" in page  # command inferred
-    assert "## Cell identification" in page and "| stiffness_n_mm | 19.5 |" in page
+    assert "## Virtual soak" in page and "| stiffness_n_mm | 19.5 |" in page  # no renderer
     # any subset of kinds
     assert "## Speed" not in results.render(results.load_runs([ev]), [str(ev)])
 
@@ -81,3 +81,29 @@ def test_the_bench_json_records_its_command_and_date(results, tmp_path) -> None:
     page = results.render([run], [str(path)])
     assert doc["command"] in page and f"measured: {doc['created']}" in page
     assert "9876" in page and "| command |" not in page  # provenance is not a figure
+
+
+def test_the_identification_section_shows_the_fit_and_its_residuals(results, tmp_path) -> None:
+    doc = {
+        "kind": "identification",
+        "command": "python benchmarks/identify.py --jobs 2",
+        "created": "2026-12-21T19:00:00+00:00",
+        "n_trials": 240,
+        "plant": "servo",
+        "seeds": 2,
+        "confirm_seeds": 5,
+        "plausible_margin": 1.5,
+        "plausible": [{}, {}],
+        "best": {
+            "cost": 0.218,
+            "sim": {"exp1_eps0_var": 0.0414, "exp1_eps0_min": 14.28, "exp1_eps0_max": 15.84},
+            "residuals": {"exp1_eps0_lnvar": -0.431},
+            "params": {"k1_n_mm": 18.5},
+        },
+    }
+    path = tmp_path / "identification.json"
+    path.write_text(json.dumps(doc))
+    page = results.render(results.load_runs([path]), [str(path)])
+    assert "## Cell identification" in page and "python benchmarks/identify.py --jobs 2" in page
+    assert "| exp1_eps0 | 0.0414 | -0.431 | 14.3 | 15.8 |" in page
+    assert "| k1_n_mm | 18.5 |" in page and "plausible cells (≤ 1.50 × the best): 2" in page
