@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from .evaluation.report import PAPER as PAPER_TABLES
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -43,13 +45,12 @@ __all__ = [
     "run_setting",
 ]
 
-#: the paper's published numbers: (experiment, ε) → (variance N², min N, max N)
+#: the paper's published numbers (Tables 2 and 5, as the report holds them): (experiment, ε) →
+#: (variance N², min N, max N)
 PAPER: dict[tuple[str, float], tuple[float, float, float]] = {
-    ("exp1", 0.0): (0.0637, 14.2, 15.9),
-    ("exp1", 0.12): (0.0255, 14.4, 15.5),
-    ("exp2", 0.0): (1.2098, 1.9, 10.8),
-    ("exp2", 0.15): (0.5184, 3.6, 9.6),
-    ("exp2", 0.5): (1.0213, 3.0, 9.5),
+    (exp, eps): (var, lo, hi)
+    for exp in ("exp1", "exp2")
+    for eps, _mean, lo, hi, var, _change in PAPER_TABLES[exp]["rows"]
 }
 #: a candidate is plausible when its cost is at most this × the best cost plus the seed noise of
 #: the cost (stated in docs/physics.md; a choice, the fit's own noise sets its scale)

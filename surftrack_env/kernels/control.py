@@ -139,16 +139,6 @@ def rotation_log(A: np.ndarray) -> tuple[float, float, float, float]:
 
 
 @njit
-def _blend1(commanded: float, measured: float, w: float) -> float:
-    """One joint of θ_c: the command (w = 0), the measurement (w = 1) or their blend."""
-    if w == 0.0:
-        return commanded
-    if w == 1.0:
-        return measured
-    return commanded + w * (measured - commanded)
-
-
-@njit
 def theta_c(theta_prev: np.ndarray, q_meas: np.ndarray, w: float) -> np.ndarray:
     """θ_c = θ_d(n−1) + w (q_meas − θ_d(n−1)) (exactly θ_d(n−1) at w = 0, q_meas at w = 1)."""
     if w == 0.0:
@@ -276,8 +266,9 @@ def cycle(
     if jv_scaled:
         dq = dq / ratio
     lim_clamped = False
+    base = theta_c(theta_prev, q_meas, w_base)
     for i in range(n_j):
-        t = _blend1(theta_prev[i], q_meas[i], w_base) + dq[i]
+        t = base[i] + dq[i]
         if t < q_lo[i] or t > q_hi[i]:
             lim_clamped = True
             t = min(max(t, q_lo[i]), q_hi[i])
