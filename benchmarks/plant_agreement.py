@@ -52,11 +52,14 @@ PLANTS = ("pybullet", "servo")
 HELDOUT = ",".join(f"heldout:{i}" for i in range(10))
 
 
-def _evaluate(out: Path, plant: str, args: list[str]) -> list[dict[str, Any]]:
-    """Run ``train/evaluate.py`` with `args` on `plant` into ``out/plant``; its results rows."""
+def _evaluate(out: Path, plant: str, args: list[str], reuse: bool) -> list[dict[str, Any]]:
+    """Run ``train/evaluate.py`` with `args` on `plant` into ``out/plant``; its results rows
+    (with `reuse`, those of a finished earlier run there)."""
     from train.evaluate import main as evaluate_main
 
     run = out / plant
+    if reuse and (run / "results.json").exists():
+        return json.loads((run / "results.json").read_text())["rows"]
     rc = evaluate_main([*args, "--plant", plant, "--out", str(run), "--no-progress"])
     if rc != 0:
         raise RuntimeError(f"evaluate.py {' '.join(args)} --plant {plant} exited {rc}")
@@ -185,6 +188,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="episode worker processes")
     ap.add_argument("--model", help="a trained run folder or model .zip (item 3)")
     ap.add_argument("--quick", action="store_true", help="1 seed, exp1 and 2 held-out (a check)")
+    ap.add_argument(
+        "--reuse",
+        action="store_true",
+        help="read the sets already evaluated in --out, run the rest",
+    )
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     out = Path(args.out)
@@ -220,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     table: list[dict[str, Any]] = []
     for name, ev_args in groups:
-        rows = {pl: _evaluate(out / name, pl, [*ev_args, *jobs]) for pl in PLANTS}
+        rows = {pl: _evaluate(out / name, pl, [*ev_args, *jobs], args.reuse) for pl in PLANTS}
         table += _compare(rows, name)
     traj = joint_trajectories()
     text = _markdown(table, traj)
