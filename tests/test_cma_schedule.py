@@ -320,7 +320,9 @@ def test_ctrl_c_keeps_the_best_so_far_and_resumes(short_csv, tmp_path):
     args = [
         *("--profile", str(short_csv), "--knots", "4", "--seeds", "1", "--test-seeds", "1"),
         *("--start-grid", "0.3", "--popsize", "4", "--env-kwargs", "dx_mm:0.048"),
-        *("--out", str(out), "--no-progress"),
+        # the PyBullet plant's slower episodes keep the search running well past the interrupt
+        # (on the servo plant it can converge first on a loaded machine)
+        *("--out", str(out), "--no-progress", "--plant", "pybullet"),
     ]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cmd = [sys.executable, str(REPO / "train" / "optimize_schedule.py"), *args]

@@ -42,7 +42,7 @@ def _tiny_csv(folder: Path) -> Path:
     return path
 
 
-def _evaluate(csv: Path, out: Path, *how: str) -> tuple[int, dict[str, Any]]:
+def _evaluate(csv: Path, out: Path, *how: str, seeds: int = 2) -> tuple[int, dict[str, Any]]:
     rc = evaluate.main(
         [
             *(
@@ -51,7 +51,7 @@ def _evaluate(csv: Path, out: Path, *how: str) -> tuple[int, dict[str, Any]]:
                 "--eps",
                 "0,0.5",
                 "--seeds",
-                "2",
+                str(seeds),
                 "--env-kwargs",
                 "dx_mm:0.048",
             ),
@@ -188,13 +188,18 @@ def test_ctrl_c_stops_the_cluster_tasks_and_keeps_the_finished(cluster, tiny, tm
     partial = out / "results.partial.jsonl"
 
     def interrupt_after_first_row() -> None:
-        wait_for(lambda: partial.exists() and partial.read_text().strip(), what="a finished row")
+        wait_for(  # generous: a loaded machine starts the cluster's workers slowly
+            lambda: partial.exists() and partial.read_text().strip(),
+            timeout_s=300,
+            what="a finished row",
+        )
         os.kill(os.getpid(), signal.SIGINT)
 
     threading.Thread(target=interrupt_after_first_row, daemon=True).start()
-    rc, doc = _evaluate(tiny, out, "--ray", cluster.address)
+    # 24 episodes: the interrupt lands long before the last (4 would race it on a loaded machine)
+    rc, doc = _evaluate(tiny, out, "--ray", cluster.address, seeds=12)
     assert rc == 130 and not doc
     rows = [json.loads(line) for line in partial.read_text().splitlines()]
-    assert 1 <= len(rows) < 4 and all(not r["error"] for r in rows)
+    assert 1 <= len(rows) < 24 and all(not r["error"] for r in rows)
     # the episodes still running were cancelled with their workers
     wait_for(lambda: not _busy_workers(), timeout_s=60, what="the cluster's tasks to stop")
