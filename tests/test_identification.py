@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -84,3 +85,27 @@ def test_a_candidate_that_breaks_the_cell_scores_as_diverged():
     bad = dict(NOMINAL, cmd_interpolation="spline")
     res = run_job((bad, "exp1", 0.0, 0, "servo"))
     assert res["var"] == math.inf and res["terminated"] and "error" in res
+
+
+def test_the_command_searches_resumes_and_reports(tmp_path):
+    """Two runs of one candidate each: the study resumes (2 candidates), the report and the JSON
+    name the best fit's fifteen residuals; a bad --fix is refused with exit status 2."""
+    import json
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import identify
+
+    out = tmp_path / "id"
+    argv = ["--out", str(out), "--trials", "1", "--seeds", "1", "--top", "1"]
+    argv += ["--confirm-seeds", "1", "--jobs", "1", "--no-progress", "--no-theta-table"]
+    argv += ["--fix", "theta_fk=0.0,theta_x16=0.0,theta_base=0.0,cmd_interpolation=hold"]
+    assert identify.main(argv) == 0
+    assert identify.main(argv) == 0
+    doc = json.loads((out / "identification.json").read_text())
+    assert doc["kind"] == "identification" and doc["n_trials"] == 2
+    assert len(doc["best"]["residuals"]) == 15
+    assert doc["best"]["params"]["theta_fk"] == 0.0
+    text = (out / "identification.md").read_text()
+    assert "| exp2 ε 0.15 variance N² | 0.5184 |" in text and "fixed at 0.0" in text
+    assert identify.main(["--out", str(out), "--fix", "k1_n_mm=900"]) == 2
