@@ -19,6 +19,17 @@ T = TypeVar("T")
 
 
 @pytest.fixture(scope="session", autouse=True)
+def _ctrl_c_reaches_the_tests() -> None:
+    """Ctrl-C as in a terminal, wherever the suite runs: a shell's background job (`cmd &`) starts
+    with SIGINT ignored, and an ignored signal stays ignored in every process it starts, so the
+    Ctrl-C tests (which interrupt themselves or a command they start) would see nothing."""
+    import signal
+
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+@pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels() -> None:
     """Compile (or load) the per-cycle kernels before the first test, so that no process a test
     starts with a deadline (a virtual cell, a training worker) spends seconds compiling."""
