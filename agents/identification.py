@@ -52,8 +52,8 @@ PAPER: dict[tuple[str, float], tuple[float, float, float]] = {
     for exp in ("exp1", "exp2")
     for eps, _mean, lo, hi, var, _change in PAPER_TABLES[exp]["rows"]
 }
-#: a candidate is plausible when its cost is at most this × the best cost plus the seed noise of
-#: the cost (stated in docs/physics.md; a choice, the fit's own noise sets its scale)
+#: a candidate is plausible when its confirmed cost is at most this × the best one (a stated
+#: choice, docs/physics.md)
 PLAUSIBLE_MARGIN = 1.5
 _RATIO_CAP = 1e3
 
@@ -225,11 +225,10 @@ def cost(stats: Mapping[tuple[str, float], Sequence[Mapping[str, Any]]]) -> dict
     return {"cost": J, "residuals": residuals, "sim": sim}
 
 
-def plausible(trials: Sequence[Mapping[str, Any]], noise: float = 0.0) -> list[Mapping[str, Any]]:
-    """The trials whose cost is at most :data:`PLAUSIBLE_MARGIN` × the best + `noise` (the
-    cost's seed-to-seed spread), best first."""
+def plausible(trials: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The trials whose cost is at most :data:`PLAUSIBLE_MARGIN` × the best, best first."""
     done = sorted((t for t in trials if math.isfinite(t["cost"])), key=lambda t: t["cost"])
     if not done:
         return []
-    bound = PLAUSIBLE_MARGIN * done[0]["cost"] + noise
+    bound = PLAUSIBLE_MARGIN * done[0]["cost"]
     return [t for t in done if t["cost"] <= bound]

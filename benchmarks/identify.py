@@ -105,9 +105,6 @@ def _evaluate(ex: Any, candidates: list[dict[str, Any]], seeds: list[int], plant
             key: chunk[k * len(seeds) : (k + 1) * len(seeds)] for k, key in enumerate(SETTINGS)
         }
         res = cost(stats)
-        res["per_seed_cost"] = [
-            cost({key: [stats[key][j]] for key in SETTINGS})["cost"] for j in range(len(seeds))
-        ]
         res["terminated"] = sum(bool(r.get("terminated")) for r in chunk)
         out.append(res)
     return out

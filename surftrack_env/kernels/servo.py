@@ -25,7 +25,7 @@ import numpy as np
 
 from . import njit
 
-__all__ = ["servo_interpolated", "servo_period"]
+__all__ = ["cs8_setpoints", "servo_period", "servo_steps"]
 
 
 @njit
@@ -75,9 +75,7 @@ def servo_period(
 
 
 @njit
-def servo_interpolated(
-    q: np.ndarray,
-    v: np.ndarray,
+def cs8_setpoints(
     q_older: np.ndarray,
     q_prev: np.ndarray,
     q_new: np.ndarray,
@@ -85,30 +83,42 @@ def servo_interpolated(
     dt_us: int,
     n_steps: int,
     tick_us: int,
+) -> np.ndarray:
+    """(n_steps, n) servo targets of one control period behind the CS8's interpolator: the command
+    reaching the servo at `start_us` is ramped from `q_prev` to `q_new` over one control period
+    (n_steps · dt_us), the previous one from `q_older` to `q_prev`, and the servo sees the
+    setpoint of the last `tick_us` tick. Times in integer µs since the reset."""
+    period = n_steps * dt_us
+    out = np.empty((n_steps, q_new.shape[0]))
+    for k in range(n_steps):
+        tau = ((start_us + k * dt_us) // tick_us) * tick_us
+        if tau >= start_us:
+            a = (tau - start_us) / period
+            for j in range(q_new.shape[0]):
+                out[k, j] = q_prev[j] + a * (q_new[j] - q_prev[j])
+        else:  # the tick still belongs to the previous command's segment
+            a = (tau - start_us + period) / period
+            for j in range(q_new.shape[0]):
+                out[k, j] = q_older[j] + a * (q_prev[j] - q_older[j])
+    return out
+
+
+@njit
+def servo_steps(
+    q: np.ndarray,
+    v: np.ndarray,
+    targets: np.ndarray,
+    dt_s: float,
     position_gain: float,
     velocity_gain: float,
     dv_max: np.ndarray,
     a_free: np.ndarray,
 ) -> int:
-    """:func:`servo_period` behind the CS8's interpolator (``RobotLink.servo_targets``): the
-    command reaching the servo at `start_us` is ramped from `q_prev` to `q_new` over one control
-    period (n_steps · dt_us), the previous one from `q_older` to `q_prev`, and the servo sees the
-    setpoint of the last `tick_us` tick. Times in integer µs since the reset."""
-    period = n_steps * dt_us
-    dt_s = dt_us * 1e-6
-    target = np.empty(q.shape[0])
+    """:func:`servo_period` with a target per physics step (`targets` (n_steps, n) [rad], e.g.
+    :func:`cs8_setpoints`). Returns the saturated joint-steps."""
     saturated = 0
-    for k in range(n_steps):
-        tau = ((start_us + k * dt_us) // tick_us) * tick_us
-        if tau >= start_us:
-            a = (tau - start_us) / period
-            for j in range(q.shape[0]):
-                target[j] = q_prev[j] + a * (q_new[j] - q_prev[j])
-        else:
-            a = (tau - start_us + period) / period
-            for j in range(q.shape[0]):
-                target[j] = q_older[j] + a * (q_prev[j] - q_older[j])
+    for k in range(targets.shape[0]):
         saturated += servo_period(
-            q, v, target, 1, dt_s, position_gain, velocity_gain, dv_max, a_free
+            q, v, targets[k], 1, dt_s, position_gain, velocity_gain, dv_max, a_free
         )
     return saturated

@@ -463,7 +463,7 @@ class Plant:
             batch = (
                 self.part is not None
                 and cfg.world.batch_substeps
-                and cfg.robot.cmd_interpolation == "hold"  # the CS8's: a target per step
+                and not cfg.robot.interpolated  # the CS8's: a target per step
             )
             self.world.reset(engine_substeps=cfg.substeps if batch else 1)
             self.robot = SimRobot(self.world, cfg.robot, self._urdf_path())
@@ -624,7 +624,7 @@ class Plant:
         target held, or one step per target under the CS8's interpolator."""
         assert self.world is not None
         n = self.config.substeps
-        if self.config.robot.cmd_interpolation == "hold":
+        if not self.config.robot.interpolated:
             self.world.step(n, external_force)
             return
         targets = self.robot.servo_targets(n, 1.0 / self.config.world.physics_hz)

@@ -29,6 +29,7 @@ import pybullet as p
 from assets import asset_path
 
 from ..common.limits import Choice, Interval, Limit, LimitedConfig
+from ..kernels.servo import cs8_setpoints
 from .world import SimConfigError, World, quiet_c_stdout
 
 URDF_NAME = "tx90_polish.urdf"
@@ -100,6 +101,11 @@ class RobotConfig(LimitedConfig, error=SimConfigError):
             )
 
     @property
+    def interpolated(self) -> bool:
+        """A target reaches the servo through the CS8's interpolator (a setpoint per step)."""
+        return self.cmd_interpolation != "hold"
+
+    @property
     def polled(self) -> bool:
         """The joint read is not fresh every cycle (a poll period or jitter is set)."""
         return self.state_refresh_cycles > 1 or self.state_refresh_jitter_cycles > 0
@@ -160,7 +166,7 @@ class RobotLink:
         #: the last read was refreshed in this cycle (False between a polled read's refreshes)
         self.read_fresh = True
         self._polled = self.config.polled
-        self._interpolated = self.config.cmd_interpolation != "hold"
+        self._interpolated = self.config.interpolated
         self._poll_rng = np.random.default_rng(seed) if self._polled else None
         self._until_refresh = self._draw_refresh_interval()
 
@@ -234,17 +240,9 @@ class RobotLink:
             return None
         q2, q1, q0 = self._targets  # θ(n−2), θ(n−1), θ(n)
         dt_us = round(physics_dt_s * 1e6)
-        period_us = substeps * dt_us
+        start_us = (self._n_sent - 1) * substeps * dt_us
         tick_us = round(CS8_INTERPOLATION_S * 1e6)
-        start_us = (self._n_sent - 1) * period_us
-        out = np.empty((substeps, q0.shape[0]))
-        for k in range(substeps):
-            tau = ((start_us + k * dt_us) // tick_us) * tick_us
-            if tau >= start_us:
-                out[k] = q1 + ((tau - start_us) / period_us) * (q0 - q1)
-            else:  # the tick still belongs to the previous command's segment
-                out[k] = q2 + ((tau - start_us + period_us) / period_us) * (q1 - q2)
-        return out
+        return cs8_setpoints(q2, q1, q0, start_us, dt_us, substeps, tick_us)
 
 
 class SimRobot(RobotLink):

@@ -31,9 +31,9 @@ import logging
 
 import numpy as np
 
-from ..kernels.servo import servo_interpolated, servo_period
+from ..kernels.servo import servo_period, servo_steps
 from ..kinematics import TX90Kinematics
-from .robot import CS8_INTERPOLATION_S, RobotConfig, RobotLink
+from .robot import RobotConfig, RobotLink
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +113,7 @@ class ServoRobot(RobotLink):
             self._refresh_dynamics()
         self._since_refresh += 1
         c = self.config
-        if c.cmd_interpolation == "hold":
+        if not c.interpolated:
             n = servo_period(
                 self._q,
                 self._v,
@@ -125,19 +125,13 @@ class ServoRobot(RobotLink):
                 self._dv_max,
                 self._a_free,
             )
-        else:  # the CS8's interpolator (RobotLink.servo_targets, compiled)
-            q_older, q_prev, q_new = self._targets
-            dt_us = round(self.physics_dt_s * 1e6)
-            n = servo_interpolated(
+        else:  # the CS8's interpolator: a setpoint per physics step (RobotLink.servo_targets)
+            targets = self.servo_targets(self.substeps, self.physics_dt_s)
+            n = servo_steps(
                 self._q,
                 self._v,
-                q_older,
-                q_prev,
-                q_new,
-                (self._n_sent - 1) * self.substeps * dt_us,
-                dt_us,
-                self.substeps,
-                round(CS8_INTERPOLATION_S * 1e6),
+                targets,
+                self.physics_dt_s,
                 c.position_gain,
                 c.velocity_gain,
                 self._dv_max,
