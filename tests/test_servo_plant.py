@@ -9,7 +9,7 @@ from agents.plant_option import with_plant
 from surftrack_env.common.config_text import ConfigValueError
 from surftrack_env.controller import ControllerGains
 from surftrack_env.env import EnvError, SurfTrackEnv
-from surftrack_env.kernels.servo import servo_period
+from surftrack_env.kernels.servo import servo_steps
 from surftrack_env.kinematics import TX90Kinematics
 from surftrack_env.profiles import SegmentBuilder
 from surftrack_env.sim.cell import CellConfig, Phase, PolishingCell
@@ -37,7 +37,7 @@ def test_unsaturated_servo_is_the_first_order_lag():
     q0 = np.array([0.1, -0.2, 0.3, 0.0, 0.5, -0.4])
     qt = q0 + np.array([1e-4, -2e-4, 3e-4, 0.0, 5e-5, -1e-4])
     q, v = q0.copy(), np.zeros(6)
-    n = servo_period(q, v, qt, 10, 1e-3, 0.2, 1.0, np.full(6, 1e3), np.zeros(6))
+    n = servo_steps(q, v, np.tile(qt, (10, 1)), 1e-3, 0.2, 1.0, np.full(6, 1e3), np.zeros(6))
     assert n == 0
     np.testing.assert_allclose(q, qt + 0.8**10 * (q0 - qt), rtol=0, atol=1e-15)
     q_prev = qt + 0.8**9 * (q0 - qt)
@@ -48,7 +48,7 @@ def test_gravity_does_not_move_an_unsaturated_joint():
     """The motor cancels gravity's pull (the joint holds its target exactly)."""
     q0 = np.full(6, 0.3)
     q, v = q0.copy(), np.zeros(6)
-    servo_period(q, v, q0, 10, 1e-3, 0.2, 1.0, np.full(6, 1.0), np.full(6, -9.0))
+    servo_steps(q, v, np.tile(q0, (10, 1)), 1e-3, 0.2, 1.0, np.full(6, 1.0), np.full(6, -9.0))
     np.testing.assert_array_equal(q, q0)
 
 
@@ -57,7 +57,7 @@ def test_a_saturated_step_is_limited_by_the_torque_limit():
     q, v = np.zeros(6), np.zeros(6)
     qt = np.full(6, 0.1)
     dv_max = np.full(6, 0.5)
-    n = servo_period(q, v, qt, 4, 1e-3, 0.2, 1.0, dv_max, np.zeros(6))
+    n = servo_steps(q, v, np.tile(qt, (4, 1)), 1e-3, 0.2, 1.0, dv_max, np.zeros(6))
     assert n == 24  # every joint, every step
     np.testing.assert_allclose(v, 4 * 0.5)
     np.testing.assert_allclose(q, (0.5 + 1.0 + 1.5 + 2.0) * 1e-3)

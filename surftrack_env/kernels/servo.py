@@ -25,53 +25,7 @@ import numpy as np
 
 from . import njit
 
-__all__ = ["cs8_setpoints", "servo_period", "servo_steps"]
-
-
-@njit
-def servo_period(
-    q: np.ndarray,
-    v: np.ndarray,
-    q_target: np.ndarray,
-    n_steps: int,
-    dt_s: float,
-    position_gain: float,
-    velocity_gain: float,
-    dv_max: np.ndarray,
-    a_free: np.ndarray,
-) -> int:
-    """Advance the joints `n_steps` physics steps of `dt_s` toward `q_target` (in place).
-
-    Args:
-        q: (n,) joint angles [rad], updated in place.
-        v: (n,) joint velocities [rad/s], updated in place.
-        q_target: (n,) the servo's target [rad], held over the steps.
-        n_steps: physics steps (the control period's substeps).
-        dt_s: one physics step [s].
-        position_gain, velocity_gain: the motor's gains (fraction of the error per step; weight
-            of the velocity error toward the target velocity 0).
-        dv_max: (n,) the largest velocity change one step's torque limit gives [rad/s].
-        a_free: (n,) the joints' acceleration with no motor torque [rad/s²].
-
-    Returns:
-        The number of joint-steps whose motor hit its torque limit (0: the ideal lag held).
-    """
-    saturated = 0
-    for _ in range(n_steps):
-        for j in range(q.shape[0]):
-            v_free = v[j] + a_free[j] * dt_s
-            v_des = position_gain * (q_target[j] - q[j]) / dt_s + (1.0 - velocity_gain) * v[j]
-            dv = v_des - v_free
-            lim = dv_max[j]
-            if dv > lim:
-                dv = lim
-                saturated += 1
-            elif dv < -lim:
-                dv = -lim
-                saturated += 1
-            v[j] = v_free + dv
-            q[j] += v[j] * dt_s
-    return saturated
+__all__ = ["cs8_setpoints", "servo_steps"]
 
 
 @njit
@@ -114,11 +68,35 @@ def servo_steps(
     dv_max: np.ndarray,
     a_free: np.ndarray,
 ) -> int:
-    """:func:`servo_period` with a target per physics step (`targets` (n_steps, n) [rad], e.g.
-    :func:`cs8_setpoints`). Returns the saturated joint-steps."""
+    """Advance the joints one physics step of `dt_s` per row of `targets` (in place).
+
+    Args:
+        q: (n,) joint angles [rad], updated in place.
+        v: (n,) joint velocities [rad/s], updated in place.
+        targets: (n_steps, n) the servo's target at each physics step [rad] (a held target:
+            the same row n_steps times; the CS8's interpolator: :func:`cs8_setpoints`).
+        dt_s: one physics step [s].
+        position_gain, velocity_gain: the motor's gains (fraction of the error per step; weight
+            of the velocity error toward the target velocity 0).
+        dv_max: (n,) the largest velocity change one step's torque limit gives [rad/s].
+        a_free: (n,) the joints' acceleration with no motor torque [rad/s²].
+
+    Returns:
+        The number of joint-steps whose motor hit its torque limit (0: the ideal lag held).
+    """
     saturated = 0
     for k in range(targets.shape[0]):
-        saturated += servo_period(
-            q, v, targets[k], 1, dt_s, position_gain, velocity_gain, dv_max, a_free
-        )
+        for j in range(q.shape[0]):
+            v_free = v[j] + a_free[j] * dt_s
+            v_des = position_gain * (targets[k, j] - q[j]) / dt_s + (1.0 - velocity_gain) * v[j]
+            dv = v_des - v_free
+            lim = dv_max[j]
+            if dv > lim:
+                dv = lim
+                saturated += 1
+            elif dv < -lim:
+                dv = -lim
+                saturated += 1
+            v[j] = v_free + dv
+            q[j] += v[j] * dt_s
     return saturated

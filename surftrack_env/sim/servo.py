@@ -5,7 +5,7 @@ outside it (:mod:`.compliant`) and the arm, held by its position servo, deviates
 first-order lag by micro-radians (docs/physics.md, "The servo plant"). :class:`ServoRobot` is the
 same robot — the link's latency queues of :class:`~.robot.RobotLink`, the servo of
 :class:`~.robot.RobotConfig` at the world's physics rate and the TX90's joint torque limits — with
-the servo integrated by :func:`~surftrack_env.kernels.servo.servo_period` instead of the engine's
+the servo integrated by :func:`~surftrack_env.kernels.servo.servo_steps` instead of the engine's
 constraint solver.
 
 What the engine has and this plant does not (``CellConfig(plant="servo")`` is for the as-printed
@@ -31,7 +31,7 @@ import logging
 
 import numpy as np
 
-from ..kernels.servo import servo_period, servo_steps
+from ..kernels.servo import servo_steps
 from ..kinematics import TX90Kinematics
 from .robot import RobotConfig, RobotLink
 
@@ -73,6 +73,8 @@ class ServoRobot(RobotLink):
         self._q = np.zeros(6)
         self._v = np.zeros(6)
         self._target = np.zeros(6)
+        #: the held target's setpoints over one period (servo_steps's input without interpolation)
+        self._held = np.empty((0, 6))
         self._dv_max = np.zeros(6)
         self._a_free = np.zeros(6)
         self._since_refresh = 0
@@ -113,30 +115,24 @@ class ServoRobot(RobotLink):
             self._refresh_dynamics()
         self._since_refresh += 1
         c = self.config
-        if not c.interpolated:
-            n = servo_period(
-                self._q,
-                self._v,
-                self._target,
-                self.substeps,
-                self.physics_dt_s,
-                c.position_gain,
-                c.velocity_gain,
-                self._dv_max,
-                self._a_free,
-            )
-        else:  # the CS8's interpolator: a setpoint per physics step (RobotLink.servo_targets)
-            targets = self.servo_targets(self.substeps, self.physics_dt_s)
-            n = servo_steps(
-                self._q,
-                self._v,
-                targets,
-                self.physics_dt_s,
-                c.position_gain,
-                c.velocity_gain,
-                self._dv_max,
-                self._a_free,
-            )
+        # a setpoint per physics step: the CS8's interpolator's (RobotLink.servo_targets), or the
+        # target that reached the servo, held over the period
+        targets = self.servo_targets(self.substeps, self.physics_dt_s)
+        if targets is None:
+            if self._held.shape[0] != self.substeps:
+                self._held = np.empty((self.substeps, 6))
+            targets = self._held
+            targets[:] = self._target
+        n = servo_steps(
+            self._q,
+            self._v,
+            targets,
+            self.physics_dt_s,
+            c.position_gain,
+            c.velocity_gain,
+            self._dv_max,
+            self._a_free,
+        )
         if n:
             # expected in the approach's first periods (a command step demands more than the
             # motor gives); logged once an episode, counted always
