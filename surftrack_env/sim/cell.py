@@ -185,14 +185,7 @@ class PolishingCell(Plant):
         )
         self._gains0 = gains or ControllerGains.paper_exp1()
         self.log = CycleLog()
-        super().__init__(
-            profile,
-            cfg,
-            gui=gui,
-            kinematics=kinematics,
-            ball_radius_mm=self.controller_config.ball_radius_mm,
-            part_contact_force_n=self.controller_config.force_d_n,
-        )
+        super().__init__(profile, cfg, gui=gui, kinematics=kinematics, controller=overrides)
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, gains: ControllerGains | None = None) -> None:

@@ -28,14 +28,11 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 
-from ..kinematics import TX90Kinematics
-from ..profiles import Profile
 from ..sensor import ForceSensorModel
-from .plant import DEFAULT_BALL_RADIUS_MM, DEFAULT_FORCE_D_N, CellConfig, Plant
+from .plant import Plant
 
 log = logging.getLogger(__name__)
 
@@ -68,35 +65,13 @@ class PhysicsSample:
 class ExternallyDrivenCell(Plant):
     """The simulated cell's physics, stepped one control period at a time with external targets.
 
-    Args:
-        profile: the workpiece's CAD profile.
-        config: cell configuration (the same :class:`~.plant.CellConfig` as the simulator's).
-        gui: open the PyBullet GUI.
-        kinematics: a shared :class:`~surftrack_env.kinematics.TX90Kinematics` (built if None).
-        controller: the external controller's ControllerConfig overrides, of which only
-            ``ball_radius_mm`` and ``force_d_n`` matter here (the tool ball and the force the
-            as-printed part's envelope is made for); other keys are ignored.
+    Constructed as the :class:`~.plant.Plant` (the same :class:`~.plant.CellConfig` as the
+    simulator's); of its ``controller`` options (the external controller's), only
+    ``ball_radius_mm`` and ``force_d_n`` matter here.
     """
 
-    def __init__(
-        self,
-        profile: Profile,
-        config: CellConfig | None = None,
-        *,
-        gui: bool = False,
-        kinematics: TX90Kinematics | None = None,
-        controller: dict[str, Any] | None = None,
-    ) -> None:
-        ctrl = controller or {}
-        super().__init__(
-            profile,
-            config,
-            gui=gui,
-            kinematics=kinematics,
-            ball_radius_mm=float(ctrl.get("ball_radius_mm", DEFAULT_BALL_RADIUS_MM)),
-            part_contact_force_n=float(ctrl.get("force_d_n", DEFAULT_FORCE_D_N)),
-        )
-        self._target: np.ndarray | None = None
+    #: the joint target applied last (None until the first :meth:`reset`)
+    _target: np.ndarray | None = None
 
     def reset(self, seed: int | None = None) -> None:
         """Rebuild the world, put the arm at :attr:`q_start` at rest and draw a new sensor offset.

@@ -336,9 +336,10 @@ class Plant:
         config: cell configuration.
         gui: open the PyBullet GUI.
         kinematics: a shared :class:`~surftrack_env.kinematics.TX90Kinematics` (built if None).
-        ball_radius_mm: the tool ball's radius [mm] (the contact geometry and the start pose).
-        part_contact_force_n: the nominal contact force the as-printed part's envelope is made
-            for [N] (the controller's F_d).
+        controller: the controller's ControllerConfig overrides, of which the plant reads
+            ``ball_radius_mm`` (the tool ball: the contact geometry and the start pose) and
+            ``force_d_n`` (the force the as-printed part's envelope is made for), each the
+            controller's default when not given; the other keys are the controller's alone.
 
     Raises:
         ReachError: the TX90 cannot reach the whole profile with the tool vertical.
@@ -348,16 +349,18 @@ class Plant:
         self,
         profile: Profile,
         config: CellConfig | None = None,
+        *,
         gui: bool = False,
         kinematics: TX90Kinematics | None = None,
-        ball_radius_mm: float = DEFAULT_BALL_RADIUS_MM,
-        part_contact_force_n: float = DEFAULT_FORCE_D_N,
+        controller: Mapping[str, Any] | None = None,
     ) -> None:
+        ctrl = controller or {}
         self.config = config or CellConfig()
         self._dt_s = self.config.dt_s  # the control period [s] (read every cycle)
         self.profile = profile
         self.kin = kinematics or TX90Kinematics()
-        self.ball_radius_mm = float(ball_radius_mm)
+        self.ball_radius_mm = float(ctrl.get("ball_radius_mm", DEFAULT_BALL_RADIUS_MM))
+        part_contact_force_n = float(ctrl.get("force_d_n", DEFAULT_FORCE_D_N))
         self.gui = gui
         #: the PyBullet world (pybullet plant; the servo plant builds one only to render)
         self.world: World | None = None
