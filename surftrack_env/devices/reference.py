@@ -21,6 +21,7 @@ import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TypedDict, Unpack
 
 import numpy as np
 
@@ -32,6 +33,7 @@ from ..tuners.schedule import GainSchedule
 from ..tuning import TuningLimits
 
 __all__ = [
+    "SimRun",
     "constant_schedule",
     "make_schedule",
     "sim_log",
@@ -60,17 +62,21 @@ def sim_log(
         cell.close()
 
 
+class SimRun(TypedDict, total=False):
+    """The options of one run of :func:`sim_log` (F_d [N], Δx [mm per cycle], the cell's seed),
+    by keyword; what is not given takes :func:`sim_log`'s default."""
+
+    force_d_n: float
+    dx_mm: float
+    seed: int
+
+
 def sim_track_stats(
-    profile: Profile,
-    gains: ControllerGains,
-    *,
-    force_d_n: float = 15.0,
-    dx_mm: float = 0.012,
-    seed: int = 0,
+    profile: Profile, gains: ControllerGains, **run: Unpack[SimRun]
 ) -> dict[str, float]:
     """F_n statistics of the in-process simulator with fixed gains (:func:`track_stats` of
-    :func:`sim_log`), as ``DriveResult.track``."""
-    return track_stats(sim_log(profile, gains, force_d_n, dx_mm, seed), profile)
+    :func:`sim_log` with the options `run`), as ``DriveResult.track``."""
+    return track_stats(sim_log(profile, gains, **run), profile)
 
 
 def track_stats(log: Mapping[str, np.ndarray], profile: Profile) -> dict[str, float]:
