@@ -13,8 +13,10 @@ the smallest normal-force variance — on surfaces the agent has never seen.
 K_d × [0, 2] by default). NaN or out-of-bounds actions raise :class:`EnvError`.
 
 ## Observation Space
-``Box(-inf, inf, (22,), float32)`` (observation version 2; ``observation_version=1``: 21, the
-layout of models trained before versions existed) — only what the real cell has:
+``Box(-inf, inf, (22,), float32)`` (observation version 2; ``observation_version=3``: 38, with the
+force ripple and a history of three decisions, obs[22:38] in :mod:`surftrack_env.observation`;
+``observation_version=1``: 21, the layout of models trained before versions existed) — only what
+the real cell has:
 
 | idx | observation |
 |---|---|
@@ -67,6 +69,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from .cells import DEFAULT_RANDOMIZATION as _CELL_RANGES
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS
 from .kernels.stats import interval_stats
@@ -79,19 +82,9 @@ from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
 log = logging.getLogger(__name__)
 
 
-#: Domain-randomisation ranges (used when ``randomize=True``), each (low, high). The as-printed
-#: cell also draws a new printed part (a part seed, within the ranges of
-#: :class:`~surftrack_env.sim.part.PartConfig`) every episode.
-DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
-    # series stiffness (as-printed: besides the sensor's compliance); exp1 19, exp2 39 N/mm
-    "stiffness_n_mm": (14.0, 20.0),
-    "damping_n_s_mm": (0.02, 0.1),
-    "friction": (0.2, 0.4),  # steel ball on PLA (docs/physics.md)
-    "cmd_latency_cycles": (1, 2),  # CS8 Ethernet link: 10–20 ms
-    "sensor_noise_scale": (0.5, 2.0),  # × the sensor model's noise
-    "force_d_n": (6.0, 15.0),  # the paper's two set-points span this
-    "dx_mm": (0.008, 0.016),  # 0.8–1.6 mm/s feed
-}
+#: Domain-randomisation ranges (used when ``randomize=True``), each (low, high): defined with
+#: the evaluation's cell draws in :mod:`surftrack_env.cells`, where their sources are.
+DEFAULT_RANDOMIZATION = _CELL_RANGES
 
 
 #: Force costs of the reward (module docstring, Rewards).
@@ -113,6 +106,14 @@ def _check_range(name: str, value: float, low: float, high: float, unit: str = "
     """EnvError naming the keyword unless ``low <= value <= high`` (NaN fails)."""
     if not (low <= value <= high):
         raise EnvError(f"{name} must be in [{low:g}, {high:g}]{unit}, got {value}")
+
+
+def settings_for(settings: str, profile_name: str) -> str:
+    """The paper's settings a part runs with: ``settings`` itself, or for ``"auto"`` exp2's on
+    the profile named "exp2" and exp1's on every other."""
+    if settings != "auto":
+        return settings
+    return "exp2" if profile_name == "exp2" else "exp1"
 
 
 def paper_settings(name: str) -> tuple[float, ControllerGains]:
@@ -168,8 +169,9 @@ class SurfTrackEnv(gym.Env):
             safety termination).
         approach_kp_scale: K_p multiplier during the approach and settling.
         initial_eps: ε before the first action (the paper's ε for its experiments is 0.12/0.15).
-        observation_version: 2 (default: 22 floats, with the layer height) or 1 (21 floats,
-            obs[5] the path progress; models trained before versions existed)
+        observation_version: 2 (default: 22 floats, with the layer height), 3 (38 floats: 2 and
+            the force ripple and three decisions of history, to infer the cell in context) or 1
+            (21 floats, obs[5] the path progress; models trained before versions existed)
             (:mod:`surftrack_env.observation`; a saved model is evaluated with its own).
         render_mode: ``"human"`` (PyBullet GUI) or ``"rgb_array"``.
     """
@@ -345,9 +347,7 @@ class SurfTrackEnv(gym.Env):
         if self._generator is not None:
             profile = self._generator.sample_training(rng)
         assert profile is not None
-        settings = self.settings
-        if settings == "auto":
-            settings = "exp2" if profile.name == "exp2" else "exp1"
+        settings = settings_for(self.settings, profile.name)
         force_d, base_gains = paper_settings(settings)
         if self.force_d_override is not None:
             force_d = self.force_d_override

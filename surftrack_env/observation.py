@@ -13,7 +13,9 @@ version 1):
 | 9–14 | CAD preview at +2, +5, +10 mm ahead: sin φ (9–11), κ·r (12–14) |
 | 15–18 | current action as applied (ε and the three multipliers, in [−1, 1]; 0 where unused) |
 | 19, 20 | F_d / 15 N, Δx / 0.012 mm |
-| 21 | v2 only: the part's print layer height h / 0.3 mm (``Profile.layer_height_mm``; 0 = printed on its side, layer lines along the path) |
+| 21 | v2 and v3: the part's print layer height h / 0.3 mm (``Profile.layer_height_mm``; 0 = printed on its side, layer lines along the path) |
+| 22 | v3 only: the force ripple of the last interval — the standard deviation of F_n about the interval's least-squares line, / F_d (a slow change of the force along the part is the line; an oscillation of the loop is the ripple) |
+| 23–37 | v3 only: the history — for each of the three decisions before this one (newest first): obs[0] (mean − F_d), obs[1] std, obs[22] ripple, obs[15] ε and obs[16] K_p of the action then applied (zeros before the first decisions) |
 
 x_c, z_c: the ball centre in the workpiece frame {P} from forward kinematics of the measured
 joints.
@@ -32,6 +34,15 @@ never seen, and adds what an engineer knows of every part:
   every layered part's best fixed ε is 0.15–0.3 and every part printed on its side has 0.5–0.6
   (docs/training.md), and no CAD feature of version 1 tells the two apart.
 
+Version 3 (``observation_version=3``, 38 floats) is version 2 and what a tuner needs to infer the
+cell it runs on from the force itself (issue "Tuners that hold up"): the real cell's stiffness,
+latency and friction are not known, and a loop near its stability edge shows it as a growing
+ripple at the loop's resonance (≈ 5 Hz on the calibrated cell, two to three periods per 0.25 s
+interval), which a single interval's statistics cannot tell from a rough patch. The history of
+three decisions (0.75 s) and the actions then applied is frame stacking inside the observation:
+the policy stays a feed-forward network, so the ONNX export and the driver need nothing new (the
+driver builds this observation with this class too, decision by decision, as the env does).
+
 A saved model records the version it was trained with (``env_kwargs.observation_version``; a run
 recorded without one is version 1, :data:`LEGACY_OBS_VERSION`) and is evaluated with it.
 """
@@ -49,7 +60,7 @@ PREVIEW_MM = (2.0, 5.0, 10.0)
 #: The observation version new runs use.
 OBS_VERSION = 2
 #: Every version this build can compute, and its length.
-OBS_DIMS: dict[int, int] = {1: 21, 2: 22}
+OBS_DIMS: dict[int, int] = {1: 21, 2: 22, 3: 38}
 OBS_VERSIONS = tuple(OBS_DIMS)
 #: Length of the current version's observation.
 OBS_DIM = OBS_DIMS[OBS_VERSION]
@@ -61,6 +72,12 @@ HEIGHT_HIGHPASS_MM = 10.0
 HEIGHT_CLIP_MM = 10.0
 #: v2: obs[21] = layer height / this [mm] (the generator's thickest layer).
 LAYER_SCALE_MM = 0.3
+#: v3: decisions of history (obs[23:38]) and what each keeps: obs[0], obs[1], obs[22], obs[15],
+#: obs[16] of that decision.
+HISTORY_DECISIONS = 3
+HISTORY_FIELDS = (0, 1, 22, 15, 16)
+#: v3: index of the force ripple.
+RIPPLE_INDEX = 22
 
 
 class ObservationError(ValueError):
@@ -95,8 +112,9 @@ def version_of_dim(n: int) -> int | None:
 class ObservationBuilder:
     """Builds the observation vector of one episode (see the module docstring).
 
-    Version 2 has state (obs[6]'s running mean of the height along the path): call
-    :meth:`reset` at the start of every episode.
+    Versions 2 and 3 have state (obs[6]'s running mean of the height along the path; v3's
+    history of decisions): call :meth:`reset` at the start of every episode, and call the
+    builder once per decision, as the env and the driver do.
 
     Args:
         version: the observation version (:data:`OBS_VERSIONS`).
@@ -110,9 +128,10 @@ class ObservationBuilder:
         self.reset()
 
     def reset(self) -> None:
-        """A new episode: forget the height's running mean."""
+        """A new episode: forget the height's running mean and the history."""
         self._height_mean_mm: float | None = None
         self._x_prev_mm = 0.0
+        self._history = np.zeros((HISTORY_DECISIONS, len(HISTORY_FIELDS)))
 
     def __call__(
         self,
@@ -174,6 +193,12 @@ class ObservationBuilder:
         ]
         if self.version >= 2:
             values.append(float(profile.layer_height_mm) / LAYER_SCALE_MM)
+        if self.version >= 3:
+            values.append(force_ripple(fw) / fd)
+            now = np.array([values[i] for i in HISTORY_FIELDS])
+            values.extend(self._history.reshape(-1).tolist())
+            self._history = np.roll(self._history, 1, axis=0)
+            self._history[0] = now
         return np.array(values, dtype=np.float32)
 
     def _height_mean(self, x_mm: float, height_mm: float) -> float:
@@ -187,6 +212,20 @@ class ObservationBuilder:
             self._height_mean_mm += w * (height_mm - self._height_mean_mm)
         self._x_prev_mm = x_mm
         return self._height_mean_mm
+
+
+def force_ripple(forces_n: np.ndarray) -> float:
+    """The standard deviation [N] of ``forces_n`` about their least-squares line over the
+    sample index (0 for fewer than three samples): what is left of the interval's force when its
+    slow change along the part is taken out."""
+    f = np.asarray(forces_n, dtype=float).reshape(-1)
+    n = f.size
+    if n < 3:
+        return 0.0
+    t = np.arange(n, dtype=float) - 0.5 * (n - 1)
+    d = f - f.mean()
+    slope = float(t @ d) / float(t @ t)
+    return float(np.sqrt(np.mean((d - slope * t) ** 2)))
 
 
 def _clip(v: float, limit: float) -> float:

@@ -196,7 +196,7 @@ def test_the_first_track_cycle_ran_as_the_approach_did(short_profile):
         ({"randomization": {"latency": (0, 1)}}, "latency"),
         ({"profile": "exp9"}, "exp9"),
         ({"render_mode": "video"}, "render_mode"),
-        ({"observation_version": 3}, "observation version 3"),
+        ({"observation_version": 4}, "observation version 4"),
         ({"force_cost": "abs"}, "force_cost"),
         ({"observation_version": "2"}, "observation_version"),
     ],

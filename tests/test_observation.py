@@ -89,7 +89,7 @@ def test_reset_forgets_the_previous_episode(flat):
 
 
 @pytest.mark.parametrize(
-    ("version", "match"), [(3, "unknown"), (0, "unknown"), (True, "integer"), ("2", "integer")]
+    ("version", "match"), [(4, "unknown"), (0, "unknown"), (True, "integer"), ("2", "integer")]
 )
 def test_unknown_versions_are_refused(version, match):
     with pytest.raises(ObservationError, match=match):

@@ -27,7 +27,7 @@ from agents.training.run import (
 )
 from agents.training.sb3_factory import HyperparameterError, parse_literal, resolve_spec
 from surftrack_env.common.config_text import ConfigValueError, parse_key_values, parse_value
-from surftrack_env.observation import OBS_DIM, OBS_VERSION
+from surftrack_env.observation import OBS_VERSION, obs_dim
 from train.train import main
 
 SCRIPT = REPO / "train" / "train.py"
@@ -106,9 +106,11 @@ def test_train_writes_the_run_folder_contract(short_csv: Path, tmp_path: Path) -
     assert env_kwargs["profile"] == str(short_csv) and env_kwargs["randomize"] is False
     assert env_kwargs["action_mode"] == "eps_gains"
     assert {"decision_interval", "tuning_limits", "initial_eps"} <= set(env_kwargs)
-    # the observation layout the model learned is recorded, so it is evaluated with it
-    assert env_kwargs["observation_version"] == OBS_VERSION
-    assert cfg["observation_space"] == {"shape": [OBS_DIM], "dtype": "float32"}
+    # the observation layout the model learned (ppo.yml's) is recorded, so it is evaluated with it
+    shipped = yaml.safe_load((REPO / "train/hyperparams/ppo.yml").read_text())["SurfTrack-v0"]
+    version = shipped["env_kwargs"].get("observation_version", OBS_VERSION)
+    assert env_kwargs["observation_version"] == version
+    assert cfg["observation_space"] == {"shape": [obs_dim(version)], "dtype": "float32"}
     assert cfg["action_space"] == {
         "shape": [4],
         "dtype": "float32",
@@ -141,6 +143,10 @@ def test_run_folder_loads_as_a_tuner(short_csv: Path, tmp_path: Path) -> None:
     }
     tuner = sb3_tuner.load_sb3_tuner(run, env.observation_space, spaces)
     assert tuner.action_mode == "eps_gains" and tuner.vecnormalize is not None
+    # the env runs the observation version the model learned (ppo.yml's), as evaluate.py does
+    env.close()
+    version = tuner.env_kwargs["observation_version"]
+    env = gym.make("SurfTrack-v0", profile=str(short_csv), observation_version=version)
     obs, _ = env.reset(seed=0)
     tuner.reset(env.unwrapped)
     a = tuner.act(obs)

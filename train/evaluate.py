@@ -14,6 +14,11 @@ Examples::
     python train/evaluate.py --profiles heldout --grid 0:0.6:0.05 --model runs/ppo_1 \\
         --schedule runs/ppo_1/schedule.json --seeds 3 --jobs 2 --out runs/eval_heldout
 
+    # every controller on the nominal cell and 8 drawn cells, against the engineer's choice
+    python train/evaluate.py --profiles exp1,exp2,heldout --eps 0 --grid 0:0.6:0.15 \
+        --kp-grid 0.7,1 --cells 8 --plant servo --model runs/ppo_1 --rule assets/references/rule.json \
+        --seeds 3 --seed-offset 1000 --jobs 2 --out runs/eval_cells
+
     # fairness: best ε × K_p multiplier, chosen on the validation set, softer contact
     python train/evaluate.py --profiles exp1 --grid 0:0.3:0.05 --kp-grid 0.6,0.8,1.0 \\
         --select both --env-kwargs 'cell:{stiffness_n_mm: 16}'
@@ -107,6 +112,34 @@ def build_parser() -> argparse.ArgumentParser:
     from agents.plant_option import add_plant_argument
 
     add_plant_argument(g, default="pybullet")
+    c = p.add_argument_group(
+        "across cells (the cell's unknowns drawn from the plausible set: today's "
+        "domain-randomisation ranges, surftrack_env/cells.py)"
+    )
+    c.add_argument(
+        "--cells",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run every controller on the nominal cell and N drawn cells, and report it against "
+        "the engineer's choice (the grid's best ε × K_p per part on the nominal cell), the robust "
+        "fixed choice, the per-(part, cell) oracle and the back-off rule; needs --grid",
+    )
+    c.add_argument("--cell-seed", type=int, default=None, help="seed of the cell draws")
+    c.add_argument(
+        "--backoff-threshold",
+        default=None,
+        metavar="LIST",
+        help="the back-off rule's ripple threshold(s), force ripple / F_d (several: one rule "
+        "each, to choose on validation parts; default the rule's, "
+        "surftrack_env/tuners/backoff.py)",
+    )
+    add_key_value_option(
+        c,
+        "--cell-ranges",
+        "a range of the draw, e.g. 'stiffness_scale:[0.9, 1.3]' or "
+        "'cmd_latency_cycles:[1, 3]' (repeatable; default: training's ranges)",
+    )
     r = p.add_argument_group("how")
     from agents.pools import add_executor_arguments
 
@@ -254,23 +287,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from agents.evaluation.pipeline import run_evaluation
     from agents.evaluation.report import build_meta, clear_outputs, write_outputs
-    from agents.pools import ExecutorError
 
     out = cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)
     clear_outputs(out)
     partial = out / "results.partial.jsonl"
-    try:
-        res = run_evaluation(cfg, progress=not args.no_progress, partial_path=partial)
-    except ExecutorError as exc:
-        print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(
-            f"\ninterrupted: finished episodes are in {partial}; no report was written",
-            file=sys.stderr,
-        )
-        return 130
+    if args.cells:
+        return _main_cells(args, argv, cfg, partial)
+    res, status = _run(lambda: run_evaluation(cfg, not args.no_progress, partial), partial)
+    if res is None:
+        return status
     meta = build_meta(cfg, ["surftrack-evaluate", *argv], res)
     paths = write_outputs(res, cfg, meta, out)
     partial.unlink(missing_ok=True)
@@ -279,6 +305,80 @@ def main(argv: list[str] | None = None) -> int:
     n_err = sum(1 for r in res.rows if r.error)
     if n_err:
         print(f"{n_err} episode(s) failed; see the report", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _run(evaluation, partial: Path):
+    """``(evaluation(), 0)``, or ``(None, status)``: 2 after an executor or input error, 130 on
+    Ctrl-C (the finished episodes stay in ``partial``)."""
+    from agents.pools import ExecutorError
+
+    try:
+        return evaluation(), 0
+    except (ExecutorError, ValueError) as exc:
+        print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
+        return None, 2
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted: finished episodes are in {partial}; no report was written",
+            file=sys.stderr,
+        )
+        return None, 130
+
+
+def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -> int:
+    """``--cells N``: the evaluation across cells (agents/evaluation/cells.py)."""
+    from agents.evaluation.baselines import parse_values
+    from agents.evaluation.cells import run_cell_evaluation
+    from agents.evaluation.cells_report import write_cell_outputs
+    from agents.evaluation.report import build_meta
+    from surftrack_env.cells import CELL_DRAW_SEED, CellRangeError, cell_ranges, draw_cells
+    from surftrack_env.common.config_text import parse_key_values
+    from surftrack_env.tuners import BackoffRule
+
+    try:
+        given = parse_key_values(args.cell_ranges, "--cell-ranges")
+        ranges = cell_ranges(given)
+        seed = CELL_DRAW_SEED if args.cell_seed is None else args.cell_seed
+        cells = draw_cells(args.cells, seed, ranges)
+        thresholds = (
+            parse_values(args.backoff_threshold, "--backoff-threshold")
+            if args.backoff_threshold
+            else [BackoffRule.ripple_threshold]
+        )
+    except (CellRangeError, ValueError) as exc:
+        print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
+        return 2
+    res, status = _run(
+        lambda: run_cell_evaluation(cfg, cells, not args.no_progress, partial, thresholds), partial
+    )
+    if res is None:
+        return status
+    meta = build_meta(cfg, ["surftrack-evaluate", *argv])
+    meta["cell_set"] = (
+        "today's domain-randomisation ranges (no identified plausible set exists yet)"
+        if not given
+        else f"training's ranges with {sorted(given)} from --cell-ranges"
+    )
+    meta["cell_seed"] = seed
+    meta["cell_ranges"] = {k: list(v) for k, v in ranges.items()}
+    paths = write_cell_outputs(res, cfg, meta, cfg.out_dir)
+    partial.unlink(missing_ok=True)
+    print(f"{'controller':<34} {'× engineer':>10} {'p95':>7} {'× oracle':>9} {'term':>7}")
+    for lab in res.controllers:
+        m = res.summary.get(lab) or {}
+        if not m.get("n_pairs"):
+            continue
+        f = [m.get(k) for k in ("geo_vs_engineer", "p95_vs_engineer", "geo_vs_oracle")]
+        txt = ["—" if v is None else f"{v:.3f}" for v in f]
+        print(
+            f"{lab:<34} {txt[0]:>10} {txt[1]:>7} {txt[2]:>9} {m['terminated']:>3}/{m['n_episodes']}"
+        )
+    print(f"\nreport: {paths['report']}\nresults: {paths['json']}, {paths['csv']}")
+    n_err = sum(1 for r in res.rows if r.error)
+    if n_err:
+        print(f"{n_err} episode(s) failed; see results.json", file=sys.stderr)
         return 1
     return 0
 

@@ -11,7 +11,12 @@ Steps, each through the project's own command line so the job is exactly what a 
    into ``<out>/eval`` (the fixed ε chosen on the validation set, 84 more episodes, is in the
    consolidated report of docs/training.md: it would take the job past 30 min);
 3. ``train/export.py``: gain schedules for exp1 and exp2 and the ONNX policy, into
-   ``<out>/export``; then an evaluation of the exported schedules beside the policy they came from.
+   ``<out>/export``; then an evaluation of the exported schedules beside the policy they came from;
+4. ``train/evaluate.py --cells N`` (``--cells``, default 2; 0 skips it): the tuner, the curvature
+   rule and the back-off rule on the nominal cell and N drawn cells (today's domain-randomisation
+   ranges), against the engineer's choice (the best ε × K_p per part on the nominal cell), the
+   robust fixed choice and the per-(part, cell) oracle, on the servo plant, into
+   ``<out>/eval_cells`` (``benchmarks/tuner_report.sh`` runs the full version: 8 cells, 3 seeds).
 
 Run ``python train/main_job.py --help`` for the budget knobs. Each step's output folder is complete
 or absent; re-running with ``--skip-train RUN`` reuses a finished training run.
@@ -69,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=1, help="evaluation seeds per profile")
     ap.add_argument("--grid", default="0:0.6:0.1", help="ε grid for the best fixed ε")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument(
+        "--cells", type=int, default=2, help="drawn cells of the evaluation across cells (0: skip)"
+    )
     ap.add_argument(
         "--references",
         default=str(REFERENCES),
@@ -179,6 +187,37 @@ def main(argv: list[str] | None = None) -> int:
             str(out / "eval_export"),
         ]
     )
+    if a.cells > 0:
+        rule = Path(a.references) / "rule.json" if a.references else None
+        _run(
+            [
+                py,
+                str(HERE / "evaluate.py"),
+                "--profiles",
+                a.profiles,
+                "--eps",
+                "0",
+                "--grid",
+                "0:0.6:0.15",
+                "--kp-grid",
+                "0.7,1",
+                "--cells",
+                str(a.cells),
+                "--plant",
+                "servo",
+                *(["--rule", str(rule)] if rule is not None and rule.is_file() else []),
+                "--model",
+                str(run),
+                *best,
+                "--seeds",
+                str(a.seeds),
+                "--jobs",
+                str(a.jobs),
+                "--no-progress",
+                "--out",
+                str(out / "eval_cells"),
+            ]
+        )
     total = time.time() - t0
     print(
         f"main job done in {total / 60:.1f} min (train {t_train / 60:.1f}, "
@@ -186,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"  report: {out / 'eval' / 'report.md'}")
     print(f"  exported: {export}  (schedules vs policy: {out / 'eval_export' / 'report.md'})")
+    if a.cells > 0:
+        print(f"  across cells: {out / 'eval_cells' / 'report.md'}")
     return 0
 
 

@@ -24,7 +24,14 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from surftrack_env.observation import OBS_VERSION, obs_dim
-from surftrack_env.tuners import FixedGainsTuner, GainPoint, TunerError, load_tuner, parse_fixed
+from surftrack_env.tuners import (
+    BackoffRule,
+    FixedGainsTuner,
+    GainPoint,
+    TunerError,
+    load_tuner,
+    parse_fixed,
+)
 from surftrack_env.tuners.loader import TUNER_KINDS
 from surftrack_env.tuning import ACTION_MODES
 
@@ -48,10 +55,16 @@ SPEC_FORMS = (
     "schedule:<exported gain schedule>",
     "onnx:<exported ONNX policy>",
     "rule:<curvature rule, train/optimize_rule.py>",
+    "backoff:<gain reduction on detected oscillation, surftrack-backoff-rule/1>",
 )
 
 #: the option of each file kind, for messages
-_OPTION = {"schedule": "--schedule", "onnx": "--onnx", "rule": "--rule"}
+_OPTION = {
+    "schedule": "--schedule",
+    "onnx": "--onnx",
+    "rule": "--rule",
+    "backoff": "--controller backoff:",
+}
 #: the kinds of files a spec may name (``model``/``sb3`` an SB3 model, the rest runtime tuners)
 _FILE_KINDS = ("model", "sb3", *(k for k in TUNER_KINDS if k != "fixed"))
 
@@ -65,8 +78,8 @@ class ControllerSpec:
     """A controller to evaluate.
 
     Attributes:
-        kind: ``"fixed"``, ``"sb3"``, ``"schedule"``, ``"onnx"`` or ``"rule"``.
-        point: the fixed setting (kind "fixed").
+        kind: ``"fixed"``, ``"sb3"``, ``"schedule"``, ``"onnx"``, ``"rule"`` or ``"backoff"``.
+        point: the fixed setting (kind "fixed"; kind "backoff": the setting it guards).
         path: the model/schedule/policy file (learned kinds).
         role: ``"baseline"``, ``"grid"``, ``"best_eps"``, ``"best_gains"`` or ``"learned"``.
         label: report name; filled from the tuner by :func:`preflight` for learned kinds.
@@ -74,6 +87,8 @@ class ControllerSpec:
         action_mode, env_kwargs: what the tuner requires (filled by :func:`preflight`).
         profile_sha256, profile_name: a tuner made for one profile (a gain schedule) runs only
             on the profile with this checksum.
+        params: parameters of a tuner built from its point (kind "backoff": the
+            :class:`~surftrack_env.tuners.BackoffRule` fields), as (name, value) pairs.
     """
 
     kind: str
@@ -86,11 +101,12 @@ class ControllerSpec:
     env_kwargs: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
     profile_sha256: str | None = None
     profile_name: str | None = None
+    params: tuple[tuple[str, Any], ...] = ()
 
     @property
     def key(self) -> tuple:
         """What defines the episodes it produces (two specs with one key share simulations)."""
-        return (self.kind, self.point, self.path, self.prefer_best)
+        return (self.kind, self.point, self.path, self.prefer_best, self.params)
 
     @property
     def eps(self) -> float | None:
@@ -209,6 +225,10 @@ def build_tuner(spec: ControllerSpec) -> Any:
     if _SPACES is None:
         _SPACES = env_spaces()
     obs_space, act_spaces = _SPACES
+    if spec.kind == "backoff" and spec.path is None:  # built on a selected point (--cells)
+        if spec.point is None:
+            raise ControllerSpecError("a backoff controller spec needs a path or a base point")
+        return load_tuner(BackoffRule(spec.point, **dict(spec.params)), name=spec.label or None)
     if spec.kind == "sb3":
         return load_sb3_tuner(spec.path, obs_space, act_spaces, prefer_best=spec.prefer_best)
     if spec.kind in _OPTION:

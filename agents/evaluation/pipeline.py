@@ -344,7 +344,8 @@ def resolve_controllers(cfg: EvalConfig) -> Plan:
 
 @dataclass
 class Job:
-    """One episode: `spec` on `profile` with `seed`."""
+    """One episode: `spec` on `profile` with `seed` (on the cell labelled `cell`, whose options
+    are in `env_kwargs`, in an evaluation across cells)."""
 
     profile: Profile
     spec: ControllerSpec
@@ -352,11 +353,12 @@ class Job:
     env_kwargs: dict[str, Any]
     trace: bool = False
     save_log: str | None = None
+    cell: str | None = None
 
     @property
     def key(self) -> tuple:
         """What defines the episode (jobs with one key share it)."""
-        return (self.profile.name, self.profile.sha256, self.spec.key, self.seed)
+        return (self.profile.name, self.profile.sha256, self.spec.key, self.seed, self.cell)
 
 
 def _safe(name: str) -> str:
@@ -442,7 +444,9 @@ def run_job(job: Job) -> JobResult:
     """Run one episode and return its row (plus the trace when asked); errors become a row with
     ``error`` set, so one failing episode does not stop the evaluation."""
     spec = job.spec
-    base = ResultRow(profile=job.profile.name, profile_sha256=job.profile.sha256, seed=job.seed)
+    base = ResultRow(
+        profile=job.profile.name, profile_sha256=job.profile.sha256, seed=job.seed, cell=job.cell
+    )
     try:
         tuner = _TUNERS.get(spec.key)
         if tuner is None:

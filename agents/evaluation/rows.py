@@ -123,6 +123,8 @@ class ResultRow(EpisodeMetrics, _RowKey):
         terminated, termination_reason: a safety stop and its reason.
         n_decisions, reward, wall_s: decisions taken, the return and the episode's wall time [s].
         selected_from: for a selected best point, the grid point it is.
+        cell: the cell the episode ran on in an evaluation across cells (``nominal``,
+            ``cell0`` …; :class:`surftrack_env.cells.CellDraw`), None otherwise.
         error: why the episode failed (the other statistics are then None).
         The other fields are :class:`EpisodeMetrics`'.
     """
@@ -138,6 +140,7 @@ class ResultRow(EpisodeMetrics, _RowKey):
     profile_sha256: str = ""
     error: str | None = None
     dx_mm: float | None = None
+    cell: str | None = None
 
     @property
     def point(self) -> GainPoint | None:

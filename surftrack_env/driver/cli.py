@@ -91,6 +91,13 @@ def _parser() -> argparse.ArgumentParser:
     src.add_argument(
         "--rule", type=Path, default=None, help="curvature rule JSON (train/optimize_rule.py)"
     )
+    src.add_argument(
+        "--backoff",
+        type=Path,
+        default=None,
+        help="back-off rule JSON (surftrack-backoff-rule/1): a fixed setting that reduces its "
+        "PID gains when the force rings",
+    )
     s.add_argument("--eps", type=float, default=None, help="fixed ε (default: the paper's)")
     s.add_argument("--kp", type=float, default=None, help="fixed K_p [(mm/s)/N]")
     s.add_argument("--ki", type=float, default=None, help="fixed K_i [(mm/s)/N per cycle]")
@@ -168,14 +175,19 @@ def _gain_source(
 ) -> tuple[GainSource, float | None, float | None]:
     """The gain source and the F_d [N] / Δx [mm] it was made for (``None`` = any)."""
     fixed_given = any(v is not None for v in (args.eps, args.kp, args.ki, args.kd))
-    if (args.schedule or args.onnx or args.rule) and fixed_given:
+    if (args.schedule or args.onnx or args.rule or args.backoff) and fixed_given:
         raise UsageError(
-            "--eps/--kp/--ki/--kd are fixed gains: do not combine with a schedule/onnx/rule"
+            "--eps/--kp/--ki/--kd are fixed gains: do not combine with a schedule/onnx/rule/backoff"
         )
     base = ControllerGains.paper_exp2() if settings == "exp2" else ControllerGains.paper_exp1()
     files = [
         (k, f)
-        for k, f in (("schedule", args.schedule), ("onnx", args.onnx), ("rule", args.rule))
+        for k, f in (
+            ("schedule", args.schedule),
+            ("onnx", args.onnx),
+            ("rule", args.rule),
+            ("backoff", args.backoff),
+        )
         if f
     ]
     if files:

@@ -12,9 +12,12 @@ numpy and onnxruntime only: no torch, Stable-Baselines3 or optuna (training is `
   ``surftrack-gain-rule/1``), :class:`RuleTuner`, :class:`RulePolicy`;
 - :mod:`.onnx_policy`: :class:`OnnxPolicy` (graph + ``surftrack-onnx-policy/1`` sidecar),
   :class:`OnnxPolicyTuner`;
+- :mod:`.backoff`: :class:`BackoffRule` (a fixed setting with gain reduction on detected
+  oscillation; ``surftrack-backoff-rule/1``), :class:`BackoffTuner`, :class:`BackoffPolicy`;
 - :mod:`.loader`: :func:`load_tuner`, :data:`TUNER_KINDS`, :class:`TunerError`.
 """
 
+from .backoff import BackoffError, BackoffPolicy, BackoffRule, BackoffTuner
 from .fixed import ConstantGains, FixedGainsTuner, GainPoint, GridError
 from .loader import (
     SPEC_FORMS,
@@ -32,6 +35,10 @@ from .schedule import GainSchedule, ScheduleError, ScheduleTuner
 __all__ = [
     "SPEC_FORMS",
     "TUNER_KINDS",
+    "BackoffError",
+    "BackoffPolicy",
+    "BackoffRule",
+    "BackoffTuner",
     "ConstantGains",
     "FixedGainsTuner",
     "GainPoint",

@@ -8,7 +8,9 @@ What it takes (``spec``):
 
 - a :class:`~surftrack_env.tuners.fixed.GainPoint`, or the text ``eps=<ε>[,kp=<×>][,ki=<×>][,kd=<×>]``
   — fixed gains (multipliers of the experiment's base gains);
-- ``schedule:PATH``, ``onnx:PATH``, ``rule:PATH`` — a file of that kind;
+- a :class:`~surftrack_env.tuners.backoff.BackoffRule` — fixed gains with gain reduction on
+  detected oscillation;
+- ``schedule:PATH``, ``onnx:PATH``, ``rule:PATH``, ``backoff:PATH`` — a file of that kind;
 - a bare path — the kind read from the file: ``.onnx`` an exported policy, a ``.json`` by its
   ``schema`` (gain schedule, gain rule, or an ONNX policy's sidecar);
 - a mapping — a tuner document (a schedule's or a rule's JSON, as the CMA searches pass them to
@@ -37,6 +39,7 @@ import numpy as np
 
 from ..controller import ControllerGains
 from ..profiles import Profile
+from .backoff import BACKOFF_SCHEMA, BackoffRule, BackoffTuner
 from .fixed import FixedGainsTuner, GainPoint, GridError
 from .onnx_policy import SIDECAR_SCHEMA, OnnxPolicyTuner
 from .rule import RULE_SCHEMA, GainRule, RuleTuner
@@ -53,16 +56,22 @@ __all__ = [
 ]
 
 #: The kinds :func:`load_tuner` builds.
-TUNER_KINDS: tuple[str, ...] = ("fixed", "schedule", "onnx", "rule")
+TUNER_KINDS: tuple[str, ...] = ("fixed", "schedule", "onnx", "rule", "backoff")
 #: The text forms :func:`load_tuner` reads.
 SPEC_FORMS: tuple[str, ...] = (
     "eps=<ε>[,kp=<×>][,ki=<×>][,kd=<×>]  (fixed gains, e.g. eps=0.12)",
     "schedule:<exported gain schedule>",
     "onnx:<exported ONNX policy>",
     "rule:<curvature rule, train/optimize_rule.py>",
+    "backoff:<gain reduction on detected oscillation, surftrack-backoff-rule/1>",
     "<path>  (a .onnx policy, or a .json schedule, rule or policy sidecar)",
 )
-_SCHEMA_KINDS = {SCHEDULE_SCHEMA: "schedule", RULE_SCHEMA: "rule", SIDECAR_SCHEMA: "onnx"}
+_SCHEMA_KINDS = {
+    SCHEDULE_SCHEMA: "schedule",
+    RULE_SCHEMA: "rule",
+    SIDECAR_SCHEMA: "onnx",
+    BACKOFF_SCHEMA: "backoff",
+}
 
 
 class TunerError(ValueError):
@@ -148,8 +157,10 @@ def _from_document(doc: Mapping[str, Any], kind: str | None) -> Tuner:
         return ScheduleTuner(GainSchedule.from_dict(dict(doc)))
     if kind == "rule":
         return RuleTuner(GainRule.from_dict(dict(doc)))
+    if kind == "backoff":
+        return BackoffTuner(BackoffRule.from_dict(dict(doc)))
     raise TunerError(
-        f"a {kind!r} tuner cannot be built from a document (valid: schedule, rule); "
+        f"a {kind!r} tuner cannot be built from a document (valid: schedule, rule, backoff); "
         + ("an ONNX policy needs its graph file: pass its path" if kind == "onnx" else "")
     )
 
@@ -158,6 +169,7 @@ _FILE_LOADERS: dict[str, Callable[..., Tuner]] = {
     "schedule": ScheduleTuner.load,
     "onnx": OnnxPolicyTuner.load,
     "rule": RuleTuner.load,
+    "backoff": BackoffTuner.load,
 }
 
 
@@ -172,7 +184,7 @@ def _from_file(path: str, kind: str, profile: Profile | str | None) -> Tuner:
 
 
 def load_tuner(
-    spec: str | os.PathLike[str] | Mapping[str, Any] | GainPoint,
+    spec: str | os.PathLike[str] | Mapping[str, Any] | GainPoint | BackoffRule,
     *,
     kind: str | None = None,
     profile: Profile | str | None = None,
@@ -197,6 +209,8 @@ def load_tuner(
     if isinstance(spec, GainPoint):
         tuner = FixedGainsTuner(spec.eps, spec.kp_scale, spec.ki_scale, spec.kd_scale, name=name)
         return tuner
+    if isinstance(spec, BackoffRule):
+        return BackoffTuner(spec, name=name)
     if isinstance(spec, Mapping):
         tuner = _from_document(spec, kind)
     elif isinstance(spec, os.PathLike):  # a path: never spec text

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from ..common.files import atomic_write_text
+from ..common.jsonio import read_json
 from ..controller import ControllerGains
 from ..observation import OBS_DIM, OBS_DIMS, version_of_dim
 from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
@@ -333,12 +334,7 @@ class GainRule:
             RuleError: an unreadable file, invalid JSON, or any check of :meth:`from_dict`.
         """
         path = Path(path)
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise RuleError("(file)", f"cannot read {path}: {exc}") from None
-        except json.JSONDecodeError as exc:
-            raise RuleError("(file)", f"{path} is not valid JSON: {exc}") from None
+        doc = read_json(path, lambda msg: RuleError("(file)", msg))
         try:
             return cls.from_dict(doc)
         except RuleError as exc:

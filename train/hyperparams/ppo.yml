@@ -16,6 +16,7 @@ SurfTrack-v0:
     randomize: true        # stiffness, damping, friction, latency, noise, F_d, feed
     action_mode: eps_gains
     plant: servo           # the servo plant (≈ 5x the PyBullet plant; docs/physics.md), evaluations report on pybullet
+    observation_version: 3 # the force ripple and three decisions of history: the cell inferred in context
   n_steps: 512             # per env: 1024 decisions per update ≈ 2 episodes per env
   batch_size: 128
   n_epochs: 10

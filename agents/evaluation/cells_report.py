@@ -1,0 +1,182 @@
+"""The files of an evaluation across cells: report.md (written last), results.json, results.csv
+and plots/variance_vs_stiffness.png, all atomic (:mod:`agents.evaluation.cells` computes them)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from surftrack_env.common.files import atomic_write_text
+from surftrack_env.common.jsonio import to_jsonable
+
+from .cells import (
+    BACKOFF,
+    BEST_NOMINAL,
+    ENGINEER,
+    ORACLE,
+    ROBUST,
+    CellEvalResult,
+    cell_table,
+    stiffness_points,
+)
+from .pipeline import EvalConfig
+from .report import _csv_text, _table, _where
+
+log = logging.getLogger(__name__)
+
+__all__ = ["write_cell_outputs"]
+
+_WHAT = {
+    ENGINEER: "per part, the best ε × K_p of the grid on the nominal cell, run unchanged",
+    ROBUST: "per part, the grid point with the lowest worst-case variance over the drawn cells "
+    "(chosen on them: optimistic)",
+    ORACLE: "per part and cell, the best grid point on those very episodes (optimistic)",
+    BACKOFF: "the engineer's choice with gain reduction on detected force ripple",
+    BEST_NOMINAL: "per part, the best fixed ε (paper gains) on the nominal cell",
+}
+
+
+def _x(v: float | None, nd: int = 2) -> str:
+    return "—" if v is None else f"{v:.{nd}f}"
+
+
+def _render(
+    res: CellEvalResult, cfg: EvalConfig, meta: Mapping[str, Any], plots: Sequence[Path], out: Path
+) -> str:
+    s = res.summary
+    lines = [
+        "# SurfTrack evaluation across cells",
+        "",
+        f"- command: `{meta.get('command', '')}`",
+        f"- created {meta.get('created')} · git {str(meta.get('git', {}).get('commit') or 'n/a')[:10]}"
+        + (" (uncommitted changes)" if meta.get("git", {}).get("dirty") else "")
+        + f" · wall {res.wall_s:.0f} s for {res.n_episodes} episodes "
+        f"({_where(res.executor, cfg.jobs)})",
+        f"- {len(cfg.profiles)} parts × seeds {', '.join(map(str, cfg.seeds))} × the nominal cell "
+        f"and {len(res.cells)} drawn cells ({meta.get('cell_set', '')})",
+        "- ratio = the controller's seed-mean normal-force variance over the reference's on the "
+        "same part and cell; geo-mean and 95th percentile over the drawn (part, cell) pairs; "
+        "terminations are safety stops (force above 2.5 F_d or contact lost) over all episodes "
+        "on the drawn cells.",
+        "",
+        "## Controllers across the drawn cells",
+        "",
+    ]
+    head = [
+        "controller",
+        "× engineer's choice (geo-mean)",
+        "p95 × engineer's",
+        "× oracle[part,cell]",
+        "terminated episodes",
+        "pairs it terminates, engineer's survives",
+        "nominal cell × best-eps[oracle]",
+    ]
+    body = []
+    for lab in res.controllers:
+        m = s.get(lab)
+        if not m or not m["n_pairs"]:
+            continue
+        body.append(
+            [
+                f"**{lab}**" if lab in _WHAT else lab,
+                _x(m["geo_vs_engineer"], 3),
+                _x(m["p95_vs_engineer"], 3),
+                _x(m["geo_vs_oracle"], 3),
+                f"{m['terminated']}/{m['n_episodes']}",
+                str(m["terminates_where_engineer_survives"]),
+                _x(m["nominal_vs_best_eps"], 3),
+            ]
+        )
+    lines += [_table(head, body), ""]
+    lines += [f"- **{k}**: {v}." for k, v in _WHAT.items()]
+    lines += ["", "## Per drawn cell (geo-mean over parts, × the engineer's choice)", ""]
+    shown = [lab for lab in res.controllers if s.get(lab, {}).get("n_pairs")]
+    head = ["cell", "k × nominal", "cmd latency", "friction", "noise ×", *shown]
+    body = []
+    for c in res.cells:
+        body.append(
+            [
+                c.label,
+                f"{c.stiffness_scale:.3f}",
+                str(c.cmd_latency_cycles),
+                _x(c.friction),
+                _x(c.sensor_noise_scale),
+                *(_x(s[lab]["per_cell_vs_engineer"].get(c.label), 2) for lab in shown),
+            ]
+        )
+    lines += [_table(head, body), ""]
+    lines += ["## What was selected", ""]
+    for lab in (ENGINEER, ROBUST, BEST_NOMINAL):
+        sel = res.selections.get(lab, {})
+        if sel:
+            lines.append(f"- {lab}: " + ", ".join(f"{p} {v}" for p, v in sel.items()))
+    lines += [
+        "",
+        "## Files",
+        "",
+        "- `results.json`, `results.csv`: one row per controller × part × "
+        "seed × cell (column `cell`); the draws are in results.json `meta.cells`",
+    ]
+    lines += [f"- `{p.relative_to(out)}`" for p in plots]
+    return "\n".join(lines) + "\n"
+
+
+def _plot(res: CellEvalResult, out: Path) -> list[Path]:
+    from .plots import _plt, _save
+
+    plt = _plt()
+    pts = stiffness_points(res)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    markers = {1: "o", 2: "s", 3: "^"}
+    for i, (lab, p) in enumerate(pts.items()):
+        if not p:
+            continue
+        color = f"C{i % 10}"
+        for lat in sorted({q[1] for q in p}, key=lambda v: v or 0):
+            q = [x for x in p if x[1] == lat]
+            ax.scatter(
+                [x[0] for x in q],
+                [x[2] for x in q],
+                color=color,
+                marker=markers.get(lat or 1, "x"),
+                label=lab if lat == min(x[1] or 0 for x in p) else None,
+                alpha=0.8,
+            )
+    ax.set_yscale("log")
+    ax.set_xlabel("drawn series stiffness / nominal (marker: ○ 1-cycle, □ 2-cycle command latency)")
+    ax.set_ylabel("variance of F_n [N²], geo-mean over parts")
+    ax.set_title("Every controller on the drawn cells")
+    ax.legend(fontsize=7, loc="best")
+    return [_save(fig, out / "plots" / "variance_vs_stiffness.png")]
+
+
+def write_cell_outputs(
+    res: CellEvalResult, cfg: EvalConfig, meta: dict[str, Any], out: Path
+) -> dict[str, Path]:
+    """Write plots, results.csv, results.json and (last) report.md into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        plots = _plot(res, out)
+    except Exception:  # a plotting problem must not lose the numbers
+        log.exception("plotting failed; writing the results without plots")
+        plots = []
+    meta = {
+        **meta,
+        "cells": cell_table(res.cells),
+        "selections": res.selections,
+        "summary": res.summary,
+        "controllers": list(res.controllers),
+        "wall_s": res.wall_s,
+        "n_episodes": res.n_episodes,
+        "executor": res.executor,
+    }
+    rows = [to_jsonable(r) for r in res.rows]
+    paths = {"csv": out / "results.csv", "json": out / "results.json", "report": out / "report.md"}
+    atomic_write_text(paths["csv"], _csv_text(rows))
+    doc = {"meta": to_jsonable(meta), "rows": rows}
+    atomic_write_text(paths["json"], json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(paths["report"], _render(res, cfg, meta, plots, out))
+    return paths
