@@ -38,9 +38,18 @@ from typing import Any
 log = logging.getLogger("results")
 
 #: Order of the sections by kind (others follow, by date).
-KIND_ORDER = ("evaluation", "bench", "base_install", "identification", "cluster_bench", "soak")
+KIND_ORDER = (
+    "evaluation",
+    "cells_evaluation",
+    "bench",
+    "base_install",
+    "identification",
+    "cluster_bench",
+    "soak",
+)
 TITLES = {
     "evaluation": "Tuners against the baselines",
+    "cells_evaluation": "Tuners across cells, against the engineer's choice",
     "bench": "Speed of the simulated cell",
     "base_install": "The base install (robot PC): driver dry run against the virtual cell",
     "identification": "Cell identification",
@@ -107,7 +116,8 @@ def _kind_of(doc: Any, path: Path) -> str | None:
     if isinstance(doc.get("kind"), str):
         return doc["kind"]
     if isinstance(doc.get("meta"), Mapping) and isinstance(doc.get("rows"), list):
-        return "evaluation"
+        # an evaluation across cells written before it recorded its kind has its draws in meta
+        return "cells_evaluation" if "cells" in doc["meta"] else "evaluation"
     if isinstance(doc.get("plants"), Mapping) or "env_cycles_per_s" in doc:
         return "bench"  # a bench --json written before it recorded its kind
     return None
@@ -361,6 +371,53 @@ def _identification(run: Run) -> list[str]:
     return out
 
 
+@renderer("cells_evaluation")
+def _cells_evaluation(run: Run) -> list[str]:
+    meta = run.doc.get("meta") or {}
+    summ = meta.get("summary") or {}
+    cells = meta.get("cells") or []
+    seeds = meta.get("seeds") or []
+    n_parts = len(meta.get("profiles") or [])
+    out = [
+        f"{n_parts} parts × seeds {', '.join(map(str, seeds))} × the nominal cell and "
+        f"{len(cells)} drawn cells ({meta.get('cell_set', '')}; "
+        f"`train/evaluate.py --cells`, agents/evaluation/cells.py). Ratios: the controller's "
+        "seed-mean variance over the reference's on the same part and cell, geo-mean (p95) over "
+        "the drawn (part, cell) pairs; the last column on the nominal cell alone.",
+        "",
+    ]
+    body = [
+        [
+            lab,
+            m.get("geo_vs_engineer"),
+            m.get("p95_vs_engineer"),
+            m.get("geo_vs_oracle"),
+            f"{m.get('terminated')}/{m.get('n_episodes')}",
+            m.get("terminates_where_engineer_survives"),
+            m.get("nominal_vs_best_eps"),
+        ]
+        for lab, m in summ.items()
+        if m.get("n_pairs")
+    ]
+    out += _table(
+        [
+            "controller",
+            "× engineer's choice",
+            "p95 × engineer's",
+            "× oracle[part,cell]",
+            "stopped",
+            "stops where the engineer's does not",
+            "nominal × best-eps",
+        ],
+        body,
+    )
+    if cells:
+        keys = ["label", "stiffness_scale", "cmd_latency_cycles", "friction", "damping_n_s_mm"]
+        out += ["", *_table(["cell", "k × nominal", "latency", "μ", "damping"],
+                            [[c.get(k) for k in keys] for c in cells])]  # fmt: skip
+    return out
+
+
 @renderer("plant_agreement")
 def _plant_agreement(run: Run) -> list[str]:
     table = run.doc.get("table", [])
@@ -399,7 +456,7 @@ def _generic(run: Run) -> list[str]:
 
 def _subject(run: Run) -> str:
     """What a section measured, for its title (the profiles of an evaluation, the bench's part)."""
-    if run.kind == "evaluation":
+    if run.kind in ("evaluation", "cells_evaluation"):
         profs = list(dict.fromkeys(str(r.get("profile")) for r in run.doc.get("rows", [])))
         return ", ".join(profs[:4]) + (f" and {len(profs) - 4} more" if len(profs) > 4 else "")
     if run.kind == "bench":

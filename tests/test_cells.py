@@ -316,3 +316,26 @@ def test_surftrack_drive_runs_a_backoff_file_dry(tmp_path):
     header, _, summary = read_drive_log(log_path)
     assert summary["reason"] == "completed" and header["gains"]["name"].startswith("backoff")
     assert header["gains"]["observation_version"] == 3
+
+
+def test_a_schedule_share_is_measured_against_its_own_policy(tmp_path):
+    from agents.evaluation.cells import ENGINEER, schedule_shares
+    from agents.evaluation.controllers import ControllerSpec
+    from agents.evaluation.rows import ResultRow
+
+    run = tmp_path / "ppo_1"
+    sched = tmp_path / "schedule_exp1.json"
+    sched.write_text(json.dumps({"source": {"model_path": str(run / "best_model.zip")}}))
+    policy = ControllerSpec(kind="sb3", path=str(run), role="learned", label="ppo")
+    other = ControllerSpec(kind="sb3", path=str(tmp_path / "other"), role="learned", label="x")
+    spec = ControllerSpec(kind="schedule", path=str(sched), role="learned", label="sched")
+    var = {ENGINEER: 0.1, "ppo": 0.05, "sched": 0.1 * 0.5**0.5, "x": 0.01}
+    rows = [
+        ResultRow(profile="exp1", controller=lab, seed=0, cell=c, var_n2=v)
+        for c in ("nominal", "cell0")
+        for lab, v in var.items()
+    ]
+    (e,) = schedule_shares(rows, [other, policy, spec], ["cell0"])
+    assert e["policy"] == "ppo" and e["parts"] == ["exp1"]
+    assert e["drawn"]["share"] == pytest.approx(0.5)
+    assert e["drawn"]["policy_vs_engineer"] == pytest.approx(0.5)

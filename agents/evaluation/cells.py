@@ -27,6 +27,7 @@ from the plausible set. Stages, on one executor (:class:`~agents.evaluation.pipe
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -59,6 +60,7 @@ __all__ = [
     "backoff_label",
     "cell_jobs",
     "run_cell_evaluation",
+    "schedule_shares",
     "summarise_cells",
 ]
 
@@ -85,6 +87,8 @@ class CellEvalResult:
     wall_s: float
     n_episodes: int
     executor: dict[str, Any] = field(default_factory=dict)
+    #: each exported schedule against the policy it came from (:func:`schedule_shares`)
+    shares: list[dict[str, Any]] = field(default_factory=list)
 
 
 def cell_jobs(
@@ -242,6 +246,7 @@ def run_cell_evaluation(
         controllers=labels,
         selections=selections,
         summary=summarise_cells(out, labels, drawn),
+        shares=schedule_shares(out, learned, drawn),
         wall_s=time.perf_counter() - t0,
         n_episodes=n_episodes,
         executor=executor,
@@ -341,6 +346,59 @@ def summarise_cells(
             "nominal_vs_best_eps": _geo(nom),
             "per_cell_vs_engineer": {c: _geo(v) for c, v in per_cell.items()},
         }
+    return out
+
+
+def _geo_over(by: Mapping, lab: str, ref: str, parts: Sequence[str], cells: Sequence[str]):
+    ratios = []
+    for p in parts:
+        for c in cells:
+            v, r = _seed_mean(by.get((p, c, lab), [])), _seed_mean(by.get((p, c, ref), []))
+            if v is not None and r:
+                ratios.append(v / r)
+    return _geo(ratios)
+
+
+def schedule_shares(
+    rows: Sequence[ResultRow], learned: Sequence[ControllerSpec], drawn: Sequence[str]
+) -> list[dict[str, Any]]:
+    """Each exported gain schedule against the policy it was exported from (its
+    ``source.model_path``, when that policy was evaluated too), on the schedule's part: the
+    geo-mean over the engineer's choice of both on the drawn cells and on the nominal cell, and
+    the schedule's **share** of the policy's gain, ln(schedule ratio) / ln(policy ratio) (None
+    when the policy does not beat the engineer's choice)."""
+    by = _index(rows)
+    out = []
+    for s in learned:
+        if s.kind != "schedule" or not s.path:
+            continue
+        try:
+            src = json.loads(Path(s.path).read_text(encoding="utf-8"))["source"]["model_path"]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        src_path = Path(src).resolve()
+        policy = next(
+            (
+                p
+                for p in learned
+                if p.kind == "sb3"
+                and p.path
+                and Path(p.path).resolve() in (src_path, src_path.parent)
+            ),
+            None,
+        )
+        if policy is None:
+            continue
+        parts = sorted({r.profile for r in rows if r.controller == s.label})
+        entry: dict[str, Any] = {"schedule": s.label, "policy": policy.label, "parts": parts}
+        for where, cells in (("drawn", list(drawn)), ("nominal", ["nominal"])):
+            g_s = _geo_over(by, s.label, ENGINEER, parts, cells)
+            g_p = _geo_over(by, policy.label, ENGINEER, parts, cells)
+            share = None
+            if g_s and g_p and g_p < 1.0:
+                share = math.log(g_s) / math.log(g_p)
+            entry[where] = {"schedule_vs_engineer": g_s, "policy_vs_engineer": g_p, "share": share}
+        out.append(entry)
     return out
 
 

@@ -108,6 +108,33 @@ def _render(
             ]
         )
     lines += [_table(head, body), ""]
+    if res.shares:
+        lines += [
+            "## Exported schedules against the policy they came from",
+            "",
+            "A schedule tabulates the policy's gains along x on the nominal cell: it cannot adapt "
+            "to a cell. share = ln(schedule × engineer's) / ln(policy × engineer's), the part of "
+            "the policy's gain over the engineer's choice that the schedule keeps.",
+            "",
+        ]
+        body = []
+        for e in res.shares:
+            for where in ("drawn", "nominal"):
+                m = e[where]
+                body.append(
+                    [
+                        e["schedule"],
+                        ", ".join(e["parts"]),
+                        where,
+                        _x(m["schedule_vs_engineer"], 3),
+                        _x(m["policy_vs_engineer"], 3),
+                        _x(m["share"], 2),
+                    ]
+                )
+        lines += [
+            _table(["schedule", "part", "cells", "schedule ×", "policy ×", "share"], body),
+            "",
+        ]
     lines += ["## What was selected", ""]
     for lab in (ENGINEER, ROBUST, BEST_NOMINAL):
         sel = res.selections.get(lab, {})
@@ -168,6 +195,7 @@ def write_cell_outputs(
         "cells": cell_table(res.cells),
         "selections": res.selections,
         "summary": res.summary,
+        "schedule_shares": res.shares,
         "controllers": list(res.controllers),
         "wall_s": res.wall_s,
         "n_episodes": res.n_episodes,
@@ -176,7 +204,7 @@ def write_cell_outputs(
     rows = [to_jsonable(r) for r in res.rows]
     paths = {"csv": out / "results.csv", "json": out / "results.json", "report": out / "report.md"}
     atomic_write_text(paths["csv"], _csv_text(rows))
-    doc = {"meta": to_jsonable(meta), "rows": rows}
+    doc = {"kind": "cells_evaluation", "meta": to_jsonable(meta), "rows": rows}
     atomic_write_text(paths["json"], json.dumps(doc, indent=1, allow_nan=False) + "\n")
     atomic_write_text(paths["report"], _render(res, cfg, meta, plots, out))
     return paths

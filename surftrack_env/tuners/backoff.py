@@ -23,14 +23,18 @@ File format (``surftrack-backoff-rule/1``, JSON; :meth:`BackoffRule.save`)::
 
     {"schema": "surftrack-backoff-rule/1",
      "base": {"eps": 0.3, "kp_scale": 1.0, "ki_scale": 1.0, "kd_scale": 1.0},
-     "ripple_threshold": 0.03, "back_off": 0.7, "recover": 1.02, "floor": 0.5,
+     "ripple_threshold": 0.08, "back_off": 0.7, "recover": 1.02, "floor": 0.5,
      "decision_interval": 25, "tuning_limits": {...}, "source": {...}}
 
-Default thresholds (stated assumptions, not fitted): the ripple on the calibrated cell's 26
-evaluation parts at their best fixed ε is ≈ 0.5–1.5 % of F_d (sensor noise and roughness), a
-limit cycle is tens of percent; 3 % sits between. ×0.7 halves the loop gain in two decisions
-(0.5 s); ×1.02 takes ≈ 18 calm decisions (4.5 s) to undo one back-off, slow enough not to
-re-excite the ringing at once.
+Defaults. ``ripple_threshold`` 0.08 was chosen on the 12 validation parts (never a test part) ×
+4 cells drawn with ``--cell-seed 1`` (not the test draws), seed 0, among 0.03, 0.05, 0.08, 0.12:
+the rule's variance over the engineer's choice was 1.107×, 1.012×, 1.000×, 1.000× (command in
+docs/training.md, "Tuners across cells"): the most sensitive threshold that costs nothing where
+nothing rings. On those parts the calm ripple reaches 1–8 % of F_d (sensor noise, roughness and
+exp2's layer steps reach the top of that), while a limit cycle is 50–80 %. ×0.7 halves the loop
+gain in two decisions (0.5 s); ×1.02 takes ≈ 18 calm decisions (4.5 s) to undo one back-off,
+slow enough not to re-excite the ringing at once; the floor 0.5 keeps K_p within the declared
+limits (stated assumptions, not fitted).
 """
 
 from __future__ import annotations
@@ -82,7 +86,7 @@ class BackoffRule:
     """
 
     base: GainPoint
-    ripple_threshold: float = 0.03
+    ripple_threshold: float = 0.08
     back_off: float = 0.7
     recover: float = 1.02
     floor: float = 0.5
