@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Every tuner and reference in one evaluation (docs/history.md, "Every tuner and reference in one
-# evaluation"). Not a test: ≈ 3 h on 2 cores from nothing (3 trainings ≈ 17 min each, the rule
+# evaluation"), then across 8 drawn cells (docs/training.md, "Tuners across cells"). Not a test:
+# ≈ 3.5 h on 2 cores from nothing (3 trainings ≈ 6–8 min each on the servo plant, the rule
 # ≈ 7–15 min, 8 CMA-ES searches ≈ 45 min with exp2's 300 candidates, a fine-tuning ≈ 5 min, the
-# evaluation ≈ 42 min). Every step whose output exists is skipped, so a stopped run resumes.
+# evaluation ≈ 42 min, the one across cells ≈ 40 min). Every step whose output exists is skipped, so a stopped run resumes.
 #
 #   bash benchmarks/tuner_report.sh [OUT]          # default runs/tuner_report → OUT/eval/report.md
 #   RAY=auto bash benchmarks/tuner_report.sh [OUT] # on a running Ray cluster (docs/training.md,
@@ -58,4 +59,11 @@ step evaluate
     --schedule "$FT/export/schedule_exp2.json" \
     --model "$B" --model "$OUT/train_s1/ppo_1" --model "$OUT/train_s2/ppo_1" --model "$FT" \
     --load-best --seeds 3 --seed-offset 1000 "${EXEC[@]}" --no-progress --out "$OUT/eval"
-step "done: $OUT/eval/report.md"
+step "evaluate across 8 drawn cells (issue 'Tuners that hold up')"
+[ -f "$OUT/eval_cells/report.md" ] ||
+  $PY train/evaluate.py --profiles exp1,exp2,heldout --eps 0 --grid 0:0.6:0.15 --kp-grid 0.7,1 \
+    --cells 8 --plant servo --rule "$OUT/rule/rule.json" \
+    --schedule "$B/export/schedule_exp1.json" --schedule "$B/export/schedule_exp2.json" \
+    --model "$B" --model "$OUT/train_s1/ppo_1" --model "$OUT/train_s2/ppo_1" --model "$FT" \
+    --load-best --seeds 3 --seed-offset 1000 "${EXEC[@]}" --no-progress --out "$OUT/eval_cells"
+step "done: $OUT/eval/report.md, $OUT/eval_cells/report.md"

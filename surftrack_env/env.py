@@ -71,7 +71,7 @@ from gymnasium import spaces
 
 from .cells import DEFAULT_RANDOMIZATION as _CELL_RANGES
 from .controller import ControllerGains
-from .experiments import EXPERIMENTS
+from .experiments import EXPERIMENTS, settings_for
 from .kernels.stats import interval_stats
 from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
@@ -106,14 +106,6 @@ def _check_range(name: str, value: float, low: float, high: float, unit: str = "
     """EnvError naming the keyword unless ``low <= value <= high`` (NaN fails)."""
     if not (low <= value <= high):
         raise EnvError(f"{name} must be in [{low:g}, {high:g}]{unit}, got {value}")
-
-
-def settings_for(settings: str, profile_name: str) -> str:
-    """The paper's settings a part runs with: ``settings`` itself, or for ``"auto"`` exp2's on
-    the profile named "exp2" and exp1's on every other."""
-    if settings != "auto":
-        return settings
-    return "exp2" if profile_name == "exp2" else "exp1"
 
 
 def paper_settings(name: str) -> tuple[float, ControllerGains]:

@@ -48,3 +48,12 @@ def experiment(name: str) -> Experiment:
         return EXPERIMENTS[name]
     except KeyError:
         raise ValueError(f"experiment must be one of {sorted(EXPERIMENTS)}, got {name!r}") from None
+
+
+def settings_for(settings: str, profile_name: str) -> str:
+    """The paper's settings a part runs with: ``settings`` itself, or for ``"auto"`` exp2's on
+    the profile named "exp2" and exp1's on every other (the env, the evaluation and the driver
+    all decide it here)."""
+    if settings != "auto":
+        return settings
+    return "exp2" if profile_name == "exp2" else "exp1"

@@ -301,10 +301,16 @@ def main(argv: list[str] | None = None) -> int:
     paths = write_outputs(res, cfg, meta, out)
     partial.unlink(missing_ok=True)
     print(_summary(res, cfg))
+    return _done(paths, res.rows)
+
+
+def _done(paths: dict[str, Path], rows) -> int:
+    """Print where the files are; 1 when some episodes failed (their errors are in the rows of
+    results.json and the report), else 0."""
     print(f"\nreport: {paths['report']}\nresults: {paths['json']}, {paths['csv']}")
-    n_err = sum(1 for r in res.rows if r.error)
+    n_err = sum(1 for r in rows if r.error)
     if n_err:
-        print(f"{n_err} episode(s) failed; see the report", file=sys.stderr)
+        print(f"{n_err} episode(s) failed; see the report and results.json", file=sys.stderr)
         return 1
     return 0
 
@@ -375,12 +381,7 @@ def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -
         print(
             f"{lab:<34} {txt[0]:>10} {txt[1]:>7} {txt[2]:>9} {m['terminated']:>3}/{m['n_episodes']}"
         )
-    print(f"\nreport: {paths['report']}\nresults: {paths['json']}, {paths['csv']}")
-    n_err = sum(1 for r in res.rows if r.error)
-    if n_err:
-        print(f"{n_err} episode(s) failed; see results.json", file=sys.stderr)
-        return 1
-    return 0
+    return _done(paths, res.rows)
 
 
 if __name__ == "__main__":

@@ -112,111 +112,36 @@ def main(argv: list[str] | None = None) -> int:
     best = ["--load-best"] if (run / "best_model.zip").exists() else []
     best_export = ["--best"] if best else []
 
-    _run(
-        [
-            py,
-            str(HERE / "evaluate.py"),
-            "--profiles",
-            a.profiles,
-            "--eps",
-            "0,0.12,0.15,0.5",
-            "--grid",
-            a.grid,
-            *_reference_args(a.references, a.profiles),
-            "--model",
-            str(run),
-            *best,
-            "--seeds",
-            str(a.seeds),
-            "--jobs",
-            str(a.jobs),
-            "--out",
-            str(out / "eval"),
-        ]
+    def evaluate(name: str, *what: str) -> None:
+        """train/evaluate.py of `what` and the trained tuner, the job's seeds and jobs, into
+        ``<out>/<name>``."""
+        tail = ["--model", str(run), *best, "--seeds", str(a.seeds), "--jobs", str(a.jobs)]
+        _run([py, str(HERE / "evaluate.py"), *what, *tail, "--out", str(out / name)])
+
+    evaluate(
+        "eval",
+        *("--profiles", a.profiles, "--eps", "0,0.12,0.15,0.5", "--grid", a.grid),
+        *_reference_args(a.references, a.profiles),
     )
     t_eval = time.time() - t0 - t_train
 
     export = out / "export"
-    _run(
-        [
-            py,
-            str(HERE / "export.py"),
-            str(run),
-            *best_export,
-            "--profile",
-            "exp1",
-            "--out",
-            str(export),
-        ]
-    )
-    _run(
-        [
-            py,
-            str(HERE / "export.py"),
-            str(run),
-            *best_export,
-            "--profile",
-            "exp2",
-            "--out",
-            str(export),
-            "--no-onnx",
-        ]
-    )
-    _run(
-        [
-            py,
-            str(HERE / "evaluate.py"),
-            "--profiles",
-            "exp1,exp2",
-            "--eps",
-            "0",
-            "--model",
-            str(run),
-            *best,
-            "--schedule",
-            str(export / "schedule_exp1.json"),
-            "--schedule",
-            str(export / "schedule_exp2.json"),
-            "--onnx",
-            str(export / "policy.onnx"),
-            "--seeds",
-            str(a.seeds),
-            "--jobs",
-            str(a.jobs),
-            "--out",
-            str(out / "eval_export"),
-        ]
+    for part, onnx in (("exp1", []), ("exp2", ["--no-onnx"])):  # the ONNX policy once
+        _run([py, str(HERE / "export.py"), str(run), *best_export, "--profile", part, "--out",
+              str(export), *onnx])  # fmt: skip
+    evaluate(
+        "eval_export",
+        *("--profiles", "exp1,exp2", "--eps", "0", "--onnx", str(export / "policy.onnx")),
+        *("--schedule", str(export / "schedule_exp1.json")),
+        *("--schedule", str(export / "schedule_exp2.json")),
     )
     if a.cells > 0:
         rule = Path(a.references) / "rule.json" if a.references else None
-        _run(
-            [
-                py,
-                str(HERE / "evaluate.py"),
-                "--profiles",
-                a.profiles,
-                "--eps",
-                "0",
-                "--grid",
-                "0:0.6:0.15",
-                "--kp-grid",
-                "0.7,1",
-                "--cells",
-                str(a.cells),
-                "--plant",
-                "servo",
-                *(["--rule", str(rule)] if rule is not None and rule.is_file() else []),
-                "--model",
-                str(run),
-                *best,
-                "--seeds",
-                str(a.seeds),
-                "--jobs",
-                str(a.jobs),
-                "--no-progress",
-                "--out",
-                str(out / "eval_cells"),
-            ]
+        evaluate(
+            "eval_cells",
+            *("--profiles", a.profiles, "--eps", "0", "--grid", "0:0.6:0.15", "--kp-grid", "0.7,1"),
+            *("--cells", str(a.cells), "--plant", "servo", "--no-progress"),
+            *(["--rule", str(rule)] if rule is not None and rule.is_file() else []),
         )
     total = time.time() - t0
     print(

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from surftrack_env.cells import NOMINAL_CELL, CellDraw
-from surftrack_env.env import settings_for
+from surftrack_env.experiments import settings_for
 from surftrack_env.profiles import Profile
 from surftrack_env.tuners import BackoffRule, BackoffTuner
 

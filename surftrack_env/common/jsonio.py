@@ -1,5 +1,6 @@
 """JSON documents: one sanitiser of results and configurations (:func:`to_jsonable`), one read
-with the caller's error (:func:`read_json`) and one typed key of a document (:func:`json_field`).
+with the caller's error (:func:`read_json`; :func:`read_document` also builds the object and
+names the file in a field's error) and one typed key of a document (:func:`json_field`).
 """
 
 from __future__ import annotations
@@ -10,11 +11,11 @@ import math
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["json_field", "read_json", "to_jsonable"]
+__all__ = ["json_field", "read_document", "read_json", "to_jsonable"]
 
 
 def to_jsonable(v: Any) -> Any:
@@ -43,6 +44,9 @@ def to_jsonable(v: Any) -> Any:
     return str(v)
 
 
+T = TypeVar("T")
+
+
 def read_json(path: str | os.PathLike[str], fail: Callable[[str], Exception]) -> Any:
     """The JSON document in `path` (UTF-8).
 
@@ -57,6 +61,25 @@ def read_json(path: str | os.PathLike[str], fail: Callable[[str], Exception]) ->
         raise fail(f"cannot read {p}: {exc}") from None
     except json.JSONDecodeError as exc:
         raise fail(f"{p} is not valid JSON: {exc}") from None
+
+
+def read_document(
+    path: str | os.PathLike[str], parse: Callable[[Any], T], error: type[Exception]
+) -> tuple[T, Any]:
+    """``(parse(doc), doc)`` of the JSON document in `path`, every failure as an `error`
+    naming the file.
+
+    Args:
+        parse: builds the object from the document; raises `error` (constructed
+            ``error(field, detail)``, with those attributes) on an invalid field.
+        error: the caller's exception class: ``error("(file)", …)`` when the file cannot be read
+            or is not JSON; `parse`'s own with `` (in PATH)`` after its detail.
+    """
+    doc = read_json(path, lambda msg: error("(file)", msg))
+    try:
+        return parse(doc), doc
+    except error as exc:
+        raise error(exc.field, f"{exc.detail} (in {path})") from None  # type: ignore[attr-defined]
 
 
 def json_field(

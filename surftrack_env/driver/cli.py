@@ -37,6 +37,7 @@ from typing import Any
 
 from ..common.logs import configure_logging
 from ..controller import ControllerGains
+from ..experiments import settings_for
 from ..observation import obs_dim
 from ..profiles import Profile, ProfileError, get_profile
 from ..tuners import load_tuner
@@ -60,6 +61,17 @@ PAPER_FORCE_N = {"exp1": 15.0, "exp2": 6.0}
 
 class UsageError(ValueError):
     """A command-line argument or file cannot be used (exit status 2)."""
+
+
+#: the tuner files the driver runs (``--<kind> PATH``, one at a time), each built by
+#: :func:`surftrack_env.tuners.load_tuner` as that kind
+TUNER_FILES: dict[str, str] = {
+    "schedule": "gain schedule JSON",
+    "onnx": "exported ONNX policy (+ .json)",
+    "rule": "curvature rule JSON (train/optimize_rule.py)",
+    "backoff": "back-off rule JSON (surftrack-backoff-rule/1): a fixed setting that reduces its "
+    "PID gains when the force rings",
+}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -86,18 +98,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     s = p.add_argument_group("gains (one source)")
     src = s.add_mutually_exclusive_group()
-    src.add_argument("--schedule", type=Path, default=None, help="gain schedule JSON")
-    src.add_argument("--onnx", type=Path, default=None, help="exported ONNX policy (+ .json)")
-    src.add_argument(
-        "--rule", type=Path, default=None, help="curvature rule JSON (train/optimize_rule.py)"
-    )
-    src.add_argument(
-        "--backoff",
-        type=Path,
-        default=None,
-        help="back-off rule JSON (surftrack-backoff-rule/1): a fixed setting that reduces its "
-        "PID gains when the force rings",
-    )
+    for kind, what in TUNER_FILES.items():
+        src.add_argument(f"--{kind}", type=Path, default=None, help=what)
     s.add_argument("--eps", type=float, default=None, help="fixed ε (default: the paper's)")
     s.add_argument("--kp", type=float, default=None, help="fixed K_p [(mm/s)/N]")
     s.add_argument("--ki", type=float, default=None, help="fixed K_i [(mm/s)/N per cycle]")
@@ -164,32 +166,17 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _settings_for(args: argparse.Namespace, profile: Profile) -> str:
-    if args.settings != "auto":
-        return args.settings
-    return "exp2" if profile.name == "exp2" else "exp1"
-
-
 def _gain_source(
     args: argparse.Namespace, profile: Profile, settings: str
 ) -> tuple[GainSource, float | None, float | None]:
     """The gain source and the F_d [N] / Δx [mm] it was made for (``None`` = any)."""
     fixed_given = any(v is not None for v in (args.eps, args.kp, args.ki, args.kd))
-    if (args.schedule or args.onnx or args.rule or args.backoff) and fixed_given:
+    files = [(k, getattr(args, k)) for k in TUNER_FILES if getattr(args, k) is not None]
+    if files and fixed_given:
         raise UsageError(
-            "--eps/--kp/--ki/--kd are fixed gains: do not combine with a schedule/onnx/rule/backoff"
+            f"--eps/--kp/--ki/--kd are fixed gains: do not combine with --{files[0][0]}"
         )
     base = ControllerGains.paper_exp2() if settings == "exp2" else ControllerGains.paper_exp1()
-    files = [
-        (k, f)
-        for k, f in (
-            ("schedule", args.schedule),
-            ("onnx", args.onnx),
-            ("rule", args.rule),
-            ("backoff", args.backoff),
-        )
-        if f
-    ]
     if files:
         kind, path = files[0]
         try:
@@ -242,7 +229,7 @@ def build_driver(args: argparse.Namespace) -> Driver:
         profile = get_profile(args.profile)
     except ProfileError as exc:
         raise UsageError(str(exc)) from exc
-    settings = _settings_for(args, profile)
+    settings = settings_for(args.settings, profile.name)
     source, sched_fd, sched_dx = _gain_source(args, profile, settings)
     force_d = args.force_d
     if force_d is None:

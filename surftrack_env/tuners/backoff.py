@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from ..common.files import atomic_write_text
-from ..common.jsonio import read_json
+from ..common.jsonio import read_document
 from ..controller import ControllerGains
 from ..observation import OBS_DIMS, RIPPLE_INDEX
 from ..tuning import TuningLimits, TuningSpace
@@ -232,11 +232,7 @@ class BackoffRule:
         Raises:
             BackoffError: unreadable, not JSON, or invalid (naming the field and the file).
         """
-        doc = read_json(path, lambda msg: BackoffError("(file)", msg))
-        try:
-            return cls.from_dict(doc)
-        except BackoffError as exc:
-            raise BackoffError(exc.field, f"{exc.detail} (in {path})") from None
+        return read_document(path, cls.from_dict, BackoffError)[0]
 
 
 class BackoffTuner:

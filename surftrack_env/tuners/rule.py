@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from ..common.files import atomic_write_text
-from ..common.jsonio import read_json
+from ..common.jsonio import read_document
 from ..controller import ControllerGains
 from ..observation import OBS_DIM, OBS_DIMS, version_of_dim
 from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
@@ -333,12 +333,7 @@ class GainRule:
         Raises:
             RuleError: an unreadable file, invalid JSON, or any check of :meth:`from_dict`.
         """
-        path = Path(path)
-        doc = read_json(path, lambda msg: RuleError("(file)", msg))
-        try:
-            return cls.from_dict(doc)
-        except RuleError as exc:
-            raise RuleError(exc.field, f"{exc.detail} (in {path})") from None
+        return read_document(path, cls.from_dict, RuleError)[0]
 
 
 class RuleTuner:

@@ -36,7 +36,6 @@ Every gain in a schedule lies within the declared limits (:class:`~surftrack_env
 from __future__ import annotations
 
 import bisect
-import functools
 import json
 import logging
 import math
@@ -48,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from ..common.files import atomic_write_text
-from ..common.jsonio import json_field, read_json
+from ..common.jsonio import json_field, read_document
 from ..controller import ControllerGains
 from ..profiles import Profile, get_profile
 from ..tuning import ACTION_MODES, TuningLimits
@@ -461,11 +460,7 @@ class GainSchedule:
                 disagrees with the JSON table.
         """
         path = Path(path)
-        doc = read_json(path, functools.partial(ScheduleError, "(file)"))
-        try:
-            sched = cls.from_dict(doc)
-        except ScheduleError as exc:
-            raise ScheduleError(exc.field, f"{exc.detail} (in {path})") from None
+        sched, doc = read_document(path, cls.from_dict, ScheduleError)
         csv_name = doc.get("table_csv")
         if csv_name:
             sched._check_csv(path.parent / str(csv_name))
