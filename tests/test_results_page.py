@@ -107,3 +107,28 @@ def test_the_identification_section_shows_the_fit_and_its_residuals(results, tmp
     assert "## Cell identification" in page and "python benchmarks/identify.py --jobs 2" in page
     assert "| exp1_eps0 | 0.0414 | -0.431 | 14.3 | 15.8 |" in page
     assert "| k1_n_mm | 18.5 |" in page and "plausible cells (≤ 1.50 × the best): 2" in page
+
+
+def test_an_evaluation_across_cells_gets_its_own_section(results, tmp_path):
+    """The summary per controller and the draws, not one row per episode (a run written before
+    the kind was recorded is recognised by its draws)."""
+    summ = {
+        "engineer's choice": {"n_pairs": 2, "geo_vs_engineer": 1.0, "p95_vs_engineer": 1.0,
+                              "geo_vs_oracle": 1.5, "terminated": 0, "n_episodes": 2,
+                              "terminates_where_engineer_survives": 0, "nominal_vs_best_eps": 1.0},
+        "ppo:x": {"n_pairs": 2, "geo_vs_engineer": 0.61, "p95_vs_engineer": 0.9,
+                  "geo_vs_oracle": 0.92, "terminated": 1, "n_episodes": 2,
+                  "terminates_where_engineer_survives": 1, "nominal_vs_best_eps": 1.04},
+    }  # fmt: skip
+    cells = [{"label": "cell0", "stiffness_scale": 0.93, "cmd_latency_cycles": 2}]
+    rows = [{"profile": "exp1", "controller": "ppo:x", "cell": "cell0", "var_n2": 0.1}] * 50
+    folder = tmp_path / "cells"
+    folder.mkdir()
+    meta = {"created": "2026-12-21T10:00:00+00:00", "command": "surftrack-evaluate --cells 1",
+            "summary": summ, "cells": cells, "seeds": [1000], "profiles": [{"name": "exp1"}]}  # fmt: skip
+    (folder / "results.json").write_text(json.dumps({"meta": meta, "rows": rows}))
+    page = results.render(results.load_runs([folder]), [str(folder)])
+    assert "Tuners across cells" in page and "surftrack-evaluate --cells 1" in page
+    assert "| ppo:x | 0.610 | 0.900 | 0.920 | 1/2 | 1 | 1.04 |" in page
+    assert "| cell0 | 0.930 | 2 |" in page
+    assert page.count("| ppo:x |") == 1  # no row per episode
