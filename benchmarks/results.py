@@ -411,6 +411,21 @@ def _cells_evaluation(run: Run) -> list[str]:
         ],
         body,
     )
+    shares = meta.get("schedule_shares") or []
+    if shares:
+        out += ["", "Exported schedules against the policy they came from (share = ln(schedule "
+                "ratio) / ln(policy ratio), both × the engineer's choice on the schedule's part):",
+                ""]  # fmt: skip
+        out += _table(
+            ["schedule", "policy", "cells", "schedule ×", "policy ×", "share"],
+            [
+                [e.get("schedule"), e.get("policy"), where, *(
+                    (e.get(where) or {}).get(k)
+                    for k in ("schedule_vs_engineer", "policy_vs_engineer", "share"))]
+                for e in shares
+                for where in ("drawn", "nominal")
+            ],
+        )  # fmt: skip
     if cells:
         keys = ["label", "stiffness_scale", "cmd_latency_cycles", "friction", "damping_n_s_mm"]
         out += ["", *_table(["cell", "k × nominal", "latency", "μ", "damping"],
