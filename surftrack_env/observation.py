@@ -37,7 +37,7 @@ never seen, and adds what an engineer knows of every part:
 Version 3 (``observation_version=3``, 38 floats) is version 2 and what a tuner needs to infer the
 cell it runs on from the force itself (issue "Tuners that hold up"): the real cell's stiffness,
 latency and friction are not known, and a loop near its stability edge shows it as a growing
-ripple at the loop's resonance (≈ 5 Hz on the calibrated cell, two to three periods per 0.25 s
+ripple at the loop's resonance (≈ 5 Hz on the calibrated cell, about 1.25 periods per 0.25 s
 interval), which a single interval's statistics cannot tell from a rough patch. The history of
 three decisions (0.75 s) and the actions then applied is frame stacking inside the observation:
 the policy stays a feed-forward network, so the ONNX export and the driver need nothing new (the

@@ -1,9 +1,10 @@
 """Gain reduction on detected oscillation: a fixed setting that backs off when the force rings.
 
 What a controls engineer adds to a fixed gain set carried from simulation to a cell whose
-stiffness and latency were never measured (a gain-scheduling watchdog in the sense of Åström &
-Hägglund's "Advanced PID Control", ch. 9: detect the oscillation, reduce the loop gain, recover
-slowly). The loop here is the paper's blend v = (1 − ε)·v_PID + ε·v_prior (eq. 24), so its gain
+stiffness and latency were never measured: a watchdog that detects a loop oscillation, reduces
+the loop gain and recovers slowly (the oscillation detection of control-loop performance
+monitors, in the line of Hägglund's). The loop here is the paper's blend
+v = (1 − ε)·v_PID + ε·sgn(−Δφ)·v_pri (eq. 19), so its gain
 is (1 − ε)·K; near the stability edge the measured force rings at the loop's resonance (≈ 5 Hz on
 the calibrated cell) with a growing amplitude that a slow force change along a curved part does
 not have.
