@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -211,3 +213,42 @@ def workspace_limits(profile: Profile, **kw: Any) -> SafetyLimits:
     kw.setdefault("max_overrun_fraction", TEST_MAX_OVERRUN_FRACTION)
     kw.setdefault("sensor_loss_fraction", TEST_SENSOR_LOSS_FRACTION)
     return SafetyLimits(**kw)
+
+
+def drive_cli(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
+    """``python -m surftrack_env.driver.cli ARGS`` (stdin closed, output captured)."""
+    return subprocess.run(
+        [sys.executable, "-m", "surftrack_env.driver.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def dry_run_tuner_file(
+    tmp_path: Path, flag: str, path: Path, bad_path: Path
+) -> tuple[subprocess.CompletedProcess, dict, dict]:
+    """``surftrack-drive FLAG`` on a short profile: once with ``bad_path`` (refused before any
+    connection) and once with ``path``, a 0.5 s dry run against a virtual cell.
+
+    Returns:
+        (the refused run, the dry run's drive-log header, its summary); the dry run must exit 0.
+    """
+    profile = short_profile(4.0)
+    csv = tmp_path / "short.csv"
+    profile.to_csv(csv)
+    refused = drive_cli("--profile", str(csv), "--host", "127.0.0.1", flag, str(bad_path),
+                        "--dry-run")  # fmt: skip
+    log_path = tmp_path / "cli.jsonl"
+    with virtual_cell(profile) as cell:
+        p = cell.ports
+        out = drive_cli(
+            *("--profile", str(csv), "--host", p.host, "--sensor-port", str(p.sensor)),
+            *("--motion-port", str(p.motion), "--state-port", str(p.state), "--dry-run"),
+            *("--max-duration", "0.5", "--log", str(log_path), "--reply-timeout", "0.05"),
+            *(flag, str(path)),
+        )
+    assert out.returncode == 0, out.stderr
+    header, _, summary = read_drive_log(log_path)
+    return refused, header, summary

@@ -282,38 +282,12 @@ def test_evaluate_across_cells_needs_a_grid(tmp_path, capsys):
 
 
 def test_surftrack_drive_runs_a_backoff_file_dry(tmp_path):
-    import subprocess
-    import sys
+    from _driver_fixtures import dry_run_tuner_file
 
-    from _driver_fixtures import read_drive_log
-
-    profile = short_profile(4.0)
-    csv = tmp_path / "short.csv"
-    profile.to_csv(csv)
     path = BackoffRule(GainPoint(0.12, 1.0)).save(tmp_path / "backoff.json")
-    log_path = tmp_path / "cli.jsonl"
-
-    def drive(*args: str):
-        return subprocess.run(
-            [sys.executable, "-m", "surftrack_env.driver.cli", "--profile", str(csv), *args],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            stdin=subprocess.DEVNULL,
-        )
-
     (tmp_path / "bad.json").write_text(json.dumps({**json.loads(path.read_text()), "floor": 0}))
-    out = drive("--host", "127.0.0.1", "--backoff", str(tmp_path / "bad.json"), "--dry-run")
+    out, header, summary = dry_run_tuner_file(tmp_path, "--backoff", path, tmp_path / "bad.json")
     assert out.returncode == 2 and "floor" in out.stderr
-    with virtual_cell(profile) as cell:
-        p = cell.ports
-        out = drive(
-            *("--host", p.host, "--sensor-port", str(p.sensor), "--motion-port", str(p.motion)),
-            *("--state-port", str(p.state), "--dry-run", "--max-duration", "0.5"),
-            *("--log", str(log_path), "--reply-timeout", "0.05", "--backoff", str(path)),
-        )
-    assert out.returncode == 0, out.stderr
-    header, _, summary = read_drive_log(log_path)
     assert summary["reason"] == "completed" and header["gains"]["name"].startswith("backoff")
     assert header["gains"]["observation_version"] == 3
 

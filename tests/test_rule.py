@@ -263,52 +263,13 @@ def test_evaluate_runs_the_rule(rule_run, tmp_path):
 # the rule on the (virtual) cell
 
 
-def _drive(args: list[str]):
-    import subprocess
-    import sys
-
-    return subprocess.run(
-        [sys.executable, "-m", "surftrack_env.driver.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        stdin=subprocess.DEVNULL,
-    )
-
-
 def test_drive_cli_runs_a_rule_against_the_virtual_cell(tmp_path):
-    from _driver_fixtures import read_drive_log, short_profile, virtual_cell
+    from _driver_fixtures import dry_run_tuner_file
 
-    profile = short_profile(4.0)
-    csv = tmp_path / "short.csv"
-    profile.to_csv(csv)
     rule_path = make_rule().save(tmp_path / "rule.json")
     (tmp_path / "bad.json").write_text(json.dumps({**make_rule().to_dict(), "outputs": {}}))
-    out = _drive(
-        [
-            "--profile",
-            str(csv),
-            "--host",
-            "127.0.0.1",
-            "--rule",
-            str(tmp_path / "bad.json"),
-            "--dry-run",
-        ]
-    )
+    out, header, summary = dry_run_tuner_file(tmp_path, "--rule", rule_path, tmp_path / "bad.json")
     assert out.returncode == 2 and "outputs" in out.stderr
-    log_path = tmp_path / "cli.jsonl"
-    with virtual_cell(profile) as cell:
-        p = cell.ports
-        out = _drive(
-            [
-                *("--profile", str(csv), "--host", p.host, "--sensor-port", str(p.sensor)),
-                *("--motion-port", str(p.motion), "--state-port", str(p.state), "--dry-run"),
-                *("--max-duration", "0.5", "--log", str(log_path), "--reply-timeout", "0.05"),
-                *("--rule", str(rule_path)),
-            ]
-        )
-    assert out.returncode == 0, out.stderr
-    header, _, summary = read_drive_log(log_path)
     assert summary["reason"] == "completed" and header["gains"]["name"].startswith("rule")
     assert header["gains"]["decision_interval"] == 25
 

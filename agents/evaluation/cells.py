@@ -45,6 +45,7 @@ from surftrack_env.tuners import BackoffRule, BackoffTuner
 
 from .baselines import GainPoint, best_point
 from .controllers import ControllerSpec
+from .metrics import geo_mean
 from .pipeline import EvalConfig, Job, Runner, _grid_spec, _row_for, resolve_controllers
 from .rows import ResultRow
 
@@ -281,11 +282,6 @@ def _select(rows: Sequence[ResultRow], cands: Sequence[GainPoint], cell: str) ->
     return out
 
 
-def _geo(ratios: Sequence[float]) -> float | None:
-    ok = [r for r in ratios if r > 0 and math.isfinite(r)]
-    return float(math.exp(np.mean(np.log(ok)))) if ok else None
-
-
 def _seed_mean(rows: Sequence[ResultRow]) -> float | None:
     v = [r.var_n2 for r in rows if r.var_n2 is not None]
     return float(np.mean(v)) if v else None
@@ -336,15 +332,15 @@ def summarise_cells(
                 nom.append(v / ref)
         finite = [x for x in r_eng if math.isfinite(x)]
         out[lab] = {
-            "geo_vs_engineer": _geo(r_eng),
+            "geo_vs_engineer": geo_mean(r_eng),
             "p95_vs_engineer": float(np.percentile(finite, 95)) if finite else None,
-            "geo_vs_oracle": _geo(r_orc),
+            "geo_vs_oracle": geo_mean(r_orc),
             "n_pairs": n_pairs,
             "terminated": term,
             "n_episodes": n_ep,
             "terminates_where_engineer_survives": survive,
-            "nominal_vs_best_eps": _geo(nom),
-            "per_cell_vs_engineer": {c: _geo(v) for c, v in per_cell.items()},
+            "nominal_vs_best_eps": geo_mean(nom),
+            "per_cell_vs_engineer": {c: geo_mean(v) for c, v in per_cell.items()},
         }
     return out
 
@@ -356,7 +352,7 @@ def _geo_over(by: Mapping, lab: str, ref: str, parts: Sequence[str], cells: Sequ
             v, r = _seed_mean(by.get((p, c, lab), [])), _seed_mean(by.get((p, c, ref), []))
             if v is not None and r:
                 ratios.append(v / r)
-    return _geo(ratios)
+    return geo_mean(ratios)
 
 
 def schedule_shares(
@@ -416,7 +412,7 @@ def stiffness_points(
             vs = [_seed_mean(by.get((p, c.label, lab), [])) for p in parts]
             vs = [v for v in vs if v]
             if vs:
-                pts.append((c.stiffness_scale, c.cmd_latency_cycles, _geo(vs) or math.nan))
+                pts.append((c.stiffness_scale, c.cmd_latency_cycles, geo_mean(vs) or math.nan))
         out[lab] = pts
     return out
 

@@ -23,7 +23,7 @@ from .cells import (
     stiffness_points,
 )
 from .pipeline import EvalConfig
-from .report import _csv_text, _table, _where
+from .report import _csv_text, _f, _table, _where
 
 log = logging.getLogger(__name__)
 
@@ -37,10 +37,6 @@ _WHAT = {
     BACKOFF: "the engineer's choice with gain reduction on detected force ripple",
     BEST_NOMINAL: "per part, the best fixed ε (paper gains) on the nominal cell",
 }
-
-
-def _x(v: float | None, nd: int = 2) -> str:
-    return "—" if v is None else f"{v:.{nd}f}"
 
 
 def _render(
@@ -82,12 +78,12 @@ def _render(
         body.append(
             [
                 f"**{lab}**" if lab in _WHAT else lab,
-                _x(m["geo_vs_engineer"], 3),
-                _x(m["p95_vs_engineer"], 3),
-                _x(m["geo_vs_oracle"], 3),
+                _f(m["geo_vs_engineer"], 3),
+                _f(m["p95_vs_engineer"], 3),
+                _f(m["geo_vs_oracle"], 3),
                 f"{m['terminated']}/{m['n_episodes']}",
                 str(m["terminates_where_engineer_survives"]),
-                _x(m["nominal_vs_best_eps"], 3),
+                _f(m["nominal_vs_best_eps"], 3),
             ]
         )
     lines += [_table(head, body), ""]
@@ -102,9 +98,9 @@ def _render(
                 c.label,
                 f"{c.stiffness_scale:.3f}",
                 str(c.cmd_latency_cycles),
-                _x(c.friction),
-                _x(c.sensor_noise_scale),
-                *(_x(s[lab]["per_cell_vs_engineer"].get(c.label), 2) for lab in shown),
+                _f(c.friction),
+                _f(c.sensor_noise_scale),
+                *(_f(s[lab]["per_cell_vs_engineer"].get(c.label), 2) for lab in shown),
             ]
         )
     lines += [_table(head, body), ""]
@@ -126,9 +122,9 @@ def _render(
                         e["schedule"],
                         ", ".join(e["parts"]),
                         where,
-                        _x(m["schedule_vs_engineer"], 3),
-                        _x(m["policy_vs_engineer"], 3),
-                        _x(m["share"], 2),
+                        _f(m["schedule_vs_engineer"], 3),
+                        _f(m["policy_vs_engineer"], 3),
+                        _f(m["share"], 2),
                     ]
                 )
         lines += [

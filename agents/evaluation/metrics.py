@@ -28,6 +28,7 @@ __all__ = [
     "METRIC_KEYS",
     "aggregate",
     "episode_metrics",
+    "geo_mean",
     "mean_ci95",
     "pct_change",
     "track_mask",
@@ -135,6 +136,11 @@ def pct_change(value: float | None, reference: float | None) -> float | None:
     if value is None or reference is None or reference == 0:
         return None
     return 100.0 * (value - reference) / reference
+
+
+def geo_mean(ratios: Sequence[float]) -> float | None:
+    """The geometric mean of positive ratios (None when there are none or one is ≤ 0)."""
+    return float(np.exp(np.mean(np.log(ratios)))) if ratios and min(ratios) > 0 else None
 
 
 def mean_ci95(values: Sequence[float]) -> tuple[float, float | None, float | None]:

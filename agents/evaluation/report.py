@@ -34,7 +34,7 @@ import numpy as np
 from surftrack_env.common.files import atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
 
-from .metrics import aggregate, pct_change
+from .metrics import aggregate, geo_mean, pct_change
 from .pipeline import EvalConfig, EvalResult
 from .rows import ROW_KEYS, ResultRow
 
@@ -469,11 +469,6 @@ def _matrix(
     )
 
 
-def _geo_mean(ratios: Sequence[float]) -> float | None:
-    """The geometric mean of positive ratios (None when there are none or one is ≤ 0)."""
-    return float(np.exp(np.mean(np.log(ratios)))) if ratios and min(ratios) > 0 else None
-
-
 def _across(
     profiles: Sequence[str], summ: Mapping[tuple[str, str], dict], labels: Sequence[str]
 ) -> str:
@@ -519,8 +514,8 @@ def _across(
                 lab,
                 str(n),
                 _g(float(np.mean(norm)) * 1e4) if norm else "—",
-                _g(_geo_mean(ratios)),
-                _g(_geo_mean(ratios_b)),
+                _g(geo_mean(ratios)),
+                _g(geo_mean(ratios_b)),
                 f"{wins0}/{n}",
                 f"{winsb}/{n}",
                 str(term),

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -294,9 +294,7 @@ class BackoffTuner:
 
 
 def _action(space: TuningSpace, p: GainPoint) -> np.ndarray:
-    b = space.base
-    gains = replace(b, eps=p.eps, kp=b.kp * p.kp_scale, ki=b.ki * p.ki_scale, kd=b.kd * p.kd_scale)
-    return np.asarray(space.action_for(gains), dtype=np.float32)
+    return np.asarray(space.action_for(p.gains_on(space.base)), dtype=np.float32)
 
 
 class BackoffPolicy:

@@ -50,6 +50,15 @@ class GainPoint:
         """True when the PID gains are the paper's (all multipliers 1)."""
         return self.kp_scale == 1.0 and self.ki_scale == 1.0 and self.kd_scale == 1.0
 
+    def gains_on(self, base: ControllerGains) -> ControllerGains:
+        """The absolute gains of this setting on ``base`` (ε absolute, K_p, K_i, K_d scaled)."""
+        return ControllerGains(
+            eps=self.eps,
+            kp=base.kp * self.kp_scale,
+            ki=base.ki * self.ki_scale,
+            kd=base.kd * self.kd_scale,
+        )
+
     @property
     def label(self) -> str:
         """Short name, e.g. ``eps=0.12`` or ``eps=0.1,kp×0.8``."""
@@ -129,12 +138,7 @@ class FixedGainsTuner:
 
     def gains(self, base: ControllerGains) -> ControllerGains:
         """The absolute gains of this setting on ``base`` (ε absolute, K_p, K_i, K_d scaled)."""
-        return ControllerGains(
-            eps=self.point.eps,
-            kp=base.kp * self.point.kp_scale,
-            ki=base.ki * self.point.ki_scale,
-            kd=base.kd * self.point.kd_scale,
-        )
+        return self.point.gains_on(base)
 
     def cell_policy(self, base: ControllerGains) -> ConstantGains:
         """What a cell without the env runs (``surftrack-drive``): these gains on ``base`` at
