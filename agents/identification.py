@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluation.report import PAPER as PAPER_TABLES
+from surftrack_env.experiments import published_rows
 
 log = logging.getLogger(__name__)
 
@@ -45,12 +45,10 @@ __all__ = [
     "run_setting",
 ]
 
-#: the paper's published numbers (Tables 2 and 5, as the report holds them): (experiment, ε) →
+#: the paper's published numbers (Tables 2 and 5, surftrack_env/experiments.py): (experiment, ε) →
 #: (variance N², min N, max N)
 PAPER: dict[tuple[str, float], tuple[float, float, float]] = {
-    (exp, eps): (var, lo, hi)
-    for exp in ("exp1", "exp2")
-    for eps, _mean, lo, hi, var, _change in PAPER_TABLES[exp]["rows"]
+    key: (row.var_n2, row.min_n, row.max_n) for key, row in published_rows().items()
 }
 #: a candidate is plausible when its confirmed cost is at most this × the best one (a stated
 #: choice, docs/physics.md)

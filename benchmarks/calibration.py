@@ -23,14 +23,10 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from typing import Any
 
-#: The paper's Tables 2 and 5: (profile, ε) → (mean, min, max, variance).
-PAPER = {
-    ("exp1", 0.0): (15.0, 14.2, 15.9, 0.0637),
-    ("exp1", 0.12): (15.0, 14.4, 15.5, 0.0255),
-    ("exp2", 0.0): (6.0, 1.9, 10.8, 1.2098),
-    ("exp2", 0.15): (6.0, 3.6, 9.6, 0.5184),
-    ("exp2", 0.5): (6.0, 3.0, 9.5, 1.0213),
-}
+from surftrack_env.experiments import published_rows
+
+#: The paper's Tables 2 and 5 (surftrack_env/experiments.py): (profile, ε) → published row.
+PAPER = published_rows()
 
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
@@ -91,7 +87,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-_FIVE = (("exp1", 0.0), ("exp1", 0.12), ("exp2", 0.0), ("exp2", 0.15), ("exp2", 0.5))
+_FIVE = tuple(PAPER)
 
 
 def _table_jobs(seeds: int) -> list[dict[str, Any]]:
@@ -127,7 +123,9 @@ def _print_table(rows: list[dict[str, Any]]) -> None:
     print("|---|" + "---|" * len(_FIVE))
     print(
         "| paper | "
-        + " | ".join(f"{PAPER[pe][3]:.4f} ({PAPER[pe][1]:.1f}–{PAPER[pe][2]:.1f})" for pe in _FIVE)
+        + " | ".join(
+            f"{PAPER[pe].var_n2:.4f} ({PAPER[pe].min_n:.1f}–{PAPER[pe].max_n:.1f})" for pe in _FIVE
+        )
         + " |"
     )
     for v in variants:
@@ -140,7 +138,7 @@ def _print_table(rows: list[dict[str, Any]]) -> None:
             var = float(np.mean([r["var_n2"] for r in rs]))
             lo = min(r["min_n"] for r in rs)
             hi = max(r["max_n"] for r in rs)
-            ratio = var / PAPER[(p, e)][3]
+            ratio = var / PAPER[(p, e)].var_n2
             cells.append(f"{var:.4f} ×{ratio:.2f} ({lo:.1f}–{hi:.1f})")
         print(f"| {v} | " + " | ".join(cells) + " |")
     print("\ncells: seed-mean variance [N²], ×ratio to the paper, (min–max [N]) over the seeds")

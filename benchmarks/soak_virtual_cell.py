@@ -47,7 +47,6 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-PAPER = {"exp1": ("paper_exp1", 0.12, 15.0), "exp2": ("paper_exp2", 0.15, 6.0)}
 DX_MM = 0.012
 
 
@@ -110,11 +109,11 @@ def burn() -> int:  # pragma: no cover - a load process
 
 def fixed_schedule(profile: Any, path: Path) -> Path:
     """A ``surftrack-gain-schedule/1`` JSON with the paper's gains at every x (fixed values)."""
-    from surftrack_env.controller import ControllerGains
     from surftrack_env.devices.reference import constant_schedule
+    from surftrack_env.experiments import experiment, settings_for
 
-    method, eps, fd = PAPER[profile.name]
-    base = getattr(ControllerGains, method)()
+    exp = experiment(settings_for("auto", profile.name))
+    base, eps, fd = exp.gains, exp.eps_paper, exp.force_d_n
     command = "benchmarks/soak_virtual_cell.py fixed_schedule (paper gains at every x)"
     sched = constant_schedule(profile, base, eps, fd, DX_MM, command)
     sched.save(path)
@@ -132,13 +131,15 @@ def reference(profile: Any, gains: str, schedule: Path | None, seeds: int) -> di
     """Track statistics of the in-process cell for the same gains, mean over ``seeds``."""
     runs = []
     if gains == "paper":
-        from surftrack_env.controller import ControllerGains
+        from dataclasses import replace
+
+        from surftrack_env.experiments import experiment, settings_for
         from surftrack_env.sim.cell import CellConfig, PolishingCell
 
-        method, eps, fd = PAPER[profile.name]
-        g = getattr(ControllerGains, method)(eps=eps)
+        exp = experiment(settings_for("auto", profile.name))
+        g, fd = replace(exp.gains, eps=exp.eps_paper), exp.force_d_n
         for s in range(seeds):
-            cfg = CellConfig.for_experiment("exp2" if profile.name == "exp2" else "exp1")
+            cfg = CellConfig.for_experiment(exp.name)
             cell = PolishingCell(
                 profile, cfg, gains=g, controller={"force_d_n": fd, "dx_mm": DX_MM}
             )

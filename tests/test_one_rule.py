@@ -118,3 +118,35 @@ def test_runner_commands_each_phase() -> None:
     assert kin.tool_pose(q_up)[0][2] == pytest.approx(kin.tool_pose(q0)[0][2] + 1e-4, abs=1e-6)
     assert runner.update(0.04, 0.0, 0.06) is Phase.DONE
     assert runner.command(q0, np.zeros(3), q0) == (None, None)
+
+
+def test_the_papers_numbers_are_written_once() -> None:
+    """Tables 2, 3 and 5 live in surftrack_env/experiments.py; the report, the identification,
+    the calibration, the soak and the driver read them from there."""
+    from pathlib import Path
+
+    from agents.identification import PAPER
+    from surftrack_env.experiments import EXPERIMENTS, PUBLISHED_METHODS, published_rows
+
+    rows = published_rows()
+    assert list(rows) == [
+        ("exp1", 0.0),
+        ("exp1", 0.12),
+        ("exp2", 0.0),
+        ("exp2", 0.15),
+        ("exp2", 0.5),
+    ]
+    assert PAPER[("exp2", 0.15)] == (0.5184, 3.6, 9.6)
+    assert {e.name: e.eps_paper for e in EXPERIMENTS.values()} == {"exp1": 0.12, "exp2": 0.15}
+    assert [r.eps for r in EXPERIMENTS["exp2"].published] == [0.0, 0.15, 0.5]
+    assert PUBLISHED_METHODS[-1].rate_pct == pytest.approx(
+        100 * PUBLISHED_METHODS[-1].band_n / PUBLISHED_METHODS[-1].force_d_n, abs=0.05
+    )
+    root = Path(__file__).resolve().parents[1]
+    holders = sorted(
+        str(p.relative_to(root))
+        for folder in ("surftrack_env", "agents", "benchmarks", "train")
+        for p in (root / folder).rglob("*.py")
+        if any(v in p.read_text(encoding="utf-8") for v in ("1.2098", "0.5184", "1.0213"))
+    )
+    assert holders == ["surftrack_env/experiments.py"]

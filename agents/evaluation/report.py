@@ -33,6 +33,7 @@ import numpy as np
 
 from surftrack_env.common.files import atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
+from surftrack_env.experiments import EXPERIMENTS, PUBLISHED_METHODS
 
 from .metrics import aggregate, geo_mean, pct_change
 from .pipeline import EvalConfig, EvalResult
@@ -40,42 +41,9 @@ from .rows import ROW_KEYS, ResultRow
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FINAL_FILES", "PAPER", "build_meta", "summarise", "write_outputs"]
+__all__ = ["FINAL_FILES", "build_meta", "summarise", "write_outputs"]
 
 FINAL_FILES = ("report.md", "results.json", "results.csv")
-
-#: The paper's published results (ZENG et al. 2022): Tables 2 and 5 (F_d, ε rows: mean, min, max,
-#: variance, variance change % as printed) and Table 3 (method, F_d, band ±N, rate ±%).
-PAPER: dict[str, Any] = {
-    "exp1": {
-        "table": "Table 2",
-        "title": "experiment I, continuous smooth surface",
-        "force_d_n": 15.0,
-        "eps_paper": 0.12,
-        "rows": [
-            (0.0, 15.0, 14.2, 15.9, 0.0637, None),
-            (0.12, 15.0, 14.4, 15.5, 0.0255, -60.03),
-        ],
-    },
-    "exp2": {
-        "table": "Table 5",
-        "title": "experiment II, layered (rough) surface",
-        "force_d_n": 6.0,
-        "eps_paper": 0.15,
-        "rows": [
-            (0.0, 6.0, 1.9, 10.8, 1.2098, None),
-            (0.15, 6.0, 3.6, 9.6, 0.5184, -57.15),
-            (0.5, 6.0, 3.0, 9.5, 1.0213, None),
-        ],
-    },
-    "table3": [
-        ("fuzzy PI (Tian 2016)", 10.0, 1.0, 10.0),
-        ("impedance (Yang 2015)", 3.0, 0.5, 16.7),
-        ("adaptive impedance (Xu 2019)", 17.0, 1.5, 8.8),
-        ("this paper (exp. I, ε = 0.12)", 15.0, 0.5, 3.3),
-    ],
-}
-
 
 # ----------------------------------------------------------------------------------------------
 # helpers
@@ -283,8 +251,8 @@ def _ordered_controllers(res: EvalResult) -> list[str]:
 
 
 def _paper_table(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequence[str]) -> str:
-    info = PAPER[prof]
-    paper_rows = {r[0]: r for r in info["rows"]}
+    info = EXPERIMENTS[prof]
+    paper_rows = {r.eps: r for r in info.published}
     ref = summ.get((prof, "eps=0"))
     ref_var = _m(ref, "var_n2")
     head = [
@@ -320,12 +288,16 @@ def _paper_table(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequen
         if agg.get("kind") == "fixed" and agg.get("role") in ("baseline", "reference"):
             pr = paper_rows.get(agg.get("eps"))
         if pr is not None:
-            shown_paper.add(pr[0])
-            pd = pr[5] if pr[5] is not None else pct_change(pr[4], paper_rows[0.0][4])
-            pv = f"{pr[4]:.4f}" + (f" ({pd:+.2f} %)" if pr[0] != 0.0 else "")
-            if pr[5] is None and pr[0] != 0.0:
+            shown_paper.add(pr.eps)
+            pd = (
+                pr.change_pct
+                if pr.change_pct is not None
+                else pct_change(pr.var_n2, paper_rows[0.0].var_n2)
+            )
+            pv = f"{pr.var_n2:.4f}" + (f" ({pd:+.2f} %)" if pr.eps != 0.0 else "")
+            if pr.change_pct is None and pr.eps != 0.0:
                 pv = pv[:-1] + ", computed)"
-            paper_cells = [f"{pr[1]:.1f}", f"{pr[2]:.1f}", f"{pr[3]:.1f}", pv]
+            paper_cells = [f"{pr.mean_n:.1f}", f"{pr.min_n:.1f}", f"{pr.max_n:.1f}", pv]
         else:
             paper_cells = ["—"] * 4
         body.append(
@@ -349,14 +321,14 @@ def _paper_table(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequen
                     "—",
                     "—",
                     "—",
-                    f"{pr[1]:.1f}",
-                    f"{pr[2]:.1f}",
-                    f"{pr[3]:.1f}",
-                    f"{pr[4]:.4f}",
+                    f"{pr.mean_n:.1f}",
+                    f"{pr.min_n:.1f}",
+                    f"{pr.max_n:.1f}",
+                    f"{pr.var_n2:.4f}",
                 ]
             )
     return (
-        f"### {prof} — paper's {info['table']} ({info['title']}, F_d = {info['force_d_n']:g} N)\n\n"
+        f"### {prof} — paper's {info.table} ({info.title}, F_d = {info.force_d_n:g} N)\n\n"
         + _table(head, body)
     )
 
@@ -365,7 +337,10 @@ def _table3(
     summ: Mapping[tuple[str, str], dict], profiles: Sequence[str], labels: Sequence[str]
 ) -> str:
     head = ["method", "F_d N", "band N", "rate"]
-    body = [[f"{m} — paper", f"{fd:g}", f"±{b:g}", f"±{r:g} %"] for m, fd, b, r in PAPER["table3"]]
+    body = [
+        [f"{m.method} — paper", f"{m.force_d_n:g}", f"±{m.band_n:g}", f"±{m.rate_pct:g} %"]
+        for m in PUBLISHED_METHODS
+    ]
     for p in profiles:
         for lab in labels:
             agg = summ.get((p, lab))

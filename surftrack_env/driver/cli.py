@@ -37,7 +37,7 @@ from typing import Any
 
 from ..common.logs import configure_logging
 from ..controller import ControllerGains
-from ..experiments import settings_for
+from ..experiments import experiment, settings_for
 from ..observation import obs_dim
 from ..profiles import Profile, ProfileError, get_profile
 from ..tuners import load_tuner
@@ -54,9 +54,6 @@ from .simple_message import MOTION_PORT, STATE_PORT
 __all__ = ["main"]
 
 log = logging.getLogger(__name__)
-
-PAPER_EPS = {"exp1": 0.12, "exp2": 0.15}
-PAPER_FORCE_N = {"exp1": 15.0, "exp2": 6.0}
 
 
 class UsageError(ValueError):
@@ -176,7 +173,7 @@ def _gain_source(
         raise UsageError(
             f"--eps/--kp/--ki/--kd are fixed gains: do not combine with --{files[0][0]}"
         )
-    base = ControllerGains.paper_exp2() if settings == "exp2" else ControllerGains.paper_exp1()
+    base = experiment(settings).gains
     if files:
         kind, path = files[0]
         try:
@@ -203,7 +200,7 @@ def _gain_source(
         return source, tuner.env_kwargs.get("force_d_n"), tuner.env_kwargs.get("dx_mm")
     try:
         gains = ControllerGains(
-            eps=PAPER_EPS[settings] if args.eps is None else args.eps,
+            eps=experiment(settings).eps_paper if args.eps is None else args.eps,
             kp=base.kp if args.kp is None else args.kp,
             ki=base.ki if args.ki is None else args.ki,
             kd=base.kd if args.kd is None else args.kd,
@@ -233,7 +230,7 @@ def build_driver(args: argparse.Namespace) -> Driver:
     source, sched_fd, sched_dx = _gain_source(args, profile, settings)
     force_d = args.force_d
     if force_d is None:
-        force_d = sched_fd if sched_fd is not None else PAPER_FORCE_N[settings]
+        force_d = sched_fd if sched_fd is not None else experiment(settings).force_d_n
     elif sched_fd is not None and not math.isclose(force_d, sched_fd):
         raise UsageError(f"the schedule was made for F_d = {sched_fd} N, not {force_d} N")
     dx = args.dx
