@@ -48,6 +48,7 @@ from agents.pools import (  # noqa: E402
     open_executor,
     spec_from_args,
 )
+from surftrack_env.common.cli import sigterm_as_interrupt  # noqa: E402
 from surftrack_env.common.files import atomic_write_text  # noqa: E402
 
 log = logging.getLogger("identify")
@@ -268,48 +269,51 @@ def main(argv: list[str] | None = None) -> int:
     failed = False
     t0 = time.perf_counter()
     pending: list[Any] = []
-    try:
-        bar = tqdm(total=args.trials, desc="identify", disable=args.no_progress)
-        done = 0
-        while done < args.trials:
-            batch = min(batch_size, args.trials - done)
-            pending = [study.ask() for _ in range(batch)]
-            cands = [_suggest(t, fixed) for t in pending]
-            for t, res in zip(pending, _evaluate(ex, cands, seeds, args.plant), strict=True):
-                for k in ("residuals", "sim"):
-                    t.set_user_attr(k, res[k])
-                t.set_user_attr("terminated", res["terminated"])
-                study.tell(t, res["cost"])
-            pending = []
-            done += batch
-            bar.update(batch)
-            bar.set_postfix(best=f"{study.best_value:.3f}")
-        bar.close()
-        complete = [
-            t
-            for t in study.get_trials(deepcopy=False)
-            if t.state == optuna.trial.TrialState.COMPLETE
-        ]
-        top = sorted(complete, key=lambda t: t.value)[: args.top]
-        log.info("confirming the %d best with %d seeds", len(top), args.confirm_seeds)
-        conf_seeds = list(range(100, 100 + args.confirm_seeds))
-        cands = [{**fixed, **t.params} for t in top]
-        confirmed = [
-            {"trial": t.number, "search_cost": t.value, "params": {**fixed, **t.params}, **res,
-             "seeds": len(conf_seeds)}
-            for t, res in zip(top, _evaluate(ex, cands, conf_seeds, args.plant), strict=True)
-        ]  # fmt: skip
-        best_params = min(confirmed, key=lambda c: c["cost"])["params"]
-        theta_table = [] if args.no_theta_table else _theta_table(ex, best_params, conf_seeds, args)
-    except KeyboardInterrupt:
-        failed = True
-        for t in pending:
-            study.tell(t, state=optuna.trial.TrialState.FAIL)
-        log.warning("interrupted: the finished candidates are in %s", out / "identify.db")
-        return 130
-    finally:
-        provenance = ex.provenance
-        ex.close(failed)
+    with sigterm_as_interrupt():  # a kill keeps the finished candidates, as Ctrl-C does
+        try:
+            bar = tqdm(total=args.trials, desc="identify", disable=args.no_progress)
+            done = 0
+            while done < args.trials:
+                batch = min(batch_size, args.trials - done)
+                pending = [study.ask() for _ in range(batch)]
+                cands = [_suggest(t, fixed) for t in pending]
+                for t, res in zip(pending, _evaluate(ex, cands, seeds, args.plant), strict=True):
+                    for k in ("residuals", "sim"):
+                        t.set_user_attr(k, res[k])
+                    t.set_user_attr("terminated", res["terminated"])
+                    study.tell(t, res["cost"])
+                pending = []
+                done += batch
+                bar.update(batch)
+                bar.set_postfix(best=f"{study.best_value:.3f}")
+            bar.close()
+            complete = [
+                t
+                for t in study.get_trials(deepcopy=False)
+                if t.state == optuna.trial.TrialState.COMPLETE
+            ]
+            top = sorted(complete, key=lambda t: t.value)[: args.top]
+            log.info("confirming the %d best with %d seeds", len(top), args.confirm_seeds)
+            conf_seeds = list(range(100, 100 + args.confirm_seeds))
+            cands = [{**fixed, **t.params} for t in top]
+            confirmed = [
+                {"trial": t.number, "search_cost": t.value, "params": {**fixed, **t.params}, **res,
+                 "seeds": len(conf_seeds)}
+                for t, res in zip(top, _evaluate(ex, cands, conf_seeds, args.plant), strict=True)
+            ]  # fmt: skip
+            best_params = min(confirmed, key=lambda c: c["cost"])["params"]
+            theta_table = (
+                [] if args.no_theta_table else _theta_table(ex, best_params, conf_seeds, args)
+            )
+        except KeyboardInterrupt:
+            failed = True
+            for t in pending:
+                study.tell(t, state=optuna.trial.TrialState.FAIL)
+            log.warning("interrupted: the finished candidates are in %s", out / "identify.db")
+            return 130
+        finally:
+            provenance = ex.provenance
+            ex.close(failed)
     plaus = plausible(confirmed)
     best = plaus[0]
     all_trials = [

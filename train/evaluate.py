@@ -44,16 +44,14 @@ DEFAULT_EPS = "0,0.12,0.15,0.5"
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
+    from surftrack_env.common.cli import command_parser
     from surftrack_env.common.config_text import add_key_value_option
 
-    p = argparse.ArgumentParser(
-        prog="surftrack-evaluate",
-        description=(
-            "Evaluate fixed-ε baselines, the best fixed ε and learned tuners on SurfTrack-v0 "
-            "profiles over several seeds; write report.md (the paper's Tables 2, 3, 5 and a "
-            "comparison of all controllers), results.json/csv and plots."
-        ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    p = command_parser(
+        "surftrack-evaluate",
+        "Evaluate fixed-ε baselines, the best fixed ε and learned tuners on SurfTrack-v0 "
+        "profiles over several seeds; write report.md (the paper's Tables 2, 3, 5 and a "
+        "comparison of all controllers), results.json/csv and plots.",
     )
     g = p.add_argument_group("what to run")
     g.add_argument(
@@ -148,7 +146,6 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--save-logs", action="store_true", help="write every episode's log (npz)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--list", action="store_true", help="list valid profiles and controllers")
-    r.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     return p
 
 
@@ -274,9 +271,9 @@ def main(argv: list[str] | None = None) -> int:
     failed, 2 bad input, 130 interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    from surftrack_env.common.logs import configure_logging
+    from surftrack_env.common.cli import configure_logging_from
 
-    configure_logging(logging.DEBUG if args.verbose else logging.INFO, timestamps=False)
+    configure_logging_from(args, timestamps=False)
     if args.list:
         _print_list()
         return 0
@@ -317,11 +314,13 @@ def _done(paths: dict[str, Path], rows) -> int:
 
 def _run(evaluation, partial: Path):
     """``(evaluation(), 0)``, or ``(None, status)``: 2 after an executor or input error, 130 on
-    Ctrl-C (the finished episodes stay in ``partial``)."""
+    Ctrl-C or SIGTERM (the finished episodes stay in ``partial``)."""
     from agents.pools import ExecutorError
+    from surftrack_env.common.cli import sigterm_as_interrupt
 
     try:
-        return evaluation(), 0
+        with sigterm_as_interrupt():
+            return evaluation(), 0
     except (ExecutorError, ValueError) as exc:
         print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
         return None, 2

@@ -24,7 +24,7 @@ from pathlib import Path
 from agents.export import ExportError, export_onnx, export_schedule, load_model, slug
 from agents.schedule_build import SMOOTHING_METHODS
 from agents.training.sb3_tuner import ModelLoadError
-from surftrack_env.common.logs import configure_logging
+from surftrack_env.common.cli import add_logging_options, configure_logging_from
 from surftrack_env.env import EnvError
 from surftrack_env.profiles import ProfileError, get_profile
 from surftrack_env.tuners.onnx_policy import MIN_OPSET, OnnxPolicyError
@@ -64,14 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
     o = p.add_argument_group("ONNX")
     o.add_argument("--opset", type=int, default=MIN_OPSET, help=f"ONNX opset (≥ {MIN_OPSET})")
     o.add_argument("--no-onnx", action="store_true", help="skip the ONNX policy")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_logging_options(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status (0 ok, 2 bad input, 1 export failure)."""
     args = build_parser().parse_args(argv)
-    configure_logging(logging.DEBUG if args.verbose else logging.INFO, timestamps=False)
+    configure_logging_from(args, timestamps=False)
     argv_used = sys.argv[1:] if argv is None else argv
     command = shlex.join(["surftrack-export", *argv_used])
     overrides = {

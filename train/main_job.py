@@ -26,10 +26,18 @@ from __future__ import annotations
 
 import argparse
 import logging
+import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from surftrack_env.common.cli import (
+    Terminated,
+    add_logging_options,
+    configure_logging_from,
+    sigterm_as_interrupt,
+)
 
 log = logging.getLogger("surftrack.main_job")
 HERE = Path(__file__).resolve().parent
@@ -54,8 +62,20 @@ def _reference_args(folder: str, profiles: str) -> list[str]:
 
 
 def _run(cmd: list[str]) -> None:
-    log.info("$ %s", " ".join(cmd))
-    subprocess.run(cmd, check=True)
+    """Run one step. On Ctrl-C (which reaches the step too: one process group) or SIGTERM (passed
+    on to it) the step ends on its own interrupt path (a checkpoint, the finished episodes)
+    before this job stops; a failed step raises CalledProcessError."""
+    log.info("$ %s", shlex.join(cmd))
+    with subprocess.Popen(cmd) as proc:
+        try:
+            status = proc.wait()
+        except KeyboardInterrupt as exc:
+            if isinstance(exc, Terminated):
+                proc.terminate()
+            proc.wait()
+            raise
+    if status != 0:
+        raise subprocess.CalledProcessError(status, cmd)
 
 
 def _newest_run(folder: Path) -> Path:
@@ -84,8 +104,27 @@ def main(argv: list[str] | None = None) -> int:
         "evaluate beside the tuner; '' for none (default: assets/references)",
     )
     ap.add_argument("--skip-train", metavar="RUN", help="use this finished run folder")
+    add_logging_options(ap)
     a = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    configure_logging_from(a, datefmt="%H:%M:%S")
+    with sigterm_as_interrupt():
+        try:
+            return _job(a)
+        except subprocess.CalledProcessError as exc:
+            log.error("a step failed (exit status %d): %s", exc.returncode, shlex.join(exc.cmd))
+            return 1
+        except KeyboardInterrupt:
+            log.warning(
+                "interrupted; each step kept what it had done: a training its checkpoint under "
+                "%s (continue with train/train.py --resume RUN, then --skip-train RUN here), "
+                "an evaluation its finished episodes (results.partial.jsonl in its folder)",
+                Path(a.out) / "train",
+            )
+            return 130
+
+
+def _job(a: argparse.Namespace) -> int:
+    """The job's steps (module docstring) for the parsed options; the exit status."""
     out = Path(a.out)
     py = sys.executable
     t0 = time.time()

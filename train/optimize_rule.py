@@ -31,6 +31,7 @@ from agents.evaluation.baselines import GridError, parse_values
 from agents.plant_option import with_plant
 from agents.searches.cma_search import CmaError, add_cma_arguments, search_main, settings_from_args
 from agents.searches.rule_opt import DEFAULT_FEATURES, DEFAULT_FREE, RuleOptConfig, optimize_rule
+from surftrack_env.common.cli import command_parser
 from surftrack_env.common.config_text import (
     ConfigValueError,
     add_key_value_option,
@@ -43,12 +44,11 @@ from surftrack_env.tuners.rule import FEATURES, OUTPUTS, RuleError
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    p = argparse.ArgumentParser(
-        prog="optimize_rule.py",
-        description="Optimise a clipped linear rule (ε and gain multipliers from the CAD "
+    p = command_parser(
+        "optimize_rule.py",
+        "Optimise a clipped linear rule (ε and gain multipliers from the CAD "
         "features of the observation) over the generator's training profiles by CMA-ES "
         "(objective: mean ln(variance of F_n / F_d²)).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--profiles", type=int, default=8, help="training profiles (generator draws)")
     p.add_argument(

@@ -34,6 +34,7 @@ from agents.searches.schedule_opt import (
     ScheduleOptError,
     optimize_schedule,
 )
+from surftrack_env.common.cli import command_parser
 from surftrack_env.common.config_text import ConfigValueError, parse_key_values
 from surftrack_env.env import EnvError
 
@@ -42,11 +43,10 @@ log = logging.getLogger("surftrack.optimize_schedule")
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface."""
-    p = argparse.ArgumentParser(
-        prog="optimize_schedule.py",
-        description="Optimise ε and the gain multipliers at knots along x for one profile by "
+    p = command_parser(
+        "optimize_schedule.py",
+        "Optimise ε and the gain multipliers at knots along x for one profile by "
         "CMA-ES (objective: mean track-phase variance of F_n over --seeds episodes).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--profile", required=True, help="exp1, exp2, heldout:<i>, … or a CSV path")
     p.add_argument("--knots", type=int, default=12, help="knots over the contact range (10–20)")

@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import logging
 import shlex
-import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import Any, TypeVar
 
 from agents.training.finetune import FINETUNE_TIMESTEPS
 from agents.training.sb3_factory import ALGOS, TrainConfigError
+from surftrack_env.common.cli import command_parser, sigterm_as_interrupt
 from surftrack_env.common.config_text import ConfigValueError, parse_key_values
 from surftrack_env.common.logs import configure_logging
 
@@ -39,10 +39,11 @@ _Request = TypeVar("_Request")
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line interface (zoo-like names where the zoo has them)."""
-    p = argparse.ArgumentParser(
-        prog="train.py",
-        description="Train an SB3 tuner on SurfTrack-v0 (or search hyperparameters with Optuna).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    # --verbose is SB3's verbosity here, so no -v/--verbose for the log level
+    p = command_parser(
+        "train.py",
+        "Train an SB3 tuner on SurfTrack-v0 (or search hyperparameters with Optuna).",
+        verbose_flag=False,
     )
     p.add_argument(
         "--algo",
@@ -133,7 +134,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: rollout tables)")
-    p.add_argument("--log-level", default="INFO", help="logging level")
     ft = p.add_argument_group(
         "fine-tuning to a new part (docs/training.md, 'Fine-tuning to a new part')"
     )
@@ -193,10 +193,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
 def _setup_logging(level: str, verbose: int) -> None:
     configure_logging(level, datefmt="%H:%M:%S")
     if verbose < 2:  # per-episode messages of the env (terminations) stay out of the console
@@ -218,8 +214,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.num_threads))
-    if argv is None:
-        signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    with sigterm_as_interrupt():  # a kill ends the run as Ctrl-C does: with a checkpoint
+        return _run(parser, args, command)
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace, command: str) -> int:
+    """The training or the search of the parsed ``args``; the exit status."""
     try:
         hyperparams = parse_key_values(args.hyperparams, "--hyperparams")
         env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")

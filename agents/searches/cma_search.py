@@ -49,6 +49,7 @@ from typing import Any, TypedDict
 
 import numpy as np
 
+from surftrack_env.common.cli import configure_logging_from, sigterm_as_interrupt
 from surftrack_env.common.config_text import add_key_value_option
 from surftrack_env.common.files import atomic_path, atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
@@ -482,7 +483,6 @@ def add_cma_arguments(p: argparse.ArgumentParser, default_budget: int) -> None:
     )
     add_plant_argument(g, default="servo")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
-    g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
 
 
 def settings_from_args(args: argparse.Namespace) -> CmaSettings:
@@ -514,22 +514,20 @@ def search_main(
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging_from(args, timestamps=False)
     command = shlex.join(["python", f"train/{prog}", *argv])
     out = out_of(args)
     try:
-        res = optimize(
-            config(args),
-            out,
-            jobs=args.jobs,
-            ray=args.ray,
-            progress=not args.no_progress,
-            resume=args.resume,
-            command=command,
-        )
+        with sigterm_as_interrupt():
+            res = optimize(
+                config(args),
+                out,
+                jobs=args.jobs,
+                ray=args.ray,
+                progress=not args.no_progress,
+                resume=args.resume,
+                command=command,
+            )
     except errors as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2

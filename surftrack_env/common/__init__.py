@@ -8,7 +8,9 @@
   :class:`~.config_text.ConfigValueError`);
 - :mod:`.limits`: the one validation of a configuration (:class:`~.limits.LimitedConfig` with
   :class:`~.limits.Interval` and :class:`~.limits.Choice` limits; :func:`~.limits.positive_number`);
-- :mod:`.logs`: :func:`~.logs.configure_logging`.
+- :mod:`.logs`: :func:`~.logs.configure_logging`;
+- :mod:`.cli`: the commands' convention (:func:`~.cli.command_parser`: defaults in ``--help``,
+  ``--log-level``/``-v``; :func:`~.cli.configure_logging_from`).
 
 Import from the module that does the job (``from surftrack_env.common.files import
 atomic_write_text``).

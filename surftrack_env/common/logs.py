@@ -5,7 +5,10 @@ from __future__ import annotations
 import logging
 import sys
 
-__all__ = ["configure_logging"]
+__all__ = ["LEVELS", "configure_logging"]
+
+#: the level names a command line accepts
+LEVELS: tuple[str, ...] = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
 
 def configure_logging(
@@ -15,11 +18,16 @@ def configure_logging(
     ``[asctime ]LEVEL logger: message``.
 
     Args:
-        level: a level name (any case; an unknown one means INFO) or number.
+        level: one of :data:`LEVELS` (any case) or a level number.
         timestamps: start each line with the time (``datefmt``, default logging's).
+
+    Raises:
+        ValueError: an unknown level name.
     """
     if isinstance(level, str):
-        level = getattr(logging, level.upper(), logging.INFO)
+        if level.strip().upper() not in LEVELS:
+            raise ValueError(f"unknown log level {level!r}: use one of {', '.join(LEVELS)}")
+        level = getattr(logging, level.strip().upper())
     fmt = "%(levelname)s %(name)s: %(message)s"
     logging.basicConfig(
         level=level,

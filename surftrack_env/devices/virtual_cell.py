@@ -71,7 +71,7 @@ from typing import Any
 
 import numpy as np
 
-from ..common.logs import configure_logging
+from ..common.cli import add_logging_options, configure_logging_from
 from ..driver.errors import DriverConfigError
 from ..driver.rdt import cutoff_for_filter_code
 from ..driver.realtime import TimingRecorder, freeze_gc, set_realtime_priority, sleep_until
@@ -541,7 +541,7 @@ def _parser() -> argparse.ArgumentParser:
         help="run the tick loop and the servers under SCHED_FIFO at this priority (1-99; "
         "0 = normal scheduling), as the driver's --rt-priority",
     )
-    p.add_argument("--log-level", default="INFO", help="logging level")
+    add_logging_options(p)
     return p
 
 
@@ -575,7 +575,7 @@ def build_cell_config(args: argparse.Namespace) -> Any:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``surftrack-virtual-cell``."""
     args = _parser().parse_args(argv)
-    configure_logging(str(args.log_level))
+    configure_logging_from(args)
     sys.setswitchinterval(0.0005)  # the physics thread shares the GIL with the server threads
     try:
         profile = get_profile(args.profile)

@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..common.logs import configure_logging
+from ..common.cli import command_parser, configure_logging_from
 from ..controller import ControllerGains
 from ..experiments import experiment, settings_for
 from ..observation import obs_dim
@@ -72,12 +72,11 @@ TUNER_FILES: dict[str, str] = {
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="surftrack-drive",
-        description="Track a profile at constant normal force on the TX90 + HEX-70 cell "
+    p = command_parser(
+        "surftrack-drive",
+        "Track a profile at constant normal force on the TX90 + HEX-70 cell "
         "(Net F/T RDT sensor, Staubli VAL3 simple_message robot) with the paper's 10 ms "
         "prior-velocity controller. Every cycle is logged; safety rules stop the arm.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--profile", required=True, help="exp1 | exp2 | heldout:<i> | CSV path")
     g = p.add_argument_group("cell addresses (the robot moves unless --dry-run)")
@@ -159,7 +158,6 @@ def _parser() -> argparse.ArgumentParser:
     )
     o = p.add_argument_group("output")
     o.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    o.add_argument("--log-level", default="INFO", help="logging level")
     return p
 
 
@@ -321,7 +319,7 @@ def _confirm(args: argparse.Namespace) -> bool:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``surftrack-drive``."""
     args = _parser().parse_args(argv)
-    configure_logging(str(args.log_level))
+    configure_logging_from(args)
     try:
         driver = build_driver(args)
     except UsageError as exc:

@@ -10,7 +10,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from ..common.logs import configure_logging
+from ..common.cli import add_logging_options, configure_logging_from
 from .sets import _SET_SEEDS, get_profile, load_profile_set, write_sets
 
 logger = logging.getLogger(__name__)
@@ -22,12 +22,13 @@ def main(argv: Iterable[str] | None = None) -> int:
         prog="python -m surftrack_env.profiles",
         description="CAD profiles: regenerate or verify the committed sets, or show one profile",
     )
+    add_logging_options(ap)
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--write-sets", action="store_true", help="regenerate the committed sets")
     g.add_argument("--verify", action="store_true", help="check the committed sets' checksums")
     g.add_argument("--show", metavar="SPEC", help="print a summary of a profile")
     args = ap.parse_args(list(argv) if argv is not None else None)
-    configure_logging(logging.INFO, timestamps=False)
+    configure_logging_from(args, timestamps=False)
     if args.write_sets:
         for p in write_sets():
             logger.info("manifest %s", p)
