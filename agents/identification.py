@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from surftrack_env.experiments import published_rows
+from surftrack_env.paper import published_rows
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ __all__ = [
     "run_setting",
 ]
 
-#: the paper's published numbers (Tables 2 and 5, surftrack_env/experiments.py): (experiment, ε) →
+#: the paper's published numbers (Tables 2 and 5, surftrack_env/paper.py): (experiment, ε) →
 #: (variance N², min N, max N)
 PAPER: dict[tuple[str, float], tuple[float, float, float]] = {
     key: (row.var_n2, row.min_n, row.max_n) for key, row in published_rows().items()

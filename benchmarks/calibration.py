@@ -23,9 +23,9 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from typing import Any
 
-from surftrack_env.experiments import published_rows
+from surftrack_env.paper import published_rows
 
-#: The paper's Tables 2 and 5 (surftrack_env/experiments.py): (profile, ε) → published row.
+#: The paper's Tables 2 and 5 (surftrack_env/paper.py): (profile, ε) → published row.
 PAPER = published_rows()
 
 

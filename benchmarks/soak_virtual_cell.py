@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-DX_MM = 0.012
+from surftrack_env.paper import DX_MM  # noqa: E402
 
 
 def _env() -> dict[str, str]:

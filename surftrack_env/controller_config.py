@@ -24,6 +24,7 @@ from .common.limits import (
     Limit,
     LimitedConfig,
 )
+from .paper import BALL_RADIUS_MM, DT_S, DX_MM, PAPER_EXPERIMENTS
 
 __all__ = [
     "STATE_FEEDBACK_PRESETS",
@@ -185,14 +186,26 @@ class ControllerGains(LimitedConfig, error=ControllerError, prefix="ControllerGa
     kd: float
 
     @classmethod
+    def paper(cls, experiment: str, eps: float = 0.0) -> ControllerGains:
+        """The paper's gains of ``experiment`` (``"exp1"``: Table 1, ``"exp2"``: Table 4;
+        :data:`surftrack_env.paper.PAPER_EXPERIMENTS`) with ``eps``."""
+        try:
+            e = PAPER_EXPERIMENTS[experiment]
+        except KeyError:
+            raise ControllerError(
+                f"the paper has experiments {sorted(PAPER_EXPERIMENTS)}, not {experiment!r}"
+            ) from None
+        return cls(eps=eps, kp=e.kp, ki=e.ki, kd=e.kd)
+
+    @classmethod
     def paper_exp1(cls, eps: float = 0.0) -> ControllerGains:
         """Experiment I (smooth, F_d = 15 N): K_p 1.88, K_i 0.06, K_d 0.0022; paper ε 0.12."""
-        return cls(eps=eps, kp=1.88, ki=0.06, kd=0.0022)
+        return cls.paper("exp1", eps)
 
     @classmethod
     def paper_exp2(cls, eps: float = 0.0) -> ControllerGains:
         """Experiment II (layered, F_d = 6 N): K_p 0.96, K_i 0.015, K_d 0.0022; paper ε 0.15."""
-        return cls(eps=eps, kp=0.96, ki=0.015, kd=0.0022)
+        return cls.paper("exp2", eps)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -258,9 +271,9 @@ class ControllerConfig(
 
     p_B_workpiece_m: np.ndarray
     force_d_n: float = 15.0
-    dx_mm: float = 0.012
-    dt_s: float = 0.010
-    ball_radius_mm: float = 7.0
+    dx_mm: float = DX_MM
+    dt_s: float = DT_S
+    ball_radius_mm: float = BALL_RADIUS_MM
     R_B_task: np.ndarray = field(default_factory=_rx_pi)
     R_B_tool_desired: np.ndarray | None = None
     state_feedback: _StateFeedback = "commanded"

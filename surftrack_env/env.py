@@ -74,6 +74,7 @@ from .controller import ControllerGains
 from .experiments import EXPERIMENTS, settings_for
 from .kernels.stats import interval_stats
 from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
+from .paper import DX_MM
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .sim.cell import PLANTS, REALISMS, CellConfig, Phase, PolishingCell
 from .sim.plant import CELL_OPTIONS, split_cell_options
@@ -177,7 +178,7 @@ class SurfTrackEnv(gym.Env):
         realism: str = "as_printed",
         plant: str = "pybullet",
         force_d_n: float | None = None,
-        dx_mm: float = 0.012,
+        dx_mm: float = DX_MM,
         action_mode: str = "eps_gains",
         decision_interval: int = 25,
         tuning_limits: TuningLimits | dict | None = None,

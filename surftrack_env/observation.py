@@ -54,6 +54,7 @@ import math
 import numpy as np
 
 from .kernels.stats import interval_stats
+from .paper import BALL_RADIUS_MM, DX_MM
 from .profiles import Profile
 
 PREVIEW_MM = (2.0, 5.0, 10.0)
@@ -121,7 +122,7 @@ class ObservationBuilder:
         ball_radius_mm: tool ball radius [mm].
     """
 
-    def __init__(self, version: int = OBS_VERSION, ball_radius_mm: float = 7.0) -> None:
+    def __init__(self, version: int = OBS_VERSION, ball_radius_mm: float = BALL_RADIUS_MM) -> None:
         self.version = check_observation_version(version)
         self.dim = OBS_DIMS[self.version]
         self.ball_radius_mm = float(ball_radius_mm)
@@ -189,7 +190,7 @@ class ObservationBuilder:
             *a,
             *([0.0] * (4 - len(a))),
             fd / 15.0,
-            dx_mm / 0.012,
+            dx_mm / DX_MM,
         ]
         if self.version >= 2:
             values.append(float(profile.layer_height_mm) / LAYER_SCALE_MM)

@@ -121,14 +121,18 @@ def test_runner_commands_each_phase() -> None:
 
 
 def test_the_papers_numbers_are_written_once() -> None:
-    """Tables 2, 3 and 5 live in surftrack_env/experiments.py; the report, the identification,
-    the calibration, the soak and the driver read them from there."""
+    """What the paper published lives in surftrack_env/paper.py; the controller's gains and
+    defaults, the built-in profiles, the experiments, the report, the identification, the
+    calibration, the soak and the driver read it there."""
     from pathlib import Path
 
     from agents.identification import PAPER
-    from surftrack_env.experiments import EXPERIMENTS, PUBLISHED_METHODS, published_rows
+    from surftrack_env import paper
+    from surftrack_env.driver.config import DriveConfig
+    from surftrack_env.experiments import EXPERIMENTS
+    from surftrack_env.profiles import get_profile
 
-    rows = published_rows()
+    rows = paper.published_rows()
     assert list(rows) == [
         ("exp1", 0.0),
         ("exp1", 0.12),
@@ -138,15 +142,26 @@ def test_the_papers_numbers_are_written_once() -> None:
     ]
     assert PAPER[("exp2", 0.15)] == (0.5184, 3.6, 9.6)
     assert {e.name: e.eps_paper for e in EXPERIMENTS.values()} == {"exp1": 0.12, "exp2": 0.15}
-    assert [r.eps for r in EXPERIMENTS["exp2"].published] == [0.0, 0.15, 0.5]
-    assert PUBLISHED_METHODS[-1].rate_pct == pytest.approx(
-        100 * PUBLISHED_METHODS[-1].band_n / PUBLISHED_METHODS[-1].force_d_n, abs=0.05
+    assert (
+        ControllerGains.paper("exp2")
+        == EXPERIMENTS["exp2"].gains
+        == ControllerGains(eps=0.0, kp=0.96, ki=0.015, kd=0.0022)
     )
+    for name, exp in paper.PAPER_EXPERIMENTS.items():
+        prof = get_profile(name)
+        assert (prof.contact_start_mm, prof.contact_end_mm) == exp.contact_mm
+        assert prof.trim_windows_mm == exp.trim_windows_mm
+    ctrl, drive = ControllerConfig(force_d_n=15.0, p_B_workpiece_m=(0.5, 0.0, 0.3)), DriveConfig()
+    assert ctrl.dx_mm == drive.dx_mm == paper.DX_MM and ctrl.dt_s == drive.dt_s == paper.DT_S
+    assert ctrl.ball_radius_mm == drive.ball_radius_mm == paper.BALL_RADIUS_MM
+    last = paper.TABLE_3[-1]
+    assert last.rate_pct == pytest.approx(100 * last.band_n / last.force_d_n, abs=0.05)
     root = Path(__file__).resolve().parents[1]
+    published = ("1.2098", "0.5184", "1.0213", "kp=1.88", "kp=0.96")
     holders = sorted(
         str(p.relative_to(root))
         for folder in ("surftrack_env", "agents", "benchmarks", "train")
         for p in (root / folder).rglob("*.py")
-        if any(v in p.read_text(encoding="utf-8") for v in ("1.2098", "0.5184", "1.0213"))
+        if any(v in p.read_text(encoding="utf-8") for v in published)
     )
-    assert holders == ["surftrack_env/experiments.py"]
+    assert holders == ["surftrack_env/paper.py"]

@@ -33,7 +33,7 @@ import numpy as np
 
 from surftrack_env.common.files import atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
-from surftrack_env.experiments import EXPERIMENTS, PUBLISHED_METHODS
+from surftrack_env.paper import PAPER_EXPERIMENTS, TABLE_3
 
 from .metrics import aggregate, geo_mean, pct_change
 from .pipeline import EvalConfig, EvalResult
@@ -251,7 +251,7 @@ def _ordered_controllers(res: EvalResult) -> list[str]:
 
 
 def _paper_table(prof: str, summ: Mapping[tuple[str, str], dict], labels: Sequence[str]) -> str:
-    info = EXPERIMENTS[prof]
+    info = PAPER_EXPERIMENTS[prof]
     paper_rows = {r.eps: r for r in info.published}
     ref = summ.get((prof, "eps=0"))
     ref_var = _m(ref, "var_n2")
@@ -339,7 +339,7 @@ def _table3(
     head = ["method", "F_d N", "band N", "rate"]
     body = [
         [f"{m.method} — paper", f"{m.force_d_n:g}", f"±{m.band_n:g}", f"±{m.rate_pct:g} %"]
-        for m in PUBLISHED_METHODS
+        for m in TABLE_3
     ]
     for p in profiles:
         for lab in labels:

@@ -28,6 +28,7 @@ import numpy as np
 from ..controller import ControllerGains
 from ..episode import Phase
 from ..observation import obs_dim as _obs_dim
+from ..paper import DT_S, DX_MM
 from ..profiles import Profile
 from ..tuners.schedule import GainSchedule
 from ..tuning import TuningLimits
@@ -47,7 +48,7 @@ def sim_log(
     profile: Profile,
     gains: ControllerGains,
     force_d_n: float = 15.0,
-    dx_mm: float = 0.012,
+    dx_mm: float = DX_MM,
     seed: int = 0,
 ) -> dict[str, np.ndarray]:
     """The whole log of one episode of the in-process simulator (the env's cell) with fixed
@@ -91,7 +92,7 @@ def track_stats(log: Mapping[str, np.ndarray], profile: Profile) -> dict[str, fl
     return {"n": int(f.size), "mean_n": float(f.mean()), "var_n2": float(f.var())}
 
 
-def make_schedule(profile: Profile, force_d_n: float = 15.0, dx_mm: float = 0.012) -> GainSchedule:
+def make_schedule(profile: Profile, force_d_n: float = 15.0, dx_mm: float = DX_MM) -> GainSchedule:
     """An ``eps_gains`` schedule over the profile: ε 0.08 → 0.16, K_p 1.0 → 0.9 × base (F_d [N],
     Δx [mm per cycle] it claims to be made for)."""
     base = ControllerGains.paper_exp1()
@@ -107,7 +108,7 @@ def constant_schedule(
     base: ControllerGains,
     eps: float,
     force_d_n: float = 15.0,
-    dx_mm: float = 0.012,
+    dx_mm: float = DX_MM,
     command: str = "surftrack_env.devices.reference.constant_schedule",
 ) -> GainSchedule:
     """An ``eps_gains`` schedule with ε = `eps` and `base`'s K_p, K_i, K_d at every x (F_d [N],
@@ -145,7 +146,7 @@ def _schedule(
         profile_sha256=profile.sha256,
         force_d_n=force_d_n,
         dx_mm=dx_mm,
-        dt_s=0.01,
+        dt_s=DT_S,
         source_model_sha256="0" * 64,
         export_command=command,
         contact_mm=(profile.contact_start_mm, profile.contact_end_mm),

@@ -39,6 +39,7 @@ from ..common.cli import command_parser, configure_logging_from
 from ..controller import ControllerGains
 from ..experiments import experiment, settings_for
 from ..observation import obs_dim
+from ..paper import DX_MM
 from ..profiles import Profile, ProfileError, get_profile
 from ..tuners import load_tuner
 from .errors import DriverConfigError
@@ -111,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     r = p.add_argument_group("run")
     r.add_argument("--force-d", type=float, default=None, help="desired normal force F_d [N]")
-    r.add_argument("--dx", type=float, default=0.012, help="feed per 10 ms cycle [mm]")
+    r.add_argument("--dx", type=float, default=DX_MM, help="feed per 10 ms cycle [mm]")
     r.add_argument("--dry-run", action="store_true", help="read and compute only, no motion")
     r.add_argument("--yes", action="store_true", help="do not ask before moving the robot")
     r.add_argument("--log", type=Path, default=None, help="drive log (.csv or .jsonl)")

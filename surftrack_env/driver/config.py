@@ -17,6 +17,7 @@ import numpy as np
 
 from ..common.limits import NON_NEGATIVE, OPEN_FRACTION, POSITIVE, Interval, Limit, LimitedConfig
 from ..episode import EPISODE_DEFAULTS, EpisodeConfig
+from ..paper import BALL_RADIUS_MM, DT_S, DX_MM
 from ..profiles import Profile
 from .errors import DriverConfigError
 
@@ -113,10 +114,10 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
     }
 
     force_d_n: float = 15.0
-    dx_mm: float = 0.012
-    dt_s: float = 0.010
+    dx_mm: float = DX_MM
+    dt_s: float = DT_S
     p_B_workpiece_m: tuple[float, float, float] = DEFAULT_P_B_WORKPIECE_M
-    ball_radius_mm: float = 7.0
+    ball_radius_mm: float = BALL_RADIUS_MM
     controller_overrides: dict[str, Any] = field(default_factory=dict)
     settle_s: float = EPISODE_DEFAULTS["settle_s"]
     settle_band: float = EPISODE_DEFAULTS["settle_band_fraction"]

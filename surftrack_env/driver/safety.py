@@ -46,6 +46,7 @@ from typing import Any, ClassVar, Protocol
 import numpy as np
 
 from ..common.limits import Interval, Limit, LimitedConfig, positive_number
+from ..paper import BALL_RADIUS_MM, DT_S
 from .errors import DriverConfigError, SafetyStop
 
 __all__ = [
@@ -154,7 +155,7 @@ class WorkspaceBox:
     def around_profile(
         cls,
         profile: Any,
-        ball_radius_mm: float = 7.0,
+        ball_radius_mm: float = BALL_RADIUS_MM,
         *,
         margin_x_mm: float = 5.0,
         margin_y_mm: float = 5.0,
@@ -264,7 +265,7 @@ class SafetyMonitor:
         limits: SafetyLimits,
         kinematics: _Kinematics,
         p_B_workpiece_m: Sequence[float],
-        dt_s: float = 0.010,
+        dt_s: float = DT_S,
         *,
         enforce_tracking: bool = True,
     ) -> None:

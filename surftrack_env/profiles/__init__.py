@@ -87,12 +87,12 @@ checksum) · ``io`` (CSV through :mod:`csv`, the JSON sidecar schema) · ``build
 
 from __future__ import annotations
 
+from ..paper import BALL_RADIUS_MM
 from .builder import SegmentBuilder, builtin_names
 from .cli import main
 from .freeform import FAMILIES, HELDOUT_FAMILIES, TRAINING_FAMILIES, check_families
 from .generator import GeneratorConfig, ProfileGenerator
 from .geometry import (
-    BALL_RADIUS_MM,
     SAMPLE_SPACING_MM,
     Profile,
     ProfileError,

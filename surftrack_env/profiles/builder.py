@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..paper import PAPER_EXPERIMENTS
 from .base import ProfileError, Region, _q
 from .geometry import SAMPLE_SPACING_MM, Profile
 
@@ -218,27 +219,22 @@ class SegmentBuilder:
 
 
 def _paper_profile(
-    b: SegmentBuilder,
-    name: str,
-    experiment: str,
-    *,
-    contact_mm: tuple[float, float],
-    trim_windows_mm: Sequence[tuple[float, float]],
-    layer_height_mm: float,
+    b: SegmentBuilder, name: str, experiment: str, layer_height_mm: float
 ) -> Profile:
-    """The profile of the paper's experiment `name` from its segments `b`, on the nominal part
-    (part seed 0, surftrack_env/sim/part.py).
+    """The profile of the paper's experiment `name` from its segments `b`, with the contact
+    range and the excluded data the paper gives (:data:`surftrack_env.paper.PAPER_EXPERIMENTS`),
+    on the nominal part (part seed 0, surftrack_env/sim/part.py).
 
     Args:
         experiment: what the paper calls it, for the description.
-        contact_mm: (start, end) of the contact range [mm].
-        trim_windows_mm, layer_height_mm: as :meth:`SegmentBuilder.build`.
+        layer_height_mm: as :meth:`SegmentBuilder.build` (not the paper's: an assumption).
     """
+    paper = PAPER_EXPERIMENTS[name]
     prof = b.build(
         name,
-        contact_start_mm=contact_mm[0],
-        contact_end_mm=contact_mm[1],
-        trim_windows_mm=trim_windows_mm,
+        contact_start_mm=paper.contact_mm[0],
+        contact_end_mm=paper.contact_mm[1],
+        trim_windows_mm=paper.trim_windows_mm,
         layer_height_mm=layer_height_mm,
         description=f"{experiment}, reconstructed from the text: {b.describe()}",
     )
@@ -252,14 +248,7 @@ def _build_exp1() -> Profile:
     b.ramp(53.0)  # 12–65 mm at −25°
     b.concave_arc(math.radians(20.0), dx_mm=20.0)  # 65–85 mm, R ≈ 26.2 mm
     b.ramp(35.0)  # 85–120 mm at +20°
-    return _paper_profile(
-        b,
-        "exp1",
-        "Experiment I (continuous, fairly smooth surface)",
-        contact_mm=(2.4, 117.3),
-        trim_windows_mm=((2.4, 3.0), (116.7, 117.3)),
-        layer_height_mm=0.0,
-    )
+    return _paper_profile(b, "exp1", "Experiment I (continuous, fairly smooth surface)", 0.0)
 
 
 def _build_exp2() -> Profile:
@@ -267,13 +256,9 @@ def _build_exp2() -> Profile:
     b.ramp(125.0)  # 0–125 mm rising at +10°
     b.convex_arc(math.radians(-10.0), dx_mm=20.0)  # crest 125–145 mm, R ≈ 57.6 mm
     b.ramp(20.0)  # 145–165 mm at −10°
+    # the paper says only "layered sections": 0.2 mm is a common FDM layer (assumed; docs/physics.md)
     return _paper_profile(
-        b,
-        "exp2",
-        "Experiment II (rougher surface with 0.2 mm 3-D printing layer steps)",
-        contact_mm=(12.6, 160.4),
-        trim_windows_mm=((12.6, 12.8), (160.0, 160.4)),
-        layer_height_mm=0.2,
+        b, "exp2", "Experiment II (rougher surface with 0.2 mm 3-D printing layer steps)", 0.2
     )
 
 

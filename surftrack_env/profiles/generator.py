@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..paper import BALL_RADIUS_MM
 from .builder import SegmentBuilder
 from .freeform import (
     FAMILIES,
@@ -24,7 +25,7 @@ from .freeform import (
     draw_layer,
     family_rng,
 )
-from .geometry import BALL_RADIUS_MM, SAMPLE_SPACING_MM, Profile, ProfileError
+from .geometry import SAMPLE_SPACING_MM, Profile, ProfileError
 from .reserved import committed_checksums, reserved_seeds
 
 logger = logging.getLogger(__name__)

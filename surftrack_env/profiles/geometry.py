@@ -23,8 +23,6 @@ from .io import read_profile, sidecar_metadata, write_profile_csv
 logger = logging.getLogger(__name__)
 
 
-#: Radius of the paper's Ø14 mm ball polishing head [mm].
-BALL_RADIUS_MM = 7.0
 #: CAD sample spacing of built-in and generated profiles [mm] (see the module docstring).
 SAMPLE_SPACING_MM = 0.5
 _HASH_VERSION = "surftrack-profile-sha/1"
