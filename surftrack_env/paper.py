@@ -3,8 +3,8 @@
 - The settings both experiments share: the control period Δt, the feed Δx per cycle and the ball
   tool's radius (:data:`DT_S`, :data:`DX_MM`, :data:`BALL_RADIUS_MM`).
 - Per experiment (:data:`PAPER_EXPERIMENTS`): F_d and the PID gains (Tables 1 and 4), the ε it
-  proposes, the contact range and the data it excluded at contact and separation, and the normal force it measured at each ε (Tables 2 and 5, :data:`TABLE_2`,
-  :data:`TABLE_5`).
+  proposes, the contact range and the data it excluded at contact and separation, and the normal
+  force it measured at each ε (Tables 2 and 5: :data:`TABLE_2`, :data:`TABLE_5`).
 - Table 3, its exp. I against three earlier methods (:data:`TABLE_3`).
 
 The controller's defaults and the paper's gains, the built-in profiles, the experiments

@@ -32,16 +32,14 @@ def _level(text: str) -> str:
     return name
 
 
-def add_logging_options(
-    parser: argparse.ArgumentParser, *, verbose_flag: bool = True, default: str = "INFO"
-) -> None:
+def add_logging_options(parser: argparse.ArgumentParser, *, verbose_flag: bool = True) -> None:
     """Add ``--log-level`` (and ``-v``/``--verbose`` = ``--log-level DEBUG`` unless
     ``verbose_flag`` is False, for a command whose ``--verbose`` means something else)."""
     g = parser.add_argument_group("logging")
     g.add_argument(
         "--log-level",
         type=_level,
-        default=_level(default),
+        default="INFO",
         metavar="LEVEL",
         help=f"log lines at LEVEL and above on stderr ({' | '.join(LEVELS)}; default %(default)s)",
     )
@@ -58,7 +56,7 @@ def add_logging_options(
 
 
 def command_parser(
-    prog: str, description: str, *, verbose_flag: bool = True, default_level: str = "INFO"
+    prog: str, description: str, *, verbose_flag: bool = True
 ) -> argparse.ArgumentParser:
     """The parser of one of the project's commands: ``prog``, ``description``, defaults shown in
     ``--help`` and the logging options (:func:`add_logging_options`)."""
@@ -67,7 +65,7 @@ def command_parser(
         description=description,
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    add_logging_options(parser, verbose_flag=verbose_flag, default=default_level)
+    add_logging_options(parser, verbose_flag=verbose_flag)
     return parser
 
 
@@ -90,10 +88,10 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
 
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
-    """While inside, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) in the main thread, so a command's
-    Ctrl-C path (checkpoint, partial results, workers stopped, exit status 130) also runs when it
-    is terminated; the previous handler comes back on exit. Outside the main thread (where
-    Python cannot set handlers) it does nothing."""
+    """While inside, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) in the main thread,
+    so a command's Ctrl-C path (checkpoint, partial results, workers stopped, exit status 130)
+    also runs when it is terminated; the previous handler comes back on exit. Outside the main
+    thread (where Python cannot set handlers) it does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
