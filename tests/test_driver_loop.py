@@ -506,7 +506,10 @@ def test_fault_late_replies_within_the_budget_are_absorbed(profile, tmp_path):
     # the reply is collected by the next cycle, ~10 ms after the send: ≥ 15 ms of the 30 ms left
     late = [r for r in rows if r["send_ms"] is not None and r["send_ms"] >= 15.0]
     assert len(late) >= 3
-    assert res.timing.skipped_ticks >= len(late)  # ≥ 1 tick dropped per late reply
+    # ≥ 1 tick dropped per late reply, but for one in the last cycle: the run ends there, before
+    # a next tick exists to drop (cycle 281 of a run of 281, every 20th late from cycle 121)
+    before_last = [r for r in late if r["cycle"] != rows[-1]["cycle"]]
+    assert res.timing.skipped_ticks >= len(before_last)
     track = [r["force_n"] for r in rows if r["phase"] == "track"]
     assert np.all(np.abs(np.array(track[-50:]) - 15.0) < 1.0)  # still tracking
 
