@@ -55,16 +55,18 @@ def set_realtime_priority(priority: int) -> bool:
     return True
 
 
-def freeze_gc() -> int:
+def freeze_gc() -> None:
     """Collect once, then move every live object to the collector's permanent generation
     (:func:`gc.freeze`), so the collections during a real-time loop only walk objects created
-    after this call. Process-wide; call it after set-up, just before a loop starts. Returns the
-    number of objects frozen."""
+    after this call. Process-wide; call it after set-up, just before a loop starts.
+
+    The frozen objects are counted only when debug logging is on: :func:`gc.get_freeze_count`
+    walks every one of them holding the GIL (33 ms for 325 000 objects measured here), which
+    stalled every other thread of the process, e.g. an in-process virtual cell's physics."""
     gc.collect()
     gc.freeze()
-    n = gc.get_freeze_count()
-    log.debug("garbage collector: %d objects frozen", n)
-    return n
+    if log.isEnabledFor(logging.DEBUG):
+        log.debug("garbage collector: %d objects frozen", gc.get_freeze_count())
 
 
 class TimingRecorder:
