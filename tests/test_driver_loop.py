@@ -297,25 +297,12 @@ def test_policy_gains_follow_the_env_conventions(tmp_path):
 # end to end through the virtual cell (real time, loopback)
 
 
-def _run_in_real_time(profile, tmp_path, gains, attempts: int = 3):
-    """A drive against a virtual cell that kept real time: a run in which the cell's physics
-    thread fell behind and restarted its clock (``cell.overruns``: a load spike of the machine,
-    not the code) is not the simulator's run, and is run again, up to ``attempts`` times."""
-    overruns = []
-    for i in range(attempts):
-        log_path = tmp_path / f"drive_{i}.csv"
-        with virtual_cell(profile) as cell:
-            driver = make_driver(profile, cell, gains, log_path)
-            res = run_driver(driver)
-            n_points = check_commands(cell, driver.limits)
-            overruns.append(cell.overruns)
-        if overruns[-1] == 0:
-            return res, n_points, log_path
-    pytest.fail(f"the virtual cell fell behind real time in every run (overruns {overruns})")
-
-
 def test_e2e_fixed_gains_tracks_like_the_simulator(profile, tmp_path):
-    res, n_points, log_path = _run_in_real_time(profile, tmp_path, FixedGains(GAINS))
+    log_path = tmp_path / "drive.csv"
+    with virtual_cell(profile) as cell:
+        driver = make_driver(profile, cell, FixedGains(GAINS), log_path)
+        res = run_driver(driver)
+        n_points = check_commands(cell, driver.limits)
     assert res.completed, (res.reason, res.detail)
     assert res.stop_sent and n_points == res.cycles
     sim = sim_log(profile, GAINS)
