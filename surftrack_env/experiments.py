@@ -23,38 +23,42 @@ __all__ = ["EXPERIMENTS", "Experiment", "experiment", "settings_for"]
 
 @dataclass(frozen=True)
 class Experiment:
-    """One of the paper's experiments as the project runs it (:func:`_experiment` fills it from
-    :data:`~surftrack_env.paper.PAPER_EXPERIMENTS`).
+    """One of the paper's experiments as the project runs it: what the paper published of it and
+    the stiffness the project calibrated.
 
     Attributes:
-        name: ``"exp1"`` or ``"exp2"``.
-        force_d_n: desired normal force F_d [N].
-        gains: the paper's gains (ε = 0; the paper varied ε).
-        eps_paper: the ε the paper proposes for it.
+        paper: what the paper published (:class:`~surftrack_env.paper.PaperExperiment`).
         series_stiffness_n_mm: as-printed cell: stiffness in series with the sensor's compliance
             along the contact normal [N/mm] (calibrated).
-        paper: everything the paper published of it (:class:`~surftrack_env.paper.PaperExperiment`).
     """
 
-    name: str
-    force_d_n: float
-    gains: ControllerGains
-    eps_paper: float
-    series_stiffness_n_mm: float
     paper: PaperExperiment
+    series_stiffness_n_mm: float
 
+    @property
+    def name(self) -> str:
+        """``"exp1"`` or ``"exp2"``."""
+        return self.paper.name
 
-def _experiment(name: str, series_stiffness_n_mm: float) -> Experiment:
-    paper = PAPER_EXPERIMENTS[name]
-    return Experiment(
-        name, paper.force_d_n, ControllerGains.paper(name), paper.eps_paper,
-        series_stiffness_n_mm, paper,
-    )  # fmt: skip
+    @property
+    def force_d_n(self) -> float:
+        """Desired normal force F_d [N]."""
+        return self.paper.force_d_n
+
+    @property
+    def gains(self) -> ControllerGains:
+        """The paper's gains at ε = 0 (the paper varied ε)."""
+        return ControllerGains.paper(self.paper.name)
+
+    @property
+    def eps_paper(self) -> float:
+        """The ε the paper proposes for it."""
+        return self.paper.eps_paper
 
 
 EXPERIMENTS: dict[str, Experiment] = {
-    "exp1": _experiment("exp1", series_stiffness_n_mm=19.0),
-    "exp2": _experiment("exp2", series_stiffness_n_mm=39.0),
+    "exp1": Experiment(PAPER_EXPERIMENTS["exp1"], series_stiffness_n_mm=19.0),
+    "exp2": Experiment(PAPER_EXPERIMENTS["exp2"], series_stiffness_n_mm=39.0),
 }
 
 

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from .logs import LEVELS, configure_logging
+from .logs import LEVELS, configure_logging, level_name
 
 __all__ = [
     "Terminated",
@@ -24,12 +24,10 @@ __all__ = [
 
 
 def _level(text: str) -> str:
-    name = str(text).strip().upper()
-    if name not in LEVELS:
-        raise argparse.ArgumentTypeError(
-            f"unknown log level {text!r}: use one of {', '.join(LEVELS)}"
-        )
-    return name
+    try:
+        return level_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_logging_options(parser: argparse.ArgumentParser, *, verbose_flag: bool = True) -> None:

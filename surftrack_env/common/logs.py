@@ -5,10 +5,18 @@ from __future__ import annotations
 import logging
 import sys
 
-__all__ = ["LEVELS", "configure_logging"]
+__all__ = ["LEVELS", "configure_logging", "level_name"]
 
 #: the level names a command line accepts
 LEVELS: tuple[str, ...] = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def level_name(text: str) -> str:
+    """``text`` as one of :data:`LEVELS` (any case, spaces ignored); ValueError otherwise."""
+    name = str(text).strip().upper()
+    if name not in LEVELS:
+        raise ValueError(f"unknown log level {text!r}: use one of {', '.join(LEVELS)}")
+    return name
 
 
 def configure_logging(
@@ -25,9 +33,7 @@ def configure_logging(
         ValueError: an unknown level name.
     """
     if isinstance(level, str):
-        if level.strip().upper() not in LEVELS:
-            raise ValueError(f"unknown log level {level!r}: use one of {', '.join(LEVELS)}")
-        level = getattr(logging, level.strip().upper())
+        level = getattr(logging, level_name(level))
     fmt = "%(levelname)s %(name)s: %(message)s"
     logging.basicConfig(
         level=level,
