@@ -39,7 +39,8 @@ of the geometric mean of the intervals' mean squared error) or ``force = −ln((
 S_{k−1}))`` with S_k the sum of c over the episode's decisions so far (``force_cost="log_total"``:
 the terms telescope, so an episode's force return is −ln(S₀ + S_end) + ln S₀, monotone in the
 episode's total squared force error — nothing to gain by a worse interval — and each part counts
-by its relative change, as in the geometric-mean ratio; S₀ = :data:`LOG_TOTAL_PRIOR`).
+by its relative change, as in the geometric-mean ratio; S₀ =
+:data:`~surftrack_env.reward.LOG_TOTAL_PRIOR`).
 ``smooth = −smooth_weight · ‖a − a_prev‖²`` (gain chatter is hard on a real robot), and on a
 safety termination ``termination = −(termination_penalty + the largest force cost × decisions
 left to the profile end)`` (under ``log_total``: ln of the cost sum grown by the cap per decision
@@ -61,7 +62,6 @@ out-of-range values raise :class:`EnvError` naming the parameter).
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -70,12 +70,14 @@ import numpy as np
 from gymnasium import spaces
 
 from .cells import DEFAULT_RANDOMIZATION as _CELL_RANGES
+from .common.limits import Interval
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS, settings_for
 from .kernels.stats import interval_stats
 from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
 from .paper import DX_MM
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
+from .reward import EpisodeReward, RewardConfig
 from .sim.cell import PLANTS, REALISMS, CellConfig, Phase, PolishingCell
 from .sim.plant import CELL_OPTIONS, split_cell_options
 from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
@@ -88,25 +90,20 @@ log = logging.getLogger(__name__)
 DEFAULT_RANDOMIZATION = _CELL_RANGES
 
 
-#: Force costs of the reward (module docstring, Rewards).
-FORCE_COSTS = ("squared", "log", "log_total")
-#: ``force_cost="log"``: the cost is floored here (a 0.06 % RMS force error, below the sensor's
-#: noise), so a decision of a perfectly steady force stays finite.
-LOG_COST_FLOOR = 1e-3
-#: ``force_cost="log_total"``: S₀, the cost sum an episode starts from — four decisions at a 2 %
-#: RMS force error (an assumption: a few decisions' worth, so that the first decisions' rewards
-#: stay bounded, at most ln(1 + cap/S₀), and the return still tracks the episode's variance).
-LOG_TOTAL_PRIOR = 4.0
-
-
 class EnvError(ValueError):
     """Invalid environment argument or action."""
 
 
-def _check_range(name: str, value: float, low: float, high: float, unit: str = "") -> None:
-    """EnvError naming the keyword unless ``low <= value <= high`` (NaN fails)."""
-    if not (low <= value <= high):
-        raise EnvError(f"{name} must be in [{low:g}, {high:g}]{unit}, got {value}")
+#: The reward's defaults, the env's keywords' (defined once, by :class:`RewardConfig`).
+_REWARD = RewardConfig()
+#: The env's own keywords' ranges (the reward's are :attr:`RewardConfig.LIMITS`).
+_LIMITS: dict[str, Interval] = {
+    "decision_interval": Interval(1, 1000, integer=True),
+    "force_d_n": Interval(0.5, 100.0, optional=True),
+    "dx_mm": Interval(0.0, 0.2),
+    "approach_kp_scale": Interval(0.1, 1.0),
+    "initial_eps": Interval(0.0, 1.0),
+}
 
 
 def paper_settings(name: str) -> tuple[float, ControllerGains]:
@@ -151,6 +148,8 @@ class SurfTrackEnv(gym.Env):
         randomize: draw cell parameters and set-points per episode from `randomization` (and,
             as-printed, a new part seed).
         randomization: ranges overriding :data:`DEFAULT_RANDOMIZATION` (keys must be known).
+        force_limit_factor … force_cost_cap: the reward's and the safety termination's settings,
+            checked and held by :class:`~surftrack_env.reward.RewardConfig` (``reward_config``):
         force_limit_factor: safety termination when the measured force exceeds this × F_d.
         contact_loss_s: safety termination when the true contact is lost this long.
         smooth_weight: weight of the action-change penalty.
@@ -185,12 +184,12 @@ class SurfTrackEnv(gym.Env):
         cell: dict[str, Any] | None = None,
         randomize: bool = False,
         randomization: dict[str, tuple[float, float]] | None = None,
-        force_limit_factor: float = 2.5,
-        contact_loss_s: float = 0.3,
-        smooth_weight: float = 0.05,
-        termination_penalty: float = 200.0,
-        force_cost: str = "squared",
-        force_cost_cap: float = 100.0,
+        force_limit_factor: float = _REWARD.force_limit_factor,
+        contact_loss_s: float = _REWARD.contact_loss_s,
+        smooth_weight: float = _REWARD.smooth_weight,
+        termination_penalty: float = _REWARD.termination_penalty,
+        force_cost: str = _REWARD.force_cost,
+        force_cost_cap: float = _REWARD.force_cost_cap,
         approach_kp_scale: float = 0.5,
         initial_eps: float = 0.0,
         observation_version: int = OBS_VERSION,
@@ -199,10 +198,6 @@ class SurfTrackEnv(gym.Env):
         super().__init__()
         if action_mode not in ACTION_MODES:
             raise EnvError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
-        if not (isinstance(decision_interval, int | np.integer) and 1 <= decision_interval <= 1000):
-            raise EnvError(
-                f"decision_interval must be an integer in [1, 1000], got {decision_interval!r}"
-            )
         if settings not in ("auto", "exp1", "exp2"):
             raise EnvError(f"settings must be 'auto', 'exp1' or 'exp2', got {settings!r}")
         if realism not in REALISMS:
@@ -218,20 +213,27 @@ class SurfTrackEnv(gym.Env):
         if plant == "servo" and render_mode == "human":
             raise EnvError("render_mode='human' (the PyBullet GUI) needs plant='pybullet'")
         self.plant = plant
-        if force_d_n is not None:
-            _check_range("force_d_n", force_d_n, 0.5, 100.0, " N")
-        _check_range("dx_mm", dx_mm, 0.0, 0.2, " mm per cycle")
-        _check_range("force_limit_factor", force_limit_factor, 1.2, 10.0)
-        _check_range("contact_loss_s", contact_loss_s, 0.01, 10.0, " s")
-        _check_range("smooth_weight", smooth_weight, 0.0, 100.0)
-        _check_range("termination_penalty", termination_penalty, 0.0, 1e6)
-        _check_range("force_cost_cap", force_cost_cap, 1.0, 1e6)
-        if force_cost not in FORCE_COSTS:
-            raise EnvError(f"force_cost must be one of {FORCE_COSTS}, got {force_cost!r}")
-        self.force_cost = force_cost
-        self._cost_sum = LOG_TOTAL_PRIOR
-        _check_range("approach_kp_scale", approach_kp_scale, 0.1, 1.0)
-        _check_range("initial_eps", initial_eps, 0.0, 1.0)
+        self.decision_interval = _LIMITS["decision_interval"].check(
+            "decision_interval", decision_interval, EnvError
+        )
+        self.force_d_override = _LIMITS["force_d_n"].check("force_d_n", force_d_n, EnvError)
+        self.dx_mm = _LIMITS["dx_mm"].check("dx_mm", dx_mm, EnvError)
+        self.approach_kp_scale = _LIMITS["approach_kp_scale"].check(
+            "approach_kp_scale", approach_kp_scale, EnvError
+        )
+        self.initial_eps = _LIMITS["initial_eps"].check("initial_eps", initial_eps, EnvError)
+        try:
+            self.reward_config = RewardConfig(
+                force_limit_factor=force_limit_factor,
+                contact_loss_s=contact_loss_s,
+                smooth_weight=smooth_weight,
+                termination_penalty=termination_penalty,
+                force_cost=force_cost,
+                force_cost_cap=force_cost_cap,
+            )
+        except ValueError as exc:
+            raise EnvError(str(exc)) from exc
+        self._reward = EpisodeReward(self.reward_config)
         try:
             self._obs = ObservationBuilder(observation_version)
         except ObservationError as exc:
@@ -241,10 +243,7 @@ class SurfTrackEnv(gym.Env):
             raise EnvError(f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}")
         self.profile_spec = profile
         self.settings = settings
-        self.force_d_override = force_d_n
-        self.dx_mm = float(dx_mm)
         self.action_mode = action_mode
-        self.decision_interval = int(decision_interval)
         if isinstance(tuning_limits, dict):
             tuning_limits = TuningLimits(**{k: tuple(v) for k, v in tuning_limits.items()})
         self.tuning_limits = tuning_limits or TuningLimits()
@@ -260,13 +259,6 @@ class SurfTrackEnv(gym.Env):
             if not lo <= hi:
                 raise EnvError(f"randomization {k!r} needs low <= high, got {v}")
             self.randomization[k] = (lo, hi)
-        self.force_limit_factor = force_limit_factor
-        self.contact_loss_s = contact_loss_s
-        self.smooth_weight = smooth_weight
-        self.termination_penalty = termination_penalty
-        self.force_cost_cap = force_cost_cap
-        self.approach_kp_scale = approach_kp_scale
-        self.initial_eps = initial_eps
         self.render_mode = render_mode
 
         n_act = 1 if action_mode == "eps" else 4
@@ -374,7 +366,7 @@ class SurfTrackEnv(gym.Env):
             self.cell.step_cycle()
         self.cell.set_gains(self.tuning.gains(a0))
         self._no_contact_cycles = 0
-        self._cost_sum = LOG_TOTAL_PRIOR  # S₀ + the interval costs so far (log_total reads it)
+        self._reward.reset()
         self._forces = np.zeros(self.decision_interval)
         self._forces[:] = self.cell.last_record.force_meas_n
         self._last_log = None
@@ -387,16 +379,6 @@ class SurfTrackEnv(gym.Env):
             "dx_mm": dx,
             "cell": dict(overrides),
         }
-
-    def _force_cost(self, c: float, decisions: float = 1.0) -> float:
-        """The reward's force cost of ``decisions`` decisions of interval cost ``c`` each, after
-        the episode's decisions so far (module docstring, Rewards; the episode's cost sum S is
-        :attr:`_cost_sum`, S₀ + the c of every decision so far)."""
-        if self.force_cost == "squared":
-            return decisions * c
-        if self.force_cost == "log":
-            return decisions * math.log(max(c, LOG_COST_FLOOR))
-        return math.log1p(decisions * c / self._cost_sum)  # log_total: ln(S_new / S)
 
     def step(self, action):
         if self.cell is None:
@@ -411,8 +393,9 @@ class SurfTrackEnv(gym.Env):
         self.cell.set_gains(gains)
         cell = self.cell
         fd = self.force_d_n
-        limit = self.force_limit_factor * fd
-        loss_cycles = max(1, round(self.contact_loss_s / cell.config.dt_s))
+        rules = self.reward_config
+        limit = rules.force_limit_factor * fd
+        loss_cycles = max(1, round(rules.contact_loss_s / cell.config.dt_s))
         n = 0
         terminated = False
         reason = ""
@@ -428,7 +411,7 @@ class SurfTrackEnv(gym.Env):
                 break
             self._no_contact_cycles = self._no_contact_cycles + 1 if rec.n_contacts == 0 else 0
             if self._no_contact_cycles >= loss_cycles:
-                terminated, reason = True, f"contact lost for {self.contact_loss_s} s"
+                terminated, reason = True, f"contact lost for {rules.contact_loss_s} s"
                 break
             if rec.phase is not Phase.TRACK:
                 break
@@ -439,19 +422,13 @@ class SurfTrackEnv(gym.Env):
             truncated = True
         fw = forces[:n] if n else forces[:1]
         f_mean, f_var, _, _, _, msd = interval_stats(fw, fd)
-        cap = self.force_cost_cap
-        r_force = 0.0
-        if n:
-            c = min(msd / (0.02 * fd) ** 2, cap)
-            r_force = -self._force_cost(c)
-            self._cost_sum += c
-        da = a - self._action
-        r_smooth = -self.smooth_weight * float(da @ da)
+        r_force = self._reward.force(msd, fd) if n else 0.0
+        r_smooth = self._reward.smooth(a - self._action)
         r_term = 0.0
         if terminated:
             per_decision_mm = max(cell.dx_mm * self.decision_interval, 1e-9)
             left = max(self.profile.contact_end_mm - cell.x_d_mm, 0.0) / per_decision_mm
-            r_term = -(self.termination_penalty + self._force_cost(cap, left))
+            r_term = self._reward.termination(left)
         self._action = a.copy()
         reward = r_force + r_smooth + r_term
         obs = self._observation(fw)

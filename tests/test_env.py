@@ -12,9 +12,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
-from surftrack_env.env import LOG_TOTAL_PRIOR, OBS_DIM, EnvError, SurfTrackEnv
+from surftrack_env.env import OBS_DIM, EnvError, SurfTrackEnv
 from surftrack_env.episode import Phase
 from surftrack_env.profiles import SegmentBuilder
+from surftrack_env.reward import LOG_TOTAL_PRIOR, EpisodeReward, RewardConfig
 from surftrack_env.sim.cell import LOG_FIELDS, PHASES
 
 
@@ -121,9 +122,9 @@ def test_unstable_cell_terminates_on_the_force_limit(short_profile):
     left = (env.profile.contact_end_mm - info["x_mm"]) / (0.012 * env.decision_interval)
     assert (
         info["reward_terms"]["termination"]
-        <= -(env.termination_penalty + env.force_cost_cap * left) + 1e-9
+        <= -(env.reward_config.termination_penalty + env.reward_config.force_cost_cap * left) + 1e-9
     )
-    assert info["reward_terms"]["force"] >= -env.force_cost_cap
+    assert info["reward_terms"]["force"] >= -env.reward_config.force_cost_cap
     env.close()
 
 
@@ -146,7 +147,10 @@ def test_log_total_termination_costs_the_rest_of_the_episode_at_the_cap(short_pr
     assert term
     cost_sum = LOG_TOTAL_PRIOR * math.exp(-force_sum)  # S₀ + the costs so far
     left = (env.profile.contact_end_mm - info["x_mm"]) / (0.012 * env.decision_interval)
-    expected = -(env.termination_penalty + math.log1p(env.force_cost_cap * left / cost_sum))
+    expected = -(
+        env.reward_config.termination_penalty
+        + math.log1p(env.reward_config.force_cost_cap * left / cost_sum)
+    )
     assert info["reward_terms"]["termination"] == pytest.approx(expected, rel=1e-6)
     env.close()
 
@@ -199,10 +203,17 @@ def test_the_first_track_cycle_ran_as_the_approach_did(short_profile):
         ({"observation_version": 4}, "observation version 4"),
         ({"force_cost": "abs"}, "force_cost"),
         ({"observation_version": "2"}, "observation_version"),
+        # a wrong type is the same clear error, not a TypeError from a comparison
+        ({"smooth_weight": "0.1"}, "smooth_weight must be a real number in"),
+        ({"force_limit_factor": None}, "force_limit_factor"),
+        ({"decision_interval": True}, "decision_interval must be an integer"),
+        ({"initial_eps": 1.5}, r"initial_eps must be in \[0, 1\]"),
+        ({"force_cost_cap": 0.5}, "force_cost_cap"),
     ],
 )
 def test_bad_arguments_name_the_parameter(kwargs, match):
-    with pytest.raises((EnvError, TypeError), match=match):
+    expected = TypeError if "bogus" in kwargs else EnvError  # Python's own unknown-keyword error
+    with pytest.raises(expected, match=match):
         SurfTrackEnv(**kwargs)
 
 
@@ -293,3 +304,27 @@ def test_realism_switch_and_the_experiments_stiffness(short_profile):
         SurfTrackEnv(profile=short_profile, realism="cad")
     with pytest.raises(EnvError, match="part_seed"):
         SurfTrackEnv(profile=short_profile, cell={"part_seed": -3})
+
+
+def test_episode_reward_prices_a_decision():
+    """The reward's arithmetic on its own: a 2 % RMS force error costs 1, the cap bounds a
+    decision, a termination charges every decision left at the cap, and ``log_total`` charges
+    the change of ln(S₀ + S) (reset per episode)."""
+    squared = EpisodeReward(RewardConfig())
+    unit_n2 = (0.02 * 15.0) ** 2
+    assert squared.force(unit_n2, 15.0) == pytest.approx(-1.0)
+    assert squared.force(1e9, 15.0) == -squared.config.force_cost_cap
+    assert squared.smooth(np.array([0.1, 0.2])) == pytest.approx(-0.05 * 0.05)
+    assert squared.termination(3.0) == pytest.approx(-(200.0 + 3 * 100.0))
+    total = EpisodeReward(RewardConfig(force_cost="log_total"))
+    assert total.force(unit_n2, 15.0) == pytest.approx(
+        -math.log((LOG_TOTAL_PRIOR + 1) / LOG_TOTAL_PRIOR)
+    )
+    assert total.cost_sum == pytest.approx(LOG_TOTAL_PRIOR + 1)
+    total.reset()
+    assert total.cost_sum == LOG_TOTAL_PRIOR
+    with pytest.raises(ValueError, match="force_cost must be one of"):
+        RewardConfig(force_cost="abs")
+    env = SurfTrackEnv()  # the env's keyword defaults are the config's
+    assert env.reward_config == RewardConfig()
+    env.close()

@@ -11,9 +11,16 @@ import pytest
 
 from surftrack_env.common.limits import Choice, Interval, LimitedConfig
 from surftrack_env.controller import ControllerConfig, ControllerGains
+from surftrack_env.devices.netft import SensorFaults
+from surftrack_env.devices.val3 import RobotFaults
 from surftrack_env.driver.config import DriveConfig
+from surftrack_env.driver.errors import DriverConfigError
+from surftrack_env.driver.rdt import wrench_to_counts
+from surftrack_env.driver.robot_client import SimpleMessageRobotLink
 from surftrack_env.episode import EPISODE_DEFAULTS, EpisodeConfig, Phase
 from surftrack_env.episode_runner import EpisodeRunner
+from surftrack_env.profiles import get_profile
+from surftrack_env.reward import RewardConfig
 from surftrack_env.sim.plant import (
     CELL_CONTROLLER_OPTIONS,
     CELL_OPTIONS,
@@ -28,8 +35,11 @@ def test_episode_defaults_are_the_episode_configs() -> None:
     for name in ("settle_s", "settle_timeout_s", "approach_timeout_s", "retract_s"):
         assert getattr(cell, name) == getattr(drive, name) == EPISODE_DEFAULTS[name]
     assert cell.retract_speed_mm_s == drive.retract_speed_mm_s == 10.0
-    assert drive.settle_band == EPISODE_DEFAULTS["settle_band_fraction"]
-    assert drive.contact_fraction == EPISODE_DEFAULTS["touchdown_fraction"]
+    for name, default in EPISODE_DEFAULTS.items():  # the driver's rules bear the same names
+        assert getattr(drive, name) == default, name
+    rules = DriveConfig(settle_band_fraction=0.1, touchdown_fraction=0.3)
+    run = rules.episode_config(get_profile("exp1"))
+    assert (run.settle_band_fraction, run.touchdown_fraction) == (0.1, 0.3)
     ep = cell.episode_config(15.0, 40.0)
     assert dataclasses.replace(ep, force_d_n=1.0, contact_end_mm=0.0) == EpisodeConfig(
         force_d_n=1.0, contact_end_mm=0.0
@@ -86,11 +96,40 @@ def test_limits_one_mechanism() -> None:
     with pytest.raises(ValueError, match=r"a must be a real number in"):
         Interval(0.0, 1.0).check("a", "x")
     assert Interval(0.0, 1.0, optional=True).check("a", None) is None
+    with pytest.raises(ValueError, match=r"n must be an integer in \[1, 10\], got True"):
+        Interval(1, 10, integer=True).check("n", True)  # a bool is no count
+    assert not Interval(0.0, 1.0).contains(np.bool_(True))
     with pytest.raises(ValueError, match=r"b must be one of \('p', 'q'\), got 'r'"):
         Choice(("p", "q")).check("b", "r")
-    for cls in (ControllerGains, ControllerConfig, CellConfig, DriveConfig, EpisodeConfig):
+    for cls in (
+        ControllerGains,
+        ControllerConfig,
+        CellConfig,
+        DriveConfig,
+        EpisodeConfig,
+        RewardConfig,
+    ):
         assert issubclass(cls, LimitedConfig)
     assert isinstance(ControllerGains(eps=0, kp=1, ki=0, kd=0).kp, float)
+
+
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda: SensorFaults(drop_every=-1), r"SensorFaults.drop_every must be an integer in"),
+        (lambda: SensorFaults(swap_every=True), r"SensorFaults.swap_every must be an integer"),
+        (lambda: SensorFaults(status_word=2**32), r"SensorFaults.status_word must be"),
+        (lambda: RobotFaults(reply_delay_s=math.nan), r"RobotFaults.reply_delay_s must be finite"),
+        (lambda: SimpleMessageRobotLink("127.0.0.1", timeout_s="1"), r"timeout_s must be a real"),
+        (lambda: SimpleMessageRobotLink("127.0.0.1", stall_grace_s=2.0), r"stall_grace_s must be"),
+        (lambda: wrench_to_counts([0.0] * 6, counts_per_n="1e6"), r"counts_per_n .*OptoForce"),
+    ],
+)
+def test_driver_and_device_settings_are_checked_the_one_way(build, match) -> None:
+    """The link's, the RDT scale's and the virtual devices' fault settings are checked by the
+    same limits as every config: a wrong type or range is a DriverConfigError naming it."""
+    with pytest.raises(DriverConfigError, match=match):
+        build()
 
 
 def test_runner_commands_each_phase() -> None:
@@ -128,9 +167,7 @@ def test_the_papers_numbers_are_written_once() -> None:
 
     from agents.identification import PAPER
     from surftrack_env import paper
-    from surftrack_env.driver.config import DriveConfig
     from surftrack_env.experiments import EXPERIMENTS
-    from surftrack_env.profiles import get_profile
 
     rows = paper.published_rows()
     assert list(rows) == [

@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 __all__ = [
+    "COUNT",
     "FINITE",
     "NON_NEGATIVE",
     "OPEN_FRACTION",
@@ -71,10 +72,10 @@ class Interval:
         return f"{left}{_number_text(self.lo)}, {_number_text(self.hi)}{right}"
 
     def contains(self, value: Any) -> bool:
-        """`value` is a real number (an integer where :attr:`integer`) within the interval; NaN
-        and strings are not."""
+        """`value` is a real number (an integer where :attr:`integer`) within the interval; NaN,
+        strings and booleans are not (``True`` is no count or length)."""
         kinds = (int, np.integer) if self.integer else (numbers.Real,)
-        if not isinstance(value, kinds):
+        if isinstance(value, bool | np.bool_) or not isinstance(value, kinds):
             return False
         v = float(value)
         above = v > self.lo if self.lo_open else v >= self.lo
@@ -137,6 +138,8 @@ POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True)
 NON_NEGATIVE = Interval(0.0, math.inf, hi_open=True)
 #: any finite number
 FINITE = Interval(-math.inf, math.inf, lo_open=True, hi_open=True)
+#: a whole number ≥ 0 (a count; as a fault's period, 0 is "off")
+COUNT = Interval(0, math.inf, hi_open=True, integer=True)
 #: a fraction strictly between 0 and 1
 OPEN_FRACTION = Interval(0.0, 1.0, lo_open=True, hi_open=True)
 

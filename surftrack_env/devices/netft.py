@@ -23,10 +23,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 
+from ..common.limits import COUNT, Interval, Limit, LimitedConfig
 from ..driver import rdt
 from ..driver.errors import DriverConfigError, ProtocolError
 from .service import ThreadedService
@@ -48,17 +49,12 @@ def _zero_wrench() -> Sequence[float]:
     return (0.0,) * 6
 
 
-def _check_k(name: str, value: int) -> None:
-    if not (isinstance(value, int) and value >= 0):
-        raise DriverConfigError(f"{name} must be an int ≥ 0 (0 = off), got {value!r}")
-
-
 # =============================================================================================
 # Force sensor
 
 
 @dataclass(frozen=True, slots=True)
-class SensorFaults:
+class SensorFaults(LimitedConfig, error=DriverConfigError, prefix="SensorFaults."):
     """Faults a :class:`NetFTServer` injects into its record stream (0 / False = off).
 
     Counting is over records generated (1, 2, 3, …), so ``drop_every=3`` drops records 3, 6, 9.
@@ -75,18 +71,17 @@ class SensorFaults:
         stalled: send no records at all (requests are still obeyed).
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        **dict.fromkeys(("drop_every", "garbage_every", "swap_every", "duplicate_every"), COUNT),
+        "status_word": Interval(0, rdt.U32_MAX, integer=True),
+    }
+
     drop_every: int = 0
     garbage_every: int = 0
     swap_every: int = 0
     duplicate_every: int = 0
     status_word: int = 0
     stalled: bool = False
-
-    def __post_init__(self) -> None:
-        for name in ("drop_every", "garbage_every", "swap_every", "duplicate_every"):
-            _check_k(name, getattr(self, name))
-        if not 0 <= self.status_word <= rdt.U32_MAX:
-            raise DriverConfigError(f"status_word must fit a u32, got {self.status_word}")
 
 
 class NetFTServer(ThreadedService):

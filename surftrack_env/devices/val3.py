@@ -27,10 +27,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..common.limits import COUNT, NON_NEGATIVE, Limit, LimitedConfig
 from ..driver.errors import DriverConfigError, FramingError
 from ..driver.simple_message import (
     MAX_JOINTS,
@@ -65,11 +66,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _POLL_S = 0.02  # how often blocked server threads look at their stop flag [s]
-
-
-def _check_k(name: str, value: int) -> None:
-    if not (isinstance(value, int) and value >= 0):
-        raise DriverConfigError(f"{name} must be an int ≥ 0 (0 = off), got {value!r}")
 
 
 # =============================================================================================
@@ -151,7 +147,7 @@ class KinematicRobot:
 
 
 @dataclass(frozen=True, slots=True)
-class RobotFaults:
+class RobotFaults(LimitedConfig, error=DriverConfigError, prefix="RobotFaults."):
     """Faults a :class:`SimpleMessageServer` injects (0 / False = off).
 
     Attributes:
@@ -164,6 +160,12 @@ class RobotFaults:
         e_stopped: report e_stopped TRUE / motion_possible FALSE and refuse every point.
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "failure_every": COUNT,
+        "delay_every": COUNT,
+        "reply_delay_s": NON_NEGATIVE,
+    }
+
     failure_every: int = 0
     reply_delay_s: float = 0.0
     delay_every: int = 0
@@ -171,12 +173,6 @@ class RobotFaults:
     state_stalled: bool = False
     state_garbage: bool = False
     e_stopped: bool = False
-
-    def __post_init__(self) -> None:
-        _check_k("failure_every", self.failure_every)
-        _check_k("delay_every", self.delay_every)
-        if not (math.isfinite(self.reply_delay_s) and self.reply_delay_s >= 0):
-            raise DriverConfigError(f"reply_delay_s must be ≥ 0, got {self.reply_delay_s!r}")
 
 
 _GARBAGE_FRAME = (-7).to_bytes(4, "little", signed=True) + b"\xde\xad\xbe\xef" * 3

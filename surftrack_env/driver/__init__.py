@@ -32,19 +32,8 @@ Units: forces N, torques N·m, joints rad, durations s (the SI side of the conve
 
 from __future__ import annotations
 
-from .errors import (
-    DriverConfigError,
-    DriverError,
-    FramingError,
-    ProtocolError,
-    RobotConnectionLost,
-    RobotReplyError,
-    RobotTimeout,
-    SafetyStop,
-    SensorStatusError,
-    SensorTimeout,
-    SensorUnreachable,
-)
+from . import errors
+from .errors import *  # noqa: F403  (every driver error is public: errors.__all__)
 from .rdt import RdtRecord
 from .robot_client import JointState, RobotLink, SimpleMessageRobotLink
 from .safety import SafetyViolation, StopReason
@@ -52,24 +41,14 @@ from .sensor_client import NetFTClient, SensorStats
 from .simple_message import RobotStatus
 
 __all__ = [
-    "DriverConfigError",
-    "DriverError",
-    "FramingError",
+    *errors.__all__,
     "JointState",
     "NetFTClient",
-    "ProtocolError",
     "RdtRecord",
-    "RobotConnectionLost",
     "RobotLink",
-    "RobotReplyError",
     "RobotStatus",
-    "RobotTimeout",
-    "SafetyStop",
     "SafetyViolation",
     "SensorStats",
-    "SensorStatusError",
-    "SensorTimeout",
-    "SensorUnreachable",
     "SimpleMessageRobotLink",
     "StopReason",
 ]

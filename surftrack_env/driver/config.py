@@ -78,11 +78,10 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         ball_radius_mm: tool ball radius [mm].
         controller_overrides: further :class:`~surftrack_env.controller.ControllerConfig` fields
             (``state_feedback`` is always ``"commanded"``).
-        settle_s, settle_band, settle_timeout_s, approach_timeout_s, contact_fraction: the
-            approach rules of :class:`~surftrack_env.episode.EpisodeConfig` (``settle_band`` is
-            its ``settle_band_fraction``, ``contact_fraction`` its ``touchdown_fraction``)
-            [s, fraction of F_d].
-        retract_speed_mm_s, retract_s: lift-off speed [mm/s] and duration [s].
+        settle_s, settle_band_fraction, settle_timeout_s, approach_timeout_s,
+        touchdown_fraction, retract_speed_mm_s, retract_s: the episode's rules, the fields of
+            :class:`~surftrack_env.episode.EpisodeConfig` of the same names and defaults [s,
+            fraction of F_d, mm/s].
         sensor_period_ms, sensor_filter_code: DAQ speed [ms] and filter code (4 = 15 Hz).
         filter_settle_s: wait after setting the filter, before the bias [s].
         bias_check_s, max_bias_residual_n: after the bias, |F| averaged over this long must be
@@ -108,8 +107,8 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         **dict.fromkeys(_NON_NEGATIVE_FIELDS, NON_NEGATIVE),
         "reply_timeout_s": _OPTIONAL_POSITIVE,
         "max_duration_s": _OPTIONAL_POSITIVE,
-        "settle_band": OPEN_FRACTION,
-        "contact_fraction": OPEN_FRACTION,
+        "settle_band_fraction": OPEN_FRACTION,
+        "touchdown_fraction": OPEN_FRACTION,
         "velocity_fraction": Interval(0.0, 1.0, lo_open=True),
     }
 
@@ -120,10 +119,10 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
     ball_radius_mm: float = BALL_RADIUS_MM
     controller_overrides: dict[str, Any] = field(default_factory=dict)
     settle_s: float = EPISODE_DEFAULTS["settle_s"]
-    settle_band: float = EPISODE_DEFAULTS["settle_band_fraction"]
+    settle_band_fraction: float = EPISODE_DEFAULTS["settle_band_fraction"]
     settle_timeout_s: float = EPISODE_DEFAULTS["settle_timeout_s"]
     approach_timeout_s: float = EPISODE_DEFAULTS["approach_timeout_s"]
-    contact_fraction: float = EPISODE_DEFAULTS["touchdown_fraction"]
+    touchdown_fraction: float = EPISODE_DEFAULTS["touchdown_fraction"]
     retract_speed_mm_s: float = EPISODE_DEFAULTS["retract_speed_mm_s"]
     retract_s: float = EPISODE_DEFAULTS["retract_s"]
     sensor_period_ms: int = 10
@@ -189,8 +188,6 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
             approach_timeout_s=self.run_limit_s(profile)
             if self.dry_run
             else self.approach_timeout_s,
-            touchdown_fraction=self.contact_fraction,
-            settle_band_fraction=self.settle_band,
         )
 
     def to_dict(self) -> dict[str, Any]:

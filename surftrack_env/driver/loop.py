@@ -28,8 +28,8 @@ Sequence (:meth:`Driver.run`)
    (x_d(0) = the measured x: no lateral jump).
 4. Loop, one cycle per ``dt_s`` (see "Cycle" below), through the episode's phases
    (:mod:`surftrack_env.episode`, rules from :meth:`~.config.DriveConfig.episode_config`):
-   **approach** (Δx = 0 until the normal force has been within ±``settle_band`` of F_d for
-   ``settle_s`` after touchdown, F_n > ``contact_fraction`` F_d; at the latest
+   **approach** (Δx = 0 until the normal force has been within ±``settle_band_fraction`` of
+   F_d for ``settle_s`` after touchdown, F_n > ``touchdown_fraction`` F_d; at the latest
    ``settle_timeout_s`` after touchdown; no touchdown within ``approach_timeout_s`` is a stop) →
    **track** (Δx per cycle until x_d reaches the contact end) → **retract** (straight up at
    ``retract_speed_mm_s`` for ``retract_s``) → done. Each cycle is logged with the phase *after*

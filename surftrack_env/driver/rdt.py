@@ -41,6 +41,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
+from ..common.limits import positive_number
 from .errors import DriverConfigError, ProtocolError
 
 __all__ = [
@@ -349,15 +350,12 @@ class RdtRecord:
 def _check_scale(counts_per_n: float, counts_per_nm: float) -> None:
     for name, value in (("counts_per_n", counts_per_n), ("counts_per_nm", counts_per_nm)):
         try:
-            good = math.isfinite(float(value)) and float(value) > 0
-        except (TypeError, ValueError):
-            good = False
-        if not good:
+            positive_number(name, value, error=DriverConfigError)
+        except DriverConfigError as exc:
             raise DriverConfigError(
-                f"{name} must be a finite positive number (OptoForce default "
-                f"{DEFAULT_COUNTS_PER_N:g} counts/N, {DEFAULT_COUNTS_PER_NM:g} counts/N·m), "
-                f"got {value!r}"
-            )
+                f"{exc} (OptoForce default {DEFAULT_COUNTS_PER_N:g} counts/N, "
+                f"{DEFAULT_COUNTS_PER_NM:g} counts/N·m)"
+            ) from None
 
 
 def _saturate_i32(value: float) -> int:

@@ -30,6 +30,7 @@ from typing import NamedTuple, TypeVar
 
 import numpy as np
 
+from ..common.limits import Interval, positive_number
 from . import simple_message as sm
 from .errors import (
     DriverConfigError,
@@ -44,6 +45,9 @@ from .errors import (
 __all__ = ["JointState", "LinkStats", "RobotLink", "SimpleMessageRobotLink"]
 
 log = logging.getLogger(__name__)
+
+#: JOINT_TRAJ_PT's velocity field: a fraction of the joints' max speed
+_VELOCITY_FRACTION = Interval(0.0, 1.0, lo_open=True)
 
 _POLL_S = 0.02  # how often the state thread looks at its stop flag [s]
 #: A reply deadline noticed later than this [s] means this process was descheduled: a blocking
@@ -167,13 +171,6 @@ class RobotLink(abc.ABC):
         self.close()
 
 
-def _check_positive(name: str, value: float) -> float:
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise DriverConfigError(f"{name} must be a finite number > 0, got {value!r}")
-    return v
-
-
 class SimpleMessageRobotLink(RobotLink):
     """:class:`RobotLink` over ROS-Industrial simple_message to the Stäubli VAL3 server.
 
@@ -219,17 +216,17 @@ class SimpleMessageRobotLink(RobotLink):
         self.host = host
         self.motion_port = int(motion_port)
         self.state_port = int(state_port)
-        self.timeout_s = _check_positive("timeout_s", timeout_s)
+        self.timeout_s = positive_number("timeout_s", timeout_s, error=DriverConfigError)
         self.state_timeout_s = (
             self.timeout_s
             if state_timeout_s is None
-            else _check_positive("state_timeout_s", state_timeout_s)
+            else positive_number("state_timeout_s", state_timeout_s, error=DriverConfigError)
         )
         self.n_joints = n_joints
         self.check_status = check_status
-        if not (math.isfinite(stall_grace_s) and 0.0 <= stall_grace_s <= 1.0):
-            raise DriverConfigError(f"stall_grace_s must be in [0, 1] s, got {stall_grace_s!r}")
-        self.stall_grace_s = float(stall_grace_s)
+        self.stall_grace_s = Interval(0.0, 1.0).check(
+            "stall_grace_s", stall_grace_s, DriverConfigError
+        )
         self._motion: socket.socket | None = None
         self._state: socket.socket | None = None
         self._thread: threading.Thread | None = None
@@ -587,12 +584,8 @@ class SimpleMessageRobotLink(RobotLink):
             raise DriverConfigError(
                 f"q_rad must be {self.n_joints} finite joint angles [rad], got {q_rad!r}"
             )
-        v = float(velocity_fraction)
-        if not (math.isfinite(v) and 0 < v <= 1):
-            raise DriverConfigError(
-                f"velocity_fraction must be in (0, 1] (fraction of max joint speed), got {v!r}"
-            )
-        d = _check_positive("duration_s", duration_s)
+        v = _VELOCITY_FRACTION.check("velocity_fraction", velocity_fraction, DriverConfigError)
+        d = positive_number("duration_s", duration_s, error=DriverConfigError)
         if self.check_status:
             with self._cv:
                 status = self._status

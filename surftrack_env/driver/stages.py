@@ -427,7 +427,7 @@ class CycleStages:
         except ApproachTimeoutError as exc:
             raise RunStop(
                 StopReason.APPROACH_TIMEOUT,
-                f"no contact (F_n > {cfg.contact_fraction * cfg.force_d_n:.1f} N) within "
+                f"no contact (F_n > {cfg.touchdown_fraction * cfg.force_d_n:.1f} N) within "
                 f"{cfg.approach_timeout_s} s",
             ) from exc
         src = self.gains
