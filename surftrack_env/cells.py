@@ -18,13 +18,13 @@ either settings; the training range 14–20 N/mm is that ratio on exp1's stiffne
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
+from .common.limits import COUNT, Span
 from .experiments import EXPERIMENTS
 
 __all__ = [
@@ -86,23 +86,13 @@ def cell_ranges(
             raise CellRangeError(
                 f"unknown cell range {k!r}; valid: {sorted([*DEFAULT_RANDOMIZATION, 'stiffness_scale'])}"
             )
-        r[k] = _pair(k, v)
+        r[k] = Span().check(f"cell range {k!r}", v, CellRangeError)
     k_ref = EXPERIMENTS["exp1"].series_stiffness_n_mm
     lo, hi = r["stiffness_n_mm"]
     out = {"stiffness_scale": r.get("stiffness_scale", (lo / k_ref, hi / k_ref))}
     for k in DRAW_KEYS[1:]:
         out[k] = r[k]
     return out
-
-
-def _pair(key: str, v: Any) -> tuple[float, float]:
-    try:
-        lo, hi = (float(x) for x in v)
-    except (TypeError, ValueError):
-        raise CellRangeError(f"cell range {key!r} must be [low, high], got {v!r}") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-        raise CellRangeError(f"cell range {key!r} needs finite low <= high, got {v!r}")
-    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -165,9 +155,12 @@ def draw_cells(
     Raises:
         CellRangeError: ``n`` < 0, or a range that is not a (low ≤ high) pair.
     """
-    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
-        raise CellRangeError(f"the number of cells must be an integer ≥ 0, got {n!r}")
-    r = cell_ranges() if ranges is None else {k: _pair(k, v) for k, v in ranges.items()}
+    n = COUNT.check("the number of cells", n, CellRangeError)
+    r = (
+        cell_ranges()
+        if ranges is None
+        else {k: Span().check(f"cell range {k!r}", v, CellRangeError) for k, v in ranges.items()}
+    )
     missing = set(DRAW_KEYS) - set(r)
     if missing:
         raise CellRangeError(f"cell ranges lack {sorted(missing)}; give all of {list(DRAW_KEYS)}")

@@ -70,7 +70,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .cells import DEFAULT_RANDOMIZATION as _CELL_RANGES
-from .common.limits import Interval
+from .common.limits import Interval, Span
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS, settings_for
 from .kernels.stats import interval_stats
@@ -255,10 +255,7 @@ class SurfTrackEnv(gym.Env):
                 raise EnvError(
                     f"unknown randomization key {k!r}; valid: {sorted(DEFAULT_RANDOMIZATION)}"
                 )
-            lo, hi = v
-            if not lo <= hi:
-                raise EnvError(f"randomization {k!r} needs low <= high, got {v}")
-            self.randomization[k] = (lo, hi)
+            self.randomization[k] = Span().check(f"randomization {k!r}", v, EnvError)
         self.render_mode = render_mode
 
         n_act = 1 if action_mode == "eps" else 4

@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from surftrack_env.common.limits import Choice, Interval, LimitedConfig
+from surftrack_env.cells import CellRangeError, draw_cells
+from surftrack_env.common.limits import NON_NEGATIVE, Choice, Interval, LimitedConfig, Span
 from surftrack_env.controller import ControllerConfig, ControllerGains
 from surftrack_env.devices.netft import SensorFaults
 from surftrack_env.devices.val3 import RobotFaults
@@ -17,9 +18,10 @@ from surftrack_env.driver.config import DriveConfig
 from surftrack_env.driver.errors import DriverConfigError
 from surftrack_env.driver.rdt import wrench_to_counts
 from surftrack_env.driver.robot_client import SimpleMessageRobotLink
+from surftrack_env.env import EnvError, SurfTrackEnv
 from surftrack_env.episode import EPISODE_DEFAULTS, EpisodeConfig, Phase
 from surftrack_env.episode_runner import EpisodeRunner
-from surftrack_env.profiles import get_profile
+from surftrack_env.profiles import GeneratorConfig, ProfileError, get_profile
 from surftrack_env.reward import RewardConfig
 from surftrack_env.sim.plant import (
     CELL_CONTROLLER_OPTIONS,
@@ -83,6 +85,17 @@ def test_cell_options_refuse_unknown_controller_and_out_of_range() -> None:
         CellConfig().with_overrides(sensor_noise_scale=30.0)
     with pytest.raises(SimConfigError, match="cmd_latency_cycles='x'"):
         CellConfig().with_overrides(cmd_latency_cycles="x")
+    # a value is taken as it is, never coerced: 2.5 cycles is not 2, "false" is not True
+    for option, value, kind in [
+        ("cmd_latency_cycles", 2.5, "a whole number"),
+        ("batch_substeps", "false", "true or false"),
+        ("friction", True, "a real number"),
+        ("stiffness_n_mm", "18", "a real number"),
+        ("p_B_workpiece_m", "abc", "a sequence of real numbers"),
+    ]:
+        with pytest.raises(SimConfigError, match=f"cell option {option}=.*: expected {kind}"):
+            CellConfig().with_overrides(**{option: value})
+    assert CellConfig().with_overrides(cmd_latency_cycles=2.0).robot.cmd_latency_cycles == 2
     cell, ctrl = split_cell_options({"friction": 0.2, "contact_point": "tool_centre"})
     assert cell == {"friction": 0.2} and ctrl == {"contact_point": "tool_centre"}
     assert CELL_CONTROLLER_OPTIONS <= CELL_OPTIONS
@@ -130,6 +143,31 @@ def test_driver_and_device_settings_are_checked_the_one_way(build, match) -> Non
     same limits as every config: a wrong type or range is a DriverConfigError naming it."""
     with pytest.raises(DriverConfigError, match=match):
         build()
+
+
+@pytest.mark.parametrize(
+    ("build", "error", "match"),
+    [
+        (lambda: GeneratorConfig.from_dict({"length_mm": 100.0}), ProfileError, "must be a pair"),
+        (lambda: GeneratorConfig(spacing_mm="0.1"), ProfileError, r"spacing_mm must be a real"),
+        (lambda: GeneratorConfig(p_level=None), ProfileError, r"GeneratorConfig.p_level must be"),
+        (lambda: GeneratorConfig(layer_heights_mm=("x",)), ProfileError, "layer_heights_mm"),
+        (lambda: SurfTrackEnv(randomization={"friction": 0.3}), EnvError, "'friction' must be a"),
+        (lambda: SurfTrackEnv(randomization={"friction": ("a", "b")}), EnvError, "friction"),
+        (lambda: draw_cells(2, ranges={"friction": (0.5, 0.1)}), CellRangeError, "low ≤ high"),
+        (lambda: draw_cells(True), CellRangeError, "number of cells must be an integer"),
+    ],
+)
+def test_ranges_are_checked_the_one_way(build, error, match) -> None:
+    """A (low, high) range — the generator's, the env's randomisation, the cell draws' — is a
+    :class:`Span` of the one mechanism: not a pair, not numbers or low > high is the caller's
+    error naming it, not a TypeError (or a range of strings accepted) later."""
+    with pytest.raises(error, match=match):
+        build()
+    span = Span(NON_NEGATIVE)
+    assert span.check("r", [1, 2]) == (1.0, 2.0)
+    with pytest.raises(ValueError, match=r"r must be a pair \(low, high\), low ≤ high, each in"):
+        span.check("r", "ab")
 
 
 def test_runner_commands_each_phase() -> None:

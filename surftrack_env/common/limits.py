@@ -1,6 +1,6 @@
 """The one way a configuration is validated: the allowed values of each field declared once, as a
-table (``LIMITS``) of :class:`Interval` (a range of numbers) and :class:`Choice` (named options),
-and checked by one ``__post_init__`` (:class:`LimitedConfig`, :func:`check_limits`). A single value
+table (``LIMITS``) of :class:`Interval` (a range of numbers), :class:`Choice` (named options) and
+:class:`Span` (a (low, high) pair), and checked by one ``__post_init__`` (:class:`LimitedConfig`, :func:`check_limits`). A single value
 outside a dataclass is checked with the same objects (``Interval(...).check(name, value, error)``;
 :func:`positive_number`). Every message names the field, its allowed values and the value given.
 """
@@ -25,6 +25,7 @@ __all__ = [
     "Interval",
     "Limit",
     "LimitedConfig",
+    "Span",
     "check_limits",
     "positive_number",
 ]
@@ -143,8 +144,45 @@ COUNT = Interval(0, math.inf, hi_open=True, integer=True)
 #: a fraction strictly between 0 and 1
 OPEN_FRACTION = Interval(0.0, 1.0, lo_open=True, hi_open=True)
 
-#: :class:`Interval`, :class:`Choice`, or the pair ``(lo, hi)`` (both ends included).
-Limit = Interval | Choice | tuple[float, float]
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Span:
+    """The allowed values of one configured range: a pair ``(low, high)`` of numbers, low ≤ high,
+    both within `bounds` (any finite number by default), e.g. a randomisation range or a
+    generator's (min, max)."""
+
+    bounds: Interval = FINITE
+
+    def check(self, name: str, value: Any, error: type[Exception] = ValueError) -> tuple:
+        """`value` as a pair of floats (ints where ``bounds`` is integer) when it is one; else
+        `error` naming `name`.
+
+        Raises:
+            error: "`name` must be a pair (low, high), low ≤ high, each in `bounds`, got `value`"
+                (not a pair, a part that is not a number or outside the bounds, NaN, low > high).
+        """
+        pair = None if isinstance(value, str | bytes) else _two(value)
+        if pair is not None and all(self.bounds.contains(v) for v in pair):
+            lo, hi = (self.bounds.check(name, v, error) for v in pair)
+            if lo <= hi:
+                return lo, hi
+        raise error(
+            f"{name} must be a pair (low, high), low ≤ high, each in {self.bounds}, got {value!r}"
+        )
+
+
+def _two(value: Any) -> tuple[Any, Any] | None:
+    """`value`'s two items, or None when it is not a sequence of two."""
+    try:
+        lo, hi = value
+    except (TypeError, ValueError):
+        return None
+    return lo, hi
+
+
+#: :class:`Interval`, :class:`Choice`, :class:`Span`, or the pair ``(lo, hi)`` (both ends
+#: included).
+Limit = Interval | Choice | Span | tuple[float, float]
 
 
 def check_limits(
@@ -156,8 +194,8 @@ def check_limits(
     """Check each attribute of `obj` named in `limits` against its limit, in table order.
 
     Args:
-        limits: attribute name → :class:`Interval`, :class:`Choice` (or ``(lo, hi)``, both ends
-            included).
+        limits: attribute name → :class:`Interval`, :class:`Choice`, :class:`Span` (or ``(lo,
+            hi)``, both ends included).
         error: the caller's exception type.
         prefix: put before the name in the message (e.g. ``"EpisodeConfig."``).
 
@@ -170,7 +208,7 @@ def check_limits(
     """
     checked: dict[str, Any] = {}
     for name, limit in limits.items():
-        rule = limit if isinstance(limit, Interval | Choice) else Interval(*limit)
+        rule = limit if isinstance(limit, Interval | Choice | Span) else Interval(*limit)
         checked[name] = rule.check(f"{prefix}{name}", getattr(obj, name), error)
     return checked
 

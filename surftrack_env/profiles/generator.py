@@ -9,10 +9,11 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from ..common.limits import NON_NEGATIVE, POSITIVE, Interval, Limit, LimitedConfig, Span
 from ..paper import BALL_RADIUS_MM
 from .builder import SegmentBuilder
 from .freeform import (
@@ -39,8 +40,12 @@ __all__ = [
 ]
 
 
+#: a print layer's height [mm]
+_LAYER_HEIGHT = Interval(0.0, 5.0, lo_open=True, hi_open=True)
+
+
 @dataclass(frozen=True)
-class GeneratorConfig:
+class GeneratorConfig(LimitedConfig, error=ProfileError, prefix="GeneratorConfig."):
     """Bounds of generated profiles (units in the names; angles in degrees for readability).
 
     The defaults keep a Ø14 mm ball in single-point contact and the part within a TX90 workspace
@@ -73,6 +78,25 @@ class GeneratorConfig:
         layer_heights_mm: layer heights drawn from for layered parts [mm] (0.1–0.3, FDM).
     """
 
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "spacing_mm": Interval(0.0, 5.0, lo_open=True),
+        "length_mm": Span(NON_NEGATIVE),
+        "max_slope_deg": Interval(0.0, 80.0, lo_open=True, hi_open=True),
+        "max_abs_height_mm": POSITIVE,
+        "ball_radius_mm": POSITIVE,
+        "convex_radius_mm": Span(POSITIVE),
+        "concave_radius_mm": Span(POSITIVE),
+        "min_turn_deg": POSITIVE,
+        "max_arc_dx_mm": POSITIVE,
+        "line_length_mm": Span(POSITIVE),
+        **dict.fromkeys(("p_level", "p_arc_after_arc", "p_layered"), Interval(0.0, 1.0)),
+        "lead_in_extra_mm": Span(NON_NEGATIVE),
+        "contact_start_margin_mm": Span(NON_NEGATIVE),
+        "contact_end_margin_mm": Span(NON_NEGATIVE),
+        "approach_window_mm": Span(NON_NEGATIVE),
+        "separation_window_mm": Span(NON_NEGATIVE),
+    }
+
     spacing_mm: float = SAMPLE_SPACING_MM
     length_mm: tuple[float, float] = (80.0, 180.0)
     max_slope_deg: float = 30.0
@@ -94,37 +118,9 @@ class GeneratorConfig:
     layer_heights_mm: tuple[float, ...] = (0.1, 0.15, 0.2, 0.25, 0.3)
 
     def __post_init__(self) -> None:
-        def rng_ok(name: str, lo_min: float = 0.0) -> None:
-            v = getattr(self, name)
-            if not (
-                len(v) == 2 and all(math.isfinite(float(t)) for t in v) and lo_min <= v[0] <= v[1]
-            ):
-                raise ProfileError(f"GeneratorConfig.{name} must be (min, max) ≥ {lo_min}: {v!r}")
-
-        for n in (
-            "length_mm",
-            "convex_radius_mm",
-            "concave_radius_mm",
-            "line_length_mm",
-            "lead_in_extra_mm",
-            "contact_start_margin_mm",
-            "contact_end_margin_mm",
-            "approach_window_mm",
-            "separation_window_mm",
-        ):
-            rng_ok(n)
-        if not 0 < self.spacing_mm <= 5.0:
-            raise ProfileError(
-                f"GeneratorConfig.spacing_mm must be in (0, 5], got {self.spacing_mm}"
-            )
-        if not 0 < self.max_slope_deg < 80:
-            raise ProfileError(
-                f"GeneratorConfig.max_slope_deg must be in (0, 80): {self.max_slope_deg}"
-            )
+        super().__post_init__()
         if not 0 < self.min_turn_deg < 2 * self.max_slope_deg:
             raise ProfileError("GeneratorConfig.min_turn_deg must be in (0, 2·max_slope_deg)")
-        if self.convex_radius_mm[0] <= 0 or self.line_length_mm[0] <= 0:
-            raise ProfileError("GeneratorConfig radii and line lengths must be > 0")
         if self.concave_radius_mm[0] <= self.ball_radius_mm:
             raise ProfileError(
                 f"GeneratorConfig.concave_radius_mm min {self.concave_radius_mm[0]} must exceed "
@@ -136,11 +132,9 @@ class GeneratorConfig:
                 "steep in tight valleys",
                 self.concave_radius_mm[0],
             )
-        for n in ("p_level", "p_arc_after_arc", "p_layered"):
-            if not 0.0 <= getattr(self, n) <= 1.0:
-                raise ProfileError(f"GeneratorConfig.{n} must be a probability in [0, 1]")
         if self.p_layered > 0 and (
-            not self.layer_heights_mm or any(not 0 < h < 5 for h in self.layer_heights_mm)
+            not self.layer_heights_mm
+            or not all(_LAYER_HEIGHT.contains(h) for h in self.layer_heights_mm)
         ):
             raise ProfileError("GeneratorConfig.layer_heights_mm must be non-empty, each in (0, 5)")
         min_len = (

@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from ..common.limits import COUNT, Interval
 from ..kernels import contact as _kc
 from ..profiles import Profile
 from .contact import ContactFeature
@@ -115,8 +116,7 @@ class PartConfig:
         """The surface's roughness — waviness and line texture, not the form error, the
         registration or the layer steps — × `scale` (the identification's unknown; the
         datasheet-free ranges of as_printed_part.md are its 1)."""
-        if not (math.isfinite(scale) and 0.0 <= scale <= 10.0):
-            raise PartConfigError(f"roughness scale must be in [0, 10], got {scale!r}")
+        scale = Interval(0.0, 10.0).check("roughness scale", scale, PartConfigError)
         names = ("waviness_rms_mm", "texture_ra_layered_mm", "texture_ra_wall_mm")
         return replace(self, **{n: tuple(scale * x for x in getattr(self, n)) for n in names})
 
@@ -153,8 +153,7 @@ class PartSpec:
         positive), texture and waviness phases from seed 0. The paper's two parts are modelled as
         nominal parts: one part each, nothing known about where in the ranges they fell.
         """
-        if not isinstance(seed, int | np.integer) or seed < 0:
-            raise PartConfigError(f"part seed must be an integer >= 0, got {seed!r}")
+        seed = COUNT.check("part seed", seed, PartConfigError)
         rng = np.random.default_rng([int(seed), 0x5A27])
         nominal = int(seed) == 0
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -81,32 +82,75 @@ def _same(value: Any) -> Any:
     return value
 
 
+def _real(value: Any) -> float:
+    """`value` as a float when it is a real number (a bool or a numeric string is not)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise TypeError(value)
+    return float(value)
+
+
+def _integer(value: Any) -> int:
+    """`value` as an int when it is a whole number (2 or 2.0; not 2.5, True or "2")."""
+    if isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_):
+        return int(value)
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    raise TypeError(value)
+
+
+def _boolean(value: Any) -> bool:
+    """`value` when it is a bool (the text "false" is not False)."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    raise TypeError(value)
+
+
+def _text(value: Any) -> str:
+    """`value` when it is a string."""
+    if isinstance(value, str):
+        return value
+    raise TypeError(value)
+
+
 def _point(value: Any) -> tuple[float, ...]:
-    return tuple(float(v) for v in value)
+    """`value` as a tuple of floats when it is a sequence of real numbers."""
+    if isinstance(value, str | bytes):
+        raise TypeError(value)
+    return tuple(_real(v) for v in value)
+
+
+#: what each cast takes, as a message says it
+_EXPECTED: dict[Callable[[Any], Any], str] = {
+    _real: "a real number",
+    _integer: "a whole number",
+    _boolean: "true or false",
+    _text: "a string",
+    _point: "a sequence of real numbers",
+}
 
 
 #: The flat cell options (the env's ``cell={...}``, the virtual cell's flags, hyperparameter
 #: files) that set one field: option → (the sub-configuration of :class:`CellConfig` that owns the
 #: field of that name, or ``""`` for CellConfig itself; the cast of the given value).
 _OPTION_FIELDS: dict[str, tuple[str, Callable[[Any], Any]]] = {
-    "stiffness_n_mm": ("contact", float),
-    "damping_n_s_mm": ("contact", float),
-    "friction": ("contact", float),
-    "position_gain": ("robot", float),
-    "cmd_latency_cycles": ("robot", int),
-    "state_latency_cycles": ("robot", int),
-    "state_refresh_cycles": ("robot", int),
-    "state_refresh_jitter_cycles": ("robot", int),
-    "stale_read": ("robot", str),
-    "cmd_interpolation": ("robot", str),
-    "physics_hz": ("world", float),
-    "solver_iterations": ("world", int),
-    "batch_substeps": ("world", bool),
+    "stiffness_n_mm": ("contact", _real),
+    "damping_n_s_mm": ("contact", _real),
+    "friction": ("contact", _real),
+    "position_gain": ("robot", _real),
+    "cmd_latency_cycles": ("robot", _integer),
+    "state_latency_cycles": ("robot", _integer),
+    "state_refresh_cycles": ("robot", _integer),
+    "state_refresh_jitter_cycles": ("robot", _integer),
+    "stale_read": ("robot", _text),
+    "cmd_interpolation": ("robot", _text),
+    "physics_hz": ("world", _real),
+    "solver_iterations": ("world", _integer),
+    "batch_substeps": ("world", _boolean),
     "filter_cutoff_hz": ("sensor", _same),
-    "noise_at_output": ("sensor", bool),
-    "sensor_latency_cycles": ("", int),
-    "approach_gap_mm": ("", float),
-    "settle_s": ("", float),
+    "noise_at_output": ("sensor", _boolean),
+    "sensor_latency_cycles": ("", _integer),
+    "approach_gap_mm": ("", _real),
+    "settle_s": ("", _real),
     "p_B_workpiece_m": ("", _point),
     "part_seed": ("", _same),
 }
@@ -187,6 +231,7 @@ class CellConfig(LimitedConfig, error=SimConfigError):
         "approach_timeout_s": Interval(0.1, 60.0),
         "retract_speed_mm_s": Interval(0.1, 200.0),
         "retract_s": Interval(0.0, 10.0),
+        "part_seed": Interval(0, math.inf, hi_open=True, integer=True, optional=True),
     }
 
     realism: str = "as_printed"
@@ -215,9 +260,6 @@ class CellConfig(LimitedConfig, error=SimConfigError):
                 "plant='servo' needs realism='as_printed': the ideal cell's contact is PyBullet's"
                 " own (use plant='pybullet' for it)"
             )
-        ps = self.part_seed
-        if ps is not None and (isinstance(ps, bool) or not isinstance(ps, int) or ps < 0):
-            raise SimConfigError(f"part_seed must be an integer >= 0 or None, got {ps!r}")
         ratio = self.world.physics_hz / self.control_hz
         if abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
             raise SimConfigError(
@@ -289,12 +331,12 @@ class CellConfig(LimitedConfig, error=SimConfigError):
         subs: dict[str, dict[str, Any]] = {"contact": {}, "robot": {}, "world": {}, "sensor": {}}
         scales: dict[str, float] = {}
         for key, value in cell.items():
-            owner, cast = _OPTION_FIELDS.get(key, ("scale", float))
+            owner, cast = _OPTION_FIELDS.get(key, ("scale", _real))
             try:
                 v = cast(value)
             except (TypeError, ValueError):
                 raise SimConfigError(
-                    f"cell option {key}={value!r}: expected a value of type {cast.__name__}"
+                    f"cell option {key}={value!r}: expected {_EXPECTED.get(cast, cast.__name__)}"
                 ) from None
             if owner == "scale":
                 scales[key] = _OPTION_SCALES[key].check(key, v, SimConfigError)

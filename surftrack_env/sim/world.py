@@ -18,7 +18,7 @@ import numpy as np
 import pybullet as p
 from pybullet_utils import bullet_client
 
-from ..common.limits import Limit, LimitedConfig
+from ..common.limits import Interval, Limit, LimitedConfig
 
 log = logging.getLogger(__name__)
 
@@ -100,9 +100,7 @@ class World:
                 an external force held over all n steps (Bullet clears applied forces once, after
                 the call), so a control period costs one Python round trip instead of n.
         """
-        n = int(engine_substeps)
-        if not 1 <= n <= 100:
-            raise SimConfigError(f"engine_substeps must be in [1, 100], got {engine_substeps!r}")
+        n = Interval(1, 100, integer=True).check("engine_substeps", engine_substeps, SimConfigError)
         self.engine_substeps = n
         c = self.client
         c.resetSimulation()

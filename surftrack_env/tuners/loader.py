@@ -137,7 +137,7 @@ def kind_of_file(path: str | os.PathLike[str]) -> str:
     except json.JSONDecodeError as exc:
         raise TunerError(f"tuner file {p}: not a .onnx graph nor valid JSON ({exc})") from None
     schema = doc.get("schema") if isinstance(doc, Mapping) else None
-    if schema not in _SCHEMA_KINDS:
+    if not isinstance(schema, str) or schema not in _SCHEMA_KINDS:
         raise TunerError(
             f"tuner file {p}: schema {schema!r} is none of {sorted(_SCHEMA_KINDS)}; name the "
             "kind (schedule:PATH, onnx:PATH, rule:PATH)"
