@@ -17,8 +17,8 @@ Rules (times in s since the start of the approach, forces in N, x in mm in {P}):
   :class:`~surftrack_env.episode_runner.EpisodeRunner`): → ``DONE`` ``retract_s`` after the
   retract began.
 
-The defaults of these rules are :class:`EpisodeConfig`'s, and only there: the simulated cell's
-``CellConfig`` and the driver's ``DriveConfig`` read theirs from :data:`EPISODE_DEFAULTS`.
+These rules, their defaults and their ranges are :class:`EpisodeRules`, and only there: the
+simulated cell's ``CellConfig.episode`` and the driver's ``DriveConfig.episode`` are one.
 
 Outside these rules a caller may end an episode early: :meth:`EpisodeSequencer.retract` (a stop
 request or a force limit in ``APPROACH``/``TRACK``: lift off now) and
@@ -37,14 +37,14 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, ClassVar
 
-from .common.limits import FINITE, NON_NEGATIVE, OPEN_FRACTION, POSITIVE, Limit, LimitedConfig
+from .common.limits import FINITE, OPEN_FRACTION, POSITIVE, Interval, Limit, LimitedConfig
 
 __all__ = [
-    "EPISODE_DEFAULTS",
     "PHASES",
     "ApproachTimeoutError",
     "EpisodeConfig",
     "EpisodeError",
+    "EpisodeRules",
     "EpisodeSequencer",
     "Phase",
 ]
@@ -77,33 +77,35 @@ class ApproachTimeoutError(EpisodeError):
 
 
 @dataclass(frozen=True)
-class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
-    """The sequencer's rules (units in the names; see the module docstring).
+class EpisodeRules(LimitedConfig, error=EpisodeError, prefix="EpisodeRules."):
+    """The episode's rules, wherever it runs: the simulated cell's (``CellConfig.episode``) and
+    the driver's (``DriveConfig.episode``) are this one type, with these defaults and ranges
+    (units in the names; see the module docstring).
 
     Attributes:
-        force_d_n: desired normal force F_d > 0 [N].
-        contact_end_mm: x_d at which tracking ends [mm in {P}].
-        settle_s: in-band time after touchdown before the feed starts [s].
-        settle_timeout_s: the feed starts at the latest this long after touchdown [s].
+        settle_s: in-band time after touchdown before the feed starts [s] (≤ 30).
+        settle_timeout_s: the feed starts at the latest this long after touchdown [s] (≤ 60).
         approach_timeout_s: no touchdown within this time → :class:`ApproachTimeoutError` [s].
-        retract_s: duration of the lift-off [s].
-        retract_speed_mm_s: speed of the lift-off, straight up [mm/s] (the runner's command;
-            the sequencer only times the retract).
+        retract_s: duration of the lift-off [s] (≤ 10).
+        retract_speed_mm_s: speed of the lift-off, straight up [mm/s] (≤ 200; the runner's
+            command; the sequencer only times the retract).
         touchdown_fraction: touchdown is F_n > this × F_d (0.5).
         settle_band_fraction: "in band" is |F_n − F_d| ≤ this × F_d (0.05).
+
+    The upper bounds keep a run bounded (a settle of minutes is a typo, not a rule); the approach
+    timeout has none: a dry run sets it to the run's own limit (``DriveConfig.episode_config``).
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
-        "force_d_n": POSITIVE,
-        "contact_end_mm": FINITE,
-        **dict.fromkeys(("settle_s", "settle_timeout_s", "approach_timeout_s"), NON_NEGATIVE),
-        "retract_s": NON_NEGATIVE,
-        "retract_speed_mm_s": POSITIVE,
-        **dict.fromkeys(("touchdown_fraction", "settle_band_fraction"), OPEN_FRACTION),
+        "settle_s": Interval(0.0, 30.0),
+        "settle_timeout_s": Interval(0.0, 60.0),
+        "approach_timeout_s": POSITIVE,
+        "retract_s": Interval(0.0, 10.0),
+        "retract_speed_mm_s": Interval(0.0, 200.0, lo_open=True),
+        "touchdown_fraction": OPEN_FRACTION,
+        "settle_band_fraction": OPEN_FRACTION,
     }
 
-    force_d_n: float
-    contact_end_mm: float
     settle_s: float = 0.5
     settle_timeout_s: float = 5.0
     approach_timeout_s: float = 3.0
@@ -112,24 +114,33 @@ class EpisodeConfig(LimitedConfig, error=EpisodeError, prefix="EpisodeConfig."):
     touchdown_fraction: float = 0.5
     settle_band_fraction: float = 0.05
 
+
+@dataclass(frozen=True, kw_only=True)
+class EpisodeConfig(EpisodeRules, prefix="EpisodeConfig."):
+    """The sequencer's rules for one run: :class:`EpisodeRules` and the run's set-point and end.
+
+    Attributes:
+        force_d_n: desired normal force F_d > 0 [N] (keyword only).
+        contact_end_mm: x_d at which tracking ends [mm in {P}] (keyword only).
+    """
+
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        **EpisodeRules.LIMITS,
+        "force_d_n": POSITIVE,
+        "contact_end_mm": FINITE,
+    }
+
+    force_d_n: float
+    contact_end_mm: float
+
     @classmethod
-    def from_rules(cls, rules: Any, **given: Any) -> EpisodeConfig:
-        """The rules read from the attributes of `rules` that bear their names (a
-        ``CellConfig``, a ``DriveConfig``), `given` first (F_d, the contact end, a rule a
-        caller names otherwise); a rule neither has keeps its default."""
-        names = (f.name for f in dataclasses.fields(cls))
-        found = {n: getattr(rules, n) for n in names if n not in given and hasattr(rules, n)}
-        return cls(**found, **given)
-
-
-#: The episode rules' defaults, field name → value (settle_s, settle_timeout_s,
-#: approach_timeout_s, retract_s [s], retract_speed_mm_s [mm/s], touchdown_fraction,
-#: settle_band_fraction): the one definition the cell's and the driver's configs read.
-EPISODE_DEFAULTS: dict[str, float] = {
-    f.name: f.default
-    for f in dataclasses.fields(EpisodeConfig)
-    if f.default is not dataclasses.MISSING
-}
+    def for_run(cls, rules: EpisodeRules, **given: Any) -> EpisodeConfig:
+        """`rules` for a run: F_d and the contact end (and any rule a caller sets otherwise, such
+        as a dry run's approach timeout) from `given`."""
+        if not isinstance(rules, EpisodeRules):
+            raise EpisodeError(f"the episode's rules must be an EpisodeRules, got {rules!r}")
+        names = (f.name for f in dataclasses.fields(EpisodeRules))
+        return cls(**{n: getattr(rules, n) for n in names if n not in given}, **given)
 
 
 class EpisodeSequencer:

@@ -53,6 +53,7 @@ from surftrack_env.driver.safety import (
     StopReason,
     WorkspaceBox,
 )
+from surftrack_env.episode import EpisodeRules
 from surftrack_env.kinematics import TX90Kinematics
 
 #: the virtual cell's force variance may differ from the in-process simulator's by this factor on
@@ -374,7 +375,9 @@ def test_e2e_onnx_policy_decides_every_interval(profile, tmp_path):
     log_path = tmp_path / "drive.csv"
     profile3 = short_profile(3.0)
     with virtual_cell(profile3) as cell:
-        driver = make_driver(profile3, cell, PolicyGains(_Recording()), log_path, settle_s=0.2)
+        driver = make_driver(
+            profile3, cell, PolicyGains(_Recording()), log_path, episode=EpisodeRules(settle_s=0.2)
+        )
         res = run_driver(driver)
         check_commands(cell, driver.limits)
     assert res.completed, (res.reason, res.detail)
@@ -407,7 +410,13 @@ def _fault_run(profile, tmp_path, inject, *, limits=None, **config):
     with virtual_cell(profile) as cell:
         limits = limits or workspace_limits(profile)
         driver = make_driver(
-            profile, cell, FixedGains(GAINS), log_path, limits=limits, settle_s=0.1, **config
+            profile,
+            cell,
+            FixedGains(GAINS),
+            log_path,
+            limits=limits,
+            episode=EpisodeRules(settle_s=0.1),
+            **config,
         )
         res = run_driver(driver, lambda: inject(cell, driver))
         n = check_commands(cell, limits)

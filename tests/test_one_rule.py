@@ -19,7 +19,7 @@ from surftrack_env.driver.errors import DriverConfigError
 from surftrack_env.driver.rdt import wrench_to_counts
 from surftrack_env.driver.robot_client import SimpleMessageRobotLink
 from surftrack_env.env import EnvError, SurfTrackEnv
-from surftrack_env.episode import EPISODE_DEFAULTS, EpisodeConfig, Phase
+from surftrack_env.episode import EpisodeConfig, EpisodeError, EpisodeRules, Phase
 from surftrack_env.episode_runner import EpisodeRunner
 from surftrack_env.profiles import GeneratorConfig, ProfileError, get_profile
 from surftrack_env.reward import RewardConfig
@@ -32,20 +32,23 @@ from surftrack_env.sim.plant import (
 from surftrack_env.sim.world import SimConfigError
 
 
-def test_episode_defaults_are_the_episode_configs() -> None:
+def test_the_episode_rules_are_one_type() -> None:
+    """The simulated cell and the driver hold the episode's rules as one type, with one set of
+    defaults and ranges; a run's sequencer config is those rules plus F_d and the contact end."""
     cell, drive = CellConfig(), DriveConfig()
-    for name in ("settle_s", "settle_timeout_s", "approach_timeout_s", "retract_s"):
-        assert getattr(cell, name) == getattr(drive, name) == EPISODE_DEFAULTS[name]
-    assert cell.retract_speed_mm_s == drive.retract_speed_mm_s == 10.0
-    for name, default in EPISODE_DEFAULTS.items():  # the driver's rules bear the same names
-        assert getattr(drive, name) == default, name
-    rules = DriveConfig(settle_band_fraction=0.1, touchdown_fraction=0.3)
-    run = rules.episode_config(get_profile("exp1"))
+    assert cell.episode == drive.episode == EpisodeRules()
+    rules = EpisodeRules(settle_band_fraction=0.1, touchdown_fraction=0.3)
+    run = DriveConfig(episode=rules).episode_config(get_profile("exp1"))
     assert (run.settle_band_fraction, run.touchdown_fraction) == (0.1, 0.3)
-    ep = cell.episode_config(15.0, 40.0)
-    assert dataclasses.replace(ep, force_d_n=1.0, contact_end_mm=0.0) == EpisodeConfig(
-        force_d_n=1.0, contact_end_mm=0.0
+    ep = CellConfig(episode=rules).episode_config(15.0, 40.0)
+    assert dataclasses.replace(ep, force_d_n=1.0, contact_end_mm=0.0) == EpisodeConfig.for_run(
+        rules, force_d_n=1.0, contact_end_mm=0.0
     )
+    assert CellConfig().with_overrides(settle_s=0.2).episode.settle_s == 0.2  # a flat option
+    with pytest.raises(EpisodeError, match=r"EpisodeRules.settle_s must be in \[0, 30\]"):
+        EpisodeRules(settle_s=120.0)
+    with pytest.raises(DriverConfigError, match="episode must be an EpisodeRules"):
+        DriveConfig(episode={"settle_s": 0.2})
 
 
 def test_cell_options_go_to_the_config_that_owns_them() -> None:

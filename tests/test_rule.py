@@ -23,6 +23,7 @@ from agents.evaluation.rollout import make_env_kwargs
 from agents.searches.cma_search import CmaSettings
 from agents.searches.rule_opt import RuleOptConfig, RuleSpace, optimize_rule, training_profiles
 from surftrack_env.controller import ControllerGains
+from surftrack_env.episode import EpisodeRules
 from surftrack_env.observation import OBS_DIM
 from surftrack_env.profiles import GeneratorConfig, committed_checksums
 from surftrack_env.tuners.rule import (
@@ -288,7 +289,7 @@ def test_driver_decides_with_the_rule_on_the_virtual_cell(tmp_path):
     src = PolicyGains(RulePolicy(rule, ControllerGains.paper_exp1()))
     log_path = tmp_path / "drive.csv"
     with virtual_cell(profile) as cell:
-        driver = make_driver(profile, cell, src, log_path, settle_s=0.2)
+        driver = make_driver(profile, cell, src, log_path, episode=EpisodeRules(settle_s=0.2))
         res = run_driver(driver)
     assert res.completed, (res.reason, res.detail)
     rows = check_log(log_path, res)

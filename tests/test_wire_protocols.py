@@ -50,6 +50,29 @@ def test_errors_inherit_the_builtin_they_refine():
         assert issubclass(cls, errors.DriverError)
 
 
+def test_a_link_failure_ends_a_run_with_the_stop_it_names():
+    """Each link error declares its stop reason where it is defined; a run's stop is read from
+    it, and an error of no declared reason is not mistaken for a link failure."""
+    from surftrack_env.driver.safety import StopReason
+    from surftrack_env.driver.stages import stop_reason_for
+
+    named = {
+        errors.SensorUnreachable("x"): StopReason.SENSOR_LOST,
+        errors.RobotConnectionLost("x"): StopReason.ROBOT_LOST,
+        errors.RobotTimeout("x"): StopReason.ROBOT_TIMEOUT,
+        errors.RobotReplyError("x", reply_code=2, sequence=7): StopReason.ROBOT_FAILURE,
+        errors.SafetyStop("x", status=None): StopReason.ROBOT_STATUS,
+    }
+    for exc, reason in named.items():
+        assert stop_reason_for(exc) == (reason, "x")
+    for name in errors.__all__:  # every declared reason is a StopReason
+        declared = getattr(errors, name).stop_reason
+        assert declared is None or StopReason(declared).value == declared
+    assert stop_reason_for(errors.DriverConfigError("bad"))[0] is StopReason.CONTROLLER_ERROR
+    with pytest.raises(errors.SensorTimeout):  # no reason of its own: not a run's stop
+        stop_reason_for(errors.SensorTimeout("late"))
+
+
 # =============================================================================================
 # RDT
 

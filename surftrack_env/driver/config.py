@@ -15,8 +15,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..common.limits import NON_NEGATIVE, OPEN_FRACTION, POSITIVE, Interval, Limit, LimitedConfig
-from ..episode import EPISODE_DEFAULTS, EpisodeConfig
+from ..common.limits import NON_NEGATIVE, POSITIVE, Interval, Limit, LimitedConfig
+from ..episode import EpisodeConfig, EpisodeRules
 from ..paper import BALL_RADIUS_MM, DT_S, DX_MM
 from ..profiles import Profile
 from .errors import DriverConfigError
@@ -45,9 +45,6 @@ _POSITIVE_FIELDS = [
     "dx_mm",
     "dt_s",
     "ball_radius_mm",
-    "settle_timeout_s",
-    "approach_timeout_s",
-    "retract_speed_mm_s",
     "max_bias_residual_n",
     "connect_timeout_s",
     "start_tolerance_x_mm",
@@ -55,8 +52,6 @@ _POSITIVE_FIELDS = [
     "tool_vertical_tol_rad",
 ]
 _NON_NEGATIVE_FIELDS = [
-    "settle_s",
-    "retract_s",
     "filter_settle_s",
     "bias_check_s",
     "sensor_grace_s",
@@ -68,7 +63,7 @@ _NON_NEGATIVE_FIELDS = [
 @dataclass(frozen=True)
 class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig."):
     """What the driver runs (defaults: the paper's setting and the episode's rules,
-    :data:`~surftrack_env.episode.EPISODE_DEFAULTS`, as the simulated cell's).
+    :class:`~surftrack_env.episode.EpisodeRules`, the simulated cell's type).
 
     Attributes:
         force_d_n: desired normal force F_d [N] (> 0).
@@ -78,10 +73,8 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         ball_radius_mm: tool ball radius [mm].
         controller_overrides: further :class:`~surftrack_env.controller.ControllerConfig` fields
             (``state_feedback`` is always ``"commanded"``).
-        settle_s, settle_band_fraction, settle_timeout_s, approach_timeout_s,
-        touchdown_fraction, retract_speed_mm_s, retract_s: the episode's rules, the fields of
-            :class:`~surftrack_env.episode.EpisodeConfig` of the same names and defaults [s,
-            fraction of F_d, mm/s].
+        episode: the episode's rules (:class:`~surftrack_env.episode.EpisodeRules`: settle,
+            timeouts, retract, touchdown and settle-band fractions), the simulated cell's type.
         sensor_period_ms, sensor_filter_code: DAQ speed [ms] and filter code (4 = 15 Hz).
         filter_settle_s: wait after setting the filter, before the bias [s].
         bias_check_s, max_bias_residual_n: after the bias, |F| averaged over this long must be
@@ -107,8 +100,6 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         **dict.fromkeys(_NON_NEGATIVE_FIELDS, NON_NEGATIVE),
         "reply_timeout_s": _OPTIONAL_POSITIVE,
         "max_duration_s": _OPTIONAL_POSITIVE,
-        "settle_band_fraction": OPEN_FRACTION,
-        "touchdown_fraction": OPEN_FRACTION,
         "velocity_fraction": Interval(0.0, 1.0, lo_open=True),
     }
 
@@ -118,13 +109,7 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
     p_B_workpiece_m: tuple[float, float, float] = DEFAULT_P_B_WORKPIECE_M
     ball_radius_mm: float = BALL_RADIUS_MM
     controller_overrides: dict[str, Any] = field(default_factory=dict)
-    settle_s: float = EPISODE_DEFAULTS["settle_s"]
-    settle_band_fraction: float = EPISODE_DEFAULTS["settle_band_fraction"]
-    settle_timeout_s: float = EPISODE_DEFAULTS["settle_timeout_s"]
-    approach_timeout_s: float = EPISODE_DEFAULTS["approach_timeout_s"]
-    touchdown_fraction: float = EPISODE_DEFAULTS["touchdown_fraction"]
-    retract_speed_mm_s: float = EPISODE_DEFAULTS["retract_speed_mm_s"]
-    retract_s: float = EPISODE_DEFAULTS["retract_s"]
+    episode: EpisodeRules = field(default_factory=EpisodeRules)
     sensor_period_ms: int = 10
     sensor_filter_code: int = 4
     filter_settle_s: float = 0.1
@@ -144,6 +129,10 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not isinstance(self.episode, EpisodeRules):
+            raise DriverConfigError(
+                f"episode must be an EpisodeRules (surftrack_env.episode), got {self.episode!r}"
+            )
         if self.sensor_grace_s >= self.dt_s:
             raise DriverConfigError("sensor_grace_s must be shorter than the cycle dt_s")
         pw = tuple(float(v) for v in self.p_B_workpiece_m)
@@ -176,18 +165,16 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
             return 5.0
         track_mm = profile.contact_end_mm - profile.contact_start_mm + self.start_tolerance_x_mm
         track_s = track_mm / (self.dx_mm / self.dt_s)
-        return self.approach_timeout_s + self.settle_timeout_s + track_s + self.retract_s + 5.0
+        rules = self.episode
+        return rules.approach_timeout_s + rules.settle_timeout_s + track_s + rules.retract_s + 5.0
 
     def episode_config(self, profile: Profile) -> EpisodeConfig:
         """The sequencer's rules for a run on ``profile``. In a dry run the approach timeout is
         the run's limit (:meth:`run_limit_s`): the run ends first, so the approach never times
         out (the arm does not move)."""
-        return EpisodeConfig.from_rules(
-            self,
-            contact_end_mm=profile.contact_end_mm,
-            approach_timeout_s=self.run_limit_s(profile)
-            if self.dry_run
-            else self.approach_timeout_s,
+        given = {"approach_timeout_s": self.run_limit_s(profile)} if self.dry_run else {}
+        return EpisodeConfig.for_run(
+            self.episode, force_d_n=self.force_d_n, contact_end_mm=profile.contact_end_mm, **given
         )
 
     def to_dict(self) -> dict[str, Any]:

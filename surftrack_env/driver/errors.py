@@ -15,13 +15,15 @@ the builtin it refines, so callers can catch either the driver family or the bui
     ├── RobotReplyError(DriverError)                   the controller answered FAILURE
     └── SafetyStop(DriverError)                        the controller reports e-stop / error
 
-Messages say what was wrong and what to do about it.
+Messages say what was wrong and what to do about it. A failure of a link during a run names the
+stop it causes (:attr:`DriverError.stop_reason`, a
+:class:`~surftrack_env.driver.safety.StopReason` value), where it is defined.
 """
 
 from __future__ import annotations
 
 import inspect
-from typing import Any
+from typing import Any, ClassVar
 
 __all__ = [
     "DriverConfigError",
@@ -39,7 +41,14 @@ __all__ = [
 
 
 class DriverError(RuntimeError):
-    """Base class of every error raised by :mod:`surftrack_env.driver`."""
+    """Base class of every error raised by :mod:`surftrack_env.driver`.
+
+    Attributes:
+        stop_reason: the value of the :class:`~surftrack_env.driver.safety.StopReason` a run
+            ends with when this error ends it (a link failure); None for the others.
+    """
+
+    stop_reason: ClassVar[str | None] = None
 
 
 class _DetailedError(DriverError):
@@ -96,6 +105,8 @@ class SensorTimeout(DriverError, TimeoutError):  # noqa: N818 (names fixed by th
 class SensorUnreachable(DriverError, ConnectionError):  # noqa: N818 (names fixed by the driver API)
     """The force sensor's address answered 'port unreachable' (nothing listens there)."""
 
+    stop_reason = "sensor_lost"
+
 
 class SensorStatusError(_DetailedError):
     """A record carried a nonzero status word (the sensor flags a warning or an error).
@@ -112,9 +123,13 @@ class SensorStatusError(_DetailedError):
 class RobotConnectionLost(DriverError, ConnectionError):  # noqa: N818 (names fixed by the driver API)
     """A robot socket (motion or state) closed or failed; the controller stops the arm."""
 
+    stop_reason = "robot_lost"
+
 
 class RobotTimeout(DriverError, TimeoutError):  # noqa: N818 (names fixed by the driver API)
     """The robot controller did not reply, or its state stream went stale, within the timeout."""
+
+    stop_reason = "robot_timeout"
 
 
 class RobotReplyError(_DetailedError):
@@ -127,6 +142,7 @@ class RobotReplyError(_DetailedError):
 
     reply_code: int
     sequence: int
+    stop_reason = "robot_failure"
 
 
 class SafetyStop(_DetailedError):  # noqa: N818 (names fixed by the driver API)
@@ -138,3 +154,4 @@ class SafetyStop(_DetailedError):  # noqa: N818 (names fixed by the driver API)
     """
 
     status: Any
+    stop_reason = "robot_status"

@@ -42,15 +42,7 @@ from ..episode_runner import EpisodeRunner
 from ..observation import OBS_VERSION, ObservationBuilder
 from ..profiles import Profile
 from .config import DriveConfig
-from .errors import (
-    DriverError,
-    RobotConnectionLost,
-    RobotReplyError,
-    RobotTimeout,
-    SafetyStop,
-    SensorTimeout,
-    SensorUnreachable,
-)
+from .errors import DriverError, SensorTimeout
 from .gains import GainSource
 from .robot_client import RobotLink
 from .safety import CycleFlag, SafetyMonitor, SafetyViolation, StopReason
@@ -82,16 +74,8 @@ def stop_reason_for(exc: BaseException) -> tuple[StopReason, str]:
     """The stop reason and detail of an exception raised during a run (re-raises any other)."""
     if isinstance(exc, SafetyViolation | RunStop):
         return exc.reason, exc.detail
-    if isinstance(exc, SafetyStop):  # the robot's status forbids motion (e-stop, error)
-        return StopReason.ROBOT_STATUS, str(exc)
-    if isinstance(exc, RobotReplyError):
-        return StopReason.ROBOT_FAILURE, str(exc)
-    if isinstance(exc, RobotTimeout):
-        return StopReason.ROBOT_TIMEOUT, str(exc)
-    if isinstance(exc, RobotConnectionLost):
-        return StopReason.ROBOT_LOST, str(exc)
-    if isinstance(exc, SensorUnreachable):
-        return StopReason.SENSOR_LOST, str(exc)
+    if isinstance(exc, DriverError) and exc.stop_reason is not None:
+        return StopReason(exc.stop_reason), str(exc)  # a link failure: the reason it names
     if isinstance(exc, ControllerError | ValueError):
         return StopReason.CONTROLLER_ERROR, str(exc)
     raise exc
@@ -417,7 +401,6 @@ class CycleStages:
         was = ep.phase
         if was is Phase.DONE:
             return flags
-        cfg = self.config
         ctrl = self.controller
         res = self._res
         f_n = res.force_n_n if res is not None else math.nan
@@ -425,10 +408,11 @@ class CycleStages:
         try:
             phase = self.runner.update(t_s, f_n, ctrl.x_d_mm)
         except ApproachTimeoutError as exc:
+            rules = ep.config  # this run's (a dry run's approach timeout is its limit)
             raise RunStop(
                 StopReason.APPROACH_TIMEOUT,
-                f"no contact (F_n > {cfg.touchdown_fraction * cfg.force_d_n:.1f} N) within "
-                f"{cfg.approach_timeout_s} s",
+                f"no contact (F_n > {rules.touchdown_fraction * rules.force_d_n:.1f} N) within "
+                f"{rules.approach_timeout_s} s",
             ) from exc
         src = self.gains
         interval = src.decision_interval

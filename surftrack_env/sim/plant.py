@@ -32,7 +32,7 @@ import numpy as np
 
 from ..common.limits import Choice, Interval, Limit, LimitedConfig
 from ..controller import ControllerConfig
-from ..episode import EPISODE_DEFAULTS, EpisodeConfig
+from ..episode import EpisodeConfig, EpisodeRules
 from ..kernels import contact as _kc
 from ..kinematics import KinematicsError, TX90Kinematics
 from ..profiles import Profile
@@ -150,7 +150,7 @@ _OPTION_FIELDS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "noise_at_output": ("sensor", _boolean),
     "sensor_latency_cycles": ("", _integer),
     "approach_gap_mm": ("", _real),
-    "settle_s": ("", _real),
+    "settle_s": ("episode", _real),
     "p_B_workpiece_m": ("", _point),
     "part_seed": ("", _same),
 }
@@ -210,12 +210,11 @@ class CellConfig(LimitedConfig, error=SimConfigError):
         sensor_latency_cycles: age of the force sample a cycle reads (UDP, DAQ buffering).
         p_B_workpiece_m: origin of the workpiece frame {P} in the base frame.
         approach_gap_mm: initial gap between the ball and the part at the contact start.
-        settle_s, settle_timeout_s, approach_timeout_s, retract_speed_mm_s, retract_s: the
-            episode's rules (:class:`~surftrack_env.episode.EpisodeConfig`, whose defaults
-            these are; :meth:`episode_config`): the feed starts once the measured force has
-            stayed within ±5 % of F_d for ``settle_s`` after touchdown, or at the latest
-            ``settle_timeout_s`` after it; no contact within ``approach_timeout_s`` →
-            SimConfigError; the lift-off at the end [s, mm/s].
+        episode: the episode's rules (:class:`~surftrack_env.episode.EpisodeRules`, the
+            driver's type; :meth:`episode_config`): the feed starts once the measured force has
+            stayed within the settle band of F_d for ``settle_s`` after touchdown, or at the
+            latest ``settle_timeout_s`` after it; no contact within ``approach_timeout_s`` →
+            an approach timeout; the lift-off at the end.
 
     Flat options (the env's ``cell={...}``): :meth:`with_overrides`.
     """
@@ -226,11 +225,6 @@ class CellConfig(LimitedConfig, error=SimConfigError):
         "control_hz": Interval(1.0, 1000.0),
         "sensor_latency_cycles": Interval(0, 20, integer=True),
         "approach_gap_mm": Interval(0.0, 20.0),
-        "settle_s": Interval(0.0, 30.0),
-        "settle_timeout_s": Interval(0.0, 60.0),
-        "approach_timeout_s": Interval(0.1, 60.0),
-        "retract_speed_mm_s": Interval(0.1, 200.0),
-        "retract_s": Interval(0.0, 10.0),
         "part_seed": Interval(0, math.inf, hi_open=True, integer=True, optional=True),
     }
 
@@ -247,11 +241,7 @@ class CellConfig(LimitedConfig, error=SimConfigError):
     sensor_latency_cycles: int = 1
     p_B_workpiece_m: tuple[float, float, float] = (0.46, 0.05, 0.30)
     approach_gap_mm: float = 0.5
-    settle_s: float = EPISODE_DEFAULTS["settle_s"]
-    settle_timeout_s: float = EPISODE_DEFAULTS["settle_timeout_s"]
-    approach_timeout_s: float = EPISODE_DEFAULTS["approach_timeout_s"]
-    retract_speed_mm_s: float = EPISODE_DEFAULTS["retract_speed_mm_s"]
-    retract_s: float = EPISODE_DEFAULTS["retract_s"]
+    episode: EpisodeRules = field(default_factory=EpisodeRules)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -311,9 +301,9 @@ class CellConfig(LimitedConfig, error=SimConfigError):
         ``cmd_interpolation``; the world's ``physics_hz``, ``solver_iterations``,
         ``batch_substeps``; the sensor's ``filter_cutoff_hz``, ``noise_at_output`` and
         ``sensor_noise_scale`` (every noise figure × it, [0, 20]); the part's
-        ``roughness_scale`` ([0, 10]); and the cell's own ``sensor_latency_cycles``,
-        ``approach_gap_mm``, ``settle_s``, ``p_B_workpiece_m``, ``part_seed``. Every result is
-        validated by its configuration.
+        ``roughness_scale`` ([0, 10]); the episode's ``settle_s``; and the cell's own
+        ``sensor_latency_cycles``, ``approach_gap_mm``, ``p_B_workpiece_m``, ``part_seed``.
+        Every result is validated by its configuration.
 
         Raises:
             SimConfigError: an unknown option, a controller option (``state_feedback``,
@@ -328,7 +318,13 @@ class CellConfig(LimitedConfig, error=SimConfigError):
                 "PolishingCell(controller=...) (split_cell_options separates them)"
             )
         changes: dict[str, Any] = {}
-        subs: dict[str, dict[str, Any]] = {"contact": {}, "robot": {}, "world": {}, "sensor": {}}
+        subs: dict[str, dict[str, Any]] = {
+            "contact": {},
+            "robot": {},
+            "world": {},
+            "sensor": {},
+            "episode": {},
+        }
         scales: dict[str, float] = {}
         for key, value in cell.items():
             owner, cast = _OPTION_FIELDS.get(key, ("scale", _real))
@@ -357,7 +353,9 @@ class CellConfig(LimitedConfig, error=SimConfigError):
     def episode_config(self, force_d_n: float, contact_end_mm: float) -> EpisodeConfig:
         """The episode's rules on this cell at F_d `force_d_n` [N], tracking to x_d =
         `contact_end_mm` [mm in {P}]."""
-        return EpisodeConfig.from_rules(self, force_d_n=force_d_n, contact_end_mm=contact_end_mm)
+        return EpisodeConfig.for_run(
+            self.episode, force_d_n=force_d_n, contact_end_mm=contact_end_mm
+        )
 
     @property
     def substeps(self) -> int:
