@@ -106,6 +106,16 @@ _LIMITS: dict[str, Interval] = {
 }
 
 
+def _checked(name: str, value: Any) -> Any:
+    """`value` of the env's keyword `name` when :data:`_LIMITS` allows it (as a float, an int
+    for an integer range).
+
+    Raises:
+        EnvError: naming the keyword, its range and the value given.
+    """
+    return _LIMITS[name].check(name, value, EnvError)
+
+
 def paper_settings(name: str) -> tuple[float, ControllerGains]:
     """(F_d [N], base gains) of the paper's experiment `name` ('exp1' or 'exp2')."""
     if name not in EXPERIMENTS:
@@ -149,7 +159,7 @@ class SurfTrackEnv(gym.Env):
             as-printed, a new part seed).
         randomization: ranges overriding :data:`DEFAULT_RANDOMIZATION` (keys must be known).
         force_limit_factor … force_cost_cap: the reward's and the safety termination's settings,
-            checked and held by :class:`~surftrack_env.reward.RewardConfig` (``reward_config``):
+            checked and held by :class:`~surftrack_env.reward.RewardConfig` (``reward_config``).
         force_limit_factor: safety termination when the measured force exceeds this × F_d.
         contact_loss_s: safety termination when the true contact is lost this long.
         smooth_weight: weight of the action-change penalty.
@@ -213,15 +223,11 @@ class SurfTrackEnv(gym.Env):
         if plant == "servo" and render_mode == "human":
             raise EnvError("render_mode='human' (the PyBullet GUI) needs plant='pybullet'")
         self.plant = plant
-        self.decision_interval = _LIMITS["decision_interval"].check(
-            "decision_interval", decision_interval, EnvError
-        )
-        self.force_d_override = _LIMITS["force_d_n"].check("force_d_n", force_d_n, EnvError)
-        self.dx_mm = _LIMITS["dx_mm"].check("dx_mm", dx_mm, EnvError)
-        self.approach_kp_scale = _LIMITS["approach_kp_scale"].check(
-            "approach_kp_scale", approach_kp_scale, EnvError
-        )
-        self.initial_eps = _LIMITS["initial_eps"].check("initial_eps", initial_eps, EnvError)
+        self.decision_interval = _checked("decision_interval", decision_interval)
+        self.force_d_override = _checked("force_d_n", force_d_n)
+        self.dx_mm = _checked("dx_mm", dx_mm)
+        self.approach_kp_scale = _checked("approach_kp_scale", approach_kp_scale)
+        self.initial_eps = _checked("initial_eps", initial_eps)
         try:
             self.reward_config = RewardConfig(
                 force_limit_factor=force_limit_factor,
