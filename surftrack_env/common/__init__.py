@@ -7,7 +7,8 @@
 - :mod:`.config_text`: YAML and ``key:value`` items (:func:`~.config_text.parse_key_values`,
   :class:`~.config_text.ConfigValueError`);
 - :mod:`.limits`: the one validation of a configuration (:class:`~.limits.LimitedConfig` with
-  :class:`~.limits.Interval` and :class:`~.limits.Choice` limits; :func:`~.limits.positive_number`);
+  :class:`~.limits.Interval`, :class:`~.limits.Choice` and :class:`~.limits.Span` limits;
+  :func:`~.limits.positive_number`);
 - :mod:`.logs`: :func:`~.logs.configure_logging`;
 - :mod:`.cli`: the commands' convention (:func:`~.cli.command_parser`: defaults in ``--help``,
   ``--log-level``/``-v``; :func:`~.cli.configure_logging_from`).

@@ -1,8 +1,8 @@
 """The one way a configuration is validated: the allowed values of each field declared once, as a
 table (``LIMITS``) of :class:`Interval` (a range of numbers), :class:`Choice` (named options) and
-:class:`Span` (a (low, high) pair), and checked by one ``__post_init__`` (:class:`LimitedConfig`, :func:`check_limits`). A single value
-outside a dataclass is checked with the same objects (``Interval(...).check(name, value, error)``;
-:func:`positive_number`). Every message names the field, its allowed values and the value given.
+:class:`Span` (a (low, high) pair), and checked by one ``__post_init__`` (:class:`LimitedConfig`,
+:func:`check_limits`). A single value outside a dataclass is checked with the same objects
+(``Interval(...).check(name, value, error)``; :func:`positive_number`). Every message names the field, its allowed values and the value given.
 """
 
 from __future__ import annotations
@@ -163,7 +163,8 @@ class Span:
         """
         pair = None if isinstance(value, str | bytes) else _two(value)
         if pair is not None and all(self.bounds.contains(v) for v in pair):
-            lo, hi = (self.bounds.check(name, v, error) for v in pair)
+            cast = int if self.bounds.integer else float
+            lo, hi = cast(pair[0]), cast(pair[1])
             if lo <= hi:
                 return lo, hi
         raise error(

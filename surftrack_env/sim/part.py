@@ -154,8 +154,8 @@ class PartSpec:
         nominal parts: one part each, nothing known about where in the ranges they fell.
         """
         seed = COUNT.check("part seed", seed, PartConfigError)
-        rng = np.random.default_rng([int(seed), 0x5A27])
-        nominal = int(seed) == 0
+        rng = np.random.default_rng([seed, 0x5A27])
+        nominal = seed == 0
 
         def mag(r: tuple[float, float]) -> float:
             return 0.5 * (r[0] + r[1]) if nominal else float(rng.uniform(*r))
@@ -166,7 +166,7 @@ class PartSpec:
 
         ra = config.texture_ra_layered_mm if layered else config.texture_ra_wall_mm
         return cls(
-            seed=int(seed),
+            seed=seed,
             shrink_frac=mag(config.shrink_frac),
             bow_mm=signed(config.bow_mm),
             waviness_rms_mm=mag(config.waviness_rms_mm),

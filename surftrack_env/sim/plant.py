@@ -23,14 +23,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import numbers
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
-from ..common.limits import Choice, Interval, Limit, LimitedConfig
+from ..common.limits import FINITE, Choice, Interval, Limit, LimitedConfig
 from ..controller import ControllerConfig
 from ..episode import EpisodeConfig, EpisodeRules
 from ..kernels import contact as _kc
@@ -83,10 +82,8 @@ def _same(value: Any) -> Any:
 
 
 def _real(value: Any) -> float:
-    """`value` as a float when it is a real number (a bool or a numeric string is not)."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        raise TypeError(value)
-    return float(value)
+    """`value` as a float when it is a finite real number (a bool or a numeric string is not)."""
+    return FINITE.check("value", value, TypeError)
 
 
 def _integer(value: Any) -> int:
@@ -319,11 +316,7 @@ class CellConfig(LimitedConfig, error=SimConfigError):
             )
         changes: dict[str, Any] = {}
         subs: dict[str, dict[str, Any]] = {
-            "contact": {},
-            "robot": {},
-            "world": {},
-            "sensor": {},
-            "episode": {},
+            owner: {} for owner in ("contact", "robot", "world", "sensor", "episode")
         }
         scales: dict[str, float] = {}
         for key, value in cell.items():
