@@ -42,3 +42,9 @@ def test_a_file_of_no_tuner_kind_is_a_tuner_error(tmp_path, text, match) -> None
 def test_a_missing_file_is_a_tuner_error(tmp_path) -> None:
     with pytest.raises(TunerError, match="cannot read it"):
         load_tuner(tmp_path / "absent.json")
+
+
+@pytest.mark.parametrize("schema", [["surftrack-gain-rule/1"], None, "surftrack-gain-table/9"])
+def test_a_document_of_no_tuner_kind_is_a_tuner_error(schema) -> None:
+    with pytest.raises(TunerError, match="none of"):
+        load_tuner({"schema": schema})

@@ -137,18 +137,24 @@ def kind_of_file(path: str | os.PathLike[str]) -> str:
     except json.JSONDecodeError as exc:
         raise TunerError(f"tuner file {p}: not a .onnx graph nor valid JSON ({exc})") from None
     schema = doc.get("schema") if isinstance(doc, Mapping) else None
-    if not isinstance(schema, str) or schema not in _SCHEMA_KINDS:
+    kind = _kind_of_schema(schema)
+    if kind is None:
         raise TunerError(
             f"tuner file {p}: schema {schema!r} is none of {sorted(_SCHEMA_KINDS)}; name the "
             "kind (schedule:PATH, onnx:PATH, rule:PATH)"
         )
-    return _SCHEMA_KINDS[schema]
+    return kind
+
+
+def _kind_of_schema(schema: Any) -> str | None:
+    """The tuner kind a document's ``schema`` names, or None (not a string, or no kind's)."""
+    return _SCHEMA_KINDS.get(schema) if isinstance(schema, str) else None
 
 
 def _from_document(doc: Mapping[str, Any], kind: str | None) -> Tuner:
     if kind is None:
         schema = doc.get("schema")
-        kind = _SCHEMA_KINDS.get(schema) if isinstance(schema, str) else None
+        kind = _kind_of_schema(schema)
         if kind is None:
             raise TunerError(
                 f"tuner document with schema {schema!r}: none of {sorted(_SCHEMA_KINDS)}"
