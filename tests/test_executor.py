@@ -12,6 +12,8 @@ import json
 import math
 import os
 import signal
+import subprocess
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -22,6 +24,8 @@ from conftest import wait_for
 from agents.pools import Executor, ExecutorError, ExecutorSpec, open_executor
 from surftrack_env.profiles import SegmentBuilder
 from train import evaluate
+
+REPO = Path(__file__).resolve().parents[1]
 
 #: per-episode fields that depend on the machine, not on the episode
 MACHINE_FIELDS = ("wall_s",)
@@ -182,23 +186,44 @@ def test_a_killed_worker_is_rerun_with_the_same_rows(cluster, tiny, reference, t
     assert _rows(doc) == reference
 
 
+#: Ray's driver can abort on a race between a cancelled task and its reply in flight: a RAY_CHECK
+#: in its task manager ("Tried to complete task that was not pending", a known family of Ray
+#: bugs: ray-project/ray#54846, #54798); it kills the driver's process with exit status 1
+RAY_CANCEL_RACE = "Tried to complete task that was not pending"
+
+
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds the workers through /proc (Linux)")
 def test_ctrl_c_stops_the_cluster_tasks_and_keeps_the_finished(cluster, tiny, tmp_path) -> None:
-    out = tmp_path / "out"
-    partial = out / "results.partial.jsonl"
-
-    def interrupt_after_first_row() -> None:
-        wait_for(  # generous: a loaded machine starts the cluster's workers slowly
-            lambda: partial.exists() and partial.read_text().strip(),
-            timeout_s=300,
-            what="a finished row",
-        )
-        os.kill(os.getpid(), signal.SIGINT)
-
-    threading.Thread(target=interrupt_after_first_row, daemon=True).start()
+    """A real Ctrl-C (SIGINT) to an evaluation on the cluster, in a process of its own (Ray's
+    cancellation race, :data:`RAY_CANCEL_RACE`, would otherwise abort the test run itself). A run
+    that Ray aborted so is run again, at most twice; every other outcome is judged as it is."""
+    cmd = [sys.executable, str(REPO / "train" / "evaluate.py"), "--profiles", str(tiny)]
     # 24 episodes: the interrupt lands long before the last (4 would race it on a loaded machine)
-    rc, doc = _evaluate(tiny, out, "--ray", cluster.address, seeds=12)
-    assert rc == 130 and not doc
+    cmd += ["--eps", "0,0.5", "--seeds", "12", "--env-kwargs", "dx_mm:0.048", "--no-progress"]
+    cmd += ["--ray", cluster.address]
+    for attempt in range(3):
+        out = tmp_path / f"out_{attempt}"
+        partial = out / "results.partial.jsonl"
+        log = tmp_path / f"stderr_{attempt}.txt"
+        with log.open("w") as err_file:
+            proc = subprocess.Popen(
+                [*cmd, "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL, stderr=err_file
+            )
+        try:
+            wait_for(  # generous: a loaded machine starts the cluster's workers slowly
+                lambda p=partial: p.exists() and p.read_text().strip(),
+                timeout_s=300,
+                what="a finished row",
+            )
+            proc.send_signal(signal.SIGINT)
+            rc = proc.wait(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        if rc == 130 or RAY_CANCEL_RACE not in log.read_text():
+            break
+    assert rc == 130, log.read_text()[-2000:]
+    assert not (out / "results.json").exists()
     rows = [json.loads(line) for line in partial.read_text().splitlines()]
     assert 1 <= len(rows) < 24 and all(not r["error"] for r in rows)
     # the episodes still running were cancelled with their workers
