@@ -13,9 +13,12 @@ fitted to all fifteen at once:
 with the simulated statistics the seed means (the paper's trim windows, ``agents.evaluation.metrics``), and
 band_paper = max − min of that run in the paper. A ratio is capped at 10³ (a diverged run).
 
-:data:`SEARCH_SPACE` is the one table of the unknowns with their ranges and sources
-(docs/physics.md "Identification"); Optuna's TPE sampler (categorical choices included) searches
-it on SQLite storage, so a study resumes where it stopped. :func:`plausible` keeps every
+:data:`SEARCH_SPACE` holds the unknowns with their ranges and sources: the cell's unknowns read
+the one table of them (:data:`surftrack_env.cells.UNKNOWNS`, the plausible set: the prior), the
+link's and the controller's options are the identification's own. Optuna's TPE sampler
+(categorical choices included) searches it on SQLite storage, so a study resumes where it stopped
+(a study begun on the earlier, wider box — stiffness 8–150 N/mm, latency 1–8 cycles — is not
+resumed on this one: start a new study). :func:`plausible` keeps every
 candidate whose cost is within :data:`PLAUSIBLE_MARGIN` of the best.
 """
 
@@ -29,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from surftrack_env.cells import UNKNOWNS
+from surftrack_env.experiments import EXPERIMENTS
 from surftrack_env.paper import published_rows
 
 log = logging.getLogger(__name__)
@@ -76,20 +81,36 @@ class Param:
     source: str = ""
 
 
+def _from_table(name: str) -> Param:
+    """The search range of one unknown of the cells' table (surftrack_env/cells.py): the
+    identification's prior is the plausible set."""
+    u = next(u for u in UNKNOWNS if u.name == name)
+    src = f"{u.source} (surftrack_env/cells.py{', assumption' if u.assumption else ''})"
+    if u.categorical:
+        return Param("cat", choices=tuple(u.choices), source=src)
+    if u.integer:
+        return Param("int", int(u.low), int(u.high), source=src)
+    return Param("float", float(u.low), float(u.high), source=src)
+
+
+_K1 = EXPERIMENTS["exp1"].series_stiffness_n_mm
+_SCALE = next(u for u in UNKNOWNS if u.name == "stiffness_scale")
+
+#: The unknowns with their search ranges: the cell's unknowns are the plausible set's
+#: (:data:`surftrack_env.cells.UNKNOWNS`; exp. I's stiffness its ratio × 19 N/mm), the rest —
+#: exp. II's stiffness relative to exp. I's, where θ_c comes from, the joint read's poll — the
+#: identification's own (options of the controller and the link, not on the table).
 SEARCH_SPACE: dict[str, Param] = {
     "k1_n_mm": Param(
-        "float", 8.0, 150.0, log=True,
-        source="exp. I series stiffness (tool, clamp, spindle, part); no measurement: bracket "
-        "around the earlier calibration (19) up to the probes' ×4 (as_printed_part.md)",
+        "float", _SCALE.low * _K1, _SCALE.high * _K1, log=True,
+        source=f"exp. I series stiffness: the plausible ratio {_SCALE.low:g}–{_SCALE.high:g} × "
+        f"the calibrated {_K1:g} N/mm (surftrack_env/cells.py: {_SCALE.source})",
     ),
     "k2_over_k1": Param(
         "float", 1.0, 4.0,
         source="the paper: sensor+tool stiffness lower in exp. I; K_p halved in exp. II",
     ),
-    "friction": Param(
-        "float", 0.2, 0.76, source="dry PLA μ 0.6–0.76 (as_printed_part.md); ball on a PLA "
-        "surface down to 0.2 (docs/physics.md)",
-    ),
+    "friction": _from_table("friction"),
     "theta_fk": Param("cat", choices=(0.0, 1.0), source="θ_c of FK and φ: commanded or SOAP-measured"),
     "theta_x16": Param("cat", choices=(0.0, 1.0), source="eq. (16)'s x_c: commanded or measured"),
     "theta_base": Param("cat", choices=(0.0, 1.0), source="eq. (28)'s base: commanded or measured"),
@@ -99,21 +120,11 @@ SEARCH_SPACE: dict[str, Param] = {
     "state_refresh_jitter_cycles": Param("int", 0, 1, source="±1 cycle (assumption)"),
     "stale_read": Param("cat", choices=("hold", "commanded"), source="the driver's choice"),
     "state_latency_cycles": Param("int", 0, 3, source="a SOAP reply's age, 0–30 ms (assumption)"),
-    "cmd_latency_cycles": Param(
-        "int", 1, 8, source="1 cycle (socket) up to Klampt's minimumLatency 80 ms"
-    ),
-    "cmd_interpolation": Param(
-        "cat", choices=("hold", "cs8_4ms"), source="the CS8 interpolates at 4 ms (Hauser 2010)"
-    ),
-    "roughness_scale": Param(
-        "float", 0.5, 2.0, source="× the as-printed waviness and texture ranges (assumption)"
-    ),
-    "sensor_noise_scale": Param(
-        "float", 0.5, 2.0, source="× the HEX-70 datasheet noise (DEFAULT_RANDOMIZATION's range)"
-    ),
-    "noise_at_output": Param(
-        "cat", choices=(False, True), source="the datasheet's noise before or after the 15 Hz filter"
-    ),
+    "cmd_latency_cycles": _from_table("cmd_latency_cycles"),
+    "cmd_interpolation": _from_table("cmd_interpolation"),
+    "roughness_scale": _from_table("roughness_scale"),
+    "sensor_noise_scale": _from_table("sensor_noise_scale"),
+    "noise_at_output": _from_table("noise_at_output"),
 }  # fmt: skip
 
 

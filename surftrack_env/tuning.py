@@ -13,15 +13,47 @@ Default limits and why:
 - K_p × [0.4, 1.2]: the paper's gains sit near the stability edge of the calibrated cell (K_p·k·Δt ≈
   0.36; the loop is unstable above ≈ 0.38), so only a little headroom upwards.
 - K_i × [0, 2], K_d × [0, 2].
+
+**They hold the plausible set: kept, neither widened nor the set shrunk** (issue 32, "gain limits
+the physics needs"). By the bound above, K_p × 0.4 at ε 0 stays stable to ≈ 2.6× the nominal
+stiffness at a 1-cycle latency, and less at a longer one; the plausible set
+(:data:`surftrack_env.cells.PLAUSIBLE`) reaches 2× at up to 3 cycles. Measured on its stiffest cell
+(:meth:`~surftrack_env.cells.CellSet.stiffest`: stiffness × 2, 3 cycles, damping 0.02 N·s/mm, the
+rest the settings' own), servo plant, seed 0, the guarded approach, no force guard under the
+tuner (``python benchmarks/gain_limits.py --kp 0.15,0.2,0.25,0.3,0.4,0.6,0.8,1.0,1.2 --eps
+0,0.15,0.3,0.45,0.6``; track variance in N², "stop" a safety stop):
+
+- exp1: ε 0 finishes only at K_p × 0.15–0.2, ringing (87–97 N²), and stops above; ε 0.15 stops
+  from × 0.4 and rings below (17–80); ε 0.3 is best at × 0.3 (0.58); ε 0.45 at × 0.4 (0.108);
+  ε 0.6 at × 0.4 (0.083) and × 0.6 (0.085), stopping from × 1.0;
+- exp2: ε 0 stops from K_p × 0.4 and is best at × 0.25 (0.57); ε 0.3 is best at × 0.3 (0.53);
+  ε 0.45 at × 0.4 (0.47); ε 0.6 at × 0.6 (0.41), finishing at × 0.15–1.0.
+
+So the best setting of each part lies inside the limits (ε 0.6 with K_p × 0.4 and × 0.6), and at
+K_p × 0.4 both parts have a stop-free ε (exp1 ε ≥ 0.3, exp2 ε ≥ 0.15). A K_p below × 0.4 is what
+a low ε needs, and the best such run is 7× (exp1: 0.58 at ε 0.3) and 1.3× (exp2: 0.53) the best
+one inside; at ε ≥ 0.45 nothing below × 0.4 beats × 0.4. Widening would coarsen every action's
+resolution for no better setting on the stiffest cell. Where no setting holds a plausible cell it
+is not the limits:
+on the set's hardest corner (:meth:`~surftrack_env.cells.CellSet.hardest`: × 2, 3 cycles and
+μ 0.76 among others) exp1 stays at 57–129 N² at every K_p × 0.15–0.4 and stops above; such cells
+are counted apart (the evaluation across cells reports the cells with no surviving grid setting).
+
+What an action means is fixed by the limits it was made with: a model records them
+(``env_kwargs.tuning_limits``), as do an ONNX sidecar (``tuning.limits``), a schedule
+(``controller.tuning_limits``) and a rule (``tuning_limits``). A record without them, or with only
+some, is read with :data:`LEGACY_LIMITS` (these limits as of the first models, versioned here), not
+with whatever the default is then (:func:`recorded_limits`).
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -33,6 +65,10 @@ ACTION_MODES: tuple[str, ...] = ("eps", "eps_gains")
 
 class TuningError(ValueError):
     """An action or a limit is invalid."""
+
+
+#: The limits' names, as records write them.
+_LIMIT_KEYS = ("eps", "kp_scale", "ki_scale", "kd_scale")
 
 
 @dataclass(frozen=True)
@@ -65,6 +101,34 @@ class TuningLimits:
                 f"{path}: unknown keys {sorted(unknown)}; valid: eps, kp_scale, ki_scale, kd_scale"
             )
         return cls(**{k: tuple(float(x) for x in v) for k, v in data.items()})
+
+
+#: The limits of every model, schedule and rule made before limits were recorded in full: what a
+#: record without (some of) them was made with, whatever :class:`TuningLimits`' defaults become.
+LEGACY_LIMITS = TuningLimits(
+    eps=(0.0, 0.6), kp_scale=(0.4, 1.2), ki_scale=(0.0, 2.0), kd_scale=(0.0, 2.0)
+)
+
+
+def recorded_limits(doc: Mapping[str, Any] | None) -> TuningLimits:
+    """The limits a record holds (``{"eps": [lo, hi], ...}``; a missing key, or no record at
+    all, takes :data:`LEGACY_LIMITS`' value, never the current default's).
+
+    Raises:
+        TuningError: an unknown key, or a limit that is not a (low < high) pair.
+    """
+    if doc is None:
+        return LEGACY_LIMITS
+    if isinstance(doc, TuningLimits):
+        return doc
+    unknown = set(doc) - set(_LIMIT_KEYS)
+    if unknown:
+        raise TuningError(f"unknown tuning limit(s) {sorted(unknown)}; valid: {list(_LIMIT_KEYS)}")
+    try:
+        given = {k: tuple(float(x) for x in v) for k, v in doc.items()}
+    except (TypeError, ValueError) as exc:
+        raise TuningError(f"tuning limits must be {{name: [low, high]}}, got {doc!r}") from exc
+    return replace(LEGACY_LIMITS, **given)
 
 
 class TuningSpace:

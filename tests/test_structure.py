@@ -35,9 +35,11 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _imports(path: Path, name: str | None = None) -> Iterator[tuple[str, int]]:
+def _imports(
+    path: Path, name: str | None = None, typing_too: bool = False
+) -> Iterator[tuple[str, int]]:
     """(absolute module name, line) of every import in ``path`` (module ``name``), relative ones
-    resolved."""
+    resolved; those under ``if TYPE_CHECKING:`` only with ``typing_too``."""
     tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
     name = name or _module_name(path)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
@@ -49,7 +51,7 @@ def _imports(path: Path, name: str | None = None) -> Iterator[tuple[str, int]]:
         for n in ast.walk(stmt)
     }
     for node in ast.walk(tree):
-        if id(node) in typing_only:  # `if TYPE_CHECKING:` imports are never run
+        if id(node) in typing_only and not typing_too:  # `if TYPE_CHECKING:`: never run
             continue
         if isinstance(node, ast.Import):
             for a in node.names:
@@ -71,13 +73,13 @@ def _files(*packages: str) -> list[Path]:
     return sorted(p for pkg in packages for p in (ROOT / pkg).rglob("*.py"))
 
 
-def _graph(*packages: str) -> dict[str, set[str]]:
+def _graph(*packages: str, typing_too: bool = False) -> dict[str, set[str]]:
     files = _files(*packages)
     known = {_module_name(p) for p in files}
     graph: dict[str, set[str]] = {m: set() for m in known}
     for p in files:
         src = _module_name(p)
-        for mod, _ in _imports(p):
+        for mod, _ in _imports(p, typing_too=typing_too):
             # the innermost known module the name refers to (pkg.mod.attr → pkg.mod)
             target = mod
             while target and target not in known:
@@ -156,6 +158,34 @@ def test_no_import_circle_between_modules() -> None:
     assert not cycles, "import circles (module level and lazy imports): " + "; ".join(
         " ↔ ".join(c) for c in cycles
     )
+
+
+def test_the_profiles_have_no_circle_even_for_the_type_checker() -> None:
+    """The profiles' modules import one way even counting ``if TYPE_CHECKING:`` imports: each
+    name lives in the module below those that use it (GeneratorConfig in generator_config, read
+    by freeform and generator; io needs no Profile, geometry builds it), not behind an import
+    that is never run or one inside a function."""
+    cycles = _cycles(_graph("surftrack_env/profiles", typing_too=True))
+    assert not cycles, "profiles circles (type-checking imports counted): " + "; ".join(
+        " ↔ ".join(c) for c in cycles
+    )
+    lazy = [
+        (p.name, mod)
+        for p in _files("surftrack_env/profiles")
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+        for stmt in ast.walk(node)
+        if isinstance(stmt, ast.ImportFrom) and stmt.level
+        for mod in [stmt.module]
+    ]
+    assert not lazy, f"lazy imports of a sibling module inside functions: {lazy}"
+
+
+def test_the_graph_counts_type_checking_imports_when_asked(tmp_path) -> None:
+    f = tmp_path / "m.py"
+    f.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .x import y\n")
+    assert [m for m, _ in _imports(f, "pkg.m")] == ["typing.TYPE_CHECKING", "typing"]
+    assert "pkg.x" in [m for m, _ in _imports(f, "pkg.m", typing_too=True)]
 
 
 def test_no_import_circle_between_packages() -> None:

@@ -19,10 +19,21 @@ from the plausible set. Stages, on one executor (:class:`~agents.evaluation.pipe
    seed-mean variance over the drawn cells is lowest (a point that terminates anywhere loses to
    one that never does). Both are chosen on the evaluated cells themselves, so they are
    optimistic baselines: a tuner that beats them beats what no engineer could pick beforehand;
+   beside them the **fair robust fixed** choice (``robust_cells``): per part, the grid point with
+   the best worst case over cells drawn with *another* seed from the same set — what an engineer
+   who knows the ranges, but not the cell, would pick: the fewest stopped episodes first (a stop
+   scores as a stop), then the lowest worst seed-mean variance over those cells; it is scored on
+   the evaluated cells like every controller. The (part, cell) pairs and the cells on which no
+   grid point survives every seed are counted (``no_survivor``);
 5. **summary** per controller over the drawn (part, cell) pairs: the geometric mean and the 95th
    percentile of its seed-mean variance over the engineer's choice's, the geometric mean over
    the oracle's, its terminated episodes, the pairs where it terminates and the engineer's
    choice does not, and on the nominal cell the geometric mean over ``best-eps[oracle]``.
+
+:func:`paper_consistent` keeps, of drawn cells, those on which the paper's five runs (exp. I at
+ε 0 and 0.12, exp. II at ε 0, 0.15 and 0.5, with its gains, no force guard: the paper had none)
+finish without a safety stop, approach included: the cells the paper could have run on
+(``--cell-set paper_consistent``).
 """
 
 from __future__ import annotations
@@ -38,8 +49,9 @@ from typing import Any
 
 import numpy as np
 
-from surftrack_env.cells import NOMINAL_CELL, CellDraw
+from surftrack_env.cells import CELL_DRAW_SEED, NOMINAL_CELL, PLAUSIBLE, CellDraw, CellSet
 from surftrack_env.experiments import settings_for
+from surftrack_env.paper import published_rows
 from surftrack_env.profiles import Profile
 from surftrack_env.tuners import BackoffRule, BackoffTuner
 
@@ -57,21 +69,30 @@ __all__ = [
     "ENGINEER",
     "ORACLE",
     "ROBUST",
+    "ROBUST_FAIR",
     "CellEvalResult",
+    "PaperConsistency",
     "backoff_label",
     "cell_jobs",
+    "draw_paper_consistent",
+    "no_survivor",
+    "paper_consistent",
+    "paper_runs",
+    "robust_choice",
     "run_cell_evaluation",
     "schedule_shares",
     "summarise_cells",
+    "unguarded",
 ]
 
 ENGINEER = "engineer's choice"
 BEST_NOMINAL = "best-eps[oracle]"
 ORACLE = "oracle[part,cell]"
 ROBUST = "robust fixed"
+ROBUST_FAIR = "robust fixed[other cells]"
 BACKOFF = "backoff[engineer's choice]"
 #: the report order of the selections and the rule, before the learned controllers
-SELECTED = (ENGINEER, ROBUST, ORACLE, BACKOFF)
+SELECTED = (ENGINEER, ROBUST, ROBUST_FAIR, ORACLE, BACKOFF)
 
 
 @dataclass
@@ -90,6 +111,10 @@ class CellEvalResult:
     executor: dict[str, Any] = field(default_factory=dict)
     #: each exported schedule against the policy it came from (:func:`schedule_shares`)
     shares: list[dict[str, Any]] = field(default_factory=list)
+    #: the cells the fair robust choice was made on (drawn with another seed)
+    robust_cells: list[CellDraw] = field(default_factory=list)
+    #: the (part, cell) pairs and cells where no grid point survives (:func:`no_survivor`)
+    no_survivor: dict[str, Any] = field(default_factory=dict)
 
 
 def cell_jobs(
@@ -146,11 +171,13 @@ def run_cell_evaluation(
     progress: bool = True,
     partial_path: Path | None = None,
     backoff_thresholds: Sequence[float] = (BackoffRule.ripple_threshold,),
+    robust_cells: Sequence[CellDraw] = (),
 ) -> CellEvalResult:
     """Run the stages of the module docstring on ``cfg`` (its grid is the engineer's, the
-    oracle's and the robust choice's candidate set) and the drawn ``cells``; the back-off rule
+    oracle's and the robust choices' candidate set) and the drawn ``cells``; the back-off rule
     runs once per ripple threshold of ``backoff_thresholds`` (to choose one on validation
-    parts).
+    parts); the grid runs on ``robust_cells`` too (cells drawn with another seed, labels apart
+    from ``cells``') for the fair robust choice (none: no fair robust choice).
 
     Raises:
         ValueError: no cells, or no fixed grid to choose from.
@@ -159,6 +186,12 @@ def run_cell_evaluation(
     """
     if not cells:
         raise ValueError("an evaluation across cells needs at least one drawn cell (--cells N)")
+    sel_labels = [c.label for c in robust_cells]
+    if set(sel_labels) & {c.label for c in cells} or len(set(sel_labels)) < len(sel_labels):
+        raise ValueError(
+            "the fair robust choice's cells need labels of their own (CellDraw.tagged): "
+            f"{sel_labels} against {[c.label for c in cells]}"
+        )
     t0 = time.perf_counter()
     plan = resolve_controllers(cfg)
     points = plan.points
@@ -183,7 +216,13 @@ def run_cell_evaluation(
                     jobs += cell_jobs(cfg, [prof], backoff[prof.name], seeds, cell)
             if not cell.nominal:
                 jobs += cell_jobs(cfg, profiles, grid + learned, seeds, cell)
-        runner.run(jobs, f"{len(cells)} drawn cells")
+        for cell in robust_cells:
+            jobs += cell_jobs(cfg, profiles, grid, seeds, cell)
+        runner.run(
+            jobs,
+            f"{len(cells)} drawn cells"
+            + (f" + {len(robust_cells)} for the fair robust choice" if robust_cells else ""),
+        )
         n_episodes = len(runner.done)
         executor = runner.executor
     rows = _rows(runner, jobs)
@@ -207,13 +246,26 @@ def run_cell_evaluation(
                     for r in by.get((prof.name, c, f"grid:{pt.label}"), [])
                 ),
             )
-    out = list(rows)
-    selections: dict[str, dict[str, str]] = {ENGINEER: {}, ROBUST: {}, BEST_NOMINAL: {}, ORACLE: {}}
+    fair = {}
+    if robust_cells:
+        for prof in profiles:
+            pt = robust_choice(by, prof.name, points, sel_labels)
+            if pt is not None:
+                fair[prof.name] = pt
+    out = list(rows)  # the fair choice's own cells' grid rows too: what it was chosen on
+    selections: dict[str, dict[str, str]] = {
+        ENGINEER: {},
+        ROBUST: {},
+        ROBUST_FAIR: {},
+        BEST_NOMINAL: {},
+        ORACLE: {},
+    }
     for prof in profiles:
         p = prof.name
         for label, chosen, where in (
             (ENGINEER, engineer, ["nominal", *drawn]),
             (ROBUST, robust, ["nominal", *drawn]),
+            (ROBUST_FAIR, fair, ["nominal", *drawn]),
             (BEST_NOMINAL, best_eps, ["nominal"]),
         ):
             pt = chosen.get(p)
@@ -235,7 +287,7 @@ def run_cell_evaluation(
             if r.controller == f"grid:{pt.label}":
                 out.append(r.replace(controller=spec.label, role=spec.role))
     labels = [
-        *SELECTED[:3],
+        *(lab for lab in SELECTED[:4] if lab != ROBUST_FAIR or fair),
         *(lab for _, lab in rules),
         BEST_NOMINAL,
         *baselines,
@@ -251,7 +303,190 @@ def run_cell_evaluation(
         wall_s=time.perf_counter() - t0,
         n_episodes=n_episodes,
         executor=executor,
+        robust_cells=list(robust_cells),
+        no_survivor=no_survivor(by, [p.name for p in profiles], points, drawn),
     )
+
+
+def _stops(rows: Sequence[ResultRow]) -> int:
+    """Stopped (or failed) episodes of rows; a (part, cell) with no rows counts one."""
+    if not rows:
+        return 1
+    return sum(r.terminated is True or r.var_n2 is None for r in rows)
+
+
+def robust_choice(
+    by: Mapping[tuple[str, str, str], Sequence[ResultRow]],
+    part: str,
+    points: Sequence[GainPoint],
+    cells: Sequence[str],
+) -> GainPoint | None:
+    """Per ``part``, the grid point with the best worst case over ``cells``: the fewest stopped
+    episodes first (a stop scores as a stop, not by its variance up to the stop), then the lowest
+    worst seed-mean variance over the cells where it survived every seed; ties to the grid's
+    order. None without cells or points."""
+    if not cells or not points:
+        return None
+
+    def key(pt: GainPoint) -> tuple[int, float]:
+        stops, worst = 0, 0.0
+        for c in cells:
+            rows = by.get((part, c, f"grid:{pt.label}"), [])
+            n = _stops(rows)
+            stops += n
+            if not n:
+                worst = max(worst, _mean_var(rows))
+        return stops, worst
+
+    return min(points, key=key)
+
+
+def no_survivor(
+    by: Mapping[tuple[str, str, str], Sequence[ResultRow]],
+    parts: Sequence[str],
+    points: Sequence[GainPoint],
+    cells: Sequence[str],
+) -> dict[str, Any]:
+    """The (part, cell) pairs on which no grid point survives every seed, and the cells where
+    that holds for every part (no surviving setting at all) or for some part: ``{"pairs":
+    [[part, cell], ...], "n_pairs", "n_pairs_total", "cells_all_parts", "cells_some_part",
+    "n_cells"}``."""
+    pairs = [
+        [p, c]
+        for c in cells
+        for p in parts
+        if not any(
+            (rows := by.get((p, c, f"grid:{pt.label}"), [])) and not _stops(rows) for pt in points
+        )
+    ]
+    per_cell: dict[str, int] = {}
+    for _, c in pairs:
+        per_cell[c] = per_cell.get(c, 0) + 1
+    return {
+        "pairs": pairs,
+        "n_pairs": len(pairs),
+        "n_pairs_total": len(parts) * len(cells),
+        "cells_all_parts": [c for c in cells if per_cell.get(c, 0) == len(parts)],
+        "cells_some_part": [c for c in cells if per_cell.get(c, 0)],
+        "n_cells": len(cells),
+    }
+
+
+# ------------------------------------------------------------------ the paper-consistent cells
+
+
+def paper_runs() -> list[tuple[str, float]]:
+    """The paper's five runs, (experiment, ε), each with its published gains."""
+    return sorted(published_rows())
+
+
+@dataclass(frozen=True)
+class PaperConsistency:
+    """Which cells the paper's five runs finish on.
+
+    Attributes:
+        kept: the cells on which every run finishes without a safety stop.
+        stops: cell label → the runs ``"exp1@0.12"`` … that stopped on it (the first stop ends
+            a cell's runs, so it lists that one).
+        seed, plant: of the runs.
+    """
+
+    kept: list[CellDraw]
+    stops: dict[str, list[str]]
+    seed: int
+    plant: str
+
+
+def unguarded() -> dict[str, Any]:
+    """The env keywords of a run without the force guard under the tuner (the paper's runs had
+    none): ``{"guard": False}`` where the env has a guard, else nothing."""
+    import inspect
+
+    from surftrack_env.env import SurfTrackEnv
+
+    return {"guard": False} if "guard" in inspect.signature(SurfTrackEnv).parameters else {}
+
+
+def _paper_run_stops(cell: CellDraw, experiment: str, eps: float, seed: int, plant: str) -> bool:
+    """Whether the paper's run (its F_d and gains, fixed ε, no guard) stops on ``cell``."""
+    from surftrack_env.controller import ControllerGains
+    from surftrack_env.env import SurfTrackEnv
+
+    env = SurfTrackEnv(
+        profile=experiment,
+        action_mode="eps",
+        plant=plant,
+        cell=cell.options(settings_for("auto", experiment)),
+        **unguarded(),
+    )
+    try:
+        env.reset(seed=int(seed))
+        b = env.tuning.base
+        a = np.asarray(
+            env.tuning.action_for(ControllerGains(eps=eps, kp=b.kp, ki=b.ki, kd=b.kd)),
+            dtype=np.float32,
+        )
+        terminated = truncated = False
+        while not (terminated or truncated):
+            _, _, terminated, truncated, _ = env.step(a)
+        return bool(terminated)
+    finally:
+        env.close()
+
+
+def paper_consistent(
+    cells: Sequence[CellDraw], seed: int = 0, plant: str = "servo"
+) -> PaperConsistency:
+    """The ``cells`` on which the paper's five runs (:func:`paper_runs`) finish without a safety
+    stop, each run one episode of ``seed`` on ``plant`` (the servo plant by default: fast).
+    A cell's runs end at its first stop."""
+    kept, stops = [], {}
+    for c in cells:
+        for exp, eps in paper_runs():
+            if _paper_run_stops(c, exp, eps, seed, plant):
+                stops[c.label] = [f"{exp}@{eps:g}"]
+                break
+        else:
+            kept.append(c)
+    log.info(
+        "paper-consistent: %d of %d cells (%s plant, seed %d)", len(kept), len(cells), plant, seed
+    )
+    return PaperConsistency(kept=kept, stops=stops, seed=int(seed), plant=plant)
+
+
+def draw_paper_consistent(
+    n: int,
+    seed: int = CELL_DRAW_SEED,
+    cell_set: CellSet = PLAUSIBLE,
+    ranges: Mapping[str, Sequence[Any]] | None = None,
+    max_draws: int | None = None,
+    plant: str = "servo",
+) -> tuple[list[CellDraw], PaperConsistency]:
+    """The first ``n`` paper-consistent cells of the draw (``cell_set``, or ``ranges``, seeded
+    ``seed``), in the order drawn (each keeps its draw index, so its label names the draw), and
+    the check of every cell drawn for them.
+
+    Raises:
+        ValueError: fewer than ``n`` among ``max_draws`` (default 20 n) cells drawn.
+    """
+    from surftrack_env.cells import draw_cells
+
+    max_draws = 20 * n if max_draws is None else int(max_draws)
+    drawn = draw_cells(max_draws, seed, ranges if ranges is not None else cell_set.ranges)
+    kept: list[CellDraw] = []
+    stops: dict[str, list[str]] = {}
+    for c in drawn:
+        if len(kept) >= n:
+            break
+        chk = paper_consistent([c], plant=plant)
+        kept += chk.kept
+        stops.update(chk.stops)
+    if len(kept) < n:
+        raise ValueError(
+            f"only {len(kept)} of {max_draws} drawn cells are paper-consistent; ask for fewer "
+            "(--cells) or another set"
+        )
+    return kept, PaperConsistency(kept=kept, stops=stops, seed=0, plant=plant)
 
 
 def _rows(runner: Runner, jobs: Sequence[Job]) -> list[ResultRow]:
@@ -259,7 +494,9 @@ def _rows(runner: Runner, jobs: Sequence[Job]) -> list[ResultRow]:
 
 
 def _relabel(rows: Sequence[ResultRow], label: str, pt: GainPoint) -> list[ResultRow]:
-    role = {ENGINEER: "engineer", ROBUST: "robust", ORACLE: "oracle"}.get(label, "best_eps")
+    role = {ENGINEER: "engineer", ROBUST: "robust", ROBUST_FAIR: "robust", ORACLE: "oracle"}.get(
+        label, "best_eps"
+    )
     return [r.replace(controller=label, role=role, selected_from=pt.label) for r in rows]
 
 

@@ -18,11 +18,13 @@ from .cells import (
     ENGINEER,
     ORACLE,
     ROBUST,
+    ROBUST_FAIR,
     CellEvalResult,
     cell_table,
     stiffness_points,
 )
 from .pipeline import EvalConfig
+from .plots import plot_file_lines
 from .report import _csv_text, _f, _table, _where
 
 log = logging.getLogger(__name__)
@@ -33,6 +35,9 @@ _WHAT = {
     ENGINEER: "per part, the best ε × K_p of the grid on the nominal cell, run unchanged",
     ROBUST: "per part, the grid point with the lowest worst-case variance over the drawn cells "
     "(chosen on them: optimistic)",
+    ROBUST_FAIR: "per part, the grid point with the best worst case over cells drawn with "
+    "another seed from the same set (fewest stops, then the lowest worst-case variance): what an "
+    "engineer who knows the ranges but not the cell would pick (fair)",
     ORACLE: "per part and cell, the best grid point on those very episodes (optimistic)",
     BACKOFF: "the engineer's choice with gain reduction on detected force ripple",
     BEST_NOMINAL: "per part, the best fixed ε (paper gains) on the nominal cell",
@@ -87,7 +92,21 @@ def _render(
             ]
         )
     lines += [_table(head, body), ""]
-    lines += [f"- **{k}**: {v}." for k, v in _WHAT.items()]
+    lines += [f"- **{k}**: {v}." for k, v in _WHAT.items() if k != ROBUST_FAIR or res.robust_cells]
+    ns = res.no_survivor
+    if ns:
+        lines += [
+            "",
+            "## Where no fixed setting survives",
+            "",
+            f"- (part, cell) pairs on which no grid point finishes every seed without a safety "
+            f"stop: **{ns['n_pairs']} of {ns['n_pairs_total']}**"
+            + (": " + ", ".join(f"{p}@{c}" for p, c in ns["pairs"]) if ns["pairs"] else ""),
+            f"- cells with no surviving grid point on any part (none at all): "
+            f"**{len(ns['cells_all_parts'])} of {ns['n_cells']}**"
+            + (f" ({', '.join(ns['cells_all_parts'])})" if ns["cells_all_parts"] else "")
+            + f"; on some part: {len(ns['cells_some_part'])} of {ns['n_cells']}",
+        ]
     lines += ["", "## Per drawn cell (geo-mean over parts, × the engineer's choice)", ""]
     shown = [lab for lab in res.controllers if s.get(lab, {}).get("n_pairs")]
     head = ["cell", "k × nominal", "cmd latency", "friction", "noise ×", *shown]
@@ -132,7 +151,7 @@ def _render(
             "",
         ]
     lines += ["## What was selected", ""]
-    for lab in (ENGINEER, ROBUST, BEST_NOMINAL):
+    for lab in (ENGINEER, ROBUST, ROBUST_FAIR, BEST_NOMINAL):
         sel = res.selections.get(lab, {})
         if sel:
             lines.append(f"- {lab}: " + ", ".join(f"{p} {v}" for p, v in sel.items()))
@@ -143,37 +162,17 @@ def _render(
         "- `results.json`, `results.csv`: one row per controller × part × "
         "seed × cell (column `cell`); the draws are in results.json `meta.cells`",
     ]
-    lines += [f"- `{p.relative_to(out)}`" for p in plots]
+    lines += plot_file_lines(plots, out)
     return "\n".join(lines) + "\n"
 
 
 def _plot(res: CellEvalResult, out: Path) -> list[Path]:
-    from .plots import _plt, _save
+    from .plots import plot_variance_vs_stiffness
 
-    plt = _plt()
-    pts = stiffness_points(res)
-    fig, ax = plt.subplots(figsize=(8, 5))
-    markers = {1: "o", 2: "s", 3: "^"}
-    for i, (lab, p) in enumerate(pts.items()):
-        if not p:
-            continue
-        color = f"C{i % 10}"
-        for lat in sorted({q[1] for q in p}, key=lambda v: v or 0):
-            q = [x for x in p if x[1] == lat]
-            ax.scatter(
-                [x[0] for x in q],
-                [x[2] for x in q],
-                color=color,
-                marker=markers.get(lat or 1, "x"),
-                label=lab if lat == min(x[1] or 0 for x in p) else None,
-                alpha=0.8,
-            )
-    ax.set_yscale("log")
-    ax.set_xlabel("drawn series stiffness / nominal (marker: ○ 1-cycle, □ 2-cycle command latency)")
-    ax.set_ylabel("variance of F_n [N²], geo-mean over parts")
-    ax.set_title("Every controller on the drawn cells")
-    ax.legend(fontsize=7, loc="best")
-    return [_save(fig, out / "plots" / "variance_vs_stiffness.png")]
+    path = plot_variance_vs_stiffness(
+        stiffness_points(res), out / "plots" / "variance_vs_stiffness.png"
+    )
+    return [path] if path else []
 
 
 def write_cell_outputs(
@@ -189,6 +188,8 @@ def write_cell_outputs(
     meta = {
         **meta,
         "cells": cell_table(res.cells),
+        "robust_cells": cell_table(res.robust_cells),
+        "no_survivor": res.no_survivor,
         "selections": res.selections,
         "summary": res.summary,
         "schedule_shares": res.shares,

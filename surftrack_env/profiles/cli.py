@@ -10,24 +10,28 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from ..common.cli import add_logging_options, configure_logging_from
+from ..common.cli import command_parser, configure_logging_from
 from .sets import _SET_SEEDS, get_profile, load_profile_set, write_sets
 
 logger = logging.getLogger(__name__)
 
 
-def main(argv: Iterable[str] | None = None) -> int:
-    """CLI: ``python -m surftrack_env.profiles --write-sets | --verify | --show SPEC``."""
-    ap = argparse.ArgumentParser(
-        prog="python -m surftrack_env.profiles",
-        description="CAD profiles: regenerate or verify the committed sets, or show one profile",
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    ap = command_parser(
+        "python -m surftrack_env.profiles",
+        "CAD profiles: regenerate or verify the committed sets, or show one profile",
     )
-    add_logging_options(ap)
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--write-sets", action="store_true", help="regenerate the committed sets")
     g.add_argument("--verify", action="store_true", help="check the committed sets' checksums")
     g.add_argument("--show", metavar="SPEC", help="print a summary of a profile")
-    args = ap.parse_args(list(argv) if argv is not None else None)
+    return ap
+
+
+def main(argv: Iterable[str] | None = None) -> int:
+    """CLI: ``python -m surftrack_env.profiles --write-sets | --verify | --show SPEC``."""
+    args = build_parser().parse_args(list(argv) if argv is not None else None)
     configure_logging_from(args, timestamps=False)
     if args.write_sets:
         for p in write_sets():

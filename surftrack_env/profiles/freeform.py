@@ -15,7 +15,7 @@ windows, integrated to the height z(x) = z(0) + ∫ tan φ dx and sampled every 
   envelope: a periodic surface. **Held out**: training never draws it
   (:data:`HELDOUT_FAMILIES`), so a tuner's gain on it is a gain on a shape it has never seen.
 
-Every family keeps the limits of :class:`~.generator.GeneratorConfig`: |φ| ≤ ``max_slope_deg``,
+Every family keeps the limits of :class:`~.generator_config.GeneratorConfig`: |φ| ≤ ``max_slope_deg``,
 |z − z(0)| ≤ ``max_abs_height_mm``, concave curvature ≤ 1/``concave_radius_mm[0]`` (so κ·r ≤ ½
 for the 7 mm ball: single-point contact, monotone contact map) and convex curvature ≥
 −1/``convex_radius_mm[0]``, on the sampled CAD's eq. (1) curvature. A draw that violates them
@@ -30,16 +30,13 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .base import ProfileError, _q
+from .generator_config import GeneratorConfig
 from .geometry import Profile
 from .io import _regions_from_curvature
-
-if TYPE_CHECKING:
-    from .generator import GeneratorConfig
 
 __all__ = [
     "FAMILIES",

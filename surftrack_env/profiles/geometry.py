@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .base import _CSV_HEADER, ProfileError, Region, _fmt
-from .io import read_profile, sidecar_metadata, write_profile_csv
+from .io import read_profile_file, sidecar_metadata, write_profile_csv
 
 logger = logging.getLogger(__name__)
 
@@ -470,7 +470,20 @@ class Profile:
             ProfileError: naming the file, the 1-based line and the fix for a malformed CSV, or
                 the key for a malformed sidecar.
         """
-        return read_profile(path, cls, name=name)
+        f = read_profile_file(path, name=name)
+        try:
+            prof = cls(name=f.name, x_mm=f.x_mm, z_mm=f.z_mm, **f.kwargs)
+        except ProfileError as exc:
+            raise ProfileError(f"{f.sidecar}: {exc}") from None
+        if f.sha256 is not None and f.sha256 != prof.sha256:
+            logger.warning(
+                "%s: sidecar sha256 %s does not match the content (%s); the CSV or sidecar "
+                "was edited by hand",
+                f.sidecar,
+                f.sha256,
+                prof.sha256,
+            )
+        return prof
 
 
 def read_profile_csv(path: str | os.PathLike[str], name: str | None = None) -> Profile:

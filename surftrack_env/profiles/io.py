@@ -10,19 +10,58 @@ import json
 import logging
 import math
 import os
+from dataclasses import dataclass
 from io import StringIO
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, Protocol
 
 import numpy as np
 
 from ..common.files import atomic_write_text
 from .base import _CSV_HEADER, ProfileError, Region, _fmt
 
-if TYPE_CHECKING:  # for annotations only: geometry builds on this module
-    from .geometry import Profile
 
-P = TypeVar("P", bound="Profile")
+class ProfileRecord(Protocol):
+    """What the file forms read of a profile (:class:`~.geometry.Profile` has it; this module
+    needs no Profile: geometry builds on it, and builds the Profile of a file read here)."""
+
+    name: str
+    description: str
+    x_mm: np.ndarray
+    z_mm: np.ndarray
+    contact_start_mm: float
+    contact_end_mm: float
+    trim_windows_mm: Any
+    regions: Any
+    layer_height_mm: float
+    part_seed: int | None
+
+    @property
+    def sha256(self) -> str:
+        """The profile's canonical checksum."""
+        ...
+
+
+@dataclass(frozen=True)
+class ProfileFile:
+    """A profile CSV and its sidecar as read: the profile's keyword arguments and the checks.
+
+    Attributes:
+        name: the profile's name (the caller's, the sidecar's, else the file stem).
+        x_mm, z_mm: the samples [mm].
+        kwargs: the other keyword arguments of the profile (contact range, trims, regions,
+            layer height, part seed, description).
+        sidecar: the sidecar's path (named in errors; it need not exist).
+        sha256: the sidecar's recorded checksum, None without one.
+    """
+
+    name: str
+    x_mm: np.ndarray
+    z_mm: np.ndarray
+    kwargs: dict[str, Any]
+    sidecar: Path
+    sha256: str | None
+
 
 logger = logging.getLogger(__name__)
 
@@ -33,7 +72,7 @@ _DEFAULT_TRIM_MM = 0.6
 _DEFAULT_CONTACT_MARGIN_MM = 2.5
 
 
-def sidecar_metadata(profile: Profile) -> dict[str, Any]:
+def sidecar_metadata(profile: ProfileRecord) -> dict[str, Any]:
     """The JSON sidecar content of `profile` (the keys of ``_SIDECAR_KEYS``; lengths in mm)."""
     return {
         "format": _SIDECAR_FORMAT,
@@ -49,7 +88,7 @@ def sidecar_metadata(profile: Profile) -> dict[str, Any]:
     }
 
 
-def write_profile_csv(profile: Profile, path: str | os.PathLike[str]) -> None:
+def write_profile_csv(profile: ProfileRecord, path: str | os.PathLike[str]) -> None:
     """Write `profile` as CSV (header ``x_mm,z_mm``, 6 decimals, ``\\n`` line ends) and its JSON
     sidecar (same stem, ``.json``), each atomically."""
     path = Path(path)
@@ -66,9 +105,9 @@ def write_profile_csv(profile: Profile, path: str | os.PathLike[str]) -> None:
     )
 
 
-def read_profile(path: str | os.PathLike[str], cls: type[P], name: str | None = None) -> P:
-    """Read a profile CSV and its optional sidecar into a ``cls`` (:class:`Profile`; see
-    :meth:`Profile.from_csv`).
+def read_profile_file(path: str | os.PathLike[str], name: str | None = None) -> ProfileFile:
+    """Read a profile CSV and its optional sidecar (:meth:`~.geometry.Profile.from_csv` builds
+    the profile of it).
 
     Raises:
         ProfileError: naming the file, the 1-based line and the fix for a malformed CSV, or
@@ -82,20 +121,7 @@ def read_profile(path: str | os.PathLike[str], cls: type[P], name: str | None = 
         logger.info("no sidecar %s: using default contact range, trims and regions", side)
     kw = _profile_kwargs_from_meta(meta, x, z, side)
     prof_name = name if name is not None else meta.get("name", path.stem)
-    try:
-        prof = cls(name=prof_name, x_mm=x, z_mm=z, **kw)
-    except ProfileError as exc:
-        raise ProfileError(f"{side}: {exc}") from None
-    stored = meta.get("sha256")
-    if stored is not None and stored != prof.sha256:
-        logger.warning(
-            "%s: sidecar sha256 %s does not match the content (%s); the CSV or sidecar "
-            "was edited by hand",
-            side,
-            stored,
-            prof.sha256,
-        )
-    return prof
+    return ProfileFile(prof_name, x, z, kw, side, meta.get("sha256"))
 
 
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -52,7 +52,7 @@ from ..common.files import atomic_write_text
 from ..common.jsonio import read_document
 from ..controller import ControllerGains
 from ..observation import OBS_DIMS, RIPPLE_INDEX
-from ..tuning import TuningLimits, TuningSpace
+from ..tuning import TuningLimits, TuningSpace, recorded_limits
 from .fixed import GainPoint, GridError
 
 __all__ = ["BACKOFF_SCHEMA", "BackoffError", "BackoffPolicy", "BackoffRule", "BackoffTuner"]
@@ -214,9 +214,7 @@ class BackoffRule:
         except (TypeError, ValueError, GridError) as exc:
             raise BackoffError("base", str(exc)) from None
         try:
-            limits = TuningLimits(
-                **{k: tuple(v) for k, v in (doc.get("tuning_limits") or {}).items()}
-            )
+            limits = recorded_limits(doc.get("tuning_limits"))  # none recorded: the legacy
         except (TypeError, ValueError) as exc:
             raise BackoffError("tuning_limits", str(exc)) from None
         kw = {

@@ -50,7 +50,7 @@ from ..common.files import atomic_write_text
 from ..common.jsonio import read_document
 from ..controller import ControllerGains
 from ..observation import OBS_DIM, OBS_DIMS, version_of_dim
-from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
+from ..tuning import ACTION_MODES, TuningLimits, TuningSpace, recorded_limits
 
 __all__ = [
     "FEATURES",
@@ -290,7 +290,7 @@ class GainRule:
         if not isinstance(lim, Mapping):
             raise RuleError("tuning_limits", "must be {'eps': [lo, hi], 'kp_scale': [lo, hi], ...}")
         try:
-            limits = TuningLimits(**{k: tuple(float(x) for x in v) for k, v in lim.items()})
+            limits = recorded_limits(lim)  # a key missing: the legacy limits
         except (TypeError, ValueError) as exc:
             raise RuleError("tuning_limits", str(exc)) from None
         outs = doc.get("outputs")
