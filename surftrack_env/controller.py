@@ -512,6 +512,13 @@ class PriorVelocityController:
         self._par[_k.P_DX] = self._dx_mm
         self._ready = True
 
+    def clear_integral(self) -> None:
+        """Zero the PID's integral (Σ ΔF and the summed term) from the next :meth:`step` on: the
+        start of tracking after the approach's P loop (:class:`~surftrack_env.episode_runner.
+        EpisodeRunner`), whose Σ ΔF of the free approach must not reach the tracking gains."""
+        self._state[_k.S_ERRSUM] = 0.0
+        self._state[_k.S_INT] = 0.0
+
     # ---- one cycle ----------------------------------------------------------------------------
 
     def step(self, q_meas_rad: np.ndarray, force_S_n: np.ndarray) -> CycleResult:

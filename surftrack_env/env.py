@@ -48,10 +48,16 @@ left): ending an episode early is never cheaper than finishing it at the worst f
 term is in ``info["reward_terms"]``.
 
 ## Episode End
-Reset runs the approach (touchdown and settling, no agent action) with conservative gains
-(K_p × ``approach_kp_scale``, ε = 0: a stable touchdown in every randomised cell); the initial
-action's gains apply from the first track cycle. **Termination**: measured force
-above ``force_limit_factor × F_d``, or the true contact lost for ``contact_loss_s``. **Truncation**:
+Reset runs the guarded approach (touchdown and settling, no agent action) with the episode's
+approach gains (:func:`surftrack_env.episode_runner.approach_gains`: a P loop at K_p ×
+``EpisodeRules.approach_kp_scale``, ε = 0 — the driver's approach too), force-checked as tracking
+is: a force above ``force_limit_factor × F_d`` there lifts off and the first ``step`` returns
+``terminated`` with ``info["termination_reason"]`` ("approach: force …"), whatever its action.
+The initial action's gains apply from the first track cycle. Under every tuner runs the force
+guard (``guard``, :mod:`surftrack_env.guard`): a force peak well below the limit cuts K_p, K_i,
+K_d at once; its factor is the log's ``guard_kp_factor``, its trips ``info["guard_interventions"]``.
+**Termination**: measured force above ``force_limit_factor × F_d``, or the true contact lost for
+``contact_loss_s``. **Truncation**:
 x_d reaches the profile's contact end (the env then runs the lift-off and the log is complete).
 
 ## Arguments
@@ -62,7 +68,9 @@ out-of-range values raise :class:`EnvError` naming the parameter).
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import replace
+from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -70,14 +78,18 @@ import numpy as np
 from gymnasium import spaces
 
 from .cells import DEFAULT_RANDOMIZATION as _CELL_RANGES
-from .common.limits import Interval, Span
+from .cells import CellRangeError, env_randomization
+from .common.limits import Interval
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS, settings_for
+from .guard import ForceGuard, GuardConfig, GuardError
 from .kernels.stats import interval_stats
 from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
 from .paper import DX_MM
+from .pass_log import sim_pass_columns, write_pass_log
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .reward import EpisodeReward, RewardConfig
+from .setpoint import FORCE_D_N, check_force_d
 from .sim.cell import PLANTS, REALISMS, CellConfig, Phase, PolishingCell
 from .sim.plant import CELL_OPTIONS, split_cell_options
 from .tuning import ACTION_MODES, TuningError, TuningLimits, TuningSpace
@@ -99,11 +111,15 @@ _REWARD = RewardConfig()
 #: The env's own keywords' ranges (the reward's are :attr:`RewardConfig.LIMITS`).
 _LIMITS: dict[str, Interval] = {
     "decision_interval": Interval(1, 1000, integer=True),
-    "force_d_n": Interval(0.5, 100.0, optional=True),
+    "force_d_n": replace(FORCE_D_N, optional=True),  # every command's (setpoint.py)
     "dx_mm": Interval(0.0, 0.2),
-    "approach_kp_scale": Interval(0.1, 1.0),
+    "approach_kp_scale": Interval(0.01, 1.0, optional=True),
     "initial_eps": Interval(0.0, 1.0),
 }
+
+
+#: the env's own keywords' ranges, for the command lines that set them by flags (``--dx-mm``)
+KEYWORD_LIMITS = _LIMITS
 
 
 def _checked(name: str, value: Any) -> Any:
@@ -114,6 +130,26 @@ def _checked(name: str, value: Any) -> Any:
         EnvError: naming the keyword, its range and the value given.
     """
     return _LIMITS[name].check(name, value, EnvError)
+
+
+def _guard_config(guard: Any) -> GuardConfig | None:
+    """The env's ``guard`` keyword as a :class:`GuardConfig` (``None``: off).
+
+    Raises:
+        EnvError: naming the keyword or the guard's field.
+    """
+    if guard is None or guard is False:
+        return None
+    if guard is True:
+        return GuardConfig()
+    if isinstance(guard, GuardConfig):
+        return guard
+    if isinstance(guard, dict):
+        try:
+            return GuardConfig(**guard)
+        except (TypeError, GuardError) as exc:
+            raise EnvError(f"guard: {exc}") from exc
+    raise EnvError(f"guard must be True, False, None, a GuardConfig or a dict, got {guard!r}")
 
 
 def paper_settings(name: str) -> tuple[float, ControllerGains]:
@@ -144,7 +180,9 @@ class SurfTrackEnv(gym.Env):
             ``"servo"`` (the same servo, link and torque limits without the engine, ≈ 5× faster;
             as-printed only; ``CellConfig.plant``, docs/physics.md "The servo plant"). Training
             and the searches use ``"servo"``; evaluations report on ``"pybullet"``.
-        force_d_n: F_d [N]; overrides the settings' value when given.
+        force_d_n: F_d [N]; overrides the settings' value when given. In [0.5, 80] N, the
+            set-point range of every command (:data:`surftrack_env.setpoint.FORCE_D_N`): its
+            force stop, ``force_limit_factor`` × F_d, stays inside the sensor's rated ±200 N.
         dx_mm: feed per cycle Δx [mm] (paper 0.012).
         action_mode: ``"eps"`` or ``"eps_gains"``.
         decision_interval: control cycles per agent decision (default 25 = 0.25 s: two to three
@@ -157,7 +195,11 @@ class SurfTrackEnv(gym.Env):
             keys are :data:`~surftrack_env.sim.plant.CELL_OPTIONS`.
         randomize: draw cell parameters and set-points per episode from `randomization` (and,
             as-printed, a new part seed).
-        randomization: ranges overriding :data:`DEFAULT_RANDOMIZATION` (keys must be known).
+        randomization: a cell set's name (``"plausible"``, ``"training_v1"``:
+            :data:`surftrack_env.cells.CELL_SETS`) or ranges overriding
+            :data:`DEFAULT_RANDOMIZATION` (training_v1's; keys of the cells' table,
+            ``stiffness_n_mm`` or ``force_d_n``/``dx_mm``); a ``stiffness_scale`` is × the
+            settings' nominal series stiffness.
         force_limit_factor … force_cost_cap: the reward's and the safety termination's settings,
             checked and held by :class:`~surftrack_env.reward.RewardConfig` (``reward_config``).
         force_limit_factor: safety termination when the measured force exceeds this × F_d.
@@ -169,7 +211,11 @@ class SurfTrackEnv(gym.Env):
             the episode's cost sum); see Rewards in the module docstring.
         force_cost_cap: largest force cost of one decision (also charged per decision left on a
             safety termination).
-        approach_kp_scale: K_p multiplier during the approach and settling.
+        approach_kp_scale: K_p multiplier during the approach and settling; ``None`` (default):
+            the episode rules' (``EpisodeRules.approach_kp_scale``, the driver's too).
+        guard: the force guard under the tuner: ``True`` (default: :class:`~surftrack_env.guard.
+            GuardConfig`'s thresholds), a :class:`~surftrack_env.guard.GuardConfig` or a dict of
+            its fields, or ``False``/``None`` (off).
         initial_eps: ε before the first action (the paper's ε for its experiments is 0.12/0.15).
         observation_version: 2 (default: 22 floats, with the layer height), 3 (38 floats: 2 and
             the force ripple and three decisions of history, to infer the cell in context) or 1
@@ -193,14 +239,15 @@ class SurfTrackEnv(gym.Env):
         tuning_limits: TuningLimits | dict | None = None,
         cell: dict[str, Any] | None = None,
         randomize: bool = False,
-        randomization: dict[str, tuple[float, float]] | None = None,
+        randomization: str | dict[str, Any] | None = None,
         force_limit_factor: float = _REWARD.force_limit_factor,
         contact_loss_s: float = _REWARD.contact_loss_s,
         smooth_weight: float = _REWARD.smooth_weight,
         termination_penalty: float = _REWARD.termination_penalty,
         force_cost: str = _REWARD.force_cost,
         force_cost_cap: float = _REWARD.force_cost_cap,
-        approach_kp_scale: float = 0.5,
+        approach_kp_scale: float | None = None,
+        guard: bool | GuardConfig | dict | None = True,
         initial_eps: float = 0.0,
         observation_version: int = OBS_VERSION,
         render_mode: str | None = None,
@@ -227,6 +274,7 @@ class SurfTrackEnv(gym.Env):
         self.force_d_override = _checked("force_d_n", force_d_n)
         self.dx_mm = _checked("dx_mm", dx_mm)
         self.approach_kp_scale = _checked("approach_kp_scale", approach_kp_scale)
+        self.guard_config = _guard_config(guard)
         self.initial_eps = _checked("initial_eps", initial_eps)
         try:
             self.reward_config = RewardConfig(
@@ -239,6 +287,10 @@ class SurfTrackEnv(gym.Env):
             )
         except ValueError as exc:
             raise EnvError(str(exc)) from exc
+        if self.force_d_override is not None:  # a larger factor: its stop inside the sensor's range
+            check_force_d(
+                "force_d_n", self.force_d_override, EnvError, self.reward_config.force_limit_factor
+            )
         self._reward = EpisodeReward(self.reward_config)
         try:
             self._obs = ObservationBuilder(observation_version)
@@ -255,13 +307,10 @@ class SurfTrackEnv(gym.Env):
         self.tuning_limits = tuning_limits or TuningLimits()
         self.cell_overrides = self._check_cell_overrides(cell or {})
         self.randomize = bool(randomize)
-        self.randomization = dict(DEFAULT_RANDOMIZATION)
-        for k, v in (randomization or {}).items():
-            if k not in DEFAULT_RANDOMIZATION:
-                raise EnvError(
-                    f"unknown randomization key {k!r}; valid: {sorted(DEFAULT_RANDOMIZATION)}"
-                )
-            self.randomization[k] = Span().check(f"randomization {k!r}", v, EnvError)
+        try:  # a set's name or ranges over training's (surftrack_env/cells.py, the one table)
+            self.randomization = env_randomization(randomization)
+        except CellRangeError as exc:
+            raise EnvError(f"randomization: {exc}") from exc
         self.render_mode = render_mode
 
         n_act = 1 if action_mode == "eps" else 4
@@ -316,13 +365,25 @@ class SurfTrackEnv(gym.Env):
         cfg = CellConfig.for_experiment(settings, realism, plant=plant).with_overrides(**cell)
         return cfg, {"force_d_n": force_d_n, **ctrl}
 
-    def _draw_randomized(self, rng: np.random.Generator) -> tuple[dict[str, Any], float, float]:
+    def _draw_randomized(
+        self, rng: np.random.Generator, settings: str
+    ) -> tuple[dict[str, Any], float, float]:
         r = self.randomization
         o = dict(self.cell_overrides)
+        # training_v1 (the default) draws in the earlier order, so old runs reproduce
         for k in ("stiffness_n_mm", "damping_n_s_mm", "friction", "sensor_noise_scale"):
-            o[k] = float(rng.uniform(*r[k]))
+            if k == "stiffness_n_mm" and "stiffness_scale" in r:  # one ratio for both settings
+                k_nom = EXPERIMENTS[settings].series_stiffness_n_mm
+                o[k] = k_nom * float(rng.uniform(*r["stiffness_scale"]))
+            else:
+                o[k] = float(rng.uniform(*r[k]))
         lo, hi = r["cmd_latency_cycles"]
         o["cmd_latency_cycles"] = int(rng.integers(int(lo), int(hi) + 1))
+        for k in ("cmd_interpolation", "noise_at_output"):  # choices, where the set has them
+            if k in r:
+                o[k] = r[k][int(rng.integers(len(r[k])))] if len(r[k]) > 1 else r[k][0]
+        if "roughness_scale" in r:
+            o["roughness_scale"] = float(rng.uniform(*r["roughness_scale"]))
         if self.realism == "as_printed" and "part_seed" not in self.cell_overrides:
             o["part_seed"] = int(rng.integers(1, 2**31 - 1))  # a new printed part (0: nominal)
         return o, float(rng.uniform(*r["force_d_n"])), float(rng.uniform(*r["dx_mm"]))
@@ -342,8 +403,12 @@ class SurfTrackEnv(gym.Env):
         dx = self.dx_mm
         overrides = self.cell_overrides
         if self.randomize:
-            overrides, force_d, dx = self._draw_randomized(rng)
+            overrides, force_d, dx = self._draw_randomized(rng, settings)
         cfg, ctrl = self._cell_config(overrides, force_d, self.realism, settings, self.plant)
+        if self.approach_kp_scale is not None:  # else the episode rules' (the driver's too)
+            cfg = replace(
+                cfg, episode=replace(cfg.episode, approach_kp_scale=self.approach_kp_scale)
+            )
         ctrl["dx_mm"] = dx
         self.tuning = TuningSpace(self.action_mode, base_gains, self.tuning_limits)
         a0 = self.tuning.action_for(replace(base_gains, eps=self.initial_eps))
@@ -363,11 +428,23 @@ class SurfTrackEnv(gym.Env):
         self.profile = profile
         self.force_d_n = force_d
         cell_seed = int(rng.integers(0, 2**31 - 1))
-        approach = replace(base_gains, eps=0.0, kp=base_gains.kp * self.approach_kp_scale)
-        self.cell.reset(seed=cell_seed, gains=approach)
-        while self.cell.phase is Phase.APPROACH:
-            self.cell.step_cycle()
-        self.cell.set_gains(self.tuning.gains(a0))
+        cfg_guard = self.guard_config
+        guard = None if cfg_guard is None else ForceGuard(cfg_guard, force_d)
+        cell = self.cell
+        # the guarded approach (the episode rules' gains, the driver's too), force-checked as
+        # tracking is; the initial action's gains take over at the first track cycle
+        cell.reset(seed=cell_seed, gains=self.tuning.gains(a0), base=base_gains, guard=guard)
+        limit = self.reward_config.force_limit_factor * force_d
+        self._approach_stop = ""
+        while cell.phase is Phase.APPROACH:
+            f = cell.step_cycle().force_meas_n
+            if f > limit:
+                self._approach_stop = f"approach: force {f:.1f} N above the limit {limit:.1f} N"
+                log.info("episode stopped on %s: %s", profile.name, self._approach_stop)
+                cell.episode.retract(cell.t_s)
+                while not cell.done:  # the lift-off, as the driver's, so the log is whole
+                    cell.step_cycle()
+        self._feed_mm = dx
         self._no_contact_cycles = 0
         self._reward.reset()
         self._forces = np.zeros(self.decision_interval)
@@ -381,6 +458,7 @@ class SurfTrackEnv(gym.Env):
             "force_d_n": force_d,
             "dx_mm": dx,
             "cell": dict(overrides),
+            "approach_stop": self._approach_stop,
         }
 
     def step(self, action):
@@ -393,8 +471,10 @@ class SurfTrackEnv(gym.Env):
             gains = self.tuning.gains(a)
         except TuningError as exc:
             raise EnvError(f"{exc} (the env rescales the action to the gains)") from exc
-        self.cell.set_gains(gains)
         cell = self.cell
+        if self._approach_stop:  # the approach stopped: this episode ends as a safety stop
+            return self._approach_stopped(a, gains)
+        cell.set_gains(gains)
         fd = self.force_d_n
         rules = self.reward_config
         limit = rules.force_limit_factor * fd
@@ -444,6 +524,8 @@ class SurfTrackEnv(gym.Env):
             "kd": gains.kd,
             "force_mean_n": f_mean,
             "force_var_n2": f_var,
+            "guard_kp_factor": cell.runner.guard_factor,
+            "guard_interventions": cell.runner.guard_interventions,
         }
         if terminated:
             info["termination_reason"] = reason
@@ -451,6 +533,35 @@ class SurfTrackEnv(gym.Env):
         if terminated or truncated:
             self._last_log = cell.log_columns()
         return obs, float(reward), terminated, truncated, info
+
+    def _approach_stopped(self, a: np.ndarray, gains: ControllerGains):
+        """The step after an approach that stopped on the force limit (reset ran its lift-off):
+        terminated, charged as a termination with the whole profile left, whatever the action."""
+        cell = self.cell
+        assert cell is not None
+        per_decision_mm = max(self._feed_mm * self.decision_interval, 1e-9)
+        left = max(self.profile.contact_end_mm - cell.x_d_mm, 0.0) / per_decision_mm
+        r_term = self._reward.termination(left)
+        r_smooth = self._reward.smooth(a - self._action)
+        self._action = a.copy()
+        reason = self._approach_stop
+        self._approach_stop = ""
+        obs = self._observation()
+        self._last_log = cell.log_columns()
+        info = {
+            "reward_terms": {"force": 0.0, "smooth": r_smooth, "termination": r_term},
+            "x_mm": cell.x_d_mm,
+            "eps": gains.eps,
+            "kp": gains.kp,
+            "ki": gains.ki,
+            "kd": gains.kd,
+            "force_mean_n": float("nan"),
+            "force_var_n2": float("nan"),
+            "guard_kp_factor": 1.0,
+            "guard_interventions": 0,
+            "termination_reason": reason,
+        }
+        return obs, float(r_smooth + r_term), True, False, info
 
     def _observation(self, forces: np.ndarray | None = None) -> np.ndarray:
         cell = self.cell
@@ -499,6 +610,24 @@ class SurfTrackEnv(gym.Env):
         if self.cell is None:
             raise EnvError("no episode has run yet")
         return self.cell.log_columns()
+
+    def write_pass_log(self, path: str | os.PathLike[str]) -> Path:
+        """Write :meth:`episode_log` as a pass log (:mod:`surftrack_env.pass_log`, source
+        ``"sim"``, atomically; the driver's format), its header recording the profile, F_d,
+        Δx and the cell (:meth:`~surftrack_env.sim.cell.PolishingCell.pass_log_meta`) and the
+        env's settings; returns the path.
+
+        Raises:
+            EnvError: no episode has run yet.
+        """
+        log_ = self.episode_log()
+        assert self.cell is not None
+        meta = {
+            **self.cell.pass_log_meta(),
+            "env": {"settings": self.settings, "realism": self.realism, "plant": self.plant},
+        }
+        summary = {"guard_interventions": self.cell.runner.guard_interventions}
+        return write_pass_log(path, sim_pass_columns(log_), "sim", meta, summary)
 
     def render(self):
         if self.render_mode == "rgb_array" and self.cell is not None:

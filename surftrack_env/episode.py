@@ -8,7 +8,8 @@ a few comparisons and allocates nothing.
 
 Rules (times in s since the start of the approach, forces in N, x in mm in {P}):
 
-* ``APPROACH`` (the feed is off, Δx = 0): touchdown is the first cycle with F_n > ½ F_d. The
+* ``APPROACH`` (the feed is off, Δx = 0; the guarded approach's gains, ``approach_kp_scale``):
+  touchdown is the first cycle with F_n > ½ F_d. The
   feed starts (→ ``TRACK``) once F_n has stayed within ±5 % of F_d for ``settle_s`` after
   touchdown, or at the latest ``settle_timeout_s`` after touchdown. No touchdown within
   ``approach_timeout_s`` raises :class:`ApproachTimeoutError`.
@@ -91,6 +92,16 @@ class EpisodeRules(LimitedConfig, error=EpisodeError, prefix="EpisodeRules."):
             command; the sequencer only times the retract).
         touchdown_fraction: touchdown is F_n > this × F_d (0.5).
         settle_band_fraction: "in band" is |F_n − F_d| ≤ this × F_d (0.05).
+        approach_kp_scale: the approach's gains (touchdown and settling): a P loop at K_p × this
+            of the run's base gains, ε = 0, K_i = 0, K_d × this
+            (:func:`~surftrack_env.episode_runner.approach_gains`). 0.1: K_p·s·k·Δt ≈ 0.037 on
+            the calibrated cells; on the stiffest plausible cell (the table of the cell's
+            unknowns, ``surftrack_env.cells.PLAUSIBLE``: 2× the nominal series stiffness, a
+            3-cycle latency) 0.075, 3.4× inside the stability bound there (0.256) — more than
+            the gain margin of 2 that :func:`surftrack_env.guard.approach_kp_scale_bound`
+            asks (0.17; checked by tests/test_guard.py against the table). Measured on the
+            servo plant (exp1 and exp2 parts): touchdown ≤ 1.03 F_d there (≤ 1.1 F_d even on a
+            3× stiffer cell), settled in ≈ 1–2 s.
 
     The upper bounds keep a run bounded (a settle of minutes is a typo, not a rule); the approach
     timeout has none: a dry run sets it to the run's own limit (``DriveConfig.episode_config``).
@@ -104,6 +115,7 @@ class EpisodeRules(LimitedConfig, error=EpisodeError, prefix="EpisodeRules."):
         "retract_speed_mm_s": Interval(0.0, 200.0, lo_open=True),
         "touchdown_fraction": OPEN_FRACTION,
         "settle_band_fraction": OPEN_FRACTION,
+        "approach_kp_scale": Interval(0.01, 1.0),
     }
 
     settle_s: float = 0.5
@@ -113,6 +125,7 @@ class EpisodeRules(LimitedConfig, error=EpisodeError, prefix="EpisodeRules."):
     retract_speed_mm_s: float = 10.0
     touchdown_fraction: float = 0.5
     settle_band_fraction: float = 0.05
+    approach_kp_scale: float = 0.1
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -5,13 +5,20 @@ both call it (as gym-pybullet-drones' env and examples call the same control fun
 off (Δx = 0 on the approach), owns the :class:`~surftrack_env.episode.EpisodeSequencer`, and per
 cycle gives the phase's joint command:
 
-* ``APPROACH`` and ``TRACK``: the controller's step (eqs. 3–28) on the measured joints and force;
+* ``APPROACH``: the controller's step on the guarded approach's gains (:func:`approach_gains`:
+  a P loop at K_p × ``EpisodeRules.approach_kp_scale`` of the run's base gains, ε = 0, no
+  integral), the same in the simulator and on the robot, whatever the tuner;
+* ``TRACK``: the controller's step (eqs. 3–28) on the measured joints and force with the
+  tuner's gains (:meth:`EpisodeRunner.set_gains`), times the force guard's factor when the run
+  has a :class:`~surftrack_env.guard.ForceGuard` (updated once per track cycle on the previous
+  cycle's measured F_n);
 * ``RETRACT``: straight up at ``retract_speed_mm_s`` from the previous command (eq. (27)'s
   damped least squares on the twist);
 * ``DONE``: none.
 
 :meth:`EpisodeRunner.update` advances the sequencer with the cycle's measurements and switches
-the feed on at the first ``TRACK`` cycle. What differs between the cell and the driver stays
+the feed on at the first ``TRACK`` cycle; there the tuner's gains take over from the
+approach's and the integral of the approach is cleared. What differs between the cell and the driver stays
 theirs: the plant or the links, the gain source, a dry run's re-anchoring, the logs.
 
 Pure (no simulator, no I/O). Units: joints [rad], force in the sensor frame {S} [N], x [mm] in
@@ -20,14 +27,24 @@ Pure (no simulator, no I/O). Units: joints [rad], force in the sensor frame {S} 
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 
 from .controller import ControllerConfig, ControllerGains, CycleResult, PriorVelocityController
-from .episode import EpisodeConfig, EpisodeSequencer, Phase
+from .episode import EpisodeConfig, EpisodeRules, EpisodeSequencer, Phase
+from .guard import ForceGuard
 
-__all__ = ["EpisodeRunner"]
+__all__ = ["EpisodeRunner", "approach_gains"]
+
+
+def approach_gains(rules: EpisodeRules, base: ControllerGains) -> ControllerGains:
+    """The guarded approach's gains on the run's base gains ``base``: K_p and K_d × the rules'
+    ``approach_kp_scale``, K_i = 0, ε = 0 (a P loop: the plant integrates, so it settles at F_d
+    without an integral, and nothing winds up in free space)."""
+    s = rules.approach_kp_scale
+    return ControllerGains(eps=0.0, kp=base.kp * s, ki=0.0, kd=base.kd * s)
 
 
 class EpisodeRunner:
@@ -42,14 +59,31 @@ class EpisodeRunner:
         episode_config: the sequencer's rules (and the retract's speed).
         q0_rad: the start pose's joints [rad]; the controller is reset there.
         x_start_mm: x_d at the start [mm in {P}].
+        base: the run's base gains, what the approach's are made of (:func:`approach_gains`);
+            ``None``: ``gains``.
+        guard: the force guard under the tuner (``None``: none).
 
     Attributes:
         controller: the :class:`~surftrack_env.controller.PriorVelocityController`.
         sequencer: the :class:`~surftrack_env.episode.EpisodeSequencer`.
         feed_mm: the feed per cycle in ``TRACK`` [mm].
+        guard: the :class:`~surftrack_env.guard.ForceGuard` or ``None``.
+        approach: the approach's gains.
     """
 
-    __slots__ = ("_dt_s", "_kin", "_twist_up", "controller", "feed_mm", "sequencer")
+    __slots__ = (
+        "_dt_s",
+        "_factor",
+        "_fn_prev",
+        "_kin",
+        "_track_gains",
+        "_twist_up",
+        "approach",
+        "controller",
+        "feed_mm",
+        "guard",
+        "sequencer",
+    )
 
     def __init__(
         self,
@@ -60,10 +94,20 @@ class EpisodeRunner:
         episode_config: EpisodeConfig,
         q0_rad: np.ndarray,
         x_start_mm: float,
+        *,
+        base: ControllerGains | None = None,
+        guard: ForceGuard | None = None,
     ) -> None:
         self._kin = kinematics
         self._dt_s = controller_config.dt_s
-        ctrl = PriorVelocityController(kinematics, profile, gains, controller_config)
+        self._track_gains = gains
+        self.approach = approach_gains(episode_config, gains if base is None else base)
+        self.guard = guard
+        if guard is not None:
+            guard.reset()
+        self._factor = 1.0
+        self._fn_prev = 0.0
+        ctrl = PriorVelocityController(kinematics, profile, self.approach, controller_config)
         ctrl.reset(q0_rad, x_start_mm=x_start_mm)
         ctrl.dx_mm = 0.0  # the approach: the feed is off until the sequencer says track
         self.controller = ctrl
@@ -76,6 +120,36 @@ class EpisodeRunner:
     def phase(self) -> Phase:
         """The episode's phase (the label of the last updated cycle)."""
         return self.sequencer.phase
+
+    @property
+    def gains(self) -> ControllerGains:
+        """The tuner's gains (what :meth:`set_gains` set; the controller runs the approach's in
+        ``APPROACH`` and these × the guard's factor in ``TRACK``)."""
+        return self._track_gains
+
+    @property
+    def guard_factor(self) -> float:
+        """The guard's factor on the tuner's K_p, K_i, K_d in the last command (1: none)."""
+        return self._factor
+
+    @property
+    def guard_interventions(self) -> int:
+        """The guard's trips this run (0 without a guard)."""
+        return 0 if self.guard is None else self.guard.interventions
+
+    def set_gains(self, gains: ControllerGains) -> None:
+        """The tuner's gains from the next track cycle on (kept during the approach, which runs
+        its own), times the guard's factor."""
+        self._track_gains = gains
+        if self.sequencer.phase is not Phase.APPROACH:
+            self._apply()
+
+    def _apply(self) -> None:
+        g = self._track_gains
+        f = self._factor
+        if f != 1.0:
+            g = dataclasses.replace(g, kp=g.kp * f, ki=g.ki * f, kd=g.kd * f)
+        self.controller.set_gains(g)
 
     def command(
         self, q_meas_rad: np.ndarray, force_S_n: np.ndarray, q_prev_rad: np.ndarray
@@ -93,8 +167,19 @@ class EpisodeRunner:
             ``(None, None)`` once ``DONE``.
         """
         phase = self.sequencer.phase
-        if phase is Phase.APPROACH or phase is Phase.TRACK:
+        if phase is Phase.TRACK:
+            guard = self.guard
+            if guard is not None:
+                f = guard.update(self._fn_prev)
+                if f != self._factor:
+                    self._factor = f
+                    self._apply()
             res = self.controller.step(q_meas_rad, force_S_n)
+            self._fn_prev = res.force_n_n
+            return res.q_cmd_rad, res
+        if phase is Phase.APPROACH:
+            res = self.controller.step(q_meas_rad, force_S_n)
+            self._fn_prev = res.force_n_n
             return res.q_cmd_rad, res
         if phase is Phase.RETRACT:
             return self.retract_command(q_prev_rad), None
@@ -114,8 +199,8 @@ class EpisodeRunner:
 
     def update(self, t_s: float, force_n: float, x_d_mm: float) -> Phase:
         """The sequencer's update for the cycle that ended at `t_s` [s] with measured normal force
-        `force_n` [N] and x_d `x_d_mm` [mm]; the feed on at the first ``TRACK`` cycle. Returns the
-        cycle's label.
+        `force_n` [N] and x_d `x_d_mm` [mm]; at the first ``TRACK`` cycle the feed on, the
+        approach's integral cleared and the tuner's gains set. Returns the cycle's label.
 
         Raises:
             ApproachTimeoutError: no touchdown within the approach timeout.
@@ -123,5 +208,8 @@ class EpisodeRunner:
         was = self.sequencer.phase
         phase = self.sequencer.update(t_s, force_n, x_d_mm)
         if was is Phase.APPROACH and phase is Phase.TRACK:
-            self.controller.dx_mm = self.feed_mm
+            ctrl = self.controller
+            ctrl.dx_mm = self.feed_mm
+            ctrl.clear_integral()
+            self._apply()
         return phase

@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 import subprocess
 import sys
 import threading
+from datetime import datetime, timezone
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +32,7 @@ from _driver_fixtures import (
     workspace_limits,
     write_dummy_policy,
 )
+from conftest import REPO
 
 from agents.evaluation.metrics import track_mask
 from agents.evaluation.rows import tuned_track_mask
@@ -260,7 +264,8 @@ def test_drive_log_round_trip(tmp_path):
         assert rows[2]["event"] == 'stop: "a", b'  # quoted by csv, not mangled
         lg.summary({"reason": "completed"})
         lg.close()
-        assert read_drive_log(tmp_path / name)[2] == {"reason": "completed"}
+        # the summary counts the rows (the pass log's end: surftrack_env.pass_log)
+        assert read_drive_log(tmp_path / name)[2] == {"reason": "completed", "rows": 3}
     assert "q_cmd_6" in LOG_COLUMNS and "flags" in LOG_COLUMNS
 
 
@@ -344,16 +349,16 @@ def test_e2e_gain_schedule_is_looked_up_at_x(profile, tmp_path):
     assert abs(res.track["mean_n"] - 15.0) < 0.3
     rows = check_log(log_path, res)
     track = [r for r in rows if r["phase"] == "track"]
-    # the first track cycle ran with Δx = 0 (the feed starts after it): looked up at its x_d
-    g = sched.at(track[0]["x_d_mm"])
-    assert track[0]["eps"] == pytest.approx(g.eps, rel=1e-6)
+    # the first track cycle ran as the approach did (the feed starts after it): the guarded
+    # approach's gains, as in the simulator (tests/test_env.py)
+    assert track[0]["eps"] == 0.0 and track[0]["kp"] == rows[0]["kp"]
     for r in track[1 :: max(1, len(track) // 20)]:
         # the gains of a cycle were looked up at x_d(n-1) = x_d(n) - Δx
         g = sched.at(r["x_d_mm"] - 0.012)
         assert r["eps"] == pytest.approx(g.eps, rel=1e-6) and r["kp"] == pytest.approx(
             g.kp, rel=1e-6
         )
-    assert track[-1]["eps"] > track[0]["eps"] + 0.05  # it changed along the path
+    assert track[-1]["eps"] > track[1]["eps"] + 0.05  # it changed along the path
 
 
 def test_e2e_onnx_policy_decides_every_interval(profile, tmp_path):
@@ -415,8 +420,7 @@ def _fault_run(profile, tmp_path, inject, *, limits=None, **config):
             FixedGains(GAINS),
             log_path,
             limits=limits,
-            episode=EpisodeRules(settle_s=0.1),
-            **config,
+            **{"episode": EpisodeRules(settle_s=0.1), **config},
         )
         res = run_driver(driver, lambda: inject(cell, driver))
         n = check_commands(cell, limits)
@@ -543,9 +547,13 @@ def test_fault_reply_later_than_the_budget_stops(profile, tmp_path):
 
 
 def test_force_limit_retracts_then_stops(profile, tmp_path):
-    """A limit just above F_d: the approach's overshoot trips it; the tool goes straight up."""
+    """A limit just above F_d: an approach at the full K_p (not the guarded one, whose touchdown
+    does not overshoot) trips it; the tool goes straight up."""
     limits = workspace_limits(profile, max_force_n=17.0)
-    res, rows, received, _ = _fault_run(profile, tmp_path, lambda c, d: None, limits=limits)
+    fast = EpisodeRules(settle_s=0.1, approach_kp_scale=1.0)
+    res, rows, received, _ = _fault_run(
+        profile, tmp_path, lambda c, d: None, limits=limits, episode=fast
+    )
     assert res.reason is StopReason.FORCE_LIMIT, res.detail
     assert res.stop_sent and _stop_was_sent(received)
     trip = next(i for i, r in enumerate(rows) if r["flags"] & CycleFlag.FORCE_LIMIT)
@@ -578,6 +586,111 @@ def test_dry_run_sends_no_motion_command(profile, tmp_path):
     z = [r["tool_z_mm"] for r in rows if r["tool_z_mm"] is not None]
     assert len(z) == len(rows) - 1  # every cycle but the last (which ends the run)
     assert max(z) - min(z) < 0.05
+
+
+# =============================================================================================
+# limits taken from the hardware, the default log
+
+
+def test_the_set_point_and_the_force_stop_are_limited_by_the_sensors_rated_range():
+    from surftrack_env.reward import RewardConfig
+    from surftrack_env.sensor import SensorConfig
+    from surftrack_env.setpoint import FORCE_D_N, FORCE_STOP_FACTOR, FORCE_STOP_N
+
+    rated = SensorConfig().range_force_n
+    assert rated == 200.0 and RewardConfig().force_limit_factor == FORCE_STOP_FACTOR == 2.5
+    assert (FORCE_D_N.lo, FORCE_D_N.hi) == (0.5, rated / FORCE_STOP_FACTOR)  # derived: 80 N
+    assert FORCE_STOP_N.hi == rated
+    assert DriveConfig.LIMITS["force_d_n"] is FORCE_D_N
+    assert DriveConfig(force_d_n=80.0).force_d_n == 80.0
+    for bad in (80.5, 0.4, -3.0, 500.0):
+        with pytest.raises(DriverConfigError, match=r"force_d_n must be in \[0.5, 80\]"):
+            DriveConfig(force_d_n=bad)
+    assert SafetyLimits(max_force_n=200.0).max_force_n == 200.0
+    with pytest.raises(DriverConfigError, match=r"max_force_n must be in \(0, 200\]"):
+        SafetyLimits(max_force_n=1250.0)
+
+
+def _drive_args(*extra: str):
+    from surftrack_env.driver import cli
+
+    return cli._parser().parse_args(["--profile", "exp1", "--host", "127.0.0.1", *extra])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--force-d-n", "500"], "--force-d-n must be in [0.5, 80], got 500.0"),
+        (["--force-d-n", "-3"], "--force-d-n must be in [0.5, 80], got -3.0"),
+        (["--force-d", "500"], "--force-d must be in [0.5, 80], got 500.0"),  # the old spelling
+        (["--max-force", "250"], "--max-force must be in (0, 200], got 250.0"),
+    ],
+)
+def test_cli_refuses_a_set_point_or_force_stop_outside_the_sensors_range(argv, message, capsys):
+    from surftrack_env.driver import cli
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--profile", "exp1", "--host", "127.0.0.1", "--dry-run", *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "±200 N (HEX-70, Fz)" in err and "DriveConfig" not in err
+
+
+def test_cli_refuses_a_tuner_made_for_a_set_point_outside_the_sensors_range(tmp_path, capsys):
+    import json
+
+    from surftrack_env.driver import cli
+
+    doc = json.loads((REPO / "assets/references/schedule_exp1.json").read_text())
+    doc["controller"]["force_d_n"] = 90.0
+    del doc["table_csv"]
+    path = tmp_path / "schedule_90n.json"
+    path.write_text(json.dumps(doc))
+    assert (
+        cli.main(["--profile", "exp1", "--host", "127.0.0.1", "--dry-run", "--schedule", str(path)])
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert "F_d of schedule:" in err and "must be in [0.5, 80], got 90.0" in err and "±200 N" in err
+
+
+def test_cli_arms_the_force_stop_at_the_factor_of_the_set_point():
+    from surftrack_env.driver import cli
+
+    driver = cli.build_driver(_drive_args("--force-d-n", "80", "--dry-run", "--log", "x.csv"))
+    assert (driver.config.force_d_n, driver.limits.max_force_n) == (80.0, 200.0)
+
+
+def test_the_default_log_goes_under_runs_drive(tmp_path, monkeypatch):
+    from surftrack_env.driver import cli
+    from surftrack_env.profiles import get_profile
+
+    monkeypatch.chdir(tmp_path)
+    when = datetime(2026, 12, 24, 2, 15, 0, tzinfo=timezone.utc)
+    assert cli.default_log(get_profile("exp1"), when) == Path(
+        "runs/drive/exp1_20261224T021500Z.csv"
+    )
+    assert cli.default_log(get_profile("heldout:3"), when).parent == Path("runs/drive")
+    driver = cli.build_driver(_drive_args("--dry-run"))
+    path = driver.log_path
+    assert path.parent == Path("runs") / "drive" and not path.is_absolute()
+    assert re.fullmatch(r"exp1_\d{8}T\d{6}Z\.csv", path.name)
+    DriveLog(path).close()  # the run opens it so: the folder is created
+    assert (tmp_path / path).is_file() and [p.name for p in tmp_path.iterdir()] == ["runs"]
+    assert "runs/drive/<profile>_<UTC time>.csv" in " ".join(cli._parser().format_help().split())
+
+
+def test_cli_reports_a_missing_onnx_file_as_such(tmp_path, capsys):
+    from surftrack_env.driver import cli
+
+    missing = tmp_path / "policy.onnx"
+    (tmp_path / "policy.json").write_text("{}")  # a sidecar without its graph
+    assert (
+        cli.main(["--profile", "exp1", "--host", "127.0.0.1", "--dry-run", "--onnx", str(missing)])
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert f"{missing} does not exist: no ONNX policy file" in err and "sidecar)" not in err
 
 
 def test_cli_refuses_without_an_address():
@@ -682,7 +795,7 @@ def test_cli_refuses_a_schedule_for_another_force(profile, tmp_path):
             "127.0.0.1",
             "--schedule",
             str(sched_path),
-            "--force-d",
+            "--force-d-n",
             "6",
             "--dry-run",
         ],
@@ -716,3 +829,29 @@ def test_e2e_exp1_variance_within_20_percent_of_the_simulator(tmp_path):
     )
     assert abs(res.track["mean_n"] - 15.0) < 0.3
     assert 1 / 1.2 <= ratio <= 1.2
+
+
+def test_the_approach_timeout_covers_the_largest_start_gap_at_the_guarded_approach_speed():
+    """The guarded approach moves at K_p·s·F_d in free space; a start the pose check accepts
+    (≤ max_start_gap_mm above the part) must not time out on the way down, on either paper's
+    settings, and the run's limit makes room for it."""
+    from surftrack_env.episode_runner import approach_gains
+    from surftrack_env.experiments import EXPERIMENTS
+    from surftrack_env.profiles import get_profile
+
+    prof = get_profile("exp2")
+    for name in ("exp1", "exp2"):
+        exp = EXPERIMENTS[name]
+        cfg = DriveConfig(force_d_n=exp.force_d_n)
+        base = exp.gains
+        v_mm_s = approach_gains(cfg.episode, base).kp * cfg.force_d_n
+        t = cfg.episode_config(prof, base.kp).approach_timeout_s
+        assert t * v_mm_s >= cfg.max_start_gap_mm
+        assert t >= cfg.episode.approach_timeout_s
+        assert cfg.run_limit_s(prof, base.kp) - cfg.run_limit_s(prof) == pytest.approx(
+            t - cfg.episode.approach_timeout_s
+        )
+    # without the base gains the rules' timeout stands
+    assert (
+        DriveConfig().episode_config(prof).approach_timeout_s == EpisodeRules().approach_timeout_s
+    )

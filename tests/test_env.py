@@ -109,7 +109,10 @@ def test_actions_map_to_declared_gain_limits(short_profile):
 
 
 def test_unstable_cell_terminates_on_the_force_limit(short_profile):
-    env = SurfTrackEnv(profile=short_profile, action_mode="eps", cell={"stiffness_n_mm": 45.0})
+    # the guard off: the termination rule, not the guard, is under test (tests/test_guard.py)
+    env = SurfTrackEnv(
+        profile=short_profile, action_mode="eps", cell={"stiffness_n_mm": 45.0}, guard=False
+    )
     env.reset(seed=0)
     term = False
     for _ in range(60):
@@ -136,6 +139,7 @@ def test_log_total_termination_costs_the_rest_of_the_episode_at_the_cap(short_pr
         action_mode="eps",
         force_cost="log_total",
         cell={"stiffness_n_mm": 45.0},
+        guard=False,
     )
     env.reset(seed=0)
     force_sum = 0.0
@@ -215,6 +219,24 @@ def test_bad_arguments_name_the_parameter(kwargs, match):
     expected = TypeError if "bogus" in kwargs else EnvError  # Python's own unknown-keyword error
     with pytest.raises(expected, match=match):
         SurfTrackEnv(**kwargs)
+
+
+def test_the_set_point_is_limited_by_the_sensors_rated_range():
+    from surftrack_env.env import KEYWORD_LIMITS
+    from surftrack_env.sensor import SensorConfig
+    from surftrack_env.setpoint import FORCE_D_N
+
+    limit = KEYWORD_LIMITS["force_d_n"]
+    assert (limit.lo, limit.hi, limit.optional) == (FORCE_D_N.lo, FORCE_D_N.hi, True)
+    # the force stop at its factor × F_d inside the HEX-70's rated range: 2.5 × 80 N = 200 N
+    assert RewardConfig().force_limit_factor * limit.hi == SensorConfig().range_force_n
+    assert SurfTrackEnv(force_d_n=80.0).force_d_override == 80.0
+    with pytest.raises(EnvError, match=r"force_d_n must be in \[0\.5, 80\] or None, got 100"):
+        SurfTrackEnv(force_d_n=100.0)  # accepted before: its 250 N stop beyond the sensor's range
+    # a larger stop factor narrows the set-point: 10 × 30 N = 300 N is beyond ±200 N
+    with pytest.raises(EnvError, match=r"force_d_n must be in \[0\.5, 20\].*10 × F_d.*±200 N"):
+        SurfTrackEnv(force_d_n=30.0, force_limit_factor=10.0)
+    assert SurfTrackEnv(force_d_n=20.0, force_limit_factor=10.0).force_d_override == 20.0
 
 
 def test_the_log_force_cost_is_the_log_of_the_squared_one(short_profile):

@@ -110,9 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
     from agents.plant_option import add_plant_argument
 
     add_plant_argument(g, default="pybullet")
+    g.add_argument(
+        "--no-guard",
+        action="store_true",
+        help="run every controller without the force guard under it (the env's guard=False; "
+        "surftrack_env/guard.py)",
+    )
     c = p.add_argument_group(
-        "across cells (the cell's unknowns drawn from the plausible set: today's "
-        "domain-randomisation ranges, surftrack_env/cells.py)"
+        "across cells (the cell's unknowns drawn from a set of the one table of them, "
+        "surftrack_env/cells.py)"
     )
     c.add_argument(
         "--cells",
@@ -125,6 +131,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     c.add_argument("--cell-seed", type=int, default=None, help="seed of the cell draws")
     c.add_argument(
+        "--cell-set",
+        choices=("plausible", "training_v1", "paper_consistent"),
+        default="plausible",
+        help="the set the cells are drawn from: every range of the table (plausible), "
+        "training's ranges before it (training_v1), or the plausible cells on which the paper's "
+        "five runs finish without a stop (paper_consistent: drawn until N are found, checked "
+        "on the servo plant)",
+    )
+    c.add_argument(
+        "--robust-cells",
+        type=int,
+        default=None,
+        metavar="N",
+        help="cells drawn with another seed (--cell-seed + 1) from the same set, on which the "
+        "fair robust fixed choice is made (default: as many as --cells; 0: none)",
+    )
+    c.add_argument(
         "--backoff-threshold",
         default=None,
         metavar="LIST",
@@ -136,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
         c,
         "--cell-ranges",
         "a range of the draw, e.g. 'stiffness_scale:[0.9, 1.3]' or "
-        "'cmd_latency_cycles:[1, 3]' (repeatable; default: training's ranges)",
+        "'cmd_latency_cycles:[1, 3]' over --cell-set's (repeatable)",
     )
     r = p.add_argument_group("how")
     from agents.pools import add_executor_arguments
@@ -216,6 +239,8 @@ def build_config(args: argparse.Namespace):
 
     env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True)
     env_kwargs = with_plant(env_kwargs, args.plant)
+    if args.no_guard:
+        env_kwargs["guard"] = False
     validate_env_kwargs(env_kwargs, unique, profiles[0])
     out = Path(args.out or f"runs/eval_{datetime.now().strftime('%Y%m%d_%H%M%S')}")
     seeds = [args.seed_offset + i for i in range(args.seeds)]
@@ -338,35 +363,67 @@ def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -
     from agents.evaluation.cells import run_cell_evaluation
     from agents.evaluation.cells_report import write_cell_outputs
     from agents.evaluation.report import build_meta
-    from surftrack_env.cells import CELL_DRAW_SEED, CellRangeError, cell_ranges, draw_cells
+    from surftrack_env.cells import (
+        CELL_DRAW_SEED,
+        PAPER_CONSISTENT,
+        PLAUSIBLE,
+        CellRangeError,
+        cell_ranges,
+        cell_set,
+        draw_cells,
+    )
     from surftrack_env.common.config_text import parse_key_values
     from surftrack_env.tuners import BackoffRule
 
     try:
         given = parse_key_values(args.cell_ranges, "--cell-ranges")
-        ranges = cell_ranges(given)
+        simulated = args.cell_set == PAPER_CONSISTENT
+        base = PLAUSIBLE if simulated else cell_set(args.cell_set)
+        ranges = cell_ranges(given, base)
         seed = CELL_DRAW_SEED if args.cell_seed is None else args.cell_seed
-        cells = draw_cells(args.cells, seed, ranges)
+        n_sel = args.cells if args.robust_cells is None else args.robust_cells
+        if n_sel < 0:
+            raise ValueError(f"--robust-cells must be ≥ 0, got {n_sel}")
         thresholds = (
             parse_values(args.backoff_threshold, "--backoff-threshold")
             if args.backoff_threshold
             else [BackoffRule.ripple_threshold]
         )
+        if simulated:
+            from agents.evaluation.cells import draw_paper_consistent
+
+            cells, _ = draw_paper_consistent(args.cells, seed, ranges=ranges)
+            sel = draw_paper_consistent(n_sel, seed + 1, ranges=ranges)[0] if n_sel else []
+        else:
+            cells = draw_cells(args.cells, seed, ranges)
+            sel = draw_cells(n_sel, seed + 1, ranges)
+        sel = [c.tagged("select") for c in sel]
     except (CellRangeError, ValueError) as exc:
-        print(f"surftrack-evaluate: error: {exc}", file=sys.stderr)
+        flag = ""  # a ValueError names its flag; a range error is --cell-ranges' or the set's
+        if isinstance(exc, CellRangeError):
+            flag = "--cell-ranges: " if given else "--cell-set: "
+        print(f"surftrack-evaluate: error: {flag}{exc}", file=sys.stderr)
         return 2
     res, status = _run(
-        lambda: run_cell_evaluation(cfg, cells, not args.no_progress, partial, thresholds), partial
+        lambda: run_cell_evaluation(
+            cfg, cells, not args.no_progress, partial, thresholds, robust_cells=sel
+        ),
+        partial,
     )
     if res is None:
         return status
     meta = build_meta(cfg, ["surftrack-evaluate", *argv])
     meta["cell_set"] = (
-        "today's domain-randomisation ranges (no identified plausible set exists yet)"
-        if not given
-        else f"training's ranges with {sorted(given)} from --cell-ranges"
+        args.cell_set
+        + (f", with {sorted(given)} from --cell-ranges" if given else "")
+        + (
+            " (the plausible draw's cells on which the paper's five runs finish, servo plant)"
+            if simulated
+            else ""
+        )
     )
     meta["cell_seed"] = seed
+    meta["robust_cell_seed"] = seed + 1 if sel else None
     meta["cell_ranges"] = {k: list(v) for k, v in ranges.items()}
     paths = write_cell_outputs(res, cfg, meta, cfg.out_dir)
     partial.unlink(missing_ok=True)

@@ -45,6 +45,8 @@ class EpisodeResult:
         reward: sum of the env's rewards.
         wall_s: wall-clock time of the episode, reset included [s].
         reset_info: the env's reset info (profile, F_d, Δx, cell overrides).
+        guard_interventions: the force guard's trips in the episode (``info`` of its last step;
+            0 without a guard).
     """
 
     log: dict[str, np.ndarray]
@@ -55,6 +57,7 @@ class EpisodeResult:
     reward: float
     wall_s: float
     reset_info: dict[str, Any] = field(default_factory=dict)
+    guard_interventions: int = 0
 
 
 def make_env_kwargs(base: Mapping[str, Any], tuner: Tuner, profile: Any) -> dict[str, Any]:
@@ -92,6 +95,7 @@ def run_episode(env: Any, tuner: Tuner, seed: int, max_decisions: int = 1_000_00
     reason = ""
     total = 0.0
     n = 0
+    step_info: dict[str, Any] = {}
     while not (terminated or truncated):
         if n >= max_decisions:
             raise RuntimeError(f"episode did not end within {max_decisions} decisions")
@@ -110,4 +114,5 @@ def run_episode(env: Any, tuner: Tuner, seed: int, max_decisions: int = 1_000_00
         reward=total,
         wall_s=time.perf_counter() - t0,
         reset_info=dict(info),
+        guard_interventions=int(step_info.get("guard_interventions", 0)),
     )

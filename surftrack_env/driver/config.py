@@ -17,8 +17,10 @@ import numpy as np
 
 from ..common.limits import NON_NEGATIVE, POSITIVE, Interval, Limit, LimitedConfig
 from ..episode import EpisodeConfig, EpisodeRules
+from ..guard import GuardConfig
 from ..paper import BALL_RADIUS_MM, DT_S, DX_MM
 from ..profiles import Profile
+from ..setpoint import FORCE_D_N
 from .errors import DriverConfigError
 
 __all__ = [
@@ -41,7 +43,6 @@ R_B_TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
 _OPTIONAL_POSITIVE = Interval(0.0, math.inf, lo_open=True, hi_open=True, optional=True)
 #: the fields that must be finite and > 0, and those that must be finite and ≥ 0
 _POSITIVE_FIELDS = [
-    "force_d_n",
     "dx_mm",
     "dt_s",
     "ball_radius_mm",
@@ -66,7 +67,9 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
     :class:`~surftrack_env.episode.EpisodeRules`, the simulated cell's type).
 
     Attributes:
-        force_d_n: desired normal force F_d [N] (> 0).
+        force_d_n: desired normal force F_d [N], in the set-point range of every command
+            (:data:`surftrack_env.setpoint.FORCE_D_N`: its 2.5 F_d force stop inside the
+            sensor's rated ±200 N).
         dx_mm: feed per cycle Δx [mm] (> 0; paper 0.012 = 1.2 mm/s).
         dt_s: control period Δt [s] (paper 0.010).
         p_B_workpiece_m: origin of {P} in the base frame [m].
@@ -93,9 +96,12 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         max_duration_s: hard limit on the loop [s]; ``None`` = from the profile
             (:meth:`run_limit_s`), 5 s in a dry run.
         dry_run: compute and log, send no motion command (see :mod:`.loop`).
+        guard: the force guard under the tuner (:class:`~surftrack_env.guard.GuardConfig`, the
+            simulator's; ``None``: off, ``surftrack-drive --no-guard``).
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
+        "force_d_n": FORCE_D_N,
         **dict.fromkeys(_POSITIVE_FIELDS, POSITIVE),
         **dict.fromkeys(_NON_NEGATIVE_FIELDS, NON_NEGATIVE),
         "reply_timeout_s": _OPTIONAL_POSITIVE,
@@ -126,9 +132,14 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
     spin_s: float = 0.0005
     max_duration_s: float | None = None
     dry_run: bool = False
+    guard: GuardConfig | None = field(default_factory=GuardConfig)
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.guard is not None and not isinstance(self.guard, GuardConfig):
+            raise DriverConfigError(
+                f"guard must be a GuardConfig (surftrack_env.guard) or None, got {self.guard!r}"
+            )
         if not isinstance(self.episode, EpisodeRules):
             raise DriverConfigError(
                 f"episode must be an EpisodeRules (surftrack_env.episode), got {self.episode!r}"
@@ -155,10 +166,30 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         """How late a motion reply may be [s]: ``reply_timeout_s``, else the link budget."""
         return self.reply_timeout_s or LINK_BUDGET_CYCLES * self.dt_s
 
-    def run_limit_s(self, profile: Profile) -> float:
+    def approach_timeout_s(self, base_kp: float | None = None) -> float:
+        """The approach's time limit [s]: the rules' ``approach_timeout_s``, or longer where the
+        guarded approach needs it to close the largest start gap the start-pose check allows.
+
+        The guarded approach is a P loop at K_p × ``approach_kp_scale`` of the base gains
+        (:func:`~surftrack_env.episode_runner.approach_gains`); in free space (F_n = 0) it moves
+        at v = K_p·s·F_d [mm/s] (exp2's settings: 0.96 × 0.1 × 6 N = 0.58 mm/s), so a start
+        ``max_start_gap_mm`` above the part takes gap / v; the limit is 1.5× that, so a start
+        the pose check accepts never times out on the way down.
+
+        Args:
+            base_kp: the run's base K_p [(mm/s)/N] (``None``: the rules' timeout alone).
+        """
+        t = self.episode.approach_timeout_s
+        if base_kp is None or base_kp <= 0.0:
+            return t
+        v_mm_s = base_kp * self.episode.approach_kp_scale * self.force_d_n
+        return max(t, 1.5 * self.max_start_gap_mm / v_mm_s)
+
+    def run_limit_s(self, profile: Profile, base_kp: float | None = None) -> float:
         """The loop's hard time limit [s]: ``max_duration_s``; else 5 s in a dry run, else the
-        approach and settle timeouts + the track time (contact range and start tolerance at Δx
-        per Δt) + the retract + 5 s."""
+        approach timeout (:meth:`approach_timeout_s` for the run's base K_p ``base_kp``) and
+        the settle timeout + the track time (contact range and start tolerance at Δx per Δt) +
+        the retract + 5 s."""
         if self.max_duration_s is not None:
             return self.max_duration_s
         if self.dry_run:
@@ -166,15 +197,20 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         track_mm = profile.contact_end_mm - profile.contact_start_mm + self.start_tolerance_x_mm
         track_s = track_mm / (self.dx_mm / self.dt_s)
         rules = self.episode
-        return rules.approach_timeout_s + rules.settle_timeout_s + track_s + rules.retract_s + 5.0
+        approach_s = self.approach_timeout_s(base_kp)
+        return approach_s + rules.settle_timeout_s + track_s + rules.retract_s + 5.0
 
-    def episode_config(self, profile: Profile) -> EpisodeConfig:
-        """The sequencer's rules for a run on ``profile``. In a dry run the approach timeout is
-        the run's limit (:meth:`run_limit_s`): the run ends first, so the approach never times
-        out (the arm does not move)."""
-        given = {"approach_timeout_s": self.run_limit_s(profile)} if self.dry_run else {}
+    def episode_config(self, profile: Profile, base_kp: float | None = None) -> EpisodeConfig:
+        """The sequencer's rules for a run on ``profile`` with base K_p ``base_kp``: the
+        approach timeout of :meth:`approach_timeout_s`. In a dry run the approach timeout is the
+        run's limit (:meth:`run_limit_s`): the run ends first, so the approach never times out
+        (the arm does not move)."""
+        t = self.run_limit_s(profile, base_kp) if self.dry_run else self.approach_timeout_s(base_kp)
         return EpisodeConfig.for_run(
-            self.episode, force_d_n=self.force_d_n, contact_end_mm=profile.contact_end_mm, **given
+            self.episode,
+            force_d_n=self.force_d_n,
+            contact_end_mm=profile.contact_end_mm,
+            approach_timeout_s=t,
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -47,6 +47,7 @@ import numpy as np
 
 from ..common.limits import Interval, Limit, LimitedConfig, positive_number
 from ..paper import BALL_RADIUS_MM, DT_S
+from ..setpoint import FORCE_STOP_N
 from .errors import DriverConfigError, SafetyStop
 
 __all__ = [
@@ -189,7 +190,8 @@ class SafetyLimits(LimitedConfig, error=DriverConfigError):
     """The monitor's limits (see the module docstring for each rule).
 
     Attributes:
-        max_force_n: |F| limit [N] (the env's safety termination is 2.5 F_d).
+        max_force_n: |F| limit [N] (the env's safety termination is 2.5 F_d), inside the
+            sensor's rated range (:data:`surftrack_env.setpoint.FORCE_STOP_N`, (0, 200]).
         sensor_stale_cycles: cycles in a row without a new force record before a stop (≥ 1).
         sensor_loss_window: cycles over which the loss fraction is counted (≥ 1).
         sensor_loss_fraction: largest fraction of that window allowed without a new record.
@@ -209,7 +211,7 @@ class SafetyLimits(LimitedConfig, error=DriverConfigError):
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
-        "max_force_n": Interval(0.0, math.inf, lo_open=True, hi_open=True),
+        "max_force_n": FORCE_STOP_N,
         "sensor_stale_cycles": Interval(1, math.inf, hi_open=True, integer=True),
         "sensor_loss_window": Interval(1, math.inf, hi_open=True, integer=True),
         "sensor_loss_fraction": Interval(0.0, 1.0, hi_open=True),

@@ -39,6 +39,7 @@ import numpy as np
 from ..controller import ControllerConfig, ControllerError, CycleResult
 from ..episode import PHASES, ApproachTimeoutError, Phase
 from ..episode_runner import EpisodeRunner
+from ..guard import ForceGuard
 from ..observation import OBS_VERSION, ObservationBuilder
 from ..profiles import Profile
 from .config import DriveConfig
@@ -141,14 +142,26 @@ class CycleStages:
         self._stop_request = stop_request
         self._stop_request_reason = stop_request_reason
         x0 = monitor.tool_position_mm(q0)[0]
-        episode_config = cfg.episode_config(profile)
+        # the guarded approach on the run's base gains (the simulator's), then the tuner's
+        # gains under the force guard
+        self._base = getattr(gains, "base", None) or gains.initial(x0)
+        episode_config = cfg.episode_config(profile, self._base.kp)
+        guard = None if cfg.guard is None else ForceGuard(cfg.guard, cfg.force_d_n)
         self.runner = EpisodeRunner(
-            kinematics, profile, gains.initial(x0), controller_config, episode_config, q0, x0
+            kinematics,
+            profile,
+            gains.initial(x0),
+            controller_config,
+            episode_config,
+            q0,
+            x0,
+            base=self._base,
+            guard=guard,
         )
         self.controller = self.runner.controller
         monitor.reset()
         self.episode = self.runner.sequencer
-        self.run_limit_s = cfg.run_limit_s(profile)
+        self.run_limit_s = cfg.run_limit_s(profile, self._base.kp)
         self.end_reason, self.end_detail = StopReason.COMPLETED, "profile finished"
         self._trims = tuple((float(lo), float(hi)) for lo, hi in profile.trim_windows_mm)
         self._state_limit_s = monitor.limits.max_state_age_s
@@ -189,6 +202,7 @@ class CycleStages:
             episode_config,
             q0,
             x0_mm,
+            base=self._base,
         )
         spare.command(q0, np.zeros(3), q0)
         spare.retract_command(q0)
@@ -214,6 +228,7 @@ class CycleStages:
         if self.config.dry_run:
             flags |= CycleFlag.DRY_RUN
         sent = False
+        row["force_d_n"] = self.controller.force_d_n  # the cycle's set-point (the pass log's F_d)
         try:
             f_S, q_meas, flags = self.read_inputs(row, n, t_wake, missed_prev, flags)
             flags = self.check_end(row, t_s, f_S, flags)
@@ -343,8 +358,8 @@ class CycleStages:
         dry = self.config.dry_run
         if phase is Phase.APPROACH or phase is Phase.TRACK:
             g = self.gains.per_cycle(ctrl.x_d_mm)
-            if g is not None:
-                ctrl.set_gains(g)
+            if g is not None:  # the tuner's: from the first track cycle, under the guard
+                runner.set_gains(g)
             if dry:  # the arm does not move: re-anchor at the measured joints
                 runner.reanchor(q_meas)
         q_cmd, res = runner.command(q_meas, f_S, q_meas if dry else self._q_prev)
@@ -361,7 +376,7 @@ class CycleStages:
         elif phase is Phase.RETRACT and self._res is not None:
             row["x_d_mm"] = ctrl.x_d_mm
         gn = ctrl.gains
-        row.update(eps=gn.eps, kp=gn.kp, ki=gn.ki, kd=gn.kd)
+        row.update(eps=gn.eps, kp=gn.kp, ki=gn.ki, kd=gn.kd, guard_kp_factor=runner.guard_factor)
         if q_cmd is not None:
             row.update({f"q_cmd_{i + 1}": float(v) for i, v in enumerate(q_cmd)})
             p_cmd = self.monitor.check_command(q_cmd, q_meas if dry else self._q_prev, n)
@@ -425,7 +440,7 @@ class CycleStages:
                 if interval is not None:
                     flags |= CycleFlag.DECISION
                     self._window[:] = f_n
-                    ctrl.set_gains(src.decide(self._observation(q_meas, self._window)))
+                    self.runner.set_gains(src.decide(self._observation(q_meas, self._window)))
         elif was is Phase.TRACK:
             self._track_cycles += 1
             if interval is not None:
@@ -433,7 +448,7 @@ class CycleStages:
                 self._n_window += 1
                 if self._track_cycles % interval == 0:
                     flags |= CycleFlag.DECISION
-                    ctrl.set_gains(src.decide(self._observation(q_meas, self._window)))
+                    self.runner.set_gains(src.decide(self._observation(q_meas, self._window)))
                     self._n_window = 0
             if phase is Phase.RETRACT:
                 row["event"] = "retract"

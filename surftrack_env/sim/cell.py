@@ -31,15 +31,20 @@ enter the statistics.
 from __future__ import annotations
 
 import logging
+import os
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..common.jsonio import to_jsonable
 from ..controller import ControllerConfig, ControllerGains, PriorVelocityController
 from ..episode import PHASES, ApproachTimeoutError, EpisodeSequencer, Phase
 from ..episode_runner import EpisodeRunner
+from ..guard import ForceGuard
 from ..kernels import chain as _chain
 from ..kinematics import TX90Kinematics
+from ..pass_log import sim_pass_columns, write_pass_log
 from ..profiles import Profile
 from .plant import _R_DOWN, PLANTS, REALISMS, SENSOR_HALF_HEIGHT_MM, CellConfig, Plant, ReachError
 from .world import SimConfigError
@@ -78,6 +83,12 @@ class CycleRecord(NamedTuple):
             velocity terms (see :class:`~surftrack_env.controller.PriorVelocityController`).
         n_contacts: number of contact points.
         contact_k_n_mm: the contact's normal stiffness [N/mm].
+        guard_kp_factor: the force guard's factor on the tuner's K_p, K_i, K_d in this cycle
+            (1: no cut, or no guard; :mod:`surftrack_env.guard`).
+        force_d_n: the set-point F_d of the cycle [N].
+        q_meas_1 … q_meas_6: the joint angles the controller read in the cycle (the link's
+            delayed read, as a real cell's joint state) [rad].
+        q_cmd_1 … q_cmd_6: the joint command sent in the cycle [rad].
     """
 
     t_s: float
@@ -102,6 +113,20 @@ class CycleRecord(NamedTuple):
     v_z: float
     n_contacts: int
     contact_k_n_mm: float
+    guard_kp_factor: float
+    force_d_n: float
+    q_meas_1: float
+    q_meas_2: float
+    q_meas_3: float
+    q_meas_4: float
+    q_meas_5: float
+    q_meas_6: float
+    q_cmd_1: float
+    q_cmd_2: float
+    q_cmd_3: float
+    q_cmd_4: float
+    q_cmd_5: float
+    q_cmd_6: float
 
     def as_row(self) -> tuple[float, ...]:
         """The record as a plain tuple in :data:`LOG_FIELDS` order (the phase as its integer)."""
@@ -188,8 +213,23 @@ class PolishingCell(Plant):
         super().__init__(profile, cfg, gui=gui, kinematics=kinematics, controller=overrides)
 
     # ------------------------------------------------------------------ episode
-    def reset(self, seed: int | None = None, gains: ControllerGains | None = None) -> None:
-        """Rebuild the world deterministically and start a new run at the contact start."""
+    def reset(
+        self,
+        seed: int | None = None,
+        gains: ControllerGains | None = None,
+        *,
+        base: ControllerGains | None = None,
+        guard: ForceGuard | None = None,
+    ) -> None:
+        """Rebuild the world deterministically and start a new run at the contact start.
+
+        Args:
+            seed: the run's seed (sensor noise, part).
+            gains: the tuner's gains from the first track cycle on (default the cell's).
+            base: the run's base gains, what the guarded approach's are made of
+                (:func:`~surftrack_env.episode_runner.approach_gains`; default ``gains``).
+            guard: the force guard under the tuner (``None``: none).
+        """
         cfg = self.config
         super().reset(seed)
         # tare with the tool free, as the real DAQ bias command before the approach
@@ -204,6 +244,8 @@ class PolishingCell(Plant):
             cfg.episode_config(self.controller_config.force_d_n, self.profile.contact_end_mm),
             self.q_start,
             x_start_mm=self.profile.contact_start_mm,
+            base=base,
+            guard=guard,
         )
         self.log = CycleLog()
         self.last_result = None
@@ -234,12 +276,19 @@ class PolishingCell(Plant):
 
     @property
     def gains(self) -> ControllerGains:
-        """The controller gains in use."""
+        """The controller gains in use (the approach's in ``APPROACH``; in ``TRACK`` the tuner's
+        × the guard's factor)."""
         return self.controller.gains
 
+    @property
+    def runner(self) -> EpisodeRunner:
+        """The episode's runner (built at :meth:`reset`): the guard's factor and trips."""
+        return self._runner
+
     def set_gains(self, gains: ControllerGains) -> None:
-        """Change ε, K_p, K_i, K_d from the next cycle on."""
-        self.controller.set_gains(gains)
+        """The tuner's ε, K_p, K_i, K_d from the next track cycle on (the approach runs its
+        own gains; the guard's factor multiplies these)."""
+        self._runner.set_gains(gains)
 
     @property
     def x_d_mm(self) -> float:
@@ -276,6 +325,41 @@ class PolishingCell(Plant):
         """The episode's log so far: :data:`LOG_FIELDS` name → array (copies)."""
         return self.log.as_dict()
 
+    def pass_log_meta(self) -> dict[str, Any]:
+        """What a pass log's header records of this cell's run (as the driver's header): the
+        profile, the controller's set-point and feed, the cell's configuration."""
+        prof = self.profile
+        cc = self.controller_config
+        return {
+            "profile": {
+                "name": prof.name,
+                "sha256": prof.sha256,
+                "contact_start_mm": prof.contact_start_mm,
+                "contact_end_mm": prof.contact_end_mm,
+                "trim_windows_mm": [list(w) for w in prof.trim_windows_mm],
+            },
+            "config": {"force_d_n": cc.force_d_n, "dx_mm": cc.dx_mm, "dt_s": cc.dt_s},
+            "cell": to_jsonable(self.config),
+        }
+
+    def write_pass_log(
+        self, path: str | os.PathLike[str], meta: dict[str, Any] | None = None
+    ) -> Path:
+        """Write the episode's log so far as a pass log (:mod:`surftrack_env.pass_log`, source
+        ``"sim"``; atomically), with :meth:`pass_log_meta` and ``meta`` in its header; returns
+        the path."""
+        return write_pass_log(
+            path,
+            sim_pass_columns(self.log_columns()),
+            "sim",
+            {**self.pass_log_meta(), **(meta or {})},
+            {
+                "done": bool(self.done),
+                "cycles": self.n_cycles,
+                "guard_interventions": self.runner.guard_interventions,
+            },
+        )
+
     def measured_tool_position_B_m(self) -> np.ndarray:
         """Ball-centre position in {B} [m] from FK of the measured (delayed) joint angles, as a
         real cell knows it."""
@@ -297,6 +381,8 @@ class PolishingCell(Plant):
         runner = self._runner
         q_prev = self.controller.q_cmd_rad if self.last_result is None else self._q_cmd
         q_cmd, res = runner.command(q_meas, self._sensor_q[0], q_prev)
+        g = self.controller.gains  # the gains this cycle ran with (update() may change them)
+        factor = runner.guard_factor
         if res is None:  # the retract: the log repeats the last controller step's values
             res = self.last_result
         else:
@@ -313,7 +399,6 @@ class PolishingCell(Plant):
             raise SimConfigError(
                 f"{exc} at the contact start of {self.profile.name!r}; check approach_gap_mm"
             ) from exc
-        g = self.controller.gains
         row = (
             self.t_s,
             phase,
@@ -337,6 +422,10 @@ class PolishingCell(Plant):
             res.v_z,
             n_c,
             self.contact_stiffness_n_mm,
+            factor,
+            self.controller.force_d_n,
+            *q_meas.tolist(),
+            *q_cmd.tolist(),
         )
         self.log.append(row)
         rec = self._last_record = CycleRecord(*row)
