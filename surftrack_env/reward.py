@@ -20,6 +20,7 @@ from typing import ClassVar
 import numpy as np
 
 from .common.limits import Choice, Interval, Limit, LimitedConfig
+from .setpoint import FORCE_STOP_FACTOR
 
 __all__ = [
     "FORCE_COSTS",
@@ -50,7 +51,8 @@ class RewardConfig(LimitedConfig, coerce=True):
     reports as its :class:`~surftrack_env.env.EnvError`).
 
     Attributes:
-        force_limit_factor: terminate when the measured force exceeds this × F_d.
+        force_limit_factor: terminate when the measured force exceeds this × F_d (default: the
+            force stop's factor of every command, :data:`surftrack_env.setpoint.FORCE_STOP_FACTOR`).
         contact_loss_s: terminate when the true contact is lost this long [s].
         smooth_weight: weight of the action-change penalty −w‖a − a_prev‖².
         termination_penalty: fixed part of the reward subtracted on a safety termination.
@@ -68,7 +70,7 @@ class RewardConfig(LimitedConfig, coerce=True):
         "force_cost_cap": Interval(1.0, 1e6),
     }
 
-    force_limit_factor: float = 2.5
+    force_limit_factor: float = FORCE_STOP_FACTOR
     contact_loss_s: float = 0.3
     smooth_weight: float = 0.05
     termination_penalty: float = 200.0

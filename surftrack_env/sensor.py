@@ -55,6 +55,7 @@ from .common.limits import (
     LimitedConfig,
 )
 from .kernels import sensor as _ks
+from .setpoint import RATED_FORCE_N
 
 _F64 = np.dtype(np.float64)
 STATUS_OK = _ks.STATUS_OK
@@ -97,7 +98,7 @@ class SensorConfig(LimitedConfig, error=SensorConfigError):
     bias_force_n: float = 2.0
     bias_torque_nm: float = 0.05
     drift_force_n_per_sqrt_s: float = 0.005
-    range_force_n: float = 200.0
+    range_force_n: float = RATED_FORCE_N  # the rated range, every command's limit (setpoint.py)
     range_torque_nm: float = 4.0
     resolution_force_n: float = 1e-4
     resolution_torque_nm: float = 1e-5

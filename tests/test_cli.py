@@ -23,7 +23,8 @@ def _parsers() -> dict[str, tuple[Callable[[], argparse.ArgumentParser], list[st
     """command → (parser builder, its required arguments, whether -v means DEBUG)."""
     from surftrack_env.devices import virtual_cell
     from surftrack_env.driver import cli as drive
-    from train import evaluate, export, optimize_rule, optimize_schedule, train
+    from surftrack_env.profiles import cli as profiles
+    from train import evaluate, export, main_job, optimize_rule, optimize_schedule, train
 
     return {
         "surftrack-drive": (drive._parser, ["--profile", "exp1"], True),
@@ -33,6 +34,8 @@ def _parsers() -> dict[str, tuple[Callable[[], argparse.ArgumentParser], list[st
         "optimize_rule.py": (optimize_rule.build_parser, [], True),
         "optimize_schedule.py": (optimize_schedule.build_parser, ["--profile", "exp1"], True),
         "train.py": (train.build_parser, [], False),
+        "main_job.py": (main_job.build_parser, [], True),
+        "python -m surftrack_env.profiles": (profiles.build_parser, ["--verify"], True),
     }
 
 

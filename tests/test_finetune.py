@@ -58,7 +58,7 @@ def base_run(parts: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -
         str(parts["train"]),
         "--log-folder",
         str(logs),
-        "--no-progress-bar",
+        "--no-progress",
         "--hyperparams",
         *TINY_PPO,
         "--timesteps",
@@ -91,7 +91,7 @@ def ft_run(base_run: Path, parts: dict[str, Path]) -> Path:
         "64",
         "--eval-part-seeds",
         "7",
-        "--no-progress-bar",
+        "--no-progress",
     ]
     assert main(args) == 0
     run = base_run.parent / "ppo_1_ft_my_part"
@@ -178,7 +178,7 @@ def test_ctrl_c_and_resume_of_a_finetuning_run(base_run: Path, parts: dict[str, 
     assert cfg0["training"]["status"] == "interrupted"
     assert cfg0["finetune"]["from"]["model"] == str(base_run / "model.zip")
 
-    rc = main(["--resume", str(res.run_dir), "--no-progress-bar", "--eval-freq", "0"])
+    rc = main(["--resume", str(res.run_dir), "--no-progress", "--eval-freq", "0"])
     assert rc == 0
     second = res.run_dir.with_name("ppo_1_ft_my_part_2")
     cfg = yaml.safe_load((second / "config.yml").read_text())
@@ -298,7 +298,7 @@ def test_bad_finetune_input_is_refused_before_training(
     else:
         argv = ["--finetune", run, "--profile", profile, *extra]
     before = sorted(p.name for p in base_run.parent.iterdir())
-    assert main([*argv, "--no-progress-bar", "--n-envs", "1"]) == 2
+    assert main([*argv, "--no-progress", "--n-envs", "1"]) == 2
     err = capsys.readouterr().err
     assert message in err, err
     assert sorted(p.name for p in base_run.parent.iterdir()) == before  # no run folder
@@ -334,7 +334,7 @@ def test_sac_finetune_starts_without_a_random_warm_up(
         "randomize:False",
         "--log-folder",
         str(logs),
-        "--no-progress-bar",
+        "--no-progress",
         "--hyperparams",
         "learning_starts:32",
         "batch_size:32",
@@ -348,7 +348,7 @@ def test_sac_finetune_starts_without_a_random_warm_up(
     ]
     assert main(base) == 0
     ft = ["--finetune", str(logs / "sac_1"), "--profile", str(parts["part"]), "--n-envs", "1"]
-    assert main([*ft, "--timesteps", "48", "--eval-freq", "0", "--no-progress-bar"]) == 0
+    assert main([*ft, "--timesteps", "48", "--eval-freq", "0", "--no-progress"]) == 0
     run = logs / "sac_1_ft_my_part"
     cfg = yaml.safe_load((run / "config.yml").read_text())
     assert cfg["hyperparams"]["learning_starts"] == 0

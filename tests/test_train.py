@@ -55,7 +55,7 @@ def cli(short_csv: Path, log_folder: Path, *extra: str, hyper: list[str] = TINY_
         str(short_csv),
         "--log-folder",
         str(log_folder),
-        "--no-progress-bar",
+        "--no-progress",
         "--hyperparams",
         *hyper,
         *extra,
@@ -187,7 +187,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues_the_count(
     assert cfg0["training"]["status"] == "interrupted"
     assert find_checkpoint(first).num_timesteps == n0
 
-    rc = main(["--resume", str(first), "--no-progress-bar", "--eval-freq", "0", "--save-freq", "0"])
+    rc = main(["--resume", str(first), "--no-progress", "--eval-freq", "0", "--save-freq", "0"])
     assert rc == 0
     second = run_dirs(logs)[-1]
     assert second != first
@@ -198,7 +198,7 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues_the_count(
     assert n1 >= 160 and n1 - n0 < 160  # continued: only the remaining steps were trained
 
     # a finished run cannot be resumed without a larger budget
-    assert main(["--resume", str(second), "--no-progress-bar"]) == 2
+    assert main(["--resume", str(second), "--no-progress"]) == 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,7 +325,7 @@ def test_bad_hyperparameters_fail_before_training(
 def test_bad_env_kwargs_and_profiles_are_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], match: str
 ) -> None:
-    assert main(["--log-folder", str(tmp_path), "--no-progress-bar", *extra]) == 2
+    assert main(["--log-folder", str(tmp_path), "--no-progress", *extra]) == 2
     import re
 
     assert re.search(match, capsys.readouterr().err), match
@@ -334,7 +334,7 @@ def test_bad_env_kwargs_and_profiles_are_refused(
 def test_resume_from_a_missing_or_corrupt_checkpoint_is_a_clear_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert main(["--resume", str(tmp_path / "nope"), "--no-progress-bar"]) == 2
+    assert main(["--resume", str(tmp_path / "nope"), "--no-progress"]) == 2
     assert "no such run folder or checkpoint" in capsys.readouterr().err
     with pytest.raises(CheckpointNotFoundError):
         find_checkpoint(tmp_path / "nope")
@@ -349,7 +349,7 @@ def test_resume_from_a_missing_or_corrupt_checkpoint_is_a_clear_error(
         "algo: ppo\nhyperparams: {policy: MlpPolicy, n_timesteps: 128}\nenv_kwargs: {}\n"
         "seed: 0\nn_timesteps: 128\n"
     )
-    assert main(["--resume", str(bad), "--no-progress-bar"]) == 2
+    assert main(["--resume", str(bad), "--no-progress"]) == 2
     assert "not a readable Stable-Baselines3 checkpoint" in capsys.readouterr().err
     with pytest.raises(CorruptCheckpointError, match="no readable checkpoint"):
         find_checkpoint(run)
@@ -462,7 +462,7 @@ def test_off_policy_algorithms_train_and_resume(algo: str, short_csv: Path, tmp_
     assert main(args) == 0
     (run,) = run_dirs(logs, algo)
     assert (run / "replay_buffer.pkl").is_file() and (run / "best_model.zip").is_file()
-    rc = main(["--resume", str(run), "--timesteps", "160", "--no-progress-bar", "--eval-freq", "0"])
+    rc = main(["--resume", str(run), "--timesteps", "160", "--no-progress", "--eval-freq", "0"])
     assert rc == 0
     cfg = yaml.safe_load((run_dirs(logs, algo)[-1] / "config.yml").read_text())
     assert cfg["resumed_from"]["num_timesteps"] >= 96
@@ -514,7 +514,5 @@ def test_sigint_to_a_subprocess_run_saves_and_resumes(short_csv: Path, tmp_path:
     assert ck.vecnormalize_path is not None
     cfg = yaml.safe_load((run / "config.yml").read_text())
     assert cfg["vec_env"] == "subproc" and cfg["training"]["status"] == "interrupted"
-    rc = main(
-        ["--resume", str(run), "--timesteps", str(ck.num_timesteps + 64), "--no-progress-bar"]
-    )
+    rc = main(["--resume", str(run), "--timesteps", str(ck.num_timesteps + 64), "--no-progress"])
     assert rc == 0

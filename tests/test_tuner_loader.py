@@ -48,3 +48,38 @@ def test_a_missing_file_is_a_tuner_error(tmp_path) -> None:
 def test_a_document_of_no_tuner_kind_is_a_tuner_error(schema) -> None:
     with pytest.raises(TunerError, match="none of"):
         load_tuner({"schema": schema})
+
+
+@pytest.mark.parametrize("given", ["policy.onnx", "policy.json"])
+def test_a_missing_onnx_file_is_reported_as_a_missing_onnx_file(tmp_path, given) -> None:
+    from surftrack_env.tuners.onnx_policy import OnnxPolicyError
+
+    (tmp_path / "policy.json").write_text('{"schema": "surftrack-onnx-policy/1"}')  # no graph
+    with pytest.raises(OnnxPolicyError, match="does not exist: no ONNX policy file") as info:
+        load_tuner(tmp_path / given, kind="onnx")
+    assert info.value.field == "onnx.file" and str(tmp_path / "policy.onnx") in str(info.value)
+    with pytest.raises(OnnxPolicyError, match="is a folder, not ONNX policy file"):
+        load_tuner(tmp_path, kind="onnx")
+
+
+def test_a_schedules_csv_where_its_json_belongs_gets_a_hint() -> None:
+    from surftrack_env.tuners.schedule import ScheduleError
+
+    csv = REFERENCES / "schedule_exp1.csv"
+    hint = f"this looks like the schedule's CSV table; pass the .json beside it: {csv.with_suffix('.json')}"
+    with pytest.raises(ScheduleError, match="not valid JSON") as info:
+        load_tuner(csv, kind="schedule")  # the driver's --schedule, evaluate's schedule:PATH
+    assert hint in str(info.value)
+    with pytest.raises(TunerError, match=r"not a \.onnx graph nor valid JSON") as info:
+        load_tuner(csv)  # a bare path: the kind read from the file
+    assert hint in str(info.value)
+
+
+def test_a_file_that_is_not_a_schedules_csv_gets_no_hint(tmp_path) -> None:
+    from surftrack_env.tuners.schedule import ScheduleError
+
+    path = tmp_path / "part.csv"
+    path.write_text("x_mm,z_mm\n0,0\n")  # a profile, not a schedule table
+    with pytest.raises(ScheduleError) as info:
+        load_tuner(path, kind="schedule")
+    assert "looks like" not in str(info.value)

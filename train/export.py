@@ -6,6 +6,7 @@ Examples::
     surftrack-export runs/ppo_1 --profile heldout:3 --smoothing savgol --window-mm 2 --out cell/
     surftrack-export runs/ppo_1/checkpoints/ppo_20000_steps.zip --profile part.csv \\
         --force-d-n 10 --dx-mm 0.01 --no-onnx
+    surftrack-export runs/ppo_1 --profile exp1 --env-kwargs decision_interval:25
 
 Writes into ``--out`` (default ``<run folder>/export``): ``schedule_<profile>.json`` and
 ``schedule_<profile>.csv`` (surftrack_env/tuners/schedule.py), ``policy.onnx`` and ``policy.json``
@@ -15,7 +16,6 @@ Writes into ``--out`` (default ``<run folder>/export``): ``schedule_<profile>.js
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import shlex
 import sys
@@ -24,17 +24,23 @@ from pathlib import Path
 from agents.export import ExportError, export_onnx, export_schedule, load_model, slug
 from agents.schedule_build import SMOOTHING_METHODS
 from agents.training.sb3_tuner import ModelLoadError
-from surftrack_env.common.cli import add_logging_options, configure_logging_from
-from surftrack_env.env import EnvError
+from surftrack_env.common.cli import command_parser, configure_logging_from
+from surftrack_env.common.config_text import (
+    ConfigValueError,
+    add_key_value_option,
+    parse_key_values,
+)
+from surftrack_env.env import KEYWORD_LIMITS, EnvError
 from surftrack_env.profiles import ProfileError, get_profile
+from surftrack_env.setpoint import add_set_point_options
 from surftrack_env.tuners.onnx_policy import MIN_OPSET, OnnxPolicyError
 from surftrack_env.tuners.schedule import ScheduleError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="surftrack-export",
-        description="Export a trained tuner as a gain schedule for one profile and as an ONNX policy.",
+    p = command_parser(
+        "surftrack-export",
+        "Export a trained tuner as a gain schedule for one profile and as an ONNX policy.",
     )
     p.add_argument("model", help="run folder of train/train.py, or a model .zip")
     p.add_argument(
@@ -45,14 +51,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="output folder (default: <run folder>/export)")
     p.add_argument("--best", action="store_true", help="export best_model.zip of a run folder")
     p.add_argument("--vecnormalize", type=Path, help="VecNormalize .pkl (default: beside the zip)")
-    p.add_argument(
+    add_key_value_option(
+        p,
         "--env-kwargs",
-        type=json.loads,
-        default={},
-        help="JSON env kwargs merged over config.yml's, e.g. '{\"decision_interval\": 25}'",
+        "SurfTrack-v0 kwarg merged over config.yml's, value as YAML, e.g. decision_interval:25 "
+        "or a mapping '{\"decision_interval\": 25}' (repeatable; give it after the model: it "
+        "takes the words up to the next flag)",
     )
-    p.add_argument("--force-d-n", type=float, help="F_d of the target cell [N]")
-    p.add_argument("--dx-mm", type=float, help="feed per cycle of the target cell [mm]")
+    add_set_point_options(
+        p,
+        dx_limit=KEYWORD_LIMITS["dx_mm"],
+        force_default="the training's",
+        dx_help="feed per cycle of the target cell Δx [mm] (default: the training's)",
+    )
     p.add_argument("--settings", choices=("auto", "exp1", "exp2"), help="base gains / F_d set")
     g = p.add_argument_group("schedule")
     g.add_argument("--grid-mm", type=float, default=0.5, help="table spacing [mm] (default 0.5)")
@@ -64,7 +75,6 @@ def build_parser() -> argparse.ArgumentParser:
     o = p.add_argument_group("ONNX")
     o.add_argument("--opset", type=int, default=MIN_OPSET, help=f"ONNX opset (≥ {MIN_OPSET})")
     o.add_argument("--no-onnx", action="store_true", help="skip the ONNX policy")
-    add_logging_options(p)
     return p
 
 
@@ -84,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         if v is not None
     }
     try:
+        env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True)
         prof = get_profile(args.profile)
-        m = load_model(args.model, args.best, args.vecnormalize, args.env_kwargs)
+        m = load_model(args.model, args.best, args.vecnormalize, env_kwargs)
         out = args.out
         if out is None:
             src = Path(args.model)
@@ -119,7 +130,14 @@ def main(argv: list[str] | None = None) -> int:
                 m, path, args.profile, opset=args.opset, overrides=overrides, command=command
             )
             written += [path, path.with_suffix(".json")]
-    except (ModelLoadError, ProfileError, EnvError, ScheduleError, OnnxPolicyError) as exc:
+    except (
+        ConfigValueError,
+        ModelLoadError,
+        ProfileError,
+        EnvError,
+        ScheduleError,
+        OnnxPolicyError,
+    ) as exc:
         print(f"surftrack-export: error: {exc}", file=sys.stderr)
         return 2
     except ExportError as exc:

@@ -34,7 +34,7 @@ from pathlib import Path
 
 from surftrack_env.common.cli import (
     Terminated,
-    add_logging_options,
+    command_parser,
     configure_logging_from,
     sigterm_as_interrupt,
 )
@@ -85,8 +85,9 @@ def _newest_run(folder: Path) -> Path:
     return runs[-1]
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    ap = command_parser("main_job.py", __doc__.split("\n\n")[0])
     ap.add_argument("--out", default="runs/main", help="output folder (default runs/main)")
     ap.add_argument("--timesteps", type=int, default=None, help="training budget (default: yml)")
     ap.add_argument("--seed", type=int, default=0)
@@ -104,8 +105,12 @@ def main(argv: list[str] | None = None) -> int:
         "evaluate beside the tuner; '' for none (default: assets/references)",
     )
     ap.add_argument("--skip-train", metavar="RUN", help="use this finished run folder")
-    add_logging_options(ap)
-    a = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status (0 done, 1 a step failed, 130 interrupted)."""
+    a = build_parser().parse_args(argv)
     configure_logging_from(a, datefmt="%H:%M:%S")
     with sigterm_as_interrupt():
         try:

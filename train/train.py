@@ -4,6 +4,7 @@ Examples::
 
     python train/train.py --algo ppo                      # the default PPO tuner → runs/ppo_<id>/
     python train/train.py --algo sac --timesteps 50000 --hyperparams learning_rate:0.0001
+    python train/train.py --algo recurrentppo             # an LSTM tuner (sb3-contrib RecurrentPPO)
     python train/train.py --resume runs/ppo_1             # continue after Ctrl-C
     python train/train.py --optimize --n-trials 20        # Optuna, journal runs/optuna.journal
     python train/train.py --finetune runs/ppo_1 --profile my_part.csv  # → runs/ppo_1_ft_my_part/
@@ -24,9 +25,13 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from agents.training.finetune import FINETUNE_TIMESTEPS
-from agents.training.sb3_factory import ALGOS, TrainConfigError
-from surftrack_env.common.cli import command_parser, sigterm_as_interrupt
-from surftrack_env.common.config_text import ConfigValueError, parse_key_values
+from agents.training.sb3_factory import ALGOS, DEFAULT_EVAL_CELLS, TrainConfigError
+from surftrack_env.common.cli import add_deprecated_alias, command_parser, sigterm_as_interrupt
+from surftrack_env.common.config_text import (
+    ConfigValueError,
+    add_key_value_option,
+    parse_key_values,
+)
 from surftrack_env.common.logs import configure_logging
 
 log = logging.getLogger("train")
@@ -57,29 +62,26 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="zoo-style hyperparameter YAML (default train/hyperparams/<algo>.yml)",
     )
-    p.add_argument(
-        "-params",
+    add_key_value_option(
+        p,
         "--hyperparams",
-        nargs="+",
-        default=[],
-        metavar="KEY:VALUE",
-        help="override hyperparameters, values as YAML scalars (e.g. learning_rate:0.0001 "
+        "override hyperparameters, values as YAML (e.g. learning_rate:0.0001 "
         'policy_kwargs:"dict(net_arch=[128, 128])")',
+        "-params",
     )
-    p.add_argument(
+    add_key_value_option(
+        p,
         "--env-kwargs",
-        nargs="+",
-        default=[],
-        metavar="KEY:VALUE",
-        help="override env kwargs of gym.make('SurfTrack-v0', ...) (e.g. profile:exp1 "
-        "randomize:False action_mode:eps)",
+        "override env kwargs of gym.make('SurfTrack-v0', ...), values as YAML (e.g. "
+        "profile:exp1 randomize:False action_mode:eps 'cell:{stiffness_n_mm: 18}')",
     )
     p.add_argument(
         "--plant",
         choices=("pybullet", "servo"),
         default=None,
         help="what integrates the arm (the env kwarg plant): servo (the shipped hyperparameter "
-        "files' and a fine-tuning's default: the servo model without the engine, ≈ 5x faster) "
+        "files' and a fine-tuning's default: the servo model without the engine, faster: "
+        "docs/results.md) "
         "or pybullet (the reference plant evaluations report on); a resumed run keeps its own",
     )
     p.add_argument("-n", "--timesteps", type=int, default=None, help="total env steps")
@@ -120,6 +122,15 @@ def build_parser() -> argparse.ArgumentParser:
         "held-out profiles are refused)",
     )
     p.add_argument(
+        "--eval-cells",
+        type=int,
+        default=None,
+        metavar="N",
+        help="cells drawn from the plausible set (a fixed seed) that every evaluation profile "
+        "also runs on, besides the nominal cell; 0: the nominal cell only (default: the "
+        f"hyperparameter file's selection: eval_cells, else {DEFAULT_EVAL_CELLS})",
+    )
+    p.add_argument(
         "--save-freq",
         type=int,
         default=None,
@@ -132,7 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="torch threads of the learner (1 leaves the cores to the simulations)",
     )
-    p.add_argument("--no-progress-bar", action="store_true", help="hide the progress bar")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_deprecated_alias(p, "--no-progress-bar", "--no-progress")  # the zoo-like spelling
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: rollout tables)")
     ft = p.add_argument_group(
         "fine-tuning to a new part (docs/training.md, 'Fine-tuning to a new part')"
@@ -222,7 +234,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace, command: str
     """The training or the search of the parsed ``args``; the exit status."""
     try:
         hyperparams = parse_key_values(args.hyperparams, "--hyperparams")
-        env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs")
+        env_kwargs = parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True)
         from agents.plant_option import with_plant
 
         # fine-tuning runs on the servo plant unless told otherwise (a base run recorded before
@@ -254,7 +266,7 @@ def _run(parser: argparse.ArgumentParser, args: argparse.Namespace, command: str
                 **shared,
                 n_timesteps=args.timesteps,
                 finetune_profile=args.profile,
-                progress_bar=not args.no_progress_bar,
+                progress_bar=not args.no_progress,
                 command=command,
                 args={k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
             )
@@ -285,6 +297,11 @@ def _optimize(args: argparse.Namespace, shared: dict[str, Any]) -> int:
 
     if args.resume is not None:
         raise TrainConfigError("--resume and --optimize cannot be combined")
+    if args.eval_cells is not None:
+        raise TrainConfigError(
+            "--eval-cells belongs to a training run (its best model); a search's trials are "
+            "scored on the evaluation profiles on the nominal cell"
+        )
     try:
         optimize(
             _request(

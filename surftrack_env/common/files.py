@@ -3,7 +3,9 @@
 - :func:`atomic_path` / :func:`atomic_write_bytes` / :func:`atomic_write_text`: every file the
   project writes (run folders, reports, exported policies, plots, logs) goes through these, so a
   reader never sees a half-written file;
-- :func:`sha256_file`: the checksum recorded for a file.
+- :func:`sha256_file`: the checksum recorded for a file;
+- :func:`slug`: a file-name-safe form of a name (a profile's, in the names of exported
+  schedules and drive logs).
 """
 
 from __future__ import annotations
@@ -11,11 +13,17 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "sha256_file"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "sha256_file", "slug"]
+
+
+def slug(name: str) -> str:
+    """A file-name-safe form of a profile name ("heldout_03", "gen_42")."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "profile"
 
 
 def _default_mode() -> int:

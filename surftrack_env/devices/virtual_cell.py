@@ -71,7 +71,8 @@ from typing import Any
 
 import numpy as np
 
-from ..common.cli import add_logging_options, configure_logging_from
+from ..cell_file import CellFileError, read_cell_file
+from ..common.cli import command_parser, configure_logging_from
 from ..driver.errors import DriverConfigError
 from ..driver.rdt import cutoff_for_filter_code
 from ..driver.realtime import TimingRecorder, freeze_gc, set_realtime_priority, sleep_until
@@ -456,9 +457,9 @@ def _code_for(cutoff_hz: float | None) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="surftrack-virtual-cell",
-        description="Serve the simulated polishing cell (PyBullet TX90 + HEX-70) in real time "
+    p = command_parser(
+        "surftrack-virtual-cell",
+        "Serve the simulated polishing cell (PyBullet TX90 + HEX-70) in real time "
         "behind the real protocols: Net F/T RDT (UDP) for the force sensor, ROS-Industrial "
         "simple_message (TCP, Staubli VAL3) for the robot, on the devices' standard ports "
         "(49152/udp, 11000/tcp, 11002/tcp; --free-ports for free ones). Prints one JSON line "
@@ -483,6 +484,15 @@ def _parser() -> argparse.ArgumentParser:
         choices=("pybullet", "servo"),
         help="what integrates the arm: PyBullet (default) or the servo model without the engine "
         "(as-printed only; docs/physics.md, 'The servo plant')",
+    )
+    p.add_argument(
+        "--cell",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="a cell file (surftrack-cell/1, surftrack_env/cell_file.py: the flat cell options "
+        "of the table of the cell's unknowns) applied to the cell of --settings (auto: the "
+        "file's settings where it has them); the flags below override its values",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
     p.add_argument(
@@ -541,7 +551,6 @@ def _parser() -> argparse.ArgumentParser:
         help="run the tick loop and the servers under SCHED_FIFO at this priority (1-99; "
         "0 = normal scheduling), as the driver's --rt-priority",
     )
-    add_logging_options(p)
     return p
 
 
@@ -554,13 +563,37 @@ def _port(given: int | None, standard: int, free: bool) -> int:
 
 def build_cell_config(args: argparse.Namespace) -> Any:
     """The CellConfig of the CLI options (defaults: the calibrated as-printed cell, with the
-    series stiffness of the experiment of ``--settings``): the flags are flat cell options, set
-    by :meth:`~surftrack_env.sim.plant.CellConfig.with_overrides` as the env's ``cell={...}``."""
+    series stiffness of the experiment of ``--settings``): the ``--cell`` file's options, then the
+    flags over them, are flat cell options, set by
+    :meth:`~surftrack_env.sim.plant.CellConfig.with_overrides` as the env's ``cell={...}``.
+
+    Raises:
+        CellFileError: the ``--cell`` file is unreadable, unknown or out of range (naming the
+            key and the file), or holds controller options.
+    """
     from ..sim.cell import CellConfig
 
+    file_options: dict[str, Any] = {}
+    file_settings = None
+    if getattr(args, "cell", None) is not None:
+        cell_file = read_cell_file(args.cell)
+        file_options, file_settings = dict(cell_file.options), cell_file.settings
+        ctrl = sorted({"state_feedback", "contact_point"} & set(file_options))
+        if ctrl:
+            raise CellFileError(
+                f"the cell file {args.cell}: {ctrl} configure the controller, which the driver "
+                "runs, not the plant the virtual cell serves: remove them from its 'cell'"
+            )
     settings = args.settings
     if settings == "auto":
-        settings = "exp2" if args.profile == "exp2" else "exp1"
+        settings = file_settings or ("exp2" if args.profile == "exp2" else "exp1")
+    elif file_settings is not None and file_settings != settings:
+        log.warning(
+            "the cell file %s was written for %s's cell; serving it on --settings %s's",
+            args.cell,
+            file_settings,
+            settings,
+        )
     options = {
         "cmd_latency_cycles": args.cmd_latency_cycles,
         "stiffness_n_mm": args.stiffness_n_mm,
@@ -569,6 +602,11 @@ def build_cell_config(args: argparse.Namespace) -> Any:
         "p_B_workpiece_m": args.workpiece,
     }
     base = CellConfig.for_experiment(settings, args.realism, plant=args.plant)
+    if file_options:
+        try:
+            base = base.with_overrides(**file_options)
+        except ValueError as exc:  # e.g. an option the ideal cell lacks
+            raise CellFileError(f"the cell file {args.cell}: {exc}") from None
     return base.with_overrides(**{k: v for k, v in options.items() if v is not None})
 
 

@@ -13,11 +13,18 @@ Examples::
     surftrack-drive --profile exp1 --host 127.0.0.1 --sensor-port P --motion-port M \\
         --state-port S --schedule schedules/exp1.json --yes --log runs/drive/exp1.csv
 
+Without ``--log`` the log goes to ``runs/drive/<profile>_<UTC time>.csv`` (the folder is
+created), never into the current directory itself.
+
 Gains: ``--schedule`` (a ``surftrack-gain-schedule/1`` JSON, looked up at x_d every cycle),
 ``--onnx`` (an exported policy with its sidecar; decides every ``decision_interval`` cycles on
 the env's observation), ``--rule`` (a ``surftrack-gain-rule/1`` curvature rule, deciding on the
 same observation's CAD features), or fixed ``--eps/--kp/--ki/--kd`` (default: the paper's gains of
 ``--settings``, ε 0.12 for exp1, 0.15 for exp2).
+
+Limits from the hardware (:mod:`surftrack_env.setpoint`): ``--force-d-n`` in [0.5, 80] N and
+``--max-force`` (default 2.5 F_d) at most 200 N, the HEX-70's rated range; a value outside is
+refused with a message naming the flag.
 
 Exit status: 0 the profile was completed (or the dry run ran its time), 1 the run was stopped
 (a safety rule, a fault, Ctrl-C: the reason is printed and in the log), 2 bad arguments or files.
@@ -26,21 +33,31 @@ Exit status: 0 the profile was completed (or the dry run ran its time), 1 the ru
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
 import signal
 import sys
-import time
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from ..common.cli import command_parser, configure_logging_from
+from ..common.cli import checked_number, command_parser, configure_logging_from
+from ..common.files import slug
 from ..controller import ControllerGains
 from ..experiments import experiment, settings_for
+from ..guard import GuardConfig
 from ..observation import obs_dim
 from ..paper import DX_MM
 from ..profiles import Profile, ProfileError, get_profile
+from ..setpoint import (
+    FORCE_STOP_FACTOR,
+    add_set_point_options,
+    check_force_d,
+    check_force_stop,
+    force_stop_n,
+)
 from ..tuners import load_tuner
 from .errors import DriverConfigError
 from .gains import FixedGains, GainSource, gain_source
@@ -56,6 +73,9 @@ __all__ = ["main"]
 
 log = logging.getLogger(__name__)
 
+#: where a drive log goes without ``--log``: ``<folder>/<profile>_<UTC time>.csv``
+DEFAULT_LOG_DIR = Path("runs") / "drive"
+
 
 class UsageError(ValueError):
     """A command-line argument or file cannot be used (exit status 2)."""
@@ -70,6 +90,12 @@ TUNER_FILES: dict[str, str] = {
     "backoff": "back-off rule JSON (surftrack-backoff-rule/1): a fixed setting that reduces its "
     "PID gains when the force rings",
 }
+
+
+def _given(limit: Any) -> Any:
+    """The range of a flag's value from the range of the field it sets: an optional field's
+    "not set" (None) is the flag's absence, never a value typed."""
+    return dataclasses.replace(limit, optional=False)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -111,13 +137,28 @@ def _parser() -> argparse.ArgumentParser:
         "--decision-interval", type=int, default=None, help="ONNX/rule: cycles per decision"
     )
     r = p.add_argument_group("run")
-    r.add_argument("--force-d", type=float, default=None, help="desired normal force F_d [N]")
-    r.add_argument("--dx", type=float, default=DX_MM, help="feed per 10 ms cycle [mm]")
+    add_set_point_options(
+        r,
+        dx_limit=DriveConfig.LIMITS["dx_mm"],
+        dx_default=DX_MM,
+        force_default="the schedule's or policy's, else the paper's of --settings",
+    )
     r.add_argument("--dry-run", action="store_true", help="read and compute only, no motion")
     r.add_argument("--yes", action="store_true", help="do not ask before moving the robot")
-    r.add_argument("--log", type=Path, default=None, help="drive log (.csv or .jsonl)")
     r.add_argument(
-        "--max-duration", type=float, default=None, help="hard time limit [s] (default: auto)"
+        "--log",
+        type=Path,
+        default=None,
+        help=f"drive log (.csv or .jsonl; default {DEFAULT_LOG_DIR}/<profile>_<UTC time>.csv, "
+        "the folder created)",
+    )
+    r.add_argument(
+        "--max-duration",
+        type=float,
+        default=None,
+        action=checked_number(_given(DriveConfig.LIMITS["max_duration_s"]).check),
+        help="hard time limit [s] (default: the profile's track time + the episode's "
+        "timeouts; 5 s in a dry run)",
     )
     r.add_argument(
         "--workpiece",
@@ -128,7 +169,14 @@ def _parser() -> argparse.ArgumentParser:
         help="workpiece origin {P} in the robot base frame [m]",
     )
     sa = p.add_argument_group("safety")
-    sa.add_argument("--max-force", type=float, default=None, help="|F| limit [N] (2.5 F_d)")
+    sa.add_argument(
+        "--max-force",
+        type=float,
+        default=None,
+        action=checked_number(check_force_stop),
+        help=f"force stop |F| [N], at most the sensor's rated range (default: "
+        f"{FORCE_STOP_FACTOR:g} F_d)",
+    )
     sa.add_argument(
         "--workspace",
         type=float,
@@ -142,13 +190,28 @@ def _parser() -> argparse.ArgumentParser:
         "--reply-timeout",
         type=float,
         default=None,
+        action=checked_number(_given(DriveConfig.LIMITS["reply_timeout_s"]).check),
         help="how late a robot reply may be [s] (default: the link budget, 5 cycles = 0.05)",
     )
     sa.add_argument(
-        "--max-joint-speed", type=float, default=0.3, help="joint speed limit [fraction of max]"
+        "--max-joint-speed",
+        type=float,
+        default=0.3,
+        action=checked_number(DriveConfig.LIMITS["velocity_fraction"].check),
+        help="joint speed limit [fraction of max]",
     )
     sa.add_argument(
-        "--max-tracking-error", type=float, default=3.0, help="tool tracking limit [mm]"
+        "--max-tracking-error",
+        type=float,
+        default=3.0,
+        action=checked_number(SafetyLimits.LIMITS["max_tracking_error_mm"].check),
+        help="tool tracking limit [mm]",
+    )
+    sa.add_argument(
+        "--no-guard",
+        action="store_true",
+        help="run the tuner without the force guard under it (surftrack_env/guard.py: a "
+        "ringing force cuts K_p, K_i, K_d before the force stop)",
     )
     r.add_argument(
         "--rt-priority",
@@ -206,7 +269,7 @@ def _gain_source(
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
-    return FixedGains(gains), None, None
+    return FixedGains(gains, base=base), None, None
 
 
 def build_driver(args: argparse.Namespace) -> Driver:
@@ -227,12 +290,14 @@ def build_driver(args: argparse.Namespace) -> Driver:
         raise UsageError(str(exc)) from exc
     settings = settings_for(args.settings, profile.name)
     source, sched_fd, sched_dx = _gain_source(args, profile, settings)
-    force_d = args.force_d
-    if force_d is None:
-        force_d = sched_fd if sched_fd is not None else experiment(settings).force_d_n
+    force_d = args.force_d_n
+    if force_d is None and sched_fd is not None:  # the tuner's F_d, in the sensor's range too
+        force_d = check_force_d(f"F_d of {source.name} (force_d_n)", sched_fd, UsageError)
+    elif force_d is None:
+        force_d = experiment(settings).force_d_n
     elif sched_fd is not None and not math.isclose(force_d, sched_fd):
         raise UsageError(f"the schedule was made for F_d = {sched_fd} N, not {force_d} N")
-    dx = args.dx
+    dx = args.dx_mm
     if sched_dx is not None and not math.isclose(dx, sched_dx):
         raise UsageError(f"the schedule was made for Δx = {sched_dx} mm, not {dx} mm")
     try:
@@ -244,6 +309,7 @@ def build_driver(args: argparse.Namespace) -> Driver:
             max_duration_s=args.max_duration,
             reply_timeout_s=args.reply_timeout,
             velocity_fraction=args.max_joint_speed,
+            guard=None if args.no_guard else GuardConfig(),
         )
         if args.workspace is not None:
             w = args.workspace
@@ -251,7 +317,7 @@ def build_driver(args: argparse.Namespace) -> Driver:
         else:
             box = WorkspaceBox.around_profile(profile, config.ball_radius_mm)
         limits = SafetyLimits(
-            max_force_n=args.max_force if args.max_force is not None else 2.5 * force_d,
+            max_force_n=args.max_force if args.max_force is not None else force_stop_n(force_d),
             max_joint_speed_fraction=args.max_joint_speed,
             max_tracking_error_mm=args.max_tracking_error,
             workspace=box,
@@ -272,10 +338,15 @@ def build_driver(args: argparse.Namespace) -> Driver:
         )
     except DriverConfigError as exc:
         raise UsageError(str(exc)) from exc
-    log_path = args.log or Path(
-        f"surftrack-drive-{time.strftime('%Y%m%d-%H%M%S')}-{profile.name}.csv"
-    )
-    return Driver(profile, sensor, robot, source, config, limits, log_path)
+    return Driver(profile, sensor, robot, source, config, limits, args.log or default_log(profile))
+
+
+def default_log(profile: Profile, now: datetime | None = None) -> Path:
+    """The drive log of a run without ``--log``: ``runs/drive/<profile>_<UTC time>.csv``
+    (:data:`DEFAULT_LOG_DIR`, relative to the current directory as every command's ``runs/``;
+    the log creates the folder), e.g. ``runs/drive/exp1_20261224T021500Z.csv``."""
+    t = (now or datetime.now(timezone.utc)).astimezone(timezone.utc)
+    return DEFAULT_LOG_DIR / f"{slug(profile.name)}_{t.strftime('%Y%m%dT%H%M%SZ')}.csv"
 
 
 def _plan(driver: Driver) -> str:

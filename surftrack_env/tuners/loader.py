@@ -41,9 +41,9 @@ from ..controller import ControllerGains
 from ..profiles import Profile
 from .backoff import BACKOFF_SCHEMA, BackoffRule, BackoffTuner
 from .fixed import FixedGainsTuner, GainPoint, GridError
-from .onnx_policy import SIDECAR_SCHEMA, OnnxPolicyTuner
+from .onnx_policy import RECURRENT_SIDECAR_SCHEMA, SIDECAR_SCHEMA, OnnxPolicyTuner
 from .rule import RULE_SCHEMA, GainRule, RuleTuner
-from .schedule import SCHEDULE_SCHEMA, GainSchedule, ScheduleTuner
+from .schedule import SCHEDULE_SCHEMA, GainSchedule, ScheduleTuner, csv_table_hint
 
 __all__ = [
     "SPEC_FORMS",
@@ -70,6 +70,7 @@ _SCHEMA_KINDS = {
     SCHEDULE_SCHEMA: "schedule",
     RULE_SCHEMA: "rule",
     SIDECAR_SCHEMA: "onnx",
+    RECURRENT_SIDECAR_SCHEMA: "onnx",
     BACKOFF_SCHEMA: "backoff",
 }
 
@@ -135,7 +136,9 @@ def kind_of_file(path: str | os.PathLike[str]) -> str:
     except OSError as exc:
         raise TunerError(f"tuner file {p}: cannot read it ({exc})") from None
     except json.JSONDecodeError as exc:
-        raise TunerError(f"tuner file {p}: not a .onnx graph nor valid JSON ({exc})") from None
+        raise TunerError(
+            f"tuner file {p}: not a .onnx graph nor valid JSON ({exc}){csv_table_hint(p)}"
+        ) from None
     schema = doc.get("schema") if isinstance(doc, Mapping) else None
     kind = _kind_of_schema(schema)
     if kind is None:

@@ -50,7 +50,7 @@ from ..common.files import atomic_write_text
 from ..common.jsonio import json_field, read_document
 from ..controller import ControllerGains
 from ..profiles import Profile, get_profile
-from ..tuning import ACTION_MODES, TuningLimits
+from ..tuning import ACTION_MODES, TuningLimits, recorded_limits
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +62,7 @@ __all__ = [
     "GainSchedule",
     "ScheduleError",
     "ScheduleTuner",
+    "csv_table_hint",
     "gain_bounds",
 ]
 
@@ -84,6 +85,22 @@ _LIMIT_OF = {"kp": "kp_scale", "ki": "ki_scale", "kd": "kd_scale"}
 _SHA_RE = re.compile(r"^[0-9a-f]{64}$")
 #: Tolerance of the limit checks, relative to the bound (float round-off).
 LIMIT_REL_TOL = 1e-9
+
+
+def csv_table_hint(path: str | Path) -> str:
+    """The hint for a schedule's CSV table given where its JSON document belongs: "; this looks
+    like the schedule's CSV table; pass the .json beside it: X.json" when `path` starts with the
+    table's header (``x_mm,eps,kp,ki,kd``), else ``""``."""
+    p = Path(path)
+    try:
+        with p.open(encoding="utf-8", errors="replace") as fh:
+            head = fh.readline()
+    except OSError:
+        return ""
+    if [c.strip() for c in head.split(",")] != list(COLUMNS):
+        return ""
+    beside = p.with_suffix(".json")
+    return f"; this looks like the schedule's CSV table; pass the .json beside it: {beside}"
 
 
 class ScheduleError(ValueError):
@@ -400,7 +417,7 @@ class GainSchedule:
             _req(table, c, list, "table")
         lim_doc = _req(ctrl, "tuning_limits", dict, "controller")
         try:
-            limits = TuningLimits(**{k: tuple(float(x) for x in v) for k, v in lim_doc.items()})
+            limits = recorded_limits(lim_doc)  # a key missing: the legacy limits
         except (TypeError, ValueError) as exc:
             raise ScheduleError(
                 "controller.tuning_limits",
@@ -460,7 +477,13 @@ class GainSchedule:
                 disagrees with the JSON table.
         """
         path = Path(path)
-        sched, doc = read_document(path, cls.from_dict, ScheduleError)
+        try:
+            sched, doc = read_document(path, cls.from_dict, ScheduleError)
+        except ScheduleError as exc:
+            hint = csv_table_hint(path) if exc.field == "(file)" else ""
+            if not hint:
+                raise
+            raise ScheduleError(exc.field, exc.detail + hint) from None
         csv_name = doc.get("table_csv")
         if csv_name:
             sched._check_csv(path.parent / str(csv_name))
