@@ -170,10 +170,14 @@ def check_commands(cell: Any, limits: SafetyLimits, dt_s: float = 0.01) -> int:
 
 
 def check_log(path: Path, result: DriveResult) -> list[dict[str, Any]]:
-    """The log has a header, one row per cycle 1..N (N = the result's cycles), the last row
-    flagged STOP with the stop reason as event, and a summary; returns the rows."""
+    """The log is a whole pass log (surftrack_env.pass_log): a header, one row per cycle 1..N
+    (N = the result's cycles), the last row flagged STOP with the stop reason as event, and a
+    summary; returns the rows."""
+    from surftrack_env.pass_log import PASS_LOG_SCHEMA, read_pass_log
+
     header, rows, summary = read_drive_log(path)
-    assert header.get("schema") == "surftrack-drive-log/1"
+    assert header.get("schema") == PASS_LOG_SCHEMA
+    assert read_pass_log(path).n_cycles == len(rows)  # a whole pass log
     assert [r["cycle"] for r in rows] == list(range(1, result.cycles + 1))
     last = rows[-1]
     assert int(last["flags"]) & CycleFlag.STOP

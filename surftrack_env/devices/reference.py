@@ -21,7 +21,7 @@ import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TypedDict, Unpack
+from typing import Any, TypedDict, Unpack
 
 import numpy as np
 
@@ -50,26 +50,36 @@ def sim_log(
     force_d_n: float = 15.0,
     dx_mm: float = DX_MM,
     seed: int = 0,
+    cell: Mapping[str, Any] | None = None,
 ) -> dict[str, np.ndarray]:
     """The whole log of one episode of the in-process simulator (the env's cell) with fixed
-    gains (F_d [N], Δx [mm per cycle]; ``seed`` the cell's)."""
-    from ..sim.cell import PolishingCell
+    gains (F_d [N], Δx [mm per cycle]; ``seed`` the cell's); ``cell``: flat cell options (the
+    env's ``cell={...}``, a cell file's) on the calibrated cell of the profile's settings (exp2's
+    for "exp2", else exp1's: the virtual cell's default), to compare with a virtual cell served
+    with the same options (``surftrack-virtual-cell --cell FILE``)."""
+    from ..sim.cell import CellConfig, PolishingCell
 
-    cell = PolishingCell(profile, gains=gains, controller={"force_d_n": force_d_n, "dx_mm": dx_mm})
+    config = None
+    if cell:
+        settings = "exp2" if profile.name == "exp2" else "exp1"
+        config = CellConfig.for_experiment(settings).with_overrides(**cell)
+    ctrl = {"force_d_n": force_d_n, "dx_mm": dx_mm}
+    cell_ = PolishingCell(profile, config, gains=gains, controller=ctrl)
     try:
-        cell.reset(seed=seed)
-        return cell.run()
+        cell_.reset(seed=seed)
+        return cell_.run()
     finally:
-        cell.close()
+        cell_.close()
 
 
 class SimRun(TypedDict, total=False):
-    """The options of one run of :func:`sim_log` (F_d [N], Δx [mm per cycle], the cell's seed),
-    by keyword; what is not given takes :func:`sim_log`'s default."""
+    """The options of one run of :func:`sim_log` (F_d [N], Δx [mm per cycle], the cell's seed,
+    flat cell options), by keyword; what is not given takes :func:`sim_log`'s default."""
 
     force_d_n: float
     dx_mm: float
     seed: int
+    cell: Mapping[str, Any]
 
 
 def sim_track_stats(

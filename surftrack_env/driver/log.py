@@ -1,5 +1,7 @@
 """The drive log: one row per control cycle, flushed as written (a crash leaves every finished
-cycle on disk), with the run's configuration first and its summary last.
+cycle on disk), with the run's configuration first and its summary last — a pass log
+(:mod:`surftrack_env.pass_log`, ``surftrack-pass-log/1``: the simulated pass writes the same
+format; :func:`~surftrack_env.pass_log.read_pass_log` reads and checks it).
 
 Formats: CSV (any suffix but ``.jsonl``; written and read with :mod:`csv`, header and summary as
 ``#`` comment lines, so ``pandas.read_csv(path, comment="#")`` reads it) or JSON lines
@@ -22,6 +24,7 @@ from typing import IO, Any
 import numpy as np
 
 from ..episode import PHASES
+from ..pass_log import pass_log_header
 from .errors import DriverConfigError
 
 __all__ = ["LOG_COLUMNS", "DriveLog", "drive_log_columns", "read_drive_log"]
@@ -30,6 +33,7 @@ LOG_COLUMNS: tuple[str, ...] = (
     "cycle",
     "t_s",
     "phase",
+    "force_d_n",
     "x_d_mm",
     "x_c_mm",
     "z_c_mm",
@@ -41,6 +45,7 @@ LOG_COLUMNS: tuple[str, ...] = (
     "kp",
     "ki",
     "kd",
+    "guard_kp_factor",
     *(f"q_meas_{i}" for i in range(1, 7)),
     *(f"q_cmd_{i}" for i in range(1, 7)),
     "tool_x_mm",
@@ -61,8 +66,9 @@ LOG_COLUMNS: tuple[str, ...] = (
 )
 """Drive-log columns. phase: the cycle's label, the episode's phase *after* the cycle
 (``"approach"``, ``"track"``, ``"retract"``, ``"done"``: :data:`~surftrack_env.episode.PHASES`,
-the simulated cell's convention); x_d/x_c/z_c/force_n are the controller's (x_c, z_c: ball
-centre of θ_c in {P}; force_n: F_n of eq. (4)); fx..fz the sensor force in {S} [N]; q_* [rad];
+the simulated cell's convention); force_d_n: the set-point F_d of the cycle [N];
+x_d/x_c/z_c/force_n are the controller's (x_c, z_c: ball centre of θ_c in {P}; force_n: F_n of
+eq. (4)); fx..fz the sensor force in {S} [N]; q_* [rad];
 tool_*: FK of the command in {P} [mm]; tracking_mm: measured vs previous command [mm]; timing in
 ms (:mod:`.timing`); flags: :class:`~.safety.CycleFlag` bits; event: the phase change or the stop
 reason of the cycle."""
@@ -111,8 +117,11 @@ class DriveLog:
             self._write(f"# {kind} " + json.dumps(meta, default=str))
 
     def header(self, meta: dict[str, Any]) -> None:
-        """Write the run's configuration (first line) and, for CSV, the column names."""
-        self._write_meta("header", meta)
+        """Write the run's configuration (first line) and, for CSV, the column names: the pass
+        log's header (:func:`~surftrack_env.pass_log.pass_log_header`, ``source`` "driver"),
+        with ``meta`` over it."""
+        base = pass_log_header(LOG_COLUMNS, "driver", text_columns=_TEXT_COLUMNS)
+        self._write_meta("header", {**base, **meta})
         if not self.jsonl:
             self._write_cells(LOG_COLUMNS)
 
@@ -132,8 +141,9 @@ class DriveLog:
         self.rows += 1
 
     def summary(self, summary: dict[str, Any]) -> None:
-        """Write the end-of-run summary (last line)."""
-        self._write_meta("summary", summary)
+        """Write the end-of-run summary (last line), with ``rows``, the cycle rows written (the
+        pass log's end: a log without it was cut short)."""
+        self._write_meta("summary", {**summary, "rows": self.rows})
 
     def close(self) -> None:
         if self._fh is not None:
