@@ -15,11 +15,17 @@ a safety termination is refused: its schedule would stop mid-part.
   the Gaussian mean (tanh of it with gSDE ``squash_output``);
 - SAC: ``tanh(mu(latent_pi(features(obs))))``;
 - TD3/DDPG: ``mu(features(obs))`` (ends in tanh);
+- RecurrentPPO (sb3-contrib, ``RecurrentActorCriticPolicy``): one step of the actor's LSTM,
+  ``action_net(mlp_extractor.forward_actor(lstm_actor(features(obs), (h, c))))``, with the state
+  (h, c) as extra inputs ``state_h``, ``state_c`` and outputs ``state_h_out``, ``state_c_out``,
+  each (n_lstm_layers, batch, hidden); the critic's LSTM is not exported;
 
 input ``"obs"`` float32 (batch, obs_dim), output ``"action"`` float32 (batch, act_dim), opset ≥ 17,
 plus the JSON sidecar of :mod:`surftrack_env.tuners.onnx_policy` (normalisation, clipping, gain mapping, shapes,
-env kwargs, checksums). After writing, the graph is run with onnxruntime on random observations
-and compared with the torch actor (:class:`ExportError` above 1e-5).
+env kwargs, checksums; ``surftrack-onnx-policy/1``, a recurrent policy ``/2`` with its
+``recurrent`` block). After writing, the graph is run with onnxruntime on random observations
+and compared with the torch actor (:class:`ExportError` above 1e-5); a recurrent one on random
+observation sequences with the state carried from step to step through each.
 
 The model is loaded with :func:`agents.training.sb3_tuner.load_sb3_tuner` (run folder or ``.zip``,
 VecNormalize statistics and config.yml found as evaluation finds them).
@@ -33,7 +39,6 @@ import json
 import logging
 import math
 import pickle
-import re
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -43,13 +48,16 @@ import gymnasium as gym
 import numpy as np
 
 import surftrack_env  # registers SurfTrack-v0
-from surftrack_env.common.files import atomic_write_bytes, atomic_write_text, sha256_file
+from surftrack_env.common.files import atomic_write_bytes, atomic_write_text, sha256_file, slug
 from surftrack_env.common.jsonio import to_jsonable
 from surftrack_env.tuners.onnx_policy import (
     INPUT_NAME,
     MIN_OPSET,
     OUTPUT_NAME,
+    RECURRENT_SIDECAR_SCHEMA,
     SIDECAR_SCHEMA,
+    STATE_INPUT_NAMES,
+    STATE_OUTPUT_NAMES,
     OnnxPolicy,
 )
 from surftrack_env.tuners.schedule import GainSchedule
@@ -228,11 +236,6 @@ def _make_env(m: LoadedModel, kw: dict[str, Any]) -> gym.Env:
 # ---------------------------------------------------------------------------------------------
 
 
-def slug(name: str) -> str:
-    """A file-name-safe form of a profile name ("heldout_03", "gen_42")."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "profile"
-
-
 def export_schedule(
     m: LoadedModel,
     profile: str,
@@ -332,6 +335,30 @@ def _actor_module(model: Any) -> tuple[Any, str]:
     from stable_baselines3.td3.policies import TD3Policy
 
     policy = model.policy
+    try:
+        from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+    except ImportError:  # sb3-contrib is in the [train] extra; without it no recurrent model loads
+        RecurrentActorCriticPolicy = None
+
+    class RecurrentActor(torch.nn.Module):
+        """One decision of a RecurrentPPO actor: (obs, h, c) → (raw action, h', c'), as
+        ``RecurrentActorCriticPolicy.get_distribution`` computes it for a sequence of one step
+        (its reset at an episode start is the caller's: a zero state)."""
+
+        def __init__(self, p: Any) -> None:
+            super().__init__()
+            self.p = p
+
+        def forward(
+            self, obs: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            from stable_baselines3.common.policies import BasePolicy
+
+            p = self.p
+            features = BasePolicy.extract_features(p, obs, p.pi_features_extractor)
+            out, (h1, c1) = p.lstm_actor(features.unsqueeze(0), (h, c))
+            mean = p.action_net(p.mlp_extractor.forward_actor(out.squeeze(0)))
+            return (torch.tanh(mean) if p.squash_output else mean), h1, c1
 
     class ActorCritic(torch.nn.Module):
         def __init__(self, p: ActorCriticPolicy) -> None:
@@ -360,6 +387,13 @@ def _actor_module(model: Any) -> tuple[Any, str]:
                 return torch.tanh(a.mu(a.latent_pi(features)))
             return a.mu(features)
 
+    if RecurrentActorCriticPolicy is not None and isinstance(policy, RecurrentActorCriticPolicy):
+        if not isinstance(policy.action_dist, DiagGaussianDistribution):
+            raise ExportError(
+                f"{type(policy.action_dist).__name__} actions are not supported (continuous Box only)"
+            )
+        kind = "tanh-squashed mean" if policy.squash_output else "gaussian mean (unbounded)"
+        return RecurrentActor(policy), kind
     if isinstance(policy, ActorCriticPolicy):
         if not isinstance(
             policy.action_dist, DiagGaussianDistribution | StateDependentNoiseDistribution
@@ -375,8 +409,16 @@ def _actor_module(model: Any) -> tuple[Any, str]:
         return OffPolicyActor(policy), "tanh output"
     raise ExportError(
         f"cannot export a {type(model).__name__} policy ({type(policy).__name__}); supported: "
-        "PPO/A2C, SAC, TD3/DDPG with MLP policies"
+        "PPO/A2C, SAC, TD3/DDPG with MLP policies, RecurrentPPO with MlpLstmPolicy"
     )
+
+
+def _lstm_shape(module: Any) -> tuple[int, int] | None:
+    """(n_layers, hidden) of a recurrent actor's LSTM, or None for a feed-forward actor."""
+    lstm = getattr(getattr(module, "p", None), "lstm_actor", None)
+    if lstm is None:
+        return None
+    return int(lstm.num_layers), int(lstm.hidden_size)
 
 
 def _normalization_doc(vn: Any) -> dict[str, Any]:
@@ -440,18 +482,29 @@ def export_onnx(
     model = m.tuner.model
     module, raw_kind = _actor_module(model)
     module = module.to("cpu").eval()
-    dummy = torch.zeros((1, obs_dim), dtype=torch.float32)
+    lstm = _lstm_shape(module)
+    dummy: tuple[Any, ...] = (torch.zeros((1, obs_dim), dtype=torch.float32),)
+    inputs, outputs = [INPUT_NAME], [OUTPUT_NAME]
+    axes: dict[str, dict[int, str]] = {INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}
+    if lstm is not None:  # the state (h, c): (n_layers, batch, hidden), batch on axis 1
+        dummy += tuple(torch.zeros((lstm[0], 1, lstm[1])) for _ in STATE_INPUT_NAMES)
+        inputs += list(STATE_INPUT_NAMES)
+        outputs += list(STATE_OUTPUT_NAMES)
+        axes.update({n: {1: "batch"} for n in (*STATE_INPUT_NAMES, *STATE_OUTPUT_NAMES)})
     buf = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():
         # the TorchScript exporter (dynamo=False) needs no onnxscript; it warns that it is legacy
+        # (and, for an LSTM, that a batch other than 1 depends on the state's batch: it does)
         warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", UserWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
         torch.onnx.export(
             module,
-            (dummy,),
+            dummy,
             buf,
-            input_names=[INPUT_NAME],
-            output_names=[OUTPUT_NAME],
-            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            input_names=inputs,
+            output_names=outputs,
+            dynamic_axes=axes,
             opset_version=opset,
             dynamo=False,
         )
@@ -464,7 +517,7 @@ def export_onnx(
         raise ExportError(f"the exported graph is not valid ONNX: {exc}") from exc
     atomic_write_bytes(out_path, data)
     sidecar = {
-        "schema": SIDECAR_SCHEMA,
+        "schema": SIDECAR_SCHEMA if lstm is None else RECURRENT_SIDECAR_SCHEMA,
         "onnx": {
             "file": out_path.name,
             "sha256": sha256_file(out_path),
@@ -473,6 +526,21 @@ def export_onnx(
             "output": OUTPUT_NAME,
         },
         "algo": m.algo,
+        **(
+            {}
+            if lstm is None
+            else {
+                "recurrent": {
+                    "kind": "lstm",
+                    "state_inputs": list(STATE_INPUT_NAMES),
+                    "state_outputs": list(STATE_OUTPUT_NAMES),
+                    "state_shapes": [list(lstm) for _ in STATE_INPUT_NAMES],
+                    "state_layout": "(n_layers, batch, hidden); the LSTM's hidden h and cell c",
+                    "reset": "zeros",
+                    "advance": "decision",
+                }
+            }
+        ),
         "observation": {"shape": [obs_dim], "dtype": "float32"},
         "action": {
             "shape": [act_dim],
@@ -503,7 +571,10 @@ def export_onnx(
     side = out_path.with_suffix(".json")
     atomic_write_text(side, json.dumps(sidecar, indent=2, allow_nan=False) + "\n")
     policy = OnnxPolicy.load(out_path, side)
-    _check_against_torch(module, policy, m, obs_dim, n_check)
+    if lstm is None:
+        _check_against_torch(module, policy, m, obs_dim, n_check)
+    else:
+        _check_recurrent_against_torch(module, policy, m, obs_dim, n_check)
     log.info("wrote ONNX policy %s (+ %s), opset %d, %s", out_path, side.name, opset, m.algo)
     return policy
 
@@ -529,3 +600,54 @@ def _check_against_torch(
             "do not deploy it — report the model and versions"
         )
     log.debug("ONNX vs torch max |Δaction| = %.3g on %d observations", err, len(obs))
+
+
+def _raw_obs(m: LoadedModel, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Random raw observations around the training's statistics (standard normal without)."""
+    obs = rng.normal(0.0, 1.0, shape).astype(np.float32)
+    vn = m.tuner.vecnormalize
+    if vn is not None and getattr(vn, "norm_obs", False):
+        obs = (vn.obs_rms.mean + obs * np.sqrt(vn.obs_rms.var)).astype(np.float32)
+    return obs
+
+
+def recurrent_check(
+    module: Any,
+    policy: OnnxPolicy,
+    m: LoadedModel,
+    n_seq: int = 4,
+    n_steps: int = 16,
+    seed: int = 0,
+) -> float:
+    """max |Δ raw action| of the ONNX graph against the torch actor over ``n_seq`` random
+    observation sequences of ``n_steps`` decisions, each from a zero state with the state
+    carried from step to step (the graph's and torch's each its own), batched as sequences."""
+    import torch
+
+    rng = np.random.default_rng(seed)
+    obs = _raw_obs(m, rng, (n_steps, max(n_seq, 1), int(policy.obs_shape[0])))
+    state = policy.recurrent.zeros(obs.shape[1])  # type: ignore[union-attr]
+    h, c = (torch.as_tensor(s) for s in state)
+    err = 0.0
+    for t in range(n_steps):
+        got, state = policy.step(obs[t], state)
+        with torch.no_grad():
+            want, h, c = module(torch.as_tensor(policy.normalize(obs[t])), h, c)
+        err = max(err, float(np.max(np.abs(got - want.numpy()))))
+        err = max(err, float(np.max(np.abs(state[0] - h.numpy()))))
+        err = max(err, float(np.max(np.abs(state[1] - c.numpy()))))
+    return err
+
+
+def _check_recurrent_against_torch(
+    module: Any, policy: OnnxPolicy, m: LoadedModel, obs_dim: int, n: int
+) -> None:
+    n_steps = 16
+    err = recurrent_check(module, policy, m, n_seq=max(n // n_steps, 1), n_steps=n_steps)
+    if not math.isfinite(err) or err > CHECK_ATOL:
+        raise ExportError(
+            f"the recurrent ONNX graph differs from the torch actor by {err:.3g} (> {CHECK_ATOL}) "
+            "over observation sequences with the state carried; do not deploy it — report the "
+            "model and versions"
+        )
+    log.debug("recurrent ONNX vs torch max |Δ| (action, h, c) = %.3g", err)

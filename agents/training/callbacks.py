@@ -45,8 +45,11 @@ class LoggingEvalCallback(EvalCallback):
     """EvalCallback that reports each evaluation through :mod:`logging` and TensorBoard with the
     return per evaluation env (``eval/return/<profile>``), instead of print.
 
-    ``profile_names[i]`` names eval env ``i`` (one env per profile, see :func:`make_eval_env`);
-    SB3's own ``evaluations.npz`` lists episodes in the order they *finished*, not by env.
+    ``profile_names[i]`` names eval env ``i`` (one env per profile and cell, ``<profile>@<cell>``,
+    see :func:`~agents.training.sb3_envs.make_eval_env`); SB3's own ``evaluations.npz`` lists
+    episodes in the order they *finished*, not by env. A recurrent policy is evaluated as SB3's
+    ``evaluate_policy`` does: ``model.predict(obs, state=..., episode_start=...)``, the state
+    zeroed at each episode's start and advanced once per decision.
     """
 
     def __init__(

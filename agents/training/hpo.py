@@ -48,6 +48,7 @@ __all__ = [
     "make_storage",
     "optimize",
     "sample_ppo",
+    "sample_recurrentppo",
     "sample_sac",
     "sample_td3",
 ]
@@ -116,11 +117,22 @@ def sample_td3(trial: optuna.Trial, n_envs: int, budget: int) -> dict[str, Any]:
     }
 
 
+def sample_recurrentppo(trial: optuna.Trial, n_envs: int, budget: int) -> dict[str, Any]:
+    """RecurrentPPO hyperparameters: PPO's, and the LSTM's size (small: the deployed policy
+    runs in a 10 ms cycle)."""
+    out = sample_ppo(trial, n_envs, budget)
+    out["policy_kwargs"]["lstm_hidden_size"] = trial.suggest_categorical(
+        "lstm_hidden_size", [16, 32, 64]
+    )
+    return out
+
+
 #: Hyperparameter samplers per algorithm.
 SAMPLERS: dict[str, Callable[[optuna.Trial, int, int], dict[str, Any]]] = {
     "ppo": sample_ppo,
     "sac": sample_sac,
     "td3": sample_td3,
+    "recurrentppo": sample_recurrentppo,
 }
 
 

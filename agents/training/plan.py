@@ -40,10 +40,14 @@ from .finetune import (
 )
 from .sb3_envs import checked_env_kwargs, reserved_set, resolve_env_kwargs
 from .sb3_factory import (
+    DEFAULT_EVAL_CELLS,
     DEFAULT_EVAL_PROFILES,
+    EVAL_CELL_SEED,
+    HyperparameterError,
     TrainSpec,
     get_algo,
     load_hyperparams,
+    load_selection,
     resolve_spec,
 )
 
@@ -80,6 +84,11 @@ class TrainRequest:
         n_eval_episodes: episodes per evaluation (default: one per evaluation profile).
         eval_profiles: profile specs of the evaluation envs (default
             :data:`~agents.training.sb3_factory.DEFAULT_EVAL_PROFILES`; never held-out ones).
+        eval_cells: cells drawn from the plausible set (seed
+            :data:`~agents.training.sb3_factory.EVAL_CELL_SEED`) that each evaluation profile also
+            runs on, besides the nominal cell (0: the nominal cell only; default the
+            hyperparameter file's ``selection: eval_cells``, else
+            :data:`~agents.training.sb3_factory.DEFAULT_EVAL_CELLS`; on resume, the run's).
         save_freq: checkpoint every this many env steps (≤ 0: only on Ctrl-C; None: as
             ``eval_freq``'s default).
         device: torch device.
@@ -105,6 +114,7 @@ class TrainRequest:
     eval_freq: int | None = None
     n_eval_episodes: int | None = None
     eval_profiles: Sequence[str] | None = None
+    eval_cells: int | None = None
     save_freq: int | None = None
     device: str = "cpu"
     progress_bar: bool = True
@@ -137,6 +147,19 @@ class TrainPlan:
     vecnormalize_training: bool = True
     run_name: str | None = None
     finetune: dict[str, Any] | None = None
+    #: the model selection's cells besides the nominal one (drawn with ``eval_cell_seed``)
+    eval_cells: int = 0
+    eval_cell_seed: int = EVAL_CELL_SEED
+
+
+def _eval_cells(value: Any, where: str) -> int:
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise HyperparameterError(
+            f"{where}={value!r} must be an integer >= 0 (0: nominal cell only)"
+        )
+    return int(value)
 
 
 def _freqs(req: TrainRequest, finetune: bool) -> tuple[int, int]:
@@ -192,6 +215,15 @@ def plan_run(req: TrainRequest) -> TrainPlan:
         prev_eval = (cfg.get("eval") or {}).get("profiles")
         profiles = list(req.eval_profiles or prev_eval or DEFAULT_EVAL_PROFILES)
         check_statistics(spec.normalize, src.vecnormalize_path, f"--resume {src.model_path}")
+        # a run recorded before the selection's cells was chosen on the nominal cell only
+        prev = cfg.get("eval") or {}
+        cells = _eval_cells(prev.get("n_cells", 0), f"{src.run_dir}/config.yml eval.n_cells")
+        cell_seed = int(prev.get("cell_seed", EVAL_CELL_SEED))
+        if req.eval_cells is not None and req.eval_cells != cells:
+            raise ResumeError(
+                f"--eval-cells {req.eval_cells}: the resumed run chose its best model so far on "
+                f"{cells} drawn cell(s); a resume keeps them (start a new run to change them)"
+            )
     else:
         algo = (req.algo or "ppo").lower()
         get_algo(algo)
@@ -201,8 +233,24 @@ def plan_run(req: TrainRequest) -> TrainPlan:
         )
         seed = int(req.seed if req.seed is not None else 0)
         profiles = list(req.eval_profiles or DEFAULT_EVAL_PROFILES)
+        if req.eval_cells is not None:
+            cells = _eval_cells(req.eval_cells, "--eval-cells")
+        else:
+            sel = load_selection(algo, req.hyperparams_file)
+            cells = int(sel.get("eval_cells", DEFAULT_EVAL_CELLS))
+        cell_seed = EVAL_CELL_SEED
     spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles if eval_freq > 0 else ())
-    return TrainPlan(algo, spec, seed, profiles, src, eval_freq, save_freq)
+    return TrainPlan(
+        algo,
+        spec,
+        seed,
+        profiles,
+        src,
+        eval_freq,
+        save_freq,
+        eval_cells=cells,
+        eval_cell_seed=cell_seed,
+    )
 
 
 def _default_learning_rate(algo: str, hyperparams: dict[str, Any]) -> Any:
@@ -229,10 +277,10 @@ def _plan_finetune(req: TrainRequest) -> TrainPlan:
             "--finetune uses the run's hyperparameters (config.yml); drop --conf-file and change "
             "single values with --hyperparams"
         )
-    if req.eval_profiles:
+    if req.eval_profiles or req.eval_cells is not None:
         raise FinetuneError(
             "--finetune selects its best model on the part itself, on held-out printed parts "
-            "(--eval-part-seeds); drop --eval-profiles"
+            "(--eval-part-seeds); drop --eval-profiles/--eval-cells"
         )
     check_overrides(req.hyperparams, req.env_kwargs)
     profile_spec, prof = check_finetune_profile(req.finetune_profile)
@@ -330,9 +378,10 @@ def _plan_resume_finetune(req: TrainRequest, src: Checkpoint) -> TrainPlan:
             "a resumed run keeps the hyperparameters and env kwargs of its config.yml; drop "
             "--hyperparams/--env-kwargs/--conf-file"
         )
-    if req.eval_profiles:
+    if req.eval_profiles or req.eval_cells is not None:
         raise ResumeError(
-            "a fine-tuning run selects on its part (--eval-part-seeds); drop --eval-profiles"
+            "a fine-tuning run selects on its part (--eval-part-seeds); drop "
+            "--eval-profiles/--eval-cells"
         )
     if req.finetune_profile is not None:
         raise ResumeError("a resumed fine-tuning run keeps its part; drop --profile")

@@ -3,7 +3,7 @@
 A run writes ``<log-folder>/<algo>_<id>/``::
 
     model.zip, vecnormalize.pkl          final model and its VecNormalize statistics
-    best_model.zip, best_vecnormalize.pkl  best on the validation profiles, with the statistics
+    best_model.zip, best_vecnormalize.pkl  best on the validation profiles × cells, with the statistics
                                          it was evaluated with; evaluations.npz (EvalCallback)
     checkpoints/<algo>_<steps>_steps.zip (+ <algo>_vecnormalize_<steps>_steps.pkl)
     config.yml, args.yml, command.txt, train.log, tb/ (TensorBoard)
@@ -58,7 +58,14 @@ from .finetune import (
     new_named_dir,
 )
 from .plan import TrainPlan, TrainRequest, plan_run
-from .sb3_envs import close_vec_env, make_eval_env, make_part_eval_env, make_train_env
+from .sb3_envs import (
+    close_vec_env,
+    eval_cell_draws,
+    eval_env_names,
+    make_eval_env,
+    make_part_eval_env,
+    make_train_env,
+)
 from .sb3_factory import ENV_ID, build_model, dump_yaml, get_algo
 
 log = logging.getLogger(__name__)
@@ -233,8 +240,12 @@ def train(req: TrainRequest) -> TrainResult:
     norm_kw = spec.normalize_kwargs if spec.normalize else None
     do_eval = plan.eval_freq > 0
     part_seeds = plan.eval_part_seeds
+    # the validation profiles on the nominal cell and on cells drawn from the plausible set
+    cells = eval_cell_draws(plan.eval_cells, plan.eval_cell_seed) if part_seeds is None else []
     eval_names = (
-        [f"part_seed_{s}" for s in part_seeds] if part_seeds is not None else plan.eval_profiles
+        [f"part_seed_{s}" for s in part_seeds]
+        if part_seeds is not None
+        else eval_env_names(plan.eval_profiles, cells)
     )
     n_eval = req.n_eval_episodes or len(eval_names)
     if do_eval and n_eval % len(eval_names):
@@ -311,6 +322,15 @@ def train(req: TrainRequest) -> TrainResult:
                 "n_episodes": n_eval if do_eval else 0,
                 "deterministic": True,
                 **({"part_seeds": part_seeds} if part_seeds is not None else {}),
+                **(
+                    {
+                        "n_cells": plan.eval_cells,
+                        "cell_seed": plan.eval_cell_seed,
+                        "cells": [c.to_dict() for c in cells],
+                    }
+                    if part_seeds is None
+                    else {}
+                ),
             },
             "checkpoints": {"freq": plan.save_freq},
             "versions": versions(),
@@ -349,7 +369,11 @@ def train(req: TrainRequest) -> TrainResult:
                 )
             else:
                 eval_env = make_eval_env(
-                    spec.env_kwargs, plan.eval_profiles, plan.seed + 10_000 + done, norm_kw
+                    spec.env_kwargs,
+                    plan.eval_profiles,
+                    plan.seed + 10_000 + done,
+                    norm_kw,
+                    cells=cells,
                 )
             eval_cb = LoggingEvalCallback(
                 eval_env,

@@ -5,7 +5,7 @@ and its evaluations never draw the held-out set), and the vectorised envs: ``Sub
 env per process, ``n_envs > 1``) or ``DummyVecEnv`` of
 :class:`~stable_baselines3.common.monitor.Monitor`-wrapped envs, optionally inside
 :class:`~stable_baselines3.common.vec_env.VecNormalize` (:func:`make_train_env`), the evaluation
-envs over validation profiles or one part (:func:`make_eval_env`, :func:`make_part_eval_env`) and
+envs over validation profiles × cells or one part (:func:`make_eval_env`, :func:`make_part_eval_env`) and
 their orderly close (:func:`close_vec_env`). The algorithms, hyperparameters and the model are
 :mod:`agents.training.sb3_factory`'s.
 """
@@ -36,6 +36,8 @@ __all__ = [
     "check_profile_use",
     "checked_env_kwargs",
     "close_vec_env",
+    "eval_cell_draws",
+    "eval_env_names",
     "make_eval_env",
     "make_part_eval_env",
     "make_train_env",
@@ -48,10 +50,16 @@ __all__ = [
 def with_legacy_defaults(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """A saved run's recorded ``env_kwargs`` completed with the values of keys added since it was
     recorded (in place, and returned): a run without ``observation_version`` was trained on
-    observation version 1 (:data:`surftrack_env.observation.LEGACY_OBS_VERSION`)."""
+    observation version 1 (:data:`surftrack_env.observation.LEGACY_OBS_VERSION`); one without
+    (some of) ``tuning_limits`` was trained with :data:`surftrack_env.tuning.LEGACY_LIMITS`, so its
+    actions keep their meaning whatever the default limits become."""
     from surftrack_env.observation import LEGACY_OBS_VERSION
+    from surftrack_env.tuning import recorded_limits
 
     env_kwargs.setdefault("observation_version", LEGACY_OBS_VERSION)
+    lim = env_kwargs.get("tuning_limits")
+    if lim is None or isinstance(lim, Mapping):
+        env_kwargs["tuning_limits"] = to_jsonable(asdict(recorded_limits(lim)))
     return env_kwargs
 
 
@@ -236,19 +244,56 @@ def close_vec_env(venv: VecEnv, timeout_s: float = 5.0) -> None:
     base.closed = True
 
 
+def eval_cell_draws(n: int, seed: int) -> list[Any]:
+    """The cells of a run's model selection: the nominal cell, then ``n`` cells drawn from the
+    plausible set with ``seed`` (:func:`surftrack_env.cells.draw_cells`)."""
+    from surftrack_env.cells import NOMINAL_CELL, draw_cells
+
+    return [NOMINAL_CELL, *draw_cells(int(n), int(seed))] if n > 0 else [NOMINAL_CELL]
+
+
+def eval_env_names(profiles: Sequence[Any], cells: Sequence[Any] = ()) -> list[str]:
+    """The names of :func:`make_eval_env`'s envs, in its order: the profile specs on the nominal
+    cell alone, else ``<profile>@<cell label>`` for each cell, then each profile."""
+    if len(cells) <= 1 and all(getattr(c, "nominal", True) for c in cells):
+        return [str(p) for p in profiles]
+    return [f"{p}@{c.label}" for c in cells for p in profiles]
+
+
+def _settings_of(env_kwargs: Mapping[str, Any], prof: Any) -> str:
+    """The paper settings (exp1/exp2) a profile runs with in these env kwargs."""
+    from surftrack_env.experiments import settings_for
+    from surftrack_env.profiles import get_profile
+
+    name = prof.name if hasattr(prof, "name") else get_profile(str(prof)).name
+    return settings_for(str(env_kwargs.get("settings", "auto")), name)
+
+
 def make_eval_env(
     env_kwargs: Mapping[str, Any],
     profiles: Sequence[Any],
     seed: int,
     normalize_kwargs: Mapping[str, Any] | None = None,
+    cells: Sequence[Any] = (),
 ) -> VecEnv:
-    """Evaluation envs (in this process): one per profile, without domain randomisation, so that
-    ``n_eval_episodes = len(profiles)`` runs each profile once. Wrapped in a non-updating
-    VecNormalize (raw rewards) when training normalises; EvalCallback syncs its statistics.
+    """Evaluation envs (in this process): one per profile and cell, without domain
+    randomisation, so that ``n_eval_episodes`` = their number runs each pair once, in the
+    order of :func:`eval_env_names`. ``cells`` (:class:`~surftrack_env.cells.CellDraw`, e.g.
+    :func:`eval_cell_draws`; empty: the nominal cell only) are applied as the evaluation across
+    cells does: the cell's options, its stiffness scaled to the profile's settings, over the
+    ``cell`` env kwargs. Wrapped in a non-updating VecNormalize (raw rewards) when training
+    normalises; EvalCallback syncs its statistics.
     """
     for prof in profiles:
         check_profile_use(prof, "eval")
-    envs = [{**env_kwargs, "profile": prof, "randomize": False} for prof in profiles]
+    user_cell = dict(env_kwargs.get("cell") or {})
+    envs = []
+    for cell in cells or [None]:
+        for prof in profiles:
+            kw = {**env_kwargs, "profile": prof, "randomize": False}
+            if cell is not None and not cell.nominal:
+                kw["cell"] = {**user_cell, **cell.options(_settings_of(env_kwargs, prof))}
+            envs.append(kw)
     return _eval_vec_env(envs, seed, normalize_kwargs)
 
 

@@ -2,7 +2,8 @@
 
 What lives here (``train/train.py`` and :mod:`agents.training.hpo` only compose it):
 
-- :data:`ALGOS`, the algorithm registry (``ppo``, ``sac``, ``td3``);
+- :data:`ALGOS`, the algorithm registry (``ppo``, ``sac``, ``td3``, and ``recurrentppo``:
+  sb3-contrib's ``RecurrentPPO`` with an LSTM policy, rl-zoo's ``ppo_lstm``);
 - hyperparameter files ``train/hyperparams/<algo>.yml`` in rl-baselines3-zoo's format (a top-level
   ``SurfTrack-v0:`` entry holding ``n_timesteps``, ``policy``, ``n_envs``, ``normalize``,
   ``env_kwargs``, ``policy_kwargs`` and the algorithm's keyword arguments), their command-line
@@ -11,6 +12,11 @@ What lives here (``train/train.py`` and :mod:`agents.training.hpo` only compose 
   ranges, then SB3 itself constructs the model on an env with SurfTrack-v0's spaces, so that a
   typo, a wrong type or a refused combination fails *before* any process or simulation starts
   (:class:`HyperparameterError`);
+- the model selection of a run (:func:`load_selection`): a second top-level block ``selection:``
+  of the same file, which rl-zoo ignores (it reads only the env's block, and would hand an
+  unknown key of it to the algorithm): ``eval_cells``, the cells drawn from the plausible set
+  that the best model is chosen on besides the nominal one (:data:`DEFAULT_EVAL_CELLS`; 0: the
+  nominal cell only, as before);
 - the environments of training and its evaluations are :mod:`agents.training.sb3_envs`'s;
 - the model built from a spec (:func:`build_model`); the training callbacks are in
   :mod:`agents.training.callbacks`.
@@ -39,6 +45,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import yaml
+from sb3_contrib import RecurrentPPO
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
@@ -53,8 +60,10 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "ALGOS",
+    "DEFAULT_EVAL_CELLS",
     "DEFAULT_EVAL_PROFILES",
     "ENV_ID",
+    "EVAL_CELL_SEED",
     "AlgorithmError",
     "HyperparameterError",
     "TrainConfigError",
@@ -65,6 +74,7 @@ __all__ = [
     "dump_yaml",
     "get_algo",
     "load_hyperparams",
+    "load_selection",
     "load_yaml",
     "parse_key_values",
     "parse_literal",
@@ -75,7 +85,12 @@ __all__ = [
 ENV_ID = "SurfTrack-v0"
 
 #: Algorithm registry: name on the command line → SB3 class.
-ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+ALGOS: dict[str, type[BaseAlgorithm]] = {
+    "ppo": PPO,
+    "sac": SAC,
+    "td3": TD3,
+    "recurrentppo": RecurrentPPO,
+}
 
 #: Validation profiles the evaluation callback cycles through (one episode each by default):
 #: the four shortest of the set (88–105 mm of contact, ≈ 1 300 decisions in all), two smooth and
@@ -86,6 +101,20 @@ DEFAULT_EVAL_PROFILES: tuple[str, ...] = (
     "validation:8",
     "validation:11",
 )
+
+#: Cells drawn from the plausible set (:func:`surftrack_env.cells.draw_cells`) that the best model
+#: is chosen on besides the nominal cell: each validation profile runs on the nominal cell and
+#: on each of them (``selection: eval_cells:`` of a hyperparameter file, ``--eval-cells``).
+DEFAULT_EVAL_CELLS = 2
+#: The seed of those cells: fixed, and apart from the evaluation's (``CELL_DRAW_SEED`` and the
+#: fair robust choice's ``CELL_DRAW_SEED + 1``), so the cells a model is chosen on are never the
+#: cells it is measured on.
+EVAL_CELL_SEED = 20261224
+#: Keys of a hyperparameter file's ``selection:`` block (not rl-zoo's; it ignores the block).
+SELECTION_KEYS: dict[str, str] = {
+    "eval_cells": "cells drawn from the plausible set the best model is also chosen on (int >= 0;"
+    " 0: the nominal cell only)",
+}
 
 #: Keys of a hyperparameter block that are not algorithm arguments (rl-zoo's meaning).
 SPECIAL_KEYS: dict[str, str] = {
@@ -232,6 +261,42 @@ def load_hyperparams(
     if not isinstance(block, dict):
         raise HyperparameterError(f"{p}: the {env_id!r} entry must be a mapping")
     return dict(block)
+
+
+def load_selection(algo: str, path: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+    """The ``selection:`` block of a hyperparameter file (``{}`` where it has none), checked.
+
+    It sits beside the env's block, not in it: rl-zoo passes every unknown key of the env's
+    block to the algorithm, and reads nothing else of the file.
+
+    Raises:
+        HyperparameterError: unreadable file, an unknown key or a bad value.
+    """
+    get_algo(algo)
+    p = Path(path) if path is not None else default_hyperparams_path(algo)
+    try:
+        data = load_yaml(p.read_text(encoding="utf-8"), where=str(p))
+    except OSError as exc:
+        raise HyperparameterError(f"hyperparameter file {p}: cannot read it ({exc})") from exc
+    except ConfigValueError as exc:
+        raise HyperparameterError(str(exc)) from exc
+    block = data.get("selection") if isinstance(data, dict) else None
+    if block is None:
+        return {}
+    if not isinstance(block, dict):
+        raise HyperparameterError(
+            f"{p}: 'selection' must be a mapping ({', '.join(SELECTION_KEYS)})"
+        )
+    unknown = set(block) - set(SELECTION_KEYS)
+    if unknown:
+        raise HyperparameterError(
+            f"{p}: unknown selection key(s) {sorted(unknown)}; valid: "
+            + "; ".join(f"{k}: {v}" for k, v in SELECTION_KEYS.items())
+        )
+    out = dict(block)
+    if "eval_cells" in out:
+        out["eval_cells"] = _as_int("selection.eval_cells", out["eval_cells"], 0)
+    return out
 
 
 #: (check, description) applied to processed values of these keys (when they are numbers).

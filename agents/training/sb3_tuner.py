@@ -148,6 +148,8 @@ def _read_config(path: Path | None) -> dict[str, Any]:
 def _guess_algo(data: dict[str, Any]) -> str:
     pc = data.get("policy_class")
     mod = getattr(pc, "__module__", "") or ""
+    if ".recurrent." in mod:  # sb3_contrib.common.recurrent.policies
+        return "recurrentppo"
     if ".sac." in mod:
         return "sac"
     if ".td3." in mod:
@@ -216,7 +218,8 @@ class SB3Tuner:
         self.reset(None)
 
     def reset(self, env: Any) -> None:
-        """New episode: clear a recurrent policy's state."""
+        """New episode: clear a recurrent policy's state (the next :meth:`act` starts from a
+        zero state, ``episode_start`` true; each :meth:`act` after it advances the state once)."""
         self._state: Any = None
         self._start = np.ones((1,), dtype=bool)
 

@@ -2,7 +2,9 @@
 
 The driver (:mod:`.loop`) asks its :class:`GainSource` for
 
-* :meth:`~GainSource.initial` gains at the start (used during the approach),
+* :meth:`~GainSource.initial` gains at the start (the tuner's first, used from the first track
+  cycle: the approach runs the episode's guarded approach gains on :attr:`~GainSource.base`,
+  :func:`surftrack_env.episode_runner.approach_gains`, as the simulator does),
 * :meth:`~GainSource.per_cycle` gains every cycle (a schedule looks them up at the controller's
   x_d [mm]; ``None`` = keep the current ones),
 * and, every :attr:`~GainSource.decision_interval` track cycles, a :meth:`~GainSource.decide` on
@@ -16,6 +18,10 @@ ControllerGains`` (``surftrack_env.tuners.GainSchedule``) and :class:`PolicyGain
 callable ``obs -> (action, ControllerGains)`` with a ``tuning``
 (``surftrack_env.tuners.OnnxPolicy``, ``RulePolicy``); :func:`gain_source` makes the one or the
 other of a tuner of :func:`surftrack_env.tuners.load_tuner` (its ``cell_policy``).
+
+The driver calls :meth:`~GainSource.reset` at the start of each run: a policy's gain source
+goes back to its initial action and a recurrent policy (``surftrack-onnx-policy/2``) to its
+zero state, which then advances once per :meth:`~GainSource.decide`, as in the simulator.
 
 Units: gains as in :class:`~surftrack_env.controller.ControllerGains`; x in mm in {P}.
 """
@@ -45,14 +51,23 @@ class GainSource:
             array for sources without actions.
         observation_version: the observation layout :meth:`decide` expects
             (:mod:`surftrack_env.observation`).
+        base: the run's base gains (the experiment's), what the guarded approach's gains are
+            made of; ``None``: the :meth:`initial` gains.
     """
 
     name: str = "gains"
     decision_interval: int | None = None
     observation_version: int = OBS_VERSION
 
-    def __init__(self) -> None:
+    def __init__(self, base: ControllerGains | None = None) -> None:
         self.action = np.zeros(0)
+        if base is not None and not isinstance(base, ControllerGains):
+            raise DriverConfigError(f"base must be a ControllerGains, got {type(base).__name__}")
+        self.base = base
+
+    def reset(self) -> None:
+        """The start of a run (the driver calls it before anything else): nothing to forget for
+        fixed gains and schedules."""
 
     def initial(self, x_d_mm: float) -> ControllerGains:
         """Gains at the start of the run (the approach), at path position ``x_d_mm`` [mm]."""
@@ -72,10 +87,11 @@ class GainSource:
 
 
 class FixedGains(GainSource):
-    """The same ε, K_p, K_i, K_d for the whole run."""
+    """The same ε, K_p, K_i, K_d for the whole run (``base``: the experiment's gains, what the
+    approach's are made of; default ``gains``)."""
 
-    def __init__(self, gains: ControllerGains) -> None:
-        super().__init__()
+    def __init__(self, gains: ControllerGains, base: ControllerGains | None = None) -> None:
+        super().__init__(base)
         if not isinstance(gains, ControllerGains):
             raise DriverConfigError(f"gains must be a ControllerGains, got {type(gains).__name__}")
         self.gains = gains
@@ -101,8 +117,10 @@ class ScheduleGains(GainSource):
         name: shown in reports.
     """
 
-    def __init__(self, schedule: _Schedule, name: str | None = None) -> None:
-        super().__init__()
+    def __init__(
+        self, schedule: _Schedule, name: str | None = None, base: ControllerGains | None = None
+    ) -> None:
+        super().__init__(base)
         if not callable(getattr(schedule, "at", None)):
             raise DriverConfigError("schedule must have at(x_mm) -> ControllerGains")
         self.schedule = schedule
@@ -163,13 +181,26 @@ class PolicyGains(GainSource):
             raise DriverConfigError(f"policy {getattr(policy, 'path', '?')}: {exc}") from exc
         self.policy = policy
         self.tuning = policy.tuning
+        self.base = policy.tuning.base
         self.decision_interval = di
         self.name = name or f"onnx:{getattr(policy, 'path', '?')}"
         base = self.tuning.base
-        self.action = np.asarray(
+        self._initial_action = np.asarray(
             self.tuning.action_for(dataclasses.replace(base, eps=float(eps0))), dtype=float
         )
+        self.action = self._initial_action.copy()
         self.decisions = 0
+        # a policy with a state (a recurrent OnnxPolicy) forgets it at the start of each run
+        reset = getattr(policy, "reset", None)
+        self._policy_reset = reset if callable(reset) else None
+        self.recurrent = getattr(policy, "recurrent", None)
+
+    def reset(self) -> None:
+        """The start of a run: the initial action, no decisions, the policy's state zeroed."""
+        self.action = self._initial_action.copy()
+        self.decisions = 0
+        if self._policy_reset is not None:
+            self._policy_reset()
 
     def initial(self, x_d_mm: float) -> ControllerGains:
         return self.tuning.gains(self.action)
@@ -186,6 +217,11 @@ class PolicyGains(GainSource):
             "action_mode": self.tuning.mode,
             "initial_action": self.action.tolist(),
             "observation_version": self.observation_version,
+            **(
+                {"recurrent": self.recurrent.describe()}
+                if callable(getattr(self.recurrent, "describe", None))
+                else {}
+            ),
         }
 
 
@@ -219,5 +255,5 @@ def gain_source(
     policy = make(base)
     label = name or getattr(tuner, "name", None)
     if isinstance(policy, _Schedule):
-        return ScheduleGains(policy, name=label)
+        return ScheduleGains(policy, name=label, base=base)
     return PolicyGains(policy, decision_interval=decision_interval, name=label)

@@ -97,7 +97,9 @@ import numpy as np
 
 from ..controller import ControllerConfig, PriorVelocityController
 from ..episode import PHASES
+from ..pass_log import PASS_LOG_SCHEMA
 from ..profiles import Profile
+from ..setpoint import force_stop_n
 from .config import DEFAULT_P_B_WORKPIECE_M, LINK_BUDGET_CYCLES, R_B_TOOL_DOWN, DriveConfig
 from .errors import DriverConfigError, DriverError, RobotTimeout, SensorTimeout
 from .gains import GainSource
@@ -149,6 +151,8 @@ class DriveResult:
         sensor: the sensor client's counters; robot: the link's counters.
         log_path: the drive log.
         dry_run: whether it was a dry run.
+        guard_interventions: the force guard's trips (0 without a guard; the log's
+            ``guard_kp_factor`` column has its factor per cycle).
     """
 
     reason: StopReason
@@ -161,6 +165,7 @@ class DriveResult:
     robot: dict[str, int]
     log_path: Path | None
     dry_run: bool
+    guard_interventions: int = 0
 
     @property
     def completed(self) -> bool:
@@ -215,7 +220,7 @@ class Driver:
         self.kin = kinematics
         if limits is None:
             limits = SafetyLimits(
-                max_force_n=2.5 * cfg.force_d_n,
+                max_force_n=force_stop_n(cfg.force_d_n),
                 workspace=WorkspaceBox.around_profile(profile, cfg.ball_radius_mm),
             )
         self.limits = limits
@@ -265,6 +270,8 @@ class Driver:
         :attr:`DriveResult.reason`). Configuration errors before any motion raise
         :class:`~.errors.DriverConfigError`."""
         cfg = self.config
+        # the start of a run: a policy's initial action, a recurrent policy's zero state
+        self.gains.reset()
         dlog = DriveLog(self.log_path) if self.log_path is not None else None
         self._dlog = dlog
         # preallocated for the whole run (no per-cycle allocation; the newest are kept beyond)
@@ -314,6 +321,9 @@ class Driver:
             sensor=dataclasses.asdict(self.sensor.stats),
             robot=_link_stats(self.robot),
             log_path=self.log_path,
+            guard_interventions=0
+            if self._stages is None
+            else self._stages.runner.guard_interventions,
             dry_run=cfg.dry_run,
         )
         if dlog is not None:
@@ -327,7 +337,7 @@ class Driver:
     def _header(self) -> dict[str, Any]:
         prof = self.profile
         return {
-            "schema": "surftrack-drive-log/1",
+            "schema": PASS_LOG_SCHEMA,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "profile": {
                 "name": prof.name,

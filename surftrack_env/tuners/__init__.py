@@ -10,7 +10,8 @@ numpy and onnxruntime only: no torch, Stable-Baselines3 or optuna (training is `
   ``surftrack-gain-schedule/1`` file), :class:`ScheduleTuner`;
 - :mod:`.rule`: :class:`GainRule` (ε and multipliers from the CAD features of the observation;
   ``surftrack-gain-rule/1``), :class:`RuleTuner`, :class:`RulePolicy`;
-- :mod:`.onnx_policy`: :class:`OnnxPolicy` (graph + ``surftrack-onnx-policy/1`` sidecar),
+- :mod:`.onnx_policy`: :class:`OnnxPolicy` (graph + ``surftrack-onnx-policy/1`` sidecar, ``/2`` for a
+  recurrent policy with its state),
   :class:`OnnxPolicyTuner`;
 - :mod:`.backoff`: :class:`BackoffRule` (a fixed setting with gain reduction on detected
   oscillation; ``surftrack-backoff-rule/1``), :class:`BackoffTuner`, :class:`BackoffPolicy`;

@@ -15,9 +15,20 @@
   policy must use); ``profile`` {name, sha256} (export target); ``source`` {model_sha256,
   export_command, …}.
 
+  A **recurrent** policy (sb3-contrib's RecurrentPPO, an LSTM) has schema
+  ``surftrack-onnx-policy/2``: the same document plus ``recurrent`` {kind ("lstm"),
+  state_inputs, state_outputs (the graph's extra inputs and outputs, in order: h, c),
+  state_shapes ([n_layers, hidden] each; the graph's tensors are (n_layers, batch, hidden)),
+  reset ("zeros": the state at the start of each run), advance ("decision": one graph call per
+  decision)}. A ``/2`` document with ``recurrent: null`` is a feed-forward policy; the exporter
+  still writes ``/1`` for those, so an older reader reads every feed-forward export.
+
 :class:`OnnxPolicy` applies, per observation: obs_n = clip((obs − mean)/√(var + epsilon),
 −clip_obs, clip_obs) (float64 arithmetic, then float32, as SB3's VecNormalize), the graph, clip to
 [−1, 1], and :class:`~surftrack_env.tuning.TuningSpace` (mode, limits, base gains) for the gains.
+A recurrent policy keeps its state between calls: :meth:`OnnxPolicy.reset` zeroes it (the
+tuner's ``reset`` at each episode start, the driver's gain source at the start of each run),
+and every :meth:`OnnxPolicy.predict` / ``__call__`` — one decision — advances it once.
 
 This module must not import torch (directly or through what it imports): a cell PC needs only
 numpy and onnxruntime. A test checks ``sys.modules`` in a fresh interpreter.
@@ -43,21 +54,31 @@ from ..observation import (
     ObservationError,
     check_observation_version,
 )
-from ..tuning import ACTION_MODES, TuningLimits, TuningSpace
+from ..tuning import ACTION_MODES, TuningSpace, recorded_limits
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "RECURRENT_SIDECAR_SCHEMA",
     "SIDECAR_SCHEMA",
+    "SIDECAR_SCHEMAS",
     "ObsNormalization",
     "OnnxPolicy",
     "OnnxPolicyError",
     "OnnxPolicyTuner",
+    "RecurrentState",
     "parse_sidecar",
     "sha256_file",
 ]
 
 SIDECAR_SCHEMA = "surftrack-onnx-policy/1"
+#: the schema of a policy with a state (``recurrent``); it reads a feed-forward one too
+RECURRENT_SIDECAR_SCHEMA = "surftrack-onnx-policy/2"
+#: every schema this reader understands
+SIDECAR_SCHEMAS: tuple[str, ...] = (SIDECAR_SCHEMA, RECURRENT_SIDECAR_SCHEMA)
+#: the state's names in an exported recurrent graph (an LSTM's hidden and cell state)
+STATE_INPUT_NAMES: tuple[str, ...] = ("state_h", "state_c")
+STATE_OUTPUT_NAMES: tuple[str, ...] = ("state_h_out", "state_c_out")
 INPUT_NAME = "obs"
 OUTPUT_NAME = "action"
 MIN_OPSET = 17
@@ -97,6 +118,35 @@ class ObsNormalization:
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class RecurrentState:
+    """The state a recurrent graph carries from one decision to the next (sidecar ``recurrent``).
+
+    Attributes:
+        kind: what the state is (``"lstm"``: hidden and cell state), for reports.
+        inputs, outputs: the graph's state inputs and outputs, in the same order.
+        shapes: (n_layers, hidden) of each; the graph's tensor is (n_layers, batch, hidden).
+    """
+
+    kind: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    shapes: tuple[tuple[int, int], ...]
+
+    def zeros(self, batch: int = 1) -> list[np.ndarray]:
+        """The state at the start of a run: zeros (float32), ``batch`` sequences."""
+        return [np.zeros((n, int(batch), h), dtype=np.float32) for n, h in self.shapes]
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able, for the driver's log header."""
+        return {
+            "kind": self.kind,
+            "state_inputs": list(self.inputs),
+            "state_outputs": list(self.outputs),
+            "state_shapes": [list(s) for s in self.shapes],
+        }
+
+
 # ---------------------------------------------------------------------------------------------
 # sidecar validation
 # ---------------------------------------------------------------------------------------------
@@ -132,10 +182,13 @@ def parse_sidecar(doc: Any) -> dict[str, Any]:
     if not isinstance(doc, dict):
         raise OnnxPolicyError("(document)", "must be a JSON object")
     schema = _get(doc, "schema", str, "")
-    if schema != SIDECAR_SCHEMA:
+    if schema not in SIDECAR_SCHEMAS:
         raise OnnxPolicyError(
-            "schema", f"is {schema!r}; this reader understands {SIDECAR_SCHEMA!r} — re-export"
+            "schema",
+            f"is {schema!r}; this reader understands {', '.join(map(repr, SIDECAR_SCHEMAS))} — "
+            "re-export",
         )
+    recurrent = _recurrent(doc, schema)
     onnx_doc = _get(doc, "onnx", dict, "")
     _get(onnx_doc, "file", str, "onnx")
     sha = _get(onnx_doc, "sha256", str, "onnx")
@@ -181,12 +234,7 @@ def parse_sidecar(doc: Any) -> dict[str, Any]:
     if mode not in ACTION_MODES:
         raise OnnxPolicyError("tuning.mode", f"must be one of {ACTION_MODES}, got {mode!r}")
     try:
-        limits = TuningLimits(
-            **{
-                k: tuple(float(x) for x in v)
-                for k, v in _get(tun, "limits", dict, "tuning").items()
-            }
-        )
+        limits = recorded_limits(_get(tun, "limits", dict, "tuning"))  # missing: the legacy
     except (TypeError, ValueError) as exc:
         raise OnnxPolicyError("tuning.limits", str(exc)) from None
     bd = _get(tun, "base_gains", dict, "tuning")
@@ -228,7 +276,63 @@ def parse_sidecar(doc: Any) -> dict[str, Any]:
         "tuning": tuning,
         "env_kwargs": env_kwargs,
         "tuner_env_kwargs": tuner_kw,
+        "recurrent": recurrent,
     }
+
+
+def _names(d: dict, key: str) -> tuple[str, ...]:
+    v = _get(d, key, list, "recurrent")
+    if not v or not all(isinstance(x, str) and x for x in v) or len(set(v)) != len(v):
+        raise OnnxPolicyError(f"recurrent.{key}", f"must be distinct non-empty names, got {v!r}")
+    return tuple(v)
+
+
+def _recurrent(doc: dict, schema: str) -> RecurrentState | None:
+    """The sidecar's ``recurrent`` block: none in ``/1``; an object or null in ``/2``."""
+    if schema == SIDECAR_SCHEMA:
+        if doc.get("recurrent") is not None:
+            raise OnnxPolicyError(
+                "recurrent",
+                f"a {SIDECAR_SCHEMA!r} policy has no state; a recurrent policy is "
+                f"{RECURRENT_SIDECAR_SCHEMA!r} — re-export",
+            )
+        return None
+    if "recurrent" not in doc:
+        raise OnnxPolicyError(
+            "recurrent", f"missing: a {schema!r} sidecar says whether the graph has a state"
+        )
+    rec = _get(doc, "recurrent", (dict, type(None)), "")
+    if rec is None:
+        return None
+    kind = _get(rec, "kind", str, "recurrent")
+    ins, outs = _names(rec, "state_inputs"), _names(rec, "state_outputs")
+    if len(ins) != len(outs):
+        raise OnnxPolicyError(
+            "recurrent.state_outputs", f"{len(outs)} outputs for {len(ins)} state inputs"
+        )
+    if {INPUT_NAME, OUTPUT_NAME} & (set(ins) | set(outs)):
+        raise OnnxPolicyError(
+            "recurrent.state_inputs", f"must not reuse {INPUT_NAME!r} or {OUTPUT_NAME!r}"
+        )
+    shapes = _get(rec, "state_shapes", list, "recurrent")
+    ok = len(shapes) == len(ins) and all(
+        isinstance(s, list)
+        and len(s) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in s)
+        for s in shapes
+    )
+    if not ok:
+        raise OnnxPolicyError(
+            "recurrent.state_shapes",
+            f"must be one [n_layers, hidden] (positive integers) per state input, got {shapes!r}",
+        )
+    for key, want in (("reset", "zeros"), ("advance", "decision")):
+        got = _get(rec, key, str, "recurrent")
+        if got != want:
+            raise OnnxPolicyError(
+                f"recurrent.{key}", f"must be {want!r} (what this reader does), got {got!r}"
+            )
+    return RecurrentState(kind, ins, outs, tuple((int(a), int(b)) for a, b in shapes))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -249,6 +353,7 @@ class OnnxPolicy:
         env_kwargs: the training env kwargs (as in config.yml).
         tuner_env_kwargs: the subset the policy needs in any env it runs in (what its actions
             and observations mean: decision interval, tuning limits, initial ε).
+        recurrent: the state a recurrent graph carries (``None``: a feed-forward policy).
         sidecar: the sidecar document as read.
     """
 
@@ -264,7 +369,9 @@ class OnnxPolicy:
         self.tuning: TuningSpace = parsed["tuning"]
         self.env_kwargs: dict[str, Any] = parsed["env_kwargs"]
         self.tuner_env_kwargs: dict[str, Any] = parsed["tuner_env_kwargs"]
+        self.recurrent: RecurrentState | None = parsed["recurrent"]
         self.action_mode: str = self.tuning.mode
+        self._state: list[np.ndarray] = self.recurrent.zeros() if self.recurrent else []
         try:
             data = self.path.read_bytes()
         except OSError as exc:
@@ -289,12 +396,37 @@ class OnnxPolicy:
 
     def _check_graph(self) -> None:
         ins, outs = self._session.get_inputs(), self._session.get_outputs()
-        if [i.name for i in ins] != [INPUT_NAME] or [o.name for o in outs] != [OUTPUT_NAME]:
+        rec = self.recurrent
+        want_in = [INPUT_NAME, *(rec.inputs if rec else ())]
+        want_out = [OUTPUT_NAME, *(rec.outputs if rec else ())]
+        if [i.name for i in ins] != want_in or [o.name for o in outs] != want_out:
+            hint = (
+                "the sidecar's recurrent block names the state inputs and outputs"
+                if rec
+                else "a graph with a state needs a surftrack-onnx-policy/2 sidecar with recurrent"
+            )
             raise OnnxPolicyError(
                 "onnx",
-                f"graph must have input {INPUT_NAME!r} and output {OUTPUT_NAME!r}, has "
-                f"{[i.name for i in ins]} → {[o.name for o in outs]}",
+                f"graph must have inputs {want_in} and outputs {want_out}, has "
+                f"{[i.name for i in ins]} → {[o.name for o in outs]} ({hint}); graph and "
+                "sidecar are from different exports — re-export",
             )
+        if rec is not None:
+            for port, (n_layers, hidden) in [
+                *zip(ins[1:], rec.shapes, strict=True),
+                *zip(outs[1:], rec.shapes, strict=True),
+            ]:
+                dims = port.shape
+                bad = len(dims) != 3 or any(
+                    isinstance(dims[d], int) and dims[d] != w
+                    for d, w in ((0, n_layers), (2, hidden))
+                )
+                if port.type != "tensor(float)" or bad:
+                    raise OnnxPolicyError(
+                        "recurrent.state_shapes",
+                        f"graph {port.name} is {port.type} {dims}, the sidecar says float32 "
+                        f"({n_layers}, batch, {hidden})",
+                    )
         for port, want, what in (
             (ins[0], self.obs_shape, "observation"),
             (outs[0], self.act_shape, "action"),
@@ -312,8 +444,21 @@ class OnnxPolicy:
     def load(
         cls, path: str | Path, sidecar: str | Path | None = None, intra_op_threads: int = 1
     ) -> OnnxPolicy:
-        """Load ``path`` (.onnx) with its sidecar (default: same stem, ``.json``)."""
+        """Load ``path`` (.onnx) with its sidecar (default: same stem, ``.json``).
+
+        Raises:
+            OnnxPolicyError: ``onnx.file`` when ``path`` is no file (checked first, so that a
+                missing policy is reported as a missing ONNX file, not as its missing sidecar);
+                ``(sidecar)`` when the sidecar cannot be read; a field of either that is invalid.
+        """
         path = Path(path)
+        if not path.is_file():
+            what = "is a folder, not" if path.is_dir() else "does not exist: no"
+            raise OnnxPolicyError(
+                "onnx.file",
+                f"{path} {what} ONNX policy file (surftrack-export writes policy.onnx beside "
+                "its sidecar policy.json)",
+            )
         side = Path(sidecar) if sidecar is not None else path.with_suffix(".json")
         doc = read_json(side, functools.partial(OnnxPolicyError, "(sidecar)"))
         try:
@@ -343,13 +488,68 @@ class OnnxPolicy:
             return o.astype(np.float32)
         return self.normalization.apply(o)
 
-    def raw_action(self, obs: np.ndarray) -> np.ndarray:
-        """The graph's output for raw observation(s): (batch, act_dim), before clipping."""
+    # -- the state of a recurrent policy -------------------------------------------------------
+
+    def reset(self) -> None:
+        """The start of a run: a recurrent policy's state back to zeros (a feed-forward one has
+        none)."""
+        if self.recurrent is not None:
+            self._state = self.recurrent.zeros()
+
+    @property
+    def state(self) -> list[np.ndarray]:
+        """A copy of the current state (each (n_layers, 1, hidden); empty: feed-forward)."""
+        return [s.copy() for s in self._state]
+
+    def step(
+        self, obs: np.ndarray, state: list[np.ndarray] | None = None
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """One decision of each of a batch of sequences, without touching the policy's own
+        state: (raw action (batch, act_dim), the next state). ``state`` default: zeros (the
+        start of a run); a feed-forward policy takes and returns ``[]``.
+
+        Raises:
+            OnnxPolicyError: ``obs`` of the wrong shape or not finite, or a state of the wrong
+                number or shape of tensors.
+        """
         x = self.normalize(obs)
-        return self._session.run([OUTPUT_NAME], {INPUT_NAME: x})[0]
+        rec = self.recurrent
+        if rec is None:
+            return self._session.run([OUTPUT_NAME], {INPUT_NAME: x})[0], []
+        if state is None:
+            state = rec.zeros(len(x))
+        want = [(n, len(x), h) for n, h in rec.shapes]
+        got = [tuple(np.shape(s)) for s in state]
+        if got != want:
+            raise OnnxPolicyError(
+                "recurrent.state_shapes", f"state of shapes {got}, the graph takes {want}"
+            )
+        feed = {INPUT_NAME: x}
+        feed.update(
+            {n: np.asarray(s, dtype=np.float32) for n, s in zip(rec.inputs, state, strict=True)}
+        )
+        out = self._session.run([OUTPUT_NAME, *rec.outputs], feed)
+        return out[0], list(out[1:])
+
+    def raw_action(self, obs: np.ndarray) -> np.ndarray:
+        """The graph's output for raw observation(s): (batch, act_dim), before clipping.
+
+        A recurrent policy decides on one observation from its own state and advances it (one
+        call = one decision; :meth:`reset` at the start of a run)."""
+        if self.recurrent is None:
+            return self.step(obs)[0]
+        if len(self._batch(obs)) != 1:
+            raise OnnxPolicyError(
+                "obs",
+                "a recurrent policy decides one observation at a time from its own state; "
+                "use step(obs, state) for a batch of sequences",
+            )
+        raw, self._state = self.step(obs, self._state)
+        return raw
 
     def predict(self, obs: np.ndarray) -> np.ndarray:
-        """Action(s) in [−1, 1] for raw observation(s): (act_dim,) for one, (batch, act_dim)."""
+        """Action(s) in [−1, 1] for raw observation(s): (act_dim,) for one, (batch, act_dim)
+        (a recurrent policy: one observation, advancing its state, see :meth:`raw_action`)."""
         a = np.clip(self.raw_action(obs), -1.0, 1.0)
         return a[0] if np.asarray(obs).ndim == 1 else a
 
@@ -404,8 +604,10 @@ class OnnxPolicyTuner:
         return cls(OnnxPolicy.load(path, sidecar), **kw)
 
     def reset(self, env: Any) -> None:
-        """Check the env (unwrapped SurfTrackEnv after reset): spaces, mode and tuning limits."""
+        """A new episode: a recurrent policy's state back to zeros; check the env (unwrapped
+        SurfTrackEnv after reset): spaces, mode and tuning limits."""
         p = self.policy
+        p.reset()
         p.check_spaces(env.observation_space, env.action_space)
         tuning = getattr(env, "tuning", None)
         if tuning is None:
@@ -430,10 +632,12 @@ class OnnxPolicyTuner:
             )
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Action in [−1, 1] (float32) for one raw observation."""
+        """Action in [−1, 1] (float32) for one raw observation (one decision: a recurrent
+        policy's state advances once)."""
         return self.policy.predict(np.asarray(obs).reshape(-1)).astype(np.float32)
 
     def cell_policy(self, base: ControllerGains) -> OnnxPolicy:
         """What a cell without the env runs (``surftrack-drive``): the policy, deciding on the
-        driver's observation; ``base`` is unused (the sidecar's tuning holds its base gains)."""
+        driver's observation (the driver's gain source calls its ``reset`` at the start of each
+        run); ``base`` is unused (the sidecar's tuning holds its base gains)."""
         return self.policy

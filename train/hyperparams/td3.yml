@@ -20,3 +20,10 @@ SurfTrack-v0:
   noise_type: normal
   noise_std: 0.1
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# The model selection of train/train.py, beside the env's block: rl-zoo reads only that block
+# (and would pass an unknown key of it to the algorithm). eval_cells: cells drawn from the
+# plausible set (a fixed seed, surftrack_env/cells.py) that each validation profile also runs on,
+# besides the nominal cell; 0 chooses on the nominal cell alone, as before.
+selection:
+  eval_cells: 2
