@@ -241,9 +241,20 @@ def test_sb3_run_folder_loads_and_normalises(tmp_path) -> None:
     run = _run_folder(tmp_path)
     obs_space, acts = _spaces()
     t = load_sb3_tuner(run, obs_space, acts)
-    # a config recorded before observation versions existed is a version-1 model
+    # a config recorded before observation versions existed is a version-1 model, and one that
+    # recorded no tuning limits was trained with the legacy ones (surftrack_env.tuning)
     assert t.action_mode == "eps"
-    assert t.env_kwargs == {"decision_interval": 25, "observation_version": 1}
+    legacy = {
+        "eps": [0.0, 0.6],
+        "kp_scale": [0.4, 1.2],
+        "ki_scale": [0.0, 2.0],
+        "kd_scale": [0.0, 2.0],
+    }
+    assert t.env_kwargs == {
+        "decision_interval": 25,
+        "observation_version": 1,
+        "tuning_limits": legacy,
+    }
     with (run / "vecnormalize.pkl").open("rb") as fh:
         vn = pickle.load(fh)
     obs = np.linspace(0, 3, 21).astype(np.float32)
@@ -388,7 +399,9 @@ def test_baseline_cli_run_writes_everything(tmp_path, tiny_csv) -> None:
         assert vs_best[c] == pytest.approx(float(np.exp(np.mean(np.log(ratios)))), rel=5e-3)
     assert vs_best["best-eps[oracle]"] == 1.0 and max(vs_best.values()) > 1.0
     assert (out / "plots" / "force_vs_x_tiny.png").stat().st_size > 1000
-    assert (out / "plots" / "variance.png").exists()
+    for name in ("variance_by_controller.png", "variance_by_part.png"):
+        assert (out / "plots" / name).stat().st_size > 1000
+        assert f"`plots/{name}`: " in report
 
 
 def test_interrupted_run_leaves_no_report(tmp_path, tiny_csv, monkeypatch, capsys) -> None:
@@ -462,6 +475,7 @@ def test_grid_gain_grid_and_validation_selection(tmp_path, tiny_csv) -> None:
     assert doc["validation_rows"] and "best-eps[validation]" in doc["meta"]["selections"]
     assert "Fixed-gain grid search" in (out / "report.md").read_text()
     assert (out / "plots" / "eps_grid_tiny.png").exists()
+    assert "`plots/eps_grid_*.png` (1 file)" in (out / "report.md").read_text()
 
 
 def _schedule(path: Path, prof: Profile) -> Path:

@@ -37,6 +37,7 @@ from surftrack_env.paper import PAPER_EXPERIMENTS, TABLE_3
 
 from .metrics import aggregate, geo_mean, pct_change
 from .pipeline import EvalConfig, EvalResult
+from .plots import BEST_FIXED, EPS0, gains_label, plot_file_lines
 from .rows import ROW_KEYS, ResultRow
 
 log = logging.getLogger(__name__)
@@ -472,10 +473,8 @@ def _across(
             fd = agg.get("force_d_n")
             if v is not None and fd:
                 norm.append(v / fd**2)
-            r0 = _m(summ.get((p, "eps=0")), "var_n2")
-            rb = _m(summ.get((p, "best-eps[oracle]")), "var_n2") or _m(
-                summ.get((p, "best-eps[validation]")), "var_n2"
-            )
+            r0 = _m(summ.get((p, EPS0)), "var_n2")
+            rb = next((x for x in (_m(summ.get((p, b)), "var_n2") for b in BEST_FIXED) if x), None)
             if v is not None and r0:
                 ratios.append(v / r0)
                 wins0 += v < r0
@@ -541,7 +540,7 @@ def _at_edge(res: EvalResult, cfg: EvalConfig) -> list[str]:
 
 
 def _gains_label(r: ResultRow) -> str:
-    return f"Kp×{r.kp_scale:g} Ki×{r.ki_scale:g} Kd×{r.kd_scale:g}"
+    return gains_label(r.kp_scale, r.ki_scale, r.kd_scale)
 
 
 def _render(
@@ -630,7 +629,7 @@ def _render(
         lines.append("")
     lines += ["## Files", ""]
     lines += ["- `results.json`, `results.csv`: one row per controller × profile × seed"]
-    lines += [f"- `{p.relative_to(out)}`" for p in plots]
+    lines += plot_file_lines(plots, out)
     return "\n".join(lines) + "\n"
 
 
@@ -651,19 +650,19 @@ def _csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def _plots(res: EvalResult, cfg: EvalConfig, out: Path) -> list[Path]:
     from .pipeline import _safe
-    from .plots import plot_eps_grid, plot_force_vs_x, plot_gains_vs_x, plot_variance_bars
+    from .plots import plot_force_vs_x, plot_gains_vs_x, plot_rows
 
     summ = summarise(res.rows)
     labels = _ordered_controllers(res)
     pdir = out / "plots"
     paths: list[Path] = []
-    var_summary: dict[str, dict[str, tuple[float, float | None]]] = {}
     for prof in cfg.profiles:
         p = prof.name
         traces = {lab: res.traces[(p, lab)] for lab in labels if (p, lab) in res.traces}
         stats = {lab: {"var_n2": _m(summ.get((p, lab)), "var_n2")} for lab in traces}
         fd = next((summ[(p, lab)]["force_d_n"] for lab in labels if (p, lab) in summ), None)
-        r = plot_force_vs_x(traces, prof, fd, pdir / f"force_vs_x_{_safe(p)}.png", stats)
+        path = pdir / f"force_vs_x_{_safe(p)}.png"
+        r = plot_force_vs_x(traces, prof, fd, path, stats, n_seeds=len(cfg.seeds))
         if r:
             paths.append(r)
         tuned = {
@@ -672,30 +671,8 @@ def _plots(res: EvalResult, cfg: EvalConfig, out: Path) -> list[Path]:
         r = plot_gains_vs_x(tuned, prof, pdir / f"gains_vs_x_{_safe(p)}.png")
         if r:
             paths.append(r)
-        var_summary[p] = {}
-        for lab in labels:
-            agg = summ.get((p, lab))
-            if agg and agg.get("var_n2"):
-                var_summary[p][lab] = (agg["var_n2"]["mean"], agg["var_n2"]["std"])
-        grid_pts = []
-        for r_ in res.rows:
-            if (
-                r_.profile == p
-                and r_.kind == "fixed"
-                and r_.role in ("grid", "baseline", "reference")
-            ):
-                agg = summ.get((p, r_.controller))
-                if agg and agg.get("var_n2") and r_.seed == cfg.seeds[0]:
-                    grid_pts.append(
-                        (r_.eps, _gains_label(r_), agg["var_n2"]["mean"], agg["var_n2"]["std"])
-                    )
-        if any(r_.role == "grid" for r_ in res.rows) and grid_pts:
-            r = plot_eps_grid(grid_pts, p, pdir / f"eps_grid_{_safe(p)}.png")
-            if r:
-                paths.append(r)
-    r = plot_variance_bars(var_summary, labels, pdir / "variance.png")
-    if r:
-        paths.append(r)
+    settings = str(cfg.env_kwargs.get("settings", "auto"))
+    paths += plot_rows(res.rows, labels, [p.name for p in cfg.profiles], pdir, settings)
     return paths
 
 
