@@ -1,7 +1,8 @@
 """The ``--plant`` option of the command lines: which plant integrates the arm.
 
 One rule for every command: ``--plant pybullet`` (the reference plant) or ``--plant servo`` (the
-servo model without the engine, ≈ 5× faster; ``surftrack_env.sim.servo``) becomes the env kwarg
+servo model without the engine, several times faster — the measured ratio is in docs/results.md;
+``surftrack_env.sim.servo``) becomes the env kwarg
 ``plant``. Each command states its own default: evaluations report on the reference plant
 (``pybullet``), training and the searches run on ``servo`` (docs/physics.md, "The servo plant",
 measures that both give the same cell).
@@ -26,7 +27,7 @@ def add_plant_argument(group: argparse._ActionsContainer, default: str) -> None:
         choices=PLANTS,
         default=default,
         help=f"what integrates the arm: pybullet (the reference) or servo (the same servo "
-        f"without the engine, ≈ 5x faster; as-printed cell only); default {default}",
+        f"without the engine, faster: docs/results.md; as-printed cell only); default {default}",
     )
 
 
