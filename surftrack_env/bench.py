@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from .common.files import atomic_write_text
+from .common.provenance import git_state
 from .controller import ControllerGains
 from .env import SurfTrackEnv
 from .sim.cell import PLANTS
@@ -328,28 +329,9 @@ def json_document(figures: dict[str, Any], argv: list[str] | None = None) -> dic
         "kind": "bench",
         "command": shlex.join(["python", "-m", "surftrack_env.bench", *args]),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "git": _git_state(),
+        "git": git_state(),
         **figures,
     }
-
-
-def _git_state() -> dict[str, Any]:
-    """The checkout's commit and whether it had uncommitted changes (None where git is not at
-    hand): the record benchmarks/results.py shows beside the figures."""
-    import subprocess
-    from pathlib import Path
-
-    def git(*a: str) -> str | None:
-        try:
-            r = subprocess.run(["git", *a], cwd=Path(__file__).resolve().parent,
-                               capture_output=True, text=True, timeout=10)  # fmt: skip
-        except (OSError, subprocess.SubprocessError):
-            return None
-        return r.stdout.strip() if r.returncode == 0 else None
-
-    commit = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain") if commit else None
-    return {"commit": commit, "dirty": bool(status) if status is not None else None}
 
 
 if __name__ == "__main__":

@@ -13,8 +13,8 @@ Steps, each through the project's own command line so the job is exactly what a 
 3. ``train/export.py``: gain schedules for exp1 and exp2 and the ONNX policy, into
    ``<out>/export``; then an evaluation of the exported schedules beside the policy they came from;
 4. ``train/evaluate.py --cells N`` (``--cells``, default 2; 0 skips it): the tuner, the curvature
-   rule and the back-off rule on the nominal cell and N drawn cells (today's domain-randomisation
-   ranges), against the engineer's choice (the best ε × K_p per part on the nominal cell), the
+   rule and the back-off rule on the nominal cell and N cells drawn from the plausible set
+   (surftrack_env/cells.py, the set training draws from), against the engineer's choice (the best ε × K_p per part on the nominal cell), the
    robust fixed choice and the per-(part, cell) oracle, on the servo plant, into
    ``<out>/eval_cells`` (``benchmarks/tuner_report.sh`` runs the full version: 8 cells, 3 seeds).
 

@@ -23,7 +23,6 @@ import json
 import logging
 import math
 import platform
-import subprocess
 from collections.abc import Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy as np
 
 from surftrack_env.common.files import atomic_write_text
 from surftrack_env.common.jsonio import to_jsonable
+from surftrack_env.common.provenance import git_state
 from surftrack_env.paper import PAPER_EXPERIMENTS, TABLE_3
 
 from .metrics import aggregate, geo_mean, pct_change
@@ -49,20 +49,6 @@ FINAL_FILES = ("report.md", "results.json", "results.csv")
 # ----------------------------------------------------------------------------------------------
 # helpers
 # ----------------------------------------------------------------------------------------------
-
-
-def _git(*args: str) -> str | None:
-    try:
-        r = subprocess.run(
-            ["git", *args],
-            cwd=Path(__file__).resolve().parents[1],
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return r.stdout.strip() if r.returncode == 0 else None
 
 
 def _version(mod: str) -> str | None:
@@ -105,12 +91,10 @@ def _where(executor: Mapping[str, Any], jobs: int) -> str:
 
 def build_meta(cfg: EvalConfig, argv: Sequence[str], res: EvalResult | None = None) -> dict:
     """Provenance: command, versions, git commit, env kwargs, profiles, controllers, timings."""
-    commit = _git("rev-parse", "HEAD")
-    status = _git("status", "--porcelain") if commit else None
     meta: dict[str, Any] = {
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "command": " ".join(argv),
-        "git": {"commit": commit, "dirty": bool(status) if status is not None else None},
+        "git": git_state(),
         "versions": {
             "python": platform.python_version(),
             "surftrack": _version("surftrack"),

@@ -29,6 +29,7 @@ import re
 import shutil
 import time
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv
 
 from surftrack_env.common.files import atomic_path, atomic_write_text
+from surftrack_env.common.provenance import git_state
 
 from .callbacks import EpisodeStatsCallback, LoggingEvalCallback, SaveVecNormalizeCallback
 from .checkpoints import (
@@ -334,6 +336,8 @@ def train(req: TrainRequest) -> TrainResult:
             },
             "checkpoints": {"freq": plan.save_freq},
             "versions": versions(),
+            "git": git_state(),
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             "resumed_from": (
                 {"path": str(src.model_path), "run": str(src.run_dir), "num_timesteps": done}
                 if src is not None

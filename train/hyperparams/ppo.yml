@@ -2,8 +2,7 @@
 # train/train.py and by `python -m rl_zoo3.train --algo ppo --env SurfTrack-v0 -conf <this file>`.
 # Numbers in exponent notation need a dot or !!float for plain PyYAML (zoo): 0.0003, not 3e-4.
 SurfTrack-v0:
-  # ≈ 17 min wall with 2 envs on 2 CPU cores on the as-printed cell (≈ 100 decisions/s + 5
-  # evaluations), the whole main job (make run) ≈ 27 min; see docs/training.md.
+  # wall time: docs/results.md ("Speed and times") has the main job's measured figure.
   n_timesteps: 100000
   policy: MlpPolicy
   n_envs: 2
@@ -13,9 +12,10 @@ SurfTrack-v0:
   normalize: true
   env_kwargs:
     profile: generator     # a new training profile per episode, never held-out/validation
-    randomize: true        # stiffness, damping, friction, latency, noise, F_d, feed
+    randomize: true        # a new cell and set-point per episode: F_d, feed and
+    randomization: plausible # every unknown of the plausible set (surftrack_env/cells.py)
     action_mode: eps_gains
-    plant: servo           # the servo plant (≈ 5x the PyBullet plant; docs/physics.md), evaluations report on pybullet
+    plant: servo           # the servo plant (docs/physics.md, "The servo plant"), evaluations report on pybullet
     observation_version: 3 # the force ripple and three decisions of history: the cell inferred in context
   n_steps: 512             # per env: 1024 decisions per update ≈ 2 episodes per env
   batch_size: 128

@@ -10,9 +10,10 @@ SurfTrack-v0:
   normalize: true
   env_kwargs:
     profile: generator     # a new training profile per episode, never held-out/validation
-    randomize: true        # stiffness, damping, friction, latency, noise, F_d, feed
+    randomize: true        # a new cell and set-point per episode: F_d, feed and
+    randomization: plausible # every unknown of the plausible set (surftrack_env/cells.py)
     action_mode: eps_gains
-    plant: servo           # the servo plant (≈ 5x the PyBullet plant; docs/physics.md), evaluations report on pybullet
+    plant: servo           # the servo plant (docs/physics.md, "The servo plant"), evaluations report on pybullet
     observation_version: 3 # as ppo.yml, so the two are compared on one observation
   n_steps: 512             # per env: 1024 decisions per update ≈ 2 episodes per env
   batch_size: 128

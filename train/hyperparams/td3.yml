@@ -7,8 +7,9 @@ SurfTrack-v0:
   env_kwargs:
     profile: generator
     randomize: true
+    randomization: plausible
     action_mode: eps_gains
-    plant: servo           # the servo plant (≈ 5x the PyBullet plant; docs/physics.md), evaluations report on pybullet
+    plant: servo           # the servo plant (docs/physics.md, "The servo plant"), evaluations report on pybullet
   learning_rate: 0.001
   buffer_size: 100000
   batch_size: 256
