@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shlex
 import shutil
 from datetime import datetime, timezone
 from pathlib import Path
@@ -56,6 +57,30 @@ def _chosen(run: Path) -> tuple[Path, Path]:
     raise ShipError(
         f"{run}: no best_model.zip or model.zip; give a finished train/train.py run folder"
     )
+
+
+def _portable(command: str) -> str:
+    """A recorded training command with the interpreter as ``python`` and the paths inside its
+    checkout relative to it (the checkout is where its ``train/train.py`` lies), so the README
+    reads on any machine."""
+    tokens = shlex.split(command)
+    root = next(
+        (
+            Path(t).parent.parent
+            for t in tokens
+            if t.endswith("train/train.py") and Path(t).is_absolute()
+        ),
+        None,
+    )
+    out = []
+    for i, t in enumerate(tokens):
+        if i == 0 and Path(t).name.startswith("python"):
+            out.append("python")
+        elif root is not None and Path(t).is_absolute() and Path(t).is_relative_to(root):
+            out.append(str(Path(t).relative_to(root)))
+        else:
+            out.append(t)
+    return shlex.join(out)
 
 
 def _readme(name: str, doc: dict[str, Any]) -> str:
@@ -120,7 +145,8 @@ def ship_tuner(run: str | Path, out: str | Path, *, command: str, profile: str =
             "training": {
                 "run": run.name,
                 "model": model.name,
-                "command": cmd_file.read_text().strip() if cmd_file.is_file() else None,
+                "command": _portable(cmd_file.read_text().strip()) if cmd_file.is_file() else None,
+                "command_as_run": cmd_file.read_text().strip() if cmd_file.is_file() else None,
                 "git": cfg.get("git") or {},
                 "created": cfg.get("created"),
                 "algo": cfg.get("algo"),

@@ -286,6 +286,9 @@ def _training_doc(folder: Path) -> dict[str, Any] | None:
         "plant": env.get("plant", "pybullet"),
         "observation_version": env.get("observation_version"),
         "training": dict(c["training"]),
+        # a run recorded its checkout and start since the provenance record (common/provenance.py)
+        **({"git": c["git"]} if isinstance(c.get("git"), Mapping) else {}),
+        **({"created": c["created"]} if isinstance(c.get("created"), str) else {}),
         "_created_from": str(cfg),
     }
 

@@ -63,7 +63,11 @@ def test_shipping_a_folder_without_a_model_is_a_clear_error(tmp_path, capsys) ->
     assert "no best_model.zip or model.zip" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not SHIPPED, reason="no tuner shipped under assets/tuners")
+def test_a_tuner_ships_with_the_package() -> None:
+    """A user can evaluate and drive a tuner without training (issue: a shipped tuner)."""
+    assert SHIPPED, "no tuner under assets/tuners: ship one with train/ship_tuner.py"
+
+
 @pytest.mark.parametrize("prov", SHIPPED, ids=lambda p: p.parent.name)
 def test_the_shipped_tuner_is_whole_and_drives_the_virtual_cell(prov: Path, tmp_path) -> None:
     """What a user does without training: the files are those shipped (SHA-256), the run folder
