@@ -88,6 +88,7 @@ __all__ = [
     "PassLog",
     "PassLogError",
     "pass_log_header",
+    "profile_record",
     "read_pass_log",
     "sim_pass_columns",
     "write_pass_log",
@@ -174,6 +175,19 @@ class PassLog:
     def q_meas_rad(self) -> np.ndarray:
         """The joint angles read, (cycles, 6) [rad]."""
         return np.column_stack([self.columns[c] for c in Q_MEAS_COLUMNS])
+
+
+def profile_record(profile: Any) -> dict[str, Any]:
+    """What a pass log's header records of the run's profile (a
+    :class:`~surftrack_env.profiles.Profile`): its name and checksum, the contact range and the
+    trim windows [mm], the same for the driver and the simulated cell."""
+    return {
+        "name": profile.name,
+        "sha256": profile.sha256,
+        "contact_start_mm": profile.contact_start_mm,
+        "contact_end_mm": profile.contact_end_mm,
+        "trim_windows_mm": [list(w) for w in profile.trim_windows_mm],
+    }
 
 
 def pass_log_header(

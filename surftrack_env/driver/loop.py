@@ -97,7 +97,7 @@ import numpy as np
 
 from ..controller import ControllerConfig, PriorVelocityController
 from ..episode import PHASES
-from ..pass_log import PASS_LOG_SCHEMA
+from ..pass_log import PASS_LOG_SCHEMA, profile_record
 from ..profiles import Profile
 from ..setpoint import force_stop_n
 from .config import DEFAULT_P_B_WORKPIECE_M, LINK_BUDGET_CYCLES, R_B_TOOL_DOWN, DriveConfig
@@ -339,13 +339,7 @@ class Driver:
         return {
             "schema": PASS_LOG_SCHEMA,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "profile": {
-                "name": prof.name,
-                "sha256": prof.sha256,
-                "contact_start_mm": prof.contact_start_mm,
-                "contact_end_mm": prof.contact_end_mm,
-                "trim_windows_mm": [list(w) for w in prof.trim_windows_mm],
-            },
+            "profile": profile_record(prof),
             "config": self.config.to_dict(),
             "limits": {
                 **{k: v for k, v in dataclasses.asdict(self.limits).items() if k != "workspace"},

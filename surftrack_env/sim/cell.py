@@ -44,7 +44,7 @@ from ..episode_runner import EpisodeRunner
 from ..guard import ForceGuard
 from ..kernels import chain as _chain
 from ..kinematics import TX90Kinematics
-from ..pass_log import sim_pass_columns, write_pass_log
+from ..pass_log import profile_record, sim_pass_columns, write_pass_log
 from ..profiles import Profile
 from .plant import _R_DOWN, PLANTS, REALISMS, SENSOR_HALF_HEIGHT_MM, CellConfig, Plant, ReachError
 from .world import SimConfigError
@@ -331,13 +331,7 @@ class PolishingCell(Plant):
         prof = self.profile
         cc = self.controller_config
         return {
-            "profile": {
-                "name": prof.name,
-                "sha256": prof.sha256,
-                "contact_start_mm": prof.contact_start_mm,
-                "contact_end_mm": prof.contact_end_mm,
-                "trim_windows_mm": [list(w) for w in prof.trim_windows_mm],
-            },
+            "profile": profile_record(prof),
             "config": {"force_d_n": cc.force_d_n, "dx_mm": cc.dx_mm, "dt_s": cc.dt_s},
             "cell": to_jsonable(self.config),
         }
