@@ -468,6 +468,41 @@ def copy_plots(runs: Sequence[Run], img_dir: Path) -> list[Run]:
     return out
 
 
+def speed_plots(runs: Sequence[Run], img_dir: Path) -> list[Run]:
+    """``runs`` with each speed benchmark's plot drawn into ``img_dir`` (``<run>__speed.png``:
+    the real-time factor of each plant, log scale) and linked, as the other runs' copied plots
+    are (a bench writes no plot of its own: the base install has no matplotlib)."""
+    out = []
+    for run in runs:
+        rows = _speed_rows(run)[0] if run.kind == "bench" else []
+        rows = [r for r in rows if isinstance(r[2], int | float) and r[2] > 0]
+        if not rows:
+            out.append(run)
+            continue
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6.0, 0.6 + 0.5 * len(rows)), layout="constrained")
+        names = [str(r[0]) for r in rows]
+        rtf = [float(r[2]) for r in rows]
+        ax.barh(names, rtf, color="tab:blue")
+        ax.set_xscale("log")
+        ax.axvline(1.0, color="k", lw=0.8, ls="--")
+        for y, (v, r) in enumerate(zip(rtf, rows, strict=True)):
+            ax.text(v, y, f" {v:.0f}× ({float(r[1]):,.0f} cycles/s)", va="center", fontsize=8)
+        ax.set_xlim(0.5, max(rtf) * 60.0)
+        ax.set_xlabel("× real time (log; dashed: real time, the robot's own pace)")
+        ax.set_title(f"Speed of the simulated cell ({run.created[:10]})", fontsize=10)
+        dst = img_dir / f"{_slug(Path(run.path.stem))}__speed.png"
+        img_dir.mkdir(parents=True, exist_ok=True)
+        fig.savefig(dst, dpi=110)
+        plt.close(fig)
+        out.append(Run(**{**run.__dict__, "plots": {"speed": str(_repo_path(dst))}}))
+    return out
+
+
 def _link(path: str, base: str) -> str:
     """``path`` (relative to the repository, or absolute) as a link from a file in ``base``."""
     if os.path.isabs(path):
@@ -1313,7 +1348,7 @@ def _glance(h: Mapping[str, Any], sections: Mapping[int, str], base: str) -> lis
                 "",
                 f"The servo plant: {_x(speedup)} the cycles/s of the PyBullet plant "
                 f"({s['bench'].doc.get('realism', '?')} cell, {s['bench'].doc.get('profile', '?')}"
-                "; no plot). " + _record(s["bench"], sections),
+                "). " + _plot_links(s["bench"], base) + " " + _record(s["bench"], sections),
                 "",
             ]
         tr = s["train"]
@@ -1564,7 +1599,7 @@ def main(argv: list[str] | None = None) -> int:
             command = shlex.join(["python", "benchmarks/results.py", *rel, *tail])
             runs = prune_plots(runs)
             if args.img_dir:
-                runs = copy_plots(runs, Path(args.img_dir))
+                runs = speed_plots(copy_plots(runs, Path(args.img_dir)), Path(args.img_dir))
             if args.data:
                 write_data(runs, command, Path(args.data))
         page = render(runs, command, base)

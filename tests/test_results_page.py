@@ -318,8 +318,8 @@ def test_a_clone_re_renders_the_same_page_and_readme(results, inputs, tmp_path) 
     assert readme.read_text().endswith("\n\nmore\n") and "old" not in block
     assert "0/3" not in block and "below it on 2 of 3 parts" in block
     names = sorted(p.name for p in img.iterdir())
-    assert names == ["main_eval__force_vs_x_exp1.png", "main_eval__variance.png",
-                     "main_eval_cells__variance_vs_stiffness.png"], names  # fmt: skip
+    assert names == ["bench__speed.png", "main_eval__force_vs_x_exp1.png",
+                     "main_eval__variance.png", "main_eval_cells__variance_vs_stiffness.png"], names  # fmt: skip
     assert "force_vs_x_heldout_00" not in page_a.read_text()  # per part: not a headline plot
     shutil.rmtree(tmp_path / "runs")  # a clone has no run folders
     (tmp_path / "bench.json").unlink()
@@ -351,3 +351,16 @@ def test_the_committed_page_and_readme_are_what_the_data_file_renders(results) -
             assert (ROOT / png).is_file(), f"{png}: linked from the page, not committed"
     text = (ROOT / "docs/results.md").read_text() + readme
     assert not re.search(r"(?<![\w.])/(home|work|tmp|root|Users)/", text)
+
+
+def test_the_speed_headline_has_its_plot(results, tmp_path) -> None:
+    """A bench writes no plot (the base install has no matplotlib): the generator draws the
+    real-time factor of each plant beside the copied plots, and the speed headline links it."""
+    img = tmp_path / "img"
+    runs = results.speed_plots(results.load_runs([_bench(tmp_path / "bench.json")]), img)
+    png = img / "bench__speed.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert runs[0].plots == {"speed": str(results._repo_path(png))}
+    page = results.render(runs, ["x"])
+    speed = page[page.index("### Speed and times") :]
+    assert re.search(r"\[speed\]\([^)]*bench__speed\.png\)", speed[: speed.index("## The runs")])
