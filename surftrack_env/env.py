@@ -177,8 +177,9 @@ class SurfTrackEnv(gym.Env):
             its per-axis compliance; docs/physics.md) or ``"ideal"`` (the part is its CAD, one
             constant stiffness, the earlier cleaner sensor).
         plant: what integrates the arm: ``"pybullet"`` (default, the reference plant) or
-            ``"servo"`` (the same servo, link and torque limits without the engine, ≈ 5× faster;
-            as-printed only; ``CellConfig.plant``, docs/physics.md "The servo plant"). Training
+            ``"servo"`` (the same servo, link and torque limits without the engine, faster:
+            docs/results.md, "Speed and times"; as-printed only; ``CellConfig.plant``,
+            docs/physics.md "The servo plant"). Training
             and the searches use ``"servo"``; evaluations report on ``"pybullet"``.
         force_d_n: F_d [N]; overrides the settings' value when given. In [0.5, 80] N, the
             set-point range of every command (:data:`surftrack_env.setpoint.FORCE_D_N`): its

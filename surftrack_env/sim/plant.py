@@ -12,7 +12,8 @@ sequencer) and :class:`~.external.ExternallyDrivenCell` (plant stepped with exte
 the virtual cell). ``CellConfig.realism`` chooses the cell: ``"as_printed"`` (default;
 docs/physics.md) or ``"ideal"`` (:meth:`CellConfig.ideal`); ``CellConfig.plant`` what integrates
 the arm: ``"pybullet"`` (default, the reference) or ``"servo"`` (the servo model integrated
-directly, :mod:`.servo`; as-printed only, ≈ 5× faster).
+directly, :mod:`.servo`; as-printed only; its speed against the engine: docs/results.md,
+"Speed and times").
 
 Units: the configuration in mm, s and N as named; at :meth:`Plant.advance` SI (joints rad, wrench
 N and N·m in the sensor frame {S}).
