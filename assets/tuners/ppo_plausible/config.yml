@@ -1,7 +1,7 @@
 algo: ppo
 env_id: SurfTrack-v0
 hyperparams:
-  n_timesteps: 100000
+  n_timesteps: 300000
   policy: MlpPolicy
   n_envs: 2
   normalize: true
@@ -29,7 +29,7 @@ env_kwargs:
     ki_scale: [0.0, 2.0]
     kd_scale: [0.0, 2.0]
 seed: 0
-n_timesteps: 100000
+n_timesteps: 300000
 n_envs: 2
 vec_env: subproc
 device: cpu
@@ -97,13 +97,13 @@ versions:
   python: 3.11.7
   pybullet: 3.2.7
 git:
-  commit: 79d310a92adb6e997b6541c1182bf0b13745fb46
+  commit: 076eb73c6c547878dd0321296dba1abdbd0c4e20
   dirty: false
-created: '2026-12-24T03:25:06+00:00'
+created: '2026-12-24T04:07:54+00:00'
 resumed_from: null
 training:
   status: finished
-  num_timesteps: 100352
-  wall_s: 109.0
-  eval_wall_s: 11.8
-  env_steps_per_s: 921.1
+  num_timesteps: 300032
+  wall_s: 354.1
+  eval_wall_s: 36.7
+  env_steps_per_s: 847.2
