@@ -20,6 +20,33 @@ class InterruptAt(BaseCallback):
         return True
 
 
+def finish_run_folder(folder: Path, env, algo: str, kw: dict, normalize: bool, n_act: int) -> Path:
+    """The rest of a made-up run folder beside its ``model.zip``: with ``normalize`` a
+    VecNormalize of made-up statistics (seeded), and the ``config.yml`` a model is loaded with
+    (its algorithm, env kwargs and spaces); the env is closed."""
+    import numpy as np
+    import yaml
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    n_obs = env.observation_space.shape[0]
+    if normalize:
+        vn = VecNormalize(DummyVecEnv([lambda: env]), norm_obs=True, norm_reward=False)
+        rng = np.random.default_rng(2)
+        vn.obs_rms.mean = rng.normal(0.0, 0.5, n_obs)
+        vn.obs_rms.var = rng.uniform(0.05, 3.0, n_obs)
+        vn.save(str(folder / "vecnormalize.pkl"))
+    cfg = {
+        "algo": algo,
+        "env_kwargs": kw,
+        "normalize": normalize,
+        "observation_space": {"shape": [n_obs], "dtype": "float32"},
+        "action_space": {"shape": [n_act], "low": -1.0, "high": 1.0},
+    }
+    (folder / "config.yml").write_text(yaml.safe_dump(cfg))
+    env.close()
+    return folder
+
+
 def make_recurrent_run(
     folder: Path,
     *,
@@ -38,11 +65,8 @@ def make_recurrent_run(
     the observations and the state. With
     ``normalize`` a VecNormalize of made-up statistics sits beside it."""
     import gymnasium as gym
-    import numpy as np
     import torch
-    import yaml
     from sb3_contrib import RecurrentPPO
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
     from surftrack_env.controller import ControllerGains
@@ -59,7 +83,6 @@ def make_recurrent_run(
     env = gym.make("SurfTrack-v0", **kw)
     env.reset(seed=0)
     target = env.unwrapped.tuning.action_for(ControllerGains.paper_exp1(eps=0.12))
-    n_obs = env.observation_space.shape[0]
     model = RecurrentPPO(
         "MlpLstmPolicy",
         env,
@@ -75,19 +98,4 @@ def make_recurrent_run(
         model.policy.action_net.weight.mul_(10.0)  # SB3's 0.01-gain head → ≈ 0.1: state matters
         model.policy.action_net.bias.copy_(torch.as_tensor(target, dtype=torch.float32))
     model.save(folder / "model.zip")
-    if normalize:
-        vn = VecNormalize(DummyVecEnv([lambda: env]), norm_obs=True, norm_reward=False)
-        rng = np.random.default_rng(2)
-        vn.obs_rms.mean = rng.normal(0.0, 0.5, n_obs)
-        vn.obs_rms.var = rng.uniform(0.05, 3.0, n_obs)
-        vn.save(str(folder / "vecnormalize.pkl"))
-    cfg = {
-        "algo": "recurrentppo",
-        "env_kwargs": kw,
-        "normalize": normalize,
-        "observation_space": {"shape": [n_obs], "dtype": "float32"},
-        "action_space": {"shape": [4], "low": -1.0, "high": 1.0},
-    }
-    (folder / "config.yml").write_text(yaml.safe_dump(cfg))
-    env.close()
-    return folder
+    return finish_run_folder(folder, env, "recurrentppo", kw, normalize, 4)

@@ -15,7 +15,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
+from _train_fixtures import finish_run_folder
 
 import surftrack_env  # noqa: F401  (registers SurfTrack-v0)
 from agents.evaluation.rollout import make_env_kwargs, run_episode
@@ -58,12 +58,10 @@ def make_run(
     a version-1 observation and a config that predates observation versions (no key)."""
     import torch
     from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     folder.mkdir(parents=True, exist_ok=True)
     kw = {"profile": "exp1", "action_mode": mode, "dx_mm": DX_MM, "decision_interval": 25}
     env = gym.make("SurfTrack-v0", **kw, observation_version=1 if legacy else OBS_VERSION)
-    n_obs = env.observation_space.shape[0]
     if not legacy:
         kw["observation_version"] = OBS_VERSION
     small = {"net_arch": [16, 16]}
@@ -82,22 +80,7 @@ def make_run(
             for prm in head.parameters():
                 prm.add_(torch.randn(prm.shape, generator=gen) * 0.6)
     model.save(folder / "model.zip")
-    if normalize:
-        vn = VecNormalize(DummyVecEnv([lambda: env]), norm_obs=True, norm_reward=False)
-        rng = np.random.default_rng(2)
-        vn.obs_rms.mean = rng.normal(0.0, 0.5, n_obs)
-        vn.obs_rms.var = rng.uniform(0.05, 3.0, n_obs)
-        vn.save(str(folder / "vecnormalize.pkl"))
-    cfg = {
-        "algo": algo,
-        "env_kwargs": kw,
-        "normalize": normalize,
-        "observation_space": {"shape": [n_obs], "dtype": "float32"},
-        "action_space": {"shape": [1 if mode == "eps" else 4], "low": -1.0, "high": 1.0},
-    }
-    (folder / "config.yml").write_text(yaml.safe_dump(cfg))
-    env.close()
-    return folder
+    return finish_run_folder(folder, env, algo, kw, normalize, 1 if mode == "eps" else 4)
 
 
 @pytest.fixture(scope="module")
