@@ -29,6 +29,7 @@ import numpy as np
 from surftrack_env.cells import PLAUSIBLE, draw_cells
 from surftrack_env.devices.reference import track_stats
 from surftrack_env.env import SurfTrackEnv
+from surftrack_env.episode import Phase
 from surftrack_env.experiments import settings_for
 from surftrack_env.guard import GuardConfig
 from surftrack_env.profiles import get_profile
@@ -56,8 +57,8 @@ def run_one(
         while not (term or trunc):
             _, _, term, trunc, info = env.step(a)
         log = env.episode_log()
-        st = track_stats(log, env.profile) if np.any(log["phase"] == 1) else {"n": 0}
-        track = log["phase"] == 1
+        st = track_stats(log, env.profile) if np.any(log["phase"] == Phase.TRACK) else {"n": 0}
+        track = log["phase"] == Phase.TRACK
         peak = float(log["force_meas_n"][track].max()) if np.any(track) else math.nan
         return {
             "stop": bool(term),
