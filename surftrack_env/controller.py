@@ -66,6 +66,11 @@ clamping the stored sum (not resetting it). ``integral_form="error_sum"`` (defau
 K_i · Σ ΔF, so a new K_i rescales the whole history at the next step) or ``"term_sum"`` (Σ K_i(i)
 ΔF(i): bumpless when a tuner changes K_i; identical for constant K_i).
 
+The identification pass's relay (:meth:`PriorVelocityController.set_relay`, off by default and
+after every :meth:`~PriorVelocityController.reset`): eq. (13)'s v_pid is replaced by ±u, switched
+on the sign of ΔF with a hysteresis ±h (the kernel keeps the switching state); with the relay off
+the cycle is eq. (13) to the bit. :mod:`surftrack_env.ident_pass` says what it is for.
+
 Eq. (19): sgn(−Δφ) with a dead band ``dphi_deadband_rad`` (default 1e-6 rad): |Δφ| ≤ it counts as
 Δφ = 0. Without it a straight CAD ramp is not "flat" for eq. (19): the CAD heights are stored to
 1 nm, so the eq. (1) node angles of a ramp scatter by ~1.6e-6 rad and the per-cycle Δφ by up to
@@ -272,8 +277,9 @@ class PriorVelocityController:
             res = ctrl.step(q_meas, force_S)   # every Δt
             robot.send(res.q_cmd_rad)
 
-    :meth:`set_gains`, :attr:`force_d_n` and :attr:`dx_mm` may change between cycles (validated;
-    they take effect at the next :meth:`step`). Every invalid value raises
+    :meth:`set_gains`, :attr:`force_d_n`, :attr:`dx_mm` and the relay (:meth:`set_relay`,
+    :meth:`relay_off`: the identification pass's) may change between cycles (validated; they
+    take effect at the next :meth:`step`). Every invalid value raises
     :class:`ControllerError`.
 
     Args:
@@ -406,6 +412,56 @@ class PriorVelocityController:
         par[_k.P_KI] = gains.ki
         par[_k.P_KD] = gains.kd
 
+    # ---- the identification pass's relay (surftrack_env/ident_pass.py) ----------------------
+
+    def set_relay(self, amplitude_mm_s: float, hysteresis_n: float) -> None:
+        """Replace eq. (13)'s v_pid by a relay on the force error from the next :meth:`step` on:
+        v_pid = +u while ΔF = F_d − F_n has last been above +h (push into the part), −u once it
+        has fallen below −h (withdraw), held in between; the first relay cycle takes the sign
+        of ΔF. ε's term and everything after eq. (13) stay (the identification pass runs it at
+        ε = 0, feed off). The switching state lives in the kernel's state array; a new
+        amplitude while the relay is on keeps it (an amplitude ramp), :meth:`relay_off` or
+        :meth:`reset` clears it.
+
+        Args:
+            amplitude_mm_s: u > 0 [mm/s along the normal, task frame], at most
+                ``max_tool_speed_mm_s``.
+            hysteresis_n: h ≥ 0 [N] (against the sensor's noise: a few σ of the filtered
+                force).
+
+        Raises:
+            ControllerError: u not in (0, max_tool_speed_mm_s] or h not finite ≥ 0.
+        """
+        vmax = self._cfg.max_tool_speed_mm_s
+        u = Interval(0.0, vmax, lo_open=True).check(
+            "relay amplitude_mm_s", amplitude_mm_s, ControllerError
+        )
+        h = NON_NEGATIVE.check("relay hysteresis_n", hysteresis_n, ControllerError)
+        if not math.isfinite(h):
+            raise ControllerError(f"relay hysteresis_n must be finite, got {hysteresis_n!r}")
+        if self._par[_k.P_RELAY_U] == 0.0:
+            self._state[_k.S_RELAY] = 0.0
+        self._par[_k.P_RELAY_U] = u
+        self._par[_k.P_RELAY_H] = h
+
+    def relay_off(self) -> None:
+        """Back to eq. (13) from the next :meth:`step` on (the relay's state cleared)."""
+        self._par[_k.P_RELAY_U] = 0.0
+        self._par[_k.P_RELAY_H] = 0.0
+        self._state[_k.S_RELAY] = 0.0
+
+    @property
+    def relay(self) -> tuple[float, float] | None:
+        """(u [mm/s], h [N]) of the relay in use, ``None`` when off (eq. (13))."""
+        u = float(self._par[_k.P_RELAY_U])
+        return None if u == 0.0 else (u, float(self._par[_k.P_RELAY_H]))
+
+    @property
+    def relay_sign(self) -> int:
+        """The relay's output sign after the last step (+1 push in, −1 withdraw; 0: off or
+        not switched yet)."""
+        return int(self._state[_k.S_RELAY])
+
     force_d_n = _SetPoint(_k.P_FD, POSITIVE, "Desired normal force F_d [N], > 0.")
     dx_mm = _SetPoint(_k.P_DX, NON_NEGATIVE, "Feed per cycle Δx [mm], ≥ 0 (eq. (14)).")
 
@@ -508,6 +564,8 @@ class PriorVelocityController:
         )  # fmt: skip
         self._state[:] = 0.0
         self._state[_k.S_XD] = x0
+        self._par[_k.P_RELAY_U] = 0.0  # a new run starts on eq. (13)
+        self._par[_k.P_RELAY_H] = 0.0
         self._par[_k.P_FD] = self._force_d_n
         self._par[_k.P_DX] = self._dx_mm
         self._ready = True

@@ -16,6 +16,15 @@ cycle gives the phase's joint command:
   damped least squares on the twist);
 * ``DONE``: none.
 
+With an identification program (:class:`~surftrack_env.ident_pass.IdentProgram`, the
+identification pass) ``TRACK`` is the program's: each cycle the runner applies the program's
+command — its segment's F_d, the feed (off but in its ``track`` segment), the relay
+(:meth:`~surftrack_env.controller.PriorVelocityController.set_relay`) and its gains (the
+approach's P loop in every standstill segment, the tuner's × the guard's factor in its ``track``
+segment, the guard updated there only) — and after the cycle advances the program; when it
+ends, the runner asks the sequencer to retract (:meth:`~surftrack_env.episode.EpisodeSequencer.
+retract`). Without one (``program=None``) every line below is the normal episode, unchanged.
+
 :meth:`EpisodeRunner.update` advances the sequencer with the cycle's measurements and switches
 the feed on at the first ``TRACK`` cycle; there the tuner's gains take over from the
 approach's and the integral of the approach is cleared. What differs between the cell and the driver stays
@@ -35,6 +44,7 @@ import numpy as np
 from .controller import ControllerConfig, ControllerGains, CycleResult, PriorVelocityController
 from .episode import EpisodeConfig, EpisodeRules, EpisodeSequencer, Phase
 from .guard import ForceGuard
+from .ident_pass import IdentProgram, Segment
 
 __all__ = ["EpisodeRunner", "approach_gains"]
 
@@ -62,6 +72,7 @@ class EpisodeRunner:
         base: the run's base gains, what the approach's are made of (:func:`approach_gains`);
             ``None``: ``gains``.
         guard: the force guard under the tuner (``None``: none).
+        program: the identification pass's program (``None``: the normal episode).
 
     Attributes:
         controller: the :class:`~surftrack_env.controller.PriorVelocityController`.
@@ -69,6 +80,7 @@ class EpisodeRunner:
         feed_mm: the feed per cycle in ``TRACK`` [mm].
         guard: the :class:`~surftrack_env.guard.ForceGuard` or ``None``.
         approach: the approach's gains.
+        program: the :class:`~surftrack_env.ident_pass.IdentProgram` or ``None``.
     """
 
     __slots__ = (
@@ -76,12 +88,15 @@ class EpisodeRunner:
         "_factor",
         "_fn_prev",
         "_kin",
+        "_relay_out",
+        "_segment",
         "_track_gains",
         "_twist_up",
         "approach",
         "controller",
         "feed_mm",
         "guard",
+        "program",
         "sequencer",
     )
 
@@ -97,7 +112,10 @@ class EpisodeRunner:
         *,
         base: ControllerGains | None = None,
         guard: ForceGuard | None = None,
+        program: IdentProgram | None = None,
     ) -> None:
+        if program is not None and not isinstance(program, IdentProgram):
+            raise TypeError(f"program must be an IdentProgram or None, got {program!r}")
         self._kin = kinematics
         self._dt_s = controller_config.dt_s
         self._track_gains = gains
@@ -113,6 +131,11 @@ class EpisodeRunner:
         self.controller = ctrl
         self.feed_mm = controller_config.dx_mm
         self.sequencer = EpisodeSequencer(episode_config)
+        self.program = program
+        if program is not None:
+            program.reset()
+        self._segment = Segment.NONE
+        self._relay_out = 0.0
         v_up_m_s = episode_config.retract_speed_mm_s * 1e-3
         self._twist_up = np.array([0.0, 0.0, v_up_m_s, 0.0, 0.0, 0.0])
 
@@ -133,6 +156,18 @@ class EpisodeRunner:
         return self._factor
 
     @property
+    def segment(self) -> Segment:
+        """The identification segment the last command ran in (``NONE`` outside a program,
+        in the approach and the retract)."""
+        return self._segment
+
+    @property
+    def relay_output_mm_s(self) -> float:
+        """The relay's signed output v_pid = ±u of the last command [mm/s, + into the part];
+        0 where the relay was off."""
+        return self._relay_out
+
+    @property
     def guard_interventions(self) -> int:
         """The guard's trips this run (0 without a guard)."""
         return 0 if self.guard is None else self.guard.interventions
@@ -141,7 +176,9 @@ class EpisodeRunner:
         """The tuner's gains from the next track cycle on (kept during the approach, which runs
         its own), times the guard's factor."""
         self._track_gains = gains
-        if self.sequencer.phase is not Phase.APPROACH:
+        if self.sequencer.phase is not Phase.APPROACH and (
+            self.program is None or self._segment is Segment.TRACK
+        ):
             self._apply()
 
     def _apply(self) -> None:
@@ -167,6 +204,8 @@ class EpisodeRunner:
             ``(None, None)`` once ``DONE``.
         """
         phase = self.sequencer.phase
+        if phase is Phase.TRACK and self.program is not None:
+            return self._program_command(self.program, q_meas_rad, force_S_n)
         if phase is Phase.TRACK:
             guard = self.guard
             if guard is not None:
@@ -182,8 +221,44 @@ class EpisodeRunner:
             self._fn_prev = res.force_n_n
             return res.q_cmd_rad, res
         if phase is Phase.RETRACT:
+            self._segment = Segment.NONE
+            self._relay_out = 0.0
             return self.retract_command(q_prev_rad), None
         return None, None
+
+    def _program_command(
+        self, program: IdentProgram, q_meas_rad: np.ndarray, force_S_n: np.ndarray
+    ) -> tuple[np.ndarray, CycleResult]:
+        """A ``TRACK`` cycle of the identification program: its command applied, then the
+        controller's step."""
+        pc = program.command()
+        ctrl = self.controller
+        seg = pc.segment
+        if seg is not self._segment:  # a new segment: its set-point, feed and gains
+            if seg is Segment.TRACK:
+                ctrl.relay_off()
+                ctrl.clear_integral()
+                self._apply()
+            elif self._segment is Segment.TRACK or self._segment is Segment.NONE:
+                ctrl.set_gains(self.approach)
+            ctrl.force_d_n = pc.force_d_n
+            ctrl.dx_mm = self.feed_mm if pc.feed_on else 0.0
+            if pc.relay_mm_s <= 0.0:
+                ctrl.relay_off()
+            self._segment = seg
+        if pc.relay_mm_s > 0.0:
+            relay = ctrl.relay
+            if relay is None or relay != (pc.relay_mm_s, pc.hysteresis_n):
+                ctrl.set_relay(pc.relay_mm_s, pc.hysteresis_n)
+        if seg is Segment.TRACK and self.guard is not None:
+            f = self.guard.update(self._fn_prev)
+            if f != self._factor:
+                self._factor = f
+                self._apply()
+        res = ctrl.step(q_meas_rad, force_S_n)
+        self._fn_prev = res.force_n_n
+        self._relay_out = res.v_pid if pc.relay_mm_s > 0.0 else 0.0
+        return res.q_cmd_rad, res
 
     def retract_command(self, q_base_rad: np.ndarray) -> np.ndarray:
         """One cycle of the lift-off from `q_base_rad` [rad]: straight up at the retract speed."""
@@ -207,9 +282,17 @@ class EpisodeRunner:
         """
         was = self.sequencer.phase
         phase = self.sequencer.update(t_s, force_n, x_d_mm)
+        program = self.program
         if was is Phase.APPROACH and phase is Phase.TRACK:
+            if program is not None:  # the program's first segment from the next cycle on
+                program.begin(t_s)
+                return phase
             ctrl = self.controller
             ctrl.dx_mm = self.feed_mm
             ctrl.clear_integral()
             self._apply()
+        elif program is not None and was is Phase.TRACK and phase is Phase.TRACK:
+            program.update(t_s, force_n)
+            if program.done:
+                phase = self.sequencer.retract(t_s)
         return phase

@@ -58,6 +58,20 @@ Optional columns a source adds (declared in ``columns``): the simulator's ``forc
 true normal contact force [N], which no real cell has), ``x_c_mm`` and its controller internals;
 the driver's sensor force ``fx_n..fz_n`` in {S} [N], timing [ms], ``flags`` and ``event``.
 
+**The identification pass** (:mod:`surftrack_env.ident_pass`; the driver's ``--identify`` and
+the simulated pass write the same) adds :data:`IDENT_COLUMNS`: ``segment`` (the program's
+segment of the cycle, a text column of :data:`~surftrack_env.ident_pass.SEGMENTS` names — read
+back as :class:`~surftrack_env.ident_pass.Segment` integers, an empty cell or a log without the
+column as ``NONE``) and ``relay_mm_s`` (the relay's signed output ±u of the cycle [mm/s, + into
+the part], 0 outside the relay), and its header an ``identification`` object (the
+:class:`~surftrack_env.ident_pass.IdentPassConfig`, :meth:`~surftrack_env.ident_pass.
+IdentPassConfig.to_dict`). They are optional columns of the same schema ``/1``: a reader of an
+older log, or of a normal pass, finds no ``segment`` and reads on (``PassLog.segment`` is then
+all ``NONE``), so old logs stay readable and no schema bump is needed.
+
+:func:`pass_log_data` makes the :class:`PassLog` a file would read back, in memory (values at
+the file's 9 significant digits), for a simulated pass that needs no file.
+
 This module imports no simulator and no training package (the base install reads and writes it).
 """
 
@@ -77,16 +91,20 @@ import numpy as np
 
 from .common.files import atomic_path
 from .episode import PHASES
+from .ident_pass import SEGMENTS
 
 __all__ = [
     "DRIVE_LOG_SCHEMA_V1",
+    "IDENT_COLUMNS",
     "PASS_LOG_COLUMNS",
     "PASS_LOG_SCHEMA",
     "Q_CMD_COLUMNS",
     "Q_MEAS_COLUMNS",
     "SIM_COLUMN_NAMES",
     "PassLog",
+    "PassLogData",
     "PassLogError",
+    "pass_log_data",
     "pass_log_header",
     "profile_record",
     "read_pass_log",
@@ -122,12 +140,15 @@ PASS_LOG_COLUMNS: tuple[str, ...] = (
     *Q_MEAS_COLUMNS,
 )
 
+#: The identification pass's columns (module docstring): the segment and the relay's output.
+IDENT_COLUMNS: tuple[str, ...] = ("segment", "relay_mm_s")
+
 #: The simulated cell's log names (``surftrack_env.sim.cell.LOG_FIELDS``) that the pass log
 #: spells otherwise; every other field keeps its name.
 SIM_COLUMN_NAMES: dict[str, str] = {"force_meas_n": "force_n"}
 
 _REQUIRED_VALUES = ("cycle", "t_s", "phase")  # never empty in a row
-_DEFAULT_TEXT = ("phase", "event")
+_DEFAULT_TEXT = ("phase", "event", "segment")
 _HEADER = "# header "
 _SUMMARY = "# summary "
 
@@ -142,16 +163,17 @@ class PassLog:
     """A pass log read back by :func:`read_pass_log`.
 
     Attributes:
-        path: the file.
+        path: the file (``None``: made in memory, :func:`pass_log_data`).
         header: the header's JSON object (``schema``, ``source``, ``columns``, …).
         columns: column → array, one value per cycle: ``phase`` as
-            :class:`~surftrack_env.episode.Phase` integers (as the simulated cell's log), the text
+            :class:`~surftrack_env.episode.Phase` integers (as the simulated cell's log) and
+            ``segment`` as :class:`~surftrack_env.ident_pass.Segment` integers, the other text
             columns as str arrays, every other column float (an empty cell NaN).
         summary: the summary's JSON object (``None`` for a truncated log).
         truncated: whether the log ended before its summary (only with ``allow_truncated``).
     """
 
-    path: Path
+    path: Path | None
     header: dict[str, Any]
     columns: dict[str, np.ndarray]
     summary: dict[str, Any] | None
@@ -167,6 +189,19 @@ class PassLog:
     def n_cycles(self) -> int:
         """The number of cycle rows."""
         return len(self.columns["cycle"])
+
+    @property
+    def identification(self) -> dict[str, Any] | None:
+        """The identification pass's configuration from the header (``None``: not one)."""
+        ident = self.header.get("identification")
+        return ident if isinstance(ident, dict) else None
+
+    @property
+    def segment(self) -> np.ndarray:
+        """The identification segment of each cycle (:class:`~surftrack_env.ident_pass.
+        Segment` integers; all 0 = ``NONE`` in a log without the column)."""
+        seg = self.columns.get("segment")
+        return np.zeros(self.n_cycles, dtype=int) if seg is None else seg
 
     def q_cmd_rad(self) -> np.ndarray:
         """The joint commands, (cycles, 6) [rad]."""
@@ -250,6 +285,14 @@ def sim_pass_columns(log: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return out
 
 
+def _names_for_text(cols: dict[str, np.ndarray]) -> None:
+    """``phase`` and ``segment`` given as integers → their names (in place)."""
+    for c, names in (("phase", PHASES), ("segment", SEGMENTS)):
+        v = cols.get(c)
+        if v is not None and v.dtype.kind in "iuf":
+            cols[c] = np.array([names[int(x)] for x in v], dtype=object)
+
+
 def write_pass_log(
     path: str | os.PathLike[str],
     columns: Mapping[str, Sequence[Any] | np.ndarray],
@@ -290,9 +333,7 @@ def write_pass_log(
     n = lengths.pop() if lengths else 0
     if n and not np.array_equal(cols["cycle"], np.arange(1, n + 1)):
         raise PassLogError(f"{p}: the cycle column must count 1..{n}")
-    phase = cols["phase"]
-    if phase.dtype.kind in "iuf":
-        cols["phase"] = np.array([PHASES[int(v)] for v in phase], dtype=object)
+    _names_for_text(cols)
     buf = io.StringIO()
     buf.write(_HEADER + json.dumps(header, default=str) + "\n")
     w = csv.writer(buf, lineterminator="\n")
@@ -446,6 +487,80 @@ def _read_jsonl(path: Path, text: str) -> _Parsed:
     return header, names, rows, summary, (len(lines) + 1 if cut else None)
 
 
+def _typed_columns(
+    names: Sequence[str], data: Mapping[str, Sequence[Any]], text_cols: set[str]
+) -> dict[str, np.ndarray]:
+    """The reader's column types: ``phase``/``segment`` names → integers (an empty segment
+    ``NONE``), the other text columns str arrays, the rest float; ``cycle`` int."""
+    cols: dict[str, np.ndarray] = {}
+    for c in names:
+        if c == "phase":
+            cols[c] = np.array([PHASES.index(v) for v in data[c]], dtype=int)
+        elif c == "segment":
+            cols[c] = np.array([SEGMENTS.index(v) if v else 0 for v in data[c]], dtype=int)
+        elif c in text_cols:
+            cols[c] = np.array(data[c], dtype=object)
+        else:
+            cols[c] = np.array(data[c], dtype=float)
+    cols["cycle"] = cols["cycle"].astype(int)
+    return cols
+
+
+def pass_log_data(
+    columns: Mapping[str, Sequence[Any] | np.ndarray],
+    source: str,
+    meta: Mapping[str, Any] | None = None,
+    summary: Mapping[str, Any] | None = None,
+    *,
+    file_precision: bool = True,
+) -> PassLog:
+    """The :class:`PassLog` that :func:`write_pass_log` of these arguments would read back
+    with :func:`read_pass_log`, made in memory (``path`` ``None``): the same header and summary
+    (through JSON, as the file holds them), the same column order and types, and with
+    ``file_precision`` every number at the file's 9 significant digits, so a summary computed
+    on it equals one computed on the file to the bit.
+
+    Raises:
+        PassLogError: as :func:`write_pass_log`.
+    """
+    missing = [c for c in PASS_LOG_COLUMNS if c not in columns]
+    if missing:
+        raise PassLogError(f"a pass log needs the columns {missing} (PASS_LOG_COLUMNS)")
+    names = [*PASS_LOG_COLUMNS, *(c for c in columns if c not in PASS_LOG_COLUMNS)]
+    header = json.loads(json.dumps(pass_log_header(names, source, meta), default=str))
+    text_cols = set(header["text_columns"])
+    cols = {c: np.asarray(columns[c]) for c in names}
+    lengths = {len(v) for v in cols.values()}
+    if len(lengths) > 1:
+        raise PassLogError(f"the columns have unequal lengths {sorted(lengths)}")
+    n = lengths.pop() if lengths else 0
+    if n and not np.array_equal(cols["cycle"], np.arange(1, n + 1)):
+        raise PassLogError(f"the cycle column must count 1..{n}")
+    _names_for_text(cols)
+    data: dict[str, Sequence[Any]] = {}
+    for c in names:
+        v = cols[c]
+        if c in text_cols:
+            data[c] = [_cell(x) for x in v.tolist()]
+        elif file_precision:
+            data[c] = [math.nan if s == "" else float(s) for s in map(_cell, v.tolist())]
+        else:
+            data[c] = np.asarray(v, dtype=float)
+    out_summary = json.loads(json.dumps({**dict(summary or {}), "rows": n}, default=str))
+    return PassLog(
+        path=None,
+        header=header,
+        columns=_typed_columns(names, data, text_cols),
+        summary=out_summary,
+        truncated=False,
+        names=tuple(names),
+    )
+
+
+#: What :func:`simulate_identification_pass` and :func:`read_pass_log` return (one type).
+PassLogData = PassLog
+
+
 def read_pass_log(path: str | os.PathLike[str], *, allow_truncated: bool = False) -> PassLog:
     """Read and check a pass log (module docstring): CSV, or JSON lines for ``.jsonl``.
 
@@ -481,6 +596,10 @@ def read_pass_log(path: str | os.PathLike[str], *, allow_truncated: bool = False
                 s = "" if v is None else str(v)
                 if c == "phase" and s not in PHASES:
                     raise _fail(p, line, f"corrupt row: unknown phase {s!r}; phases: {PHASES}")
+                if c == "segment" and s and s not in SEGMENTS:
+                    raise _fail(
+                        p, line, f"corrupt row: unknown segment {s!r}; segments: {SEGMENTS}"
+                    )
                 vals[c] = s
             else:
                 vals[c] = _number(p, line, c, v)
@@ -520,15 +639,7 @@ def read_pass_log(path: str | os.PathLike[str], *, allow_truncated: bool = False
             f"{problem}; {n} whole cycle(s) read. Pass allow_truncated=True to use them, or "
             "drive the pass again",
         )
-    cols: dict[str, np.ndarray] = {}
-    for c in names:
-        if c == "phase":
-            cols[c] = np.array([PHASES.index(v) for v in data[c]], dtype=int)
-        elif c in text_cols:
-            cols[c] = np.array(data[c], dtype=object)
-        else:
-            cols[c] = np.array(data[c], dtype=float)
-    cols["cycle"] = cols["cycle"].astype(int)
+    cols = _typed_columns(names, data, text_cols)
     return PassLog(
         path=p,
         header=header,

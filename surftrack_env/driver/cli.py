@@ -22,6 +22,16 @@ the env's observation), ``--rule`` (a ``surftrack-gain-rule/1`` curvature rule, 
 same observation's CAD features), or fixed ``--eps/--kp/--ki/--kd`` (default: the paper's gains of
 ``--settings``, ε 0.12 for exp1, 0.15 for exp2).
 
+Identification pass (``--identify``, docs/driver.md "The identification pass"): at most 60 s
+of robot time at the profile's contact start — the guarded approach, a standstill, F_d steps of
+±20 %, a relay on the force error with its amplitude ramped up, then a short tracking stretch at
+fixed gains (``--eps/--kp/--ki/--kd``; default the pass's safe point,
+:func:`surftrack_env.ident_pass.default_track_gains`; a schedule, policy or rule is refused).
+The same monitor, limits, watchdogs, ``--dry-run`` and ``--max-duration`` as any drive; the log
+defaults to ``runs/drive/identify_<profile>_<UTC time>.csv``::
+
+    surftrack-drive --profile exp1 --host 192.168.0.254 --identify --dry-run
+
 Limits from the hardware (:mod:`surftrack_env.setpoint`): ``--force-d-n`` in [0.5, 80] N and
 ``--max-force`` (default 2.5 F_d) at most 200 N, the HEX-70's rated range; a value outside is
 refused with a message naming the flag.
@@ -48,6 +58,7 @@ from ..common.files import slug
 from ..controller import ControllerGains
 from ..experiments import experiment, settings_for
 from ..guard import GuardConfig
+from ..ident_pass import IdentPassConfig, default_track_gains
 from ..observation import obs_dim
 from ..paper import DX_MM
 from ..profiles import Profile, ProfileError, get_profile
@@ -143,6 +154,12 @@ def _parser() -> argparse.ArgumentParser:
         dx_default=DX_MM,
         force_default="the schedule's or policy's, else the paper's of --settings",
     )
+    r.add_argument(
+        "--identify",
+        action="store_true",
+        help="run the identification pass (≤ 60 s at the contact start: F_d steps, a relay, "
+        "a short tracking stretch at fixed gains) instead of the profile",
+    )
     r.add_argument("--dry-run", action="store_true", help="read and compute only, no motion")
     r.add_argument("--yes", action="store_true", help="do not ask before moving the robot")
     r.add_argument(
@@ -236,6 +253,13 @@ def _gain_source(
             f"--eps/--kp/--ki/--kd are fixed gains: do not combine with --{files[0][0]}"
         )
     base = experiment(settings).gains
+    if files and args.identify:
+        raise UsageError(
+            f"--identify runs its tracking stretch at fixed gains: --{files[0][0]} is a tuner; "
+            "give --eps/--kp/--ki/--kd (or none: the pass's safe point) instead"
+        )
+    if args.identify and not fixed_given:  # the pass's safe point (the simulated pass's too)
+        return FixedGains(default_track_gains(settings), base=base), None, None
     if files:
         kind, path = files[0]
         try:
@@ -270,6 +294,13 @@ def _gain_source(
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
     return FixedGains(gains, base=base), None, None
+
+
+def _base_kp(source: GainSource, profile: Profile) -> float:
+    """The run's base K_p [(mm/s)/N], what the guarded approach is made of (as
+    ``CycleStages``: the source's base gains, else its first)."""
+    base = getattr(source, "base", None) or source.initial(profile.contact_start_mm)
+    return float(base.kp)
 
 
 def build_driver(args: argparse.Namespace) -> Driver:
@@ -310,7 +341,10 @@ def build_driver(args: argparse.Namespace) -> Driver:
             reply_timeout_s=args.reply_timeout,
             velocity_fraction=args.max_joint_speed,
             guard=None if args.no_guard else GuardConfig(),
+            identify=IdentPassConfig() if args.identify else None,
         )
+        if config.identify is not None:  # refuse a pass over 60 s before anything connects
+            config.identification_bound_s(_base_kp(source, profile))
         if args.workspace is not None:
             w = args.workspace
             box = WorkspaceBox((w[0], w[1]), (w[2], w[3]), (w[4], w[5]))
@@ -338,15 +372,18 @@ def build_driver(args: argparse.Namespace) -> Driver:
         )
     except DriverConfigError as exc:
         raise UsageError(str(exc)) from exc
-    return Driver(profile, sensor, robot, source, config, limits, args.log or default_log(profile))
+    log_path = args.log or default_log(profile, identify=config.identify is not None)
+    return Driver(profile, sensor, robot, source, config, limits, log_path)
 
 
-def default_log(profile: Profile, now: datetime | None = None) -> Path:
+def default_log(profile: Profile, now: datetime | None = None, *, identify: bool = False) -> Path:
     """The drive log of a run without ``--log``: ``runs/drive/<profile>_<UTC time>.csv``
     (:data:`DEFAULT_LOG_DIR`, relative to the current directory as every command's ``runs/``;
-    the log creates the folder), e.g. ``runs/drive/exp1_20261224T021500Z.csv``."""
+    the log creates the folder), e.g. ``runs/drive/exp1_20261224T021500Z.csv``; an
+    identification pass's ``runs/drive/identify_<profile>_<UTC time>.csv``."""
     t = (now or datetime.now(timezone.utc)).astimezone(timezone.utc)
-    return DEFAULT_LOG_DIR / f"{slug(profile.name)}_{t.strftime('%Y%m%dT%H%M%SZ')}.csv"
+    prefix = "identify_" if identify else ""
+    return DEFAULT_LOG_DIR / f"{prefix}{slug(profile.name)}_{t.strftime('%Y%m%dT%H%M%SZ')}.csv"
 
 
 def _plan(driver: Driver) -> str:
@@ -367,6 +404,17 @@ def _plan(driver: Driver) -> str:
             if box is None
             else f", workspace x {box.x_mm}, y {box.y_mm}, z {tuple(round(v, 2) for v in box.z_mm)}"
             " mm"
+        ),
+        *(
+            []
+            if c.identify is None
+            else [
+                f"IDENTIFICATION PASS at the contact start: program {c.identify.program_s:g} s "
+                f"(standstill, F_d steps ±{c.identify.step_fraction:.0%}, relay "
+                f"{c.identify.relay_amplitudes_mm_s[0]:g}..{c.identify.relay_amplitudes_mm_s[-1]:g}"
+                f" mm/s, tracking {c.identify.track_s:g} s), run limit "
+                f"{c.run_limit_s(p, _base_kp(driver.gains, p)):.1f} s"
+            ]
         ),
         f"log: {driver.log_path}",
         "DRY RUN: no motion command will be sent" if c.dry_run else "THE ROBOT WILL MOVE",
@@ -434,6 +482,19 @@ def main(argv: list[str] | None = None) -> int:
                 f"track F_n: mean {t['mean_n']:.3f} N, std {t['std_n']:.3f} N, "
                 f"var {t['var_n2']:.4f} N², range [{t['min_n']:.2f}, {t['max_n']:.2f}] N "
                 f"over {t['n']} cycles"
+            )
+        ident = result.identification
+        if ident is not None:
+            ran = "finished" if ident["program_done"] else "cut short"
+            stop = ident.get("relay_stop")
+            relay = (
+                "ran every level"
+                if stop is None
+                else f"stopped at level {ident['relay_stopped_level']} ({stop})"
+            )
+            print(
+                f"identification: program {ran}, relay {relay}, peak relay error "
+                f"{ident['relay_peak_error_n']:.2f} N"
             )
         print(result.timing.format())
         s = result.sensor

@@ -18,6 +18,7 @@ import numpy as np
 from ..common.limits import NON_NEGATIVE, POSITIVE, Interval, Limit, LimitedConfig
 from ..episode import EpisodeConfig, EpisodeRules
 from ..guard import GuardConfig
+from ..ident_pass import IdentPassConfig, IdentPassError
 from ..paper import BALL_RADIUS_MM, DT_S, DX_MM
 from ..profiles import Profile
 from ..setpoint import FORCE_D_N
@@ -98,6 +99,11 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
         dry_run: compute and log, send no motion command (see :mod:`.loop`).
         guard: the force guard under the tuner (:class:`~surftrack_env.guard.GuardConfig`, the
             simulator's; ``None``: off, ``surftrack-drive --no-guard``).
+        identify: run the identification pass instead of the profile
+            (:class:`~surftrack_env.ident_pass.IdentPassConfig`; ``surftrack-drive
+            --identify``): after the approach, the pass's program at the contact start, then a
+            short tracking stretch; ``None``: the normal drive. Its time limit is the pass's
+            bound (:meth:`run_limit_s`), at most 60 s of robot time.
     """
 
     LIMITS: ClassVar[dict[str, Limit]] = {
@@ -133,9 +139,15 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
     max_duration_s: float | None = None
     dry_run: bool = False
     guard: GuardConfig | None = field(default_factory=GuardConfig)
+    identify: IdentPassConfig | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.identify is not None and not isinstance(self.identify, IdentPassConfig):
+            raise DriverConfigError(
+                "identify must be an IdentPassConfig (surftrack_env.ident_pass) or None, got "
+                f"{self.identify!r}"
+            )
         if self.guard is not None and not isinstance(self.guard, GuardConfig):
             raise DriverConfigError(
                 f"guard must be a GuardConfig (surftrack_env.guard) or None, got {self.guard!r}"
@@ -194,11 +206,32 @@ class DriveConfig(LimitedConfig, error=DriverConfigError, prefix="DriveConfig.")
             return self.max_duration_s
         if self.dry_run:
             return 5.0
+        if self.identify is not None:  # the pass's bound less its retract (which follows)
+            return self.identification_bound_s(base_kp) - self.episode.retract_s
         track_mm = profile.contact_end_mm - profile.contact_start_mm + self.start_tolerance_x_mm
         track_s = track_mm / (self.dx_mm / self.dt_s)
         rules = self.episode
         approach_s = self.approach_timeout_s(base_kp)
         return approach_s + rules.settle_timeout_s + track_s + rules.retract_s + 5.0
+
+    def identification_bound_s(self, base_kp: float | None = None) -> float:
+        """The identification pass's bound on robot time [s] (:meth:`~surftrack_env.
+        ident_pass.IdentPassConfig.check_bound`: the approach's timeout of
+        :meth:`approach_timeout_s` + the settle timeout + the program + the retract).
+
+        Raises:
+            DriverConfigError: no pass configured, or its bound is over 60 s (the message says
+                what to shorten).
+        """
+        if self.identify is None:
+            raise DriverConfigError("no identification pass configured (DriveConfig.identify)")
+        rules = dataclasses.replace(
+            self.episode, approach_timeout_s=self.approach_timeout_s(base_kp)
+        )
+        try:
+            return self.identify.check_bound(rules)
+        except IdentPassError as exc:
+            raise DriverConfigError(str(exc)) from None
 
     def episode_config(self, profile: Profile, base_kp: float | None = None) -> EpisodeConfig:
         """The sequencer's rules for a run on ``profile`` with base K_p ``base_kp``: the

@@ -73,7 +73,7 @@ tool_*: FK of the command in {P} [mm]; tracking_mm: measured vs previous command
 ms (:mod:`.timing`); flags: :class:`~.safety.CycleFlag` bits; event: the phase change or the stop
 reason of the cycle."""
 
-_TEXT_COLUMNS = ("phase", "event")
+_TEXT_COLUMNS = ("phase", "event", "segment")
 _INT_COLUMNS = ("cycle", "flags", "sensor_seq")
 
 
@@ -82,9 +82,16 @@ class DriveLog:
 
     Args:
         path: the file (its folder is created); ``.jsonl`` → JSON lines, else CSV.
+        columns: the columns, in file order (default :data:`LOG_COLUMNS`; an identification
+            pass adds :data:`~surftrack_env.pass_log.IDENT_COLUMNS`).
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], columns: Sequence[str] = LOG_COLUMNS) -> None:
+        cols = tuple(columns)
+        missing = [c for c in LOG_COLUMNS if c not in cols]
+        if missing:
+            raise DriverConfigError(f"a drive log needs the columns {missing} (LOG_COLUMNS)")
+        self.columns = cols
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.jsonl = self.path.suffix.lower() == ".jsonl"
@@ -92,7 +99,7 @@ class DriveLog:
             self.path, "w", encoding="utf-8", newline=""
         )
         self._csv = csv.writer(self._fh, lineterminator="\n")
-        self._cells: list[str] = [""] * len(LOG_COLUMNS)  # reused by every row
+        self._cells: list[str] = [""] * len(cols)  # reused by every row
         self.rows = 0
 
     def _open_file(self) -> IO[str]:
@@ -120,22 +127,22 @@ class DriveLog:
         """Write the run's configuration (first line) and, for CSV, the column names: the pass
         log's header (:func:`~surftrack_env.pass_log.pass_log_header`, ``source`` "driver"),
         with ``meta`` over it."""
-        base = pass_log_header(LOG_COLUMNS, "driver", text_columns=_TEXT_COLUMNS)
+        base = pass_log_header(self.columns, "driver", text_columns=_TEXT_COLUMNS)
         self._write_meta("header", {**base, **meta})
         if not self.jsonl:
-            self._write_cells(LOG_COLUMNS)
+            self._write_cells(self.columns)
 
     def row(self, values: dict[str, Any]) -> None:
         """Write one cycle (missing columns are empty / null)."""
         if self.jsonl:
             rec = {"type": "cycle"}
-            for c in LOG_COLUMNS:
+            for c in self.columns:
                 v = values.get(c)
                 rec[c] = None if isinstance(v, float) and not math.isfinite(v) else v
             self._write(json.dumps(rec))
         else:
             cells = self._cells
-            for i, c in enumerate(LOG_COLUMNS):
+            for i, c in enumerate(self.columns):
                 cells[i] = _csv_cell(values.get(c))
             self._write_cells(cells)
         self.rows += 1

@@ -77,6 +77,12 @@ measured joints every cycle (the logged θ_d is the command it would send from t
 the tracking check is off, the approach never times out, and the run ends after
 ``max_duration_s`` (default 5 s) as completed.
 
+Identification pass (``identify=IdentPassConfig(...)``, ``surftrack-drive --identify``): the
+same sequence, safety monitor, limits and watchdogs; in ``TRACK`` the runner runs the pass's
+program (:mod:`surftrack_env.ident_pass`: standstill at the contact start, F_d steps, the relay,
+a short tracking stretch) and retracts when it ends; the time limit is the pass's bound (≤ 60 s);
+the log adds the ``segment`` and ``relay_mm_s`` columns and the header the pass's configuration.
+
 Units: controller quantities mm, mm/s, N, s, rad (docs/conventions.md); timing columns ms.
 """
 
@@ -97,7 +103,7 @@ import numpy as np
 
 from ..controller import ControllerConfig, PriorVelocityController
 from ..episode import PHASES
-from ..pass_log import PASS_LOG_SCHEMA, profile_record
+from ..pass_log import IDENT_COLUMNS, PASS_LOG_SCHEMA, profile_record
 from ..profiles import Profile
 from ..setpoint import force_stop_n
 from .config import DEFAULT_P_B_WORKPIECE_M, LINK_BUDGET_CYCLES, R_B_TOOL_DOWN, DriveConfig
@@ -153,6 +159,9 @@ class DriveResult:
         dry_run: whether it was a dry run.
         guard_interventions: the force guard's trips (0 without a guard; the log's
             ``guard_kp_factor`` column has its factor per cycle).
+        identification: an identification pass's program summary
+            (:meth:`~surftrack_env.ident_pass.IdentProgram.summary`: whether it ran to its
+            end, where the relay stopped, the segments' start times); ``None``: a normal drive.
     """
 
     reason: StopReason
@@ -166,6 +175,7 @@ class DriveResult:
     log_path: Path | None
     dry_run: bool
     guard_interventions: int = 0
+    identification: dict[str, Any] | None = None
 
     @property
     def completed(self) -> bool:
@@ -272,7 +282,8 @@ class Driver:
         cfg = self.config
         # the start of a run: a policy's initial action, a recurrent policy's zero state
         self.gains.reset()
-        dlog = DriveLog(self.log_path) if self.log_path is not None else None
+        columns = LOG_COLUMNS if cfg.identify is None else (*LOG_COLUMNS, *IDENT_COLUMNS)
+        dlog = DriveLog(self.log_path, columns) if self.log_path is not None else None
         self._dlog = dlog
         # preallocated for the whole run (no per-cycle allocation; the newest are kept beyond)
         self._timing = TimingRecorder(
@@ -325,6 +336,9 @@ class Driver:
             if self._stages is None
             else self._stages.runner.guard_interventions,
             dry_run=cfg.dry_run,
+            identification=None
+            if self._stages is None or self._stages.program is None
+            else self._stages.program.summary(),
         )
         if dlog is not None:
             dlog.summary(result.to_dict())
@@ -349,6 +363,11 @@ class Driver:
             },
             "gains": self.gains.describe(),
             "flags": {f.name: int(f.value) for f in CycleFlag if f.value},
+            **(
+                {}
+                if self.config.identify is None
+                else {"identification": self.config.identify.to_dict()}
+            ),
         }
 
     # ------------------------------------------------------------------ setup

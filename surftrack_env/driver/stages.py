@@ -40,6 +40,7 @@ from ..controller import ControllerConfig, ControllerError, CycleResult
 from ..episode import PHASES, ApproachTimeoutError, Phase
 from ..episode_runner import EpisodeRunner
 from ..guard import ForceGuard
+from ..ident_pass import IdentProgram, Segment
 from ..observation import OBS_VERSION, ObservationBuilder
 from ..profiles import Profile
 from .config import DriveConfig
@@ -147,6 +148,9 @@ class CycleStages:
         self._base = getattr(gains, "base", None) or gains.initial(x0)
         episode_config = cfg.episode_config(profile, self._base.kp)
         guard = None if cfg.guard is None else ForceGuard(cfg.guard, cfg.force_d_n)
+        # the identification pass (--identify): the program the runner runs in TRACK
+        self.program = None if cfg.identify is None else IdentProgram(cfg.identify, cfg.force_d_n)
+        self._segment = Segment.NONE
         self.runner = EpisodeRunner(
             kinematics,
             profile,
@@ -157,12 +161,14 @@ class CycleStages:
             x0,
             base=self._base,
             guard=guard,
+            program=self.program,
         )
         self.controller = self.runner.controller
         monitor.reset()
         self.episode = self.runner.sequencer
         self.run_limit_s = cfg.run_limit_s(profile, self._base.kp)
-        self.end_reason, self.end_detail = StopReason.COMPLETED, "profile finished"
+        done = "profile finished" if self.program is None else "identification pass finished"
+        self.end_reason, self.end_detail = StopReason.COMPLETED, done
         self._trims = tuple((float(lo), float(hi)) for lo, hi in profile.trim_windows_mm)
         self._state_limit_s = monitor.limits.max_state_age_s
         self._refresh = getattr(robot, "wait_joint_state_newer", None)
@@ -363,6 +369,16 @@ class CycleStages:
             if dry:  # the arm does not move: re-anchor at the measured joints
                 runner.reanchor(q_meas)
         q_cmd, res = runner.command(q_meas, f_S, q_meas if dry else self._q_prev)
+        row["force_d_n"] = ctrl.force_d_n  # the set-point this cycle ran with
+        if self.program is not None:
+            seg = runner.segment
+            row["segment"] = seg.label
+            row["relay_mm_s"] = runner.relay_output_mm_s
+            if seg is not self._segment:
+                if seg is not Segment.NONE:
+                    row["event"] = row.get("event") or f"segment:{seg.label}"
+                    log.info("identification: %s", seg.label)
+                self._segment = seg
         if res is not None:  # approach and track: the controller's step
             self._res = res
             q_cmd = np.array(res.q_cmd_rad, dtype=float)
@@ -452,8 +468,8 @@ class CycleStages:
                     self._n_window = 0
             if phase is Phase.RETRACT:
                 row["event"] = "retract"
-        if phase is Phase.TRACK:
-            self._record_track(res.x_d_mm, f_n)
+        if phase is Phase.TRACK and (self.program is None or self._segment is Segment.TRACK):
+            self._record_track(res.x_d_mm, f_n)  # a pass's statistics: its tracking stretch
         return flags
 
     def _record_track(self, x_d_mm: float, f_n: float) -> None:

@@ -6,8 +6,10 @@ and where the paper is silent. Units: mm, mm/s, N, s, rad; the kinematics is SI.
 
 Array layouts (indices are the ``S_*``, ``P_*`` and ``O_*`` constants below):
 
-* ``state`` (in/out): x_d, Σ ΔF, the integral term, ΔF(n−1), φ(n−1), n;
-* ``par``: the gains and the configuration's numbers (modes as 0/1 flags);
+* ``state`` (in/out): x_d, Σ ΔF, the integral term, ΔF(n−1), φ(n−1), n, the relay's output
+  sign (0 while the relay is off or has not switched yet);
+* ``par``: the gains and the configuration's numbers (modes as 0/1 flags), the relay's
+  amplitude u [mm/s] (0: off, eq. (13) as published) and hysteresis h [N];
 * ``out``: every intermediate of the cycle, in :class:`~surftrack_env.controller.CycleResult`'s
   order, then v_d (3) and w_d (3);
 * ``consts``: the fixed arrays (:data:`Consts`), among them the profile as two piecewise-linear
@@ -28,8 +30,8 @@ from .chain import Chain, dls_increment, mm, mv, pose_jacobian_into
 #: largest joint step per cycle, then the φ table and the contact-x table (knots, values, slopes)
 Consts = tuple
 # state
-S_XD, S_ERRSUM, S_INT, S_DF_PREV, S_PHI_PREV, S_CYCLE = range(6)
-N_STATE = 6
+S_XD, S_ERRSUM, S_INT, S_DF_PREV, S_PHI_PREV, S_CYCLE, S_RELAY = range(7)
+N_STATE = 7
 # parameters
 (
     P_KP,
@@ -55,11 +57,15 @@ N_STATE = 6
     P_PW_Z,
     P_W_X16,
     P_W_BASE,
-) = range(23)
-N_PAR = 23
+    P_RELAY_U,
+    P_RELAY_H,
+) = range(25)
+N_PAR = 25
 # θ_c in each of its uses is θ_d(n−1) + w (q_meas − θ_d(n−1)): w = 0 the previous command, 1 the
 # measured joints (ControllerConfig.state_feedback); P_W_FK: FK, R_c and φ; P_W_X16: eq. (16)'s
 # x_c; P_W_BASE: eq. (27)'s Jacobian and eq. (28)'s base
+# P_RELAY_U > 0: the identification pass's relay (surftrack_env/ident_pass.py) replaces eq. (13)'s
+# v_pid by ±P_RELAY_U [mm/s], switched on the sign of ΔF with a hysteresis of ±P_RELAY_H [N]
 # outputs (CycleResult's scalar fields in order, then v_d_B (3), w_d (3))
 (
     O_CYCLE,
@@ -227,6 +233,19 @@ def cycle(
     dt = par[P_DT]
     inv_dt = 1.0 / dt
     v_pid = par[P_KP] * dF + v_int + par[P_KD] * (dF - dF_prev) * inv_dt
+    # the relay (identification pass): v_pid := s·u, s = +1 once ΔF > h, −1 once ΔF < −h, held
+    # in between; its first cycle takes the sign of ΔF. Off (u = 0): eq. (13) untouched.
+    relay = state[S_RELAY]
+    u_relay = par[P_RELAY_U]
+    if u_relay > 0.0:
+        h = par[P_RELAY_H]
+        if dF > h:
+            relay = 1.0
+        elif dF < -h:
+            relay = -1.0
+        elif relay == 0.0:
+            relay = 1.0 if dF >= 0.0 else -1.0
+        v_pid = relay * u_relay
 
     # 5. eqs. (14)–(19)
     x_d = state[S_XD] + par[P_DX]
@@ -281,6 +300,7 @@ def cycle(
     state[S_DF_PREV] = dF
     state[S_PHI_PREV] = phi
     state[S_CYCLE] += 1.0
+    state[S_RELAY] = relay
     out[O_CYCLE] = state[S_CYCLE]
     out[O_X_C] = x_c
     out[O_Z_C] = z_c

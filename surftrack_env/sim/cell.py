@@ -42,6 +42,7 @@ from ..controller import ControllerConfig, ControllerGains, PriorVelocityControl
 from ..episode import PHASES, ApproachTimeoutError, EpisodeSequencer, Phase
 from ..episode_runner import EpisodeRunner
 from ..guard import ForceGuard
+from ..ident_pass import IdentProgram
 from ..kernels import chain as _chain
 from ..kinematics import TX90Kinematics
 from ..pass_log import profile_record, sim_pass_columns, write_pass_log
@@ -220,6 +221,7 @@ class PolishingCell(Plant):
         *,
         base: ControllerGains | None = None,
         guard: ForceGuard | None = None,
+        program: IdentProgram | None = None,
     ) -> None:
         """Rebuild the world deterministically and start a new run at the contact start.
 
@@ -229,6 +231,8 @@ class PolishingCell(Plant):
             base: the run's base gains, what the guarded approach's are made of
                 (:func:`~surftrack_env.episode_runner.approach_gains`; default ``gains``).
             guard: the force guard under the tuner (``None``: none).
+            program: the identification pass's program, run by the episode's runner in
+                ``TRACK`` (``None``: the normal episode; :mod:`surftrack_env.sim.ident`).
         """
         cfg = self.config
         super().reset(seed)
@@ -246,6 +250,7 @@ class PolishingCell(Plant):
             x_start_mm=self.profile.contact_start_mm,
             base=base,
             guard=guard,
+            program=program,
         )
         self.log = CycleLog()
         self.last_result = None
@@ -315,6 +320,12 @@ class PolishingCell(Plant):
         if self._last_record is None:
             raise RuntimeError("no cycle has run yet: call step_cycle() after reset()")
         return self._last_record
+
+    @property
+    def next_force_S_n(self) -> np.ndarray:
+        """The force sample the next cycle reads, in {S} [N] (the sensor model's output that
+        has arrived; a copy) — what a driver's force limit would check at that cycle's start."""
+        return np.array(self._sensor_q[0], dtype=float)
 
     @property
     def n_cycles(self) -> int:
