@@ -62,17 +62,21 @@ __all__ = [
     "NOMINAL_CELL",
     "PAPER_CONSISTENT",
     "PLAUSIBLE",
+    "POSTERIOR_PREFIX",
     "TASK_RANGES",
     "TRAINING_V1",
     "UNKNOWNS",
     "CellDraw",
     "CellRangeError",
     "CellSet",
+    "GivenCell",
+    "JointCells",
     "Unknown",
     "cell_ranges",
     "cell_set",
     "draw_cells",
     "env_randomization",
+    "given_cell",
 ]
 
 
@@ -479,6 +483,104 @@ class CellDraw:
 
 #: The nominal cell: the settings as calibrated.
 NOMINAL_CELL = CellDraw(index=-1)
+
+
+@dataclass(frozen=True)
+class GivenCell(CellDraw):
+    """A cell given by its options (a cell file, ``evaluate.py --cell FILE``), not drawn: the
+    table's unknowns as a :class:`CellDraw` (the stiffness as the ratio to the nominal of the
+    settings it was given for), any other cell option (``sensor_latency_cycles``, …) kept
+    as given in :attr:`extra`.
+
+    Attributes:
+        name: its label (e.g. ``file:my_cell``), in place of ``cell<i>``.
+        extra: the cell options besides the table's unknowns, as (key, value) pairs.
+    """
+
+    name: str = "given"
+    extra: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def label(self) -> str:
+        """:attr:`name`."""
+        return self.name
+
+    def options(self, settings: str) -> dict[str, Any]:
+        """:meth:`CellDraw.options` and :attr:`extra`."""
+        return {**super().options(settings), **dict(self.extra)}
+
+
+def given_cell(
+    options: Mapping[str, Any], settings: str | None, name: str, index: int = 0
+) -> GivenCell:
+    """The :class:`GivenCell` of flat cell options (a cell file's, ``stiffness_n_mm`` [N/mm]
+    absolute for ``settings``, default exp1): its stiffness becomes the ratio to that settings'
+    nominal, so on a part run with the other settings it is the same relative cell, as every
+    drawn cell is (the module docstring)."""
+    k_nom = EXPERIMENTS[settings or "exp1"].series_stiffness_n_mm
+    vals: dict[str, Any] = {}
+    extra: dict[str, Any] = {}
+    for k, v in options.items():
+        if k == "stiffness_n_mm":
+            vals["stiffness_scale"] = float(v) / k_nom
+        elif k in _BY_NAME:
+            vals[k] = v
+        else:
+            extra[k] = v
+    return GivenCell(index=int(index), name=str(name), extra=tuple(sorted(extra.items())), **vals)
+
+
+#: A posterior file named where a cell set's name goes: ``posterior:PATH`` (the env's
+#: ``randomization``, ``evaluate.py --cell-set``, ``optimize_schedule.py --cell-set``;
+#: :mod:`surftrack_env.posterior_file`).
+POSTERIOR_PREFIX = "posterior:"
+
+
+@dataclass(frozen=True)
+class JointCells:
+    """Cells drawn jointly: each episode takes one whole cell of ``cells`` (a posterior's
+    samples, :meth:`surftrack_env.posterior_file.Posterior.randomization`), never the unknowns
+    one by one from marginal ranges, so the values that belong together (a stiff cell at a short
+    latency, say) stay together. The env's domain randomisation takes it as ``randomization``
+    (:class:`~surftrack_env.env.SurfTrackEnv`; the set-point and the feed are still drawn from
+    :data:`TASK_RANGES`).
+
+    Attributes:
+        cells: the cells (index = the sample's place in the file).
+        keys: the unknowns they set (the others are left at the settings' own, or the env's
+            ``cell`` options).
+        name: where they come from (``posterior:PATH``), for logs and run records.
+        sha256: the checksum of the file they were read from (None: not from a file).
+        task_ranges: the set-point and feed ranges drawn beside the cell.
+    """
+
+    cells: tuple[CellDraw, ...]
+    keys: tuple[str, ...]
+    name: str = "joint"
+    sha256: str | None = None
+    task_ranges: Mapping[str, tuple[float, float]] = field(
+        default_factory=lambda: dict(TASK_RANGES)
+    )
+
+    def __post_init__(self) -> None:
+        if not self.cells:
+            raise CellRangeError(f"{self.name}: no cells to draw from")
+        bad = sorted(set(self.keys) - set(DRAW_KEYS))
+        if bad:
+            raise CellRangeError(f"{self.name}: unknown cell key(s) {bad}; valid: {DRAW_KEYS}")
+
+    def draw(self, rng: np.random.Generator) -> CellDraw:
+        """One cell, uniformly among :attr:`cells` (one ``rng.integers`` call)."""
+        return self.cells[int(rng.integers(len(self.cells)))]
+
+    def options(self, cell: CellDraw, settings: str) -> dict[str, Any]:
+        """The env's ``cell`` options of ``cell`` for a part run with ``settings``: only the
+        unknowns of :attr:`keys` (the stiffness ratio as ``stiffness_n_mm`` [N/mm] of those
+        settings' nominal, as :meth:`CellDraw.options`)."""
+        o = cell.options(settings)
+        if "stiffness_scale" not in self.keys:
+            o.pop("stiffness_n_mm", None)
+        return {k: v for k, v in o.items() if k == "stiffness_n_mm" or k in self.keys}
 
 
 def draw_cells(

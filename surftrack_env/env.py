@@ -78,7 +78,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .cells import DEFAULT_RANDOMIZATION as _CELL_RANGES
-from .cells import CellRangeError, env_randomization
+from .cells import CellRangeError, JointCells, env_randomization
 from .common.limits import Interval
 from .controller import ControllerGains
 from .experiments import EXPERIMENTS, settings_for
@@ -87,6 +87,7 @@ from .kernels.stats import interval_stats
 from .observation import OBS_DIM, OBS_VERSION, ObservationBuilder, ObservationError  # noqa: F401
 from .paper import DX_MM
 from .pass_log import sim_pass_columns, write_pass_log
+from .posterior_file import Posterior, PosteriorFileError, posterior_path, read_posterior_file
 from .profiles import TRAINING_FAMILIES, Profile, ProfileError, ProfileGenerator, get_profile
 from .reward import EpisodeReward, RewardConfig
 from .setpoint import FORCE_D_N, check_force_d
@@ -120,6 +121,20 @@ _LIMITS: dict[str, Interval] = {
 
 #: the env's own keywords' ranges, for the command lines that set them by flags (``--dx-mm``)
 KEYWORD_LIMITS = _LIMITS
+
+
+def _randomization(spec: Any) -> dict[str, tuple[Any, ...]] | JointCells:
+    """The env's randomisation of ``spec``: :class:`JointCells` as given, a
+    :class:`~surftrack_env.posterior_file.Posterior`'s or a ``"posterior:PATH"`` file's joint
+    cells, else :func:`~surftrack_env.cells.env_randomization` (a set's name or ranges)."""
+    if isinstance(spec, JointCells):
+        return spec
+    if isinstance(spec, Posterior):
+        return spec.randomization()
+    path = posterior_path(spec) if isinstance(spec, str) else None
+    if path is not None:
+        return read_posterior_file(path).randomization()
+    return env_randomization(spec)
 
 
 def _checked(name: str, value: Any) -> Any:
@@ -200,7 +215,12 @@ class SurfTrackEnv(gym.Env):
             :data:`surftrack_env.cells.CELL_SETS`) or ranges overriding
             :data:`DEFAULT_RANDOMIZATION` (training_v1's; keys of the cells' table,
             ``stiffness_n_mm`` or ``force_d_n``/``dx_mm``); a ``stiffness_scale`` is × the
-            settings' nominal series stiffness.
+            settings' nominal series stiffness. Or cells drawn jointly: ``"posterior:PATH"``
+            (a posterior file, :mod:`surftrack_env.posterior_file`), a
+            :class:`~surftrack_env.posterior_file.Posterior` or a
+            :class:`~surftrack_env.cells.JointCells` — each episode takes one whole sample
+            (uniformly, with the env's ``np_random``), the set-point and feed still from
+            :data:`~surftrack_env.cells.TASK_RANGES`.
         force_limit_factor … force_cost_cap: the reward's and the safety termination's settings,
             checked and held by :class:`~surftrack_env.reward.RewardConfig` (``reward_config``).
         force_limit_factor: safety termination when the measured force exceeds this × F_d.
@@ -240,7 +260,7 @@ class SurfTrackEnv(gym.Env):
         tuning_limits: TuningLimits | dict | None = None,
         cell: dict[str, Any] | None = None,
         randomize: bool = False,
-        randomization: str | dict[str, Any] | None = None,
+        randomization: str | dict[str, Any] | JointCells | Any | None = None,
         force_limit_factor: float = _REWARD.force_limit_factor,
         contact_loss_s: float = _REWARD.contact_loss_s,
         smooth_weight: float = _REWARD.smooth_weight,
@@ -309,8 +329,8 @@ class SurfTrackEnv(gym.Env):
         self.cell_overrides = self._check_cell_overrides(cell or {})
         self.randomize = bool(randomize)
         try:  # a set's name or ranges over training's (surftrack_env/cells.py, the one table)
-            self.randomization = env_randomization(randomization)
-        except CellRangeError as exc:
+            self.randomization = _randomization(randomization)
+        except (CellRangeError, PosteriorFileError) as exc:
             raise EnvError(f"randomization: {exc}") from exc
         self.render_mode = render_mode
 
@@ -370,6 +390,8 @@ class SurfTrackEnv(gym.Env):
         self, rng: np.random.Generator, settings: str
     ) -> tuple[dict[str, Any], float, float]:
         r = self.randomization
+        if isinstance(r, JointCells):
+            return self._draw_joint(r, rng, settings)
         o = dict(self.cell_overrides)
         # training_v1 (the default) draws in the earlier order, so old runs reproduce
         for k in ("stiffness_n_mm", "damping_n_s_mm", "friction", "sensor_noise_scale"):
@@ -388,6 +410,17 @@ class SurfTrackEnv(gym.Env):
         if self.realism == "as_printed" and "part_seed" not in self.cell_overrides:
             o["part_seed"] = int(rng.integers(1, 2**31 - 1))  # a new printed part (0: nominal)
         return o, float(rng.uniform(*r["force_d_n"])), float(rng.uniform(*r["dx_mm"]))
+
+    def _draw_joint(
+        self, r: JointCells, rng: np.random.Generator, settings: str
+    ) -> tuple[dict[str, Any], float, float]:
+        """One whole cell of ``r`` (its values together), then the part and the task as the
+        ranges' draw does them."""
+        o = {**self.cell_overrides, **r.options(r.draw(rng), settings)}
+        if self.realism == "as_printed" and "part_seed" not in self.cell_overrides:
+            o["part_seed"] = int(rng.integers(1, 2**31 - 1))  # a new printed part (0: nominal)
+        t = r.task_ranges
+        return o, float(rng.uniform(*t["force_d_n"])), float(rng.uniform(*t["dx_mm"]))
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -19,6 +19,14 @@ Examples::
         --kp-grid 0.7,1 --cells 8 --plant servo --model runs/ppo_1 --rule assets/references/rule.json \
         --seeds 3 --seed-offset 1000 --jobs 2 --out runs/eval_cells
 
+    # an identified cell: 8 cells drawn from its posterior (the fair robust choice on 8 more),
+    # and on one given cell file (e.g. the true cell of a benchmark) beside the nominal one
+    python train/evaluate.py --profiles validation --grid 0:0.6:0.15 --kp-grid 0.7,1 \
+        --cells 8 --cell-set posterior:runs/identify/posterior.json --plant servo --out runs/eval_post
+    python train/evaluate.py --profiles validation --grid 0:0.6:0.15 --kp-grid 0.7,1 \
+        --cell true_cell.json --cell-set posterior:runs/identify/posterior.json --robust-cells 8 \
+        --plant servo --out runs/eval_true_cell
+
     # fairness: best ε × K_p multiplier, chosen on the validation set, softer contact
     python train/evaluate.py --profiles exp1 --grid 0:0.3:0.05 --kp-grid 0.6,0.8,1.0 \\
         --select both --env-kwargs 'cell:{stiffness_n_mm: 16}'
@@ -129,15 +137,25 @@ def build_parser() -> argparse.ArgumentParser:
         "the engineer's choice (the grid's best ε × K_p per part on the nominal cell), the robust "
         "fixed choice, the per-(part, cell) oracle and the back-off rule; needs --grid",
     )
+    c.add_argument(
+        "--cell",
+        default=None,
+        metavar="FILE",
+        help="a cell file (surftrack-cell/1, surftrack_env/cell_file.py: e.g. an identified "
+        "cell's, or a hidden true cell) evaluated as one more cell beside the nominal one and "
+        "any --cells drawn ones (label file:<name>); needs --grid",
+    )
     c.add_argument("--cell-seed", type=int, default=None, help="seed of the cell draws")
     c.add_argument(
         "--cell-set",
-        choices=("plausible", "training_v1", "paper_consistent"),
+        type=_cell_set_arg,
         default="plausible",
+        metavar="SET",
         help="the set the cells are drawn from: every range of the table (plausible), "
-        "training's ranges before it (training_v1), or the plausible cells on which the paper's "
+        "training's ranges before it (training_v1), the plausible cells on which the paper's "
         "five runs finish without a stop (paper_consistent: drawn until N are found, checked "
-        "on the servo plant)",
+        "on the servo plant), or posterior:PATH (a surftrack-posterior/1 file of an identified "
+        "cell: each cell one whole sample, surftrack_env/posterior_file.py)",
     )
     c.add_argument(
         "--robust-cells",
@@ -145,7 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="cells drawn with another seed (--cell-seed + 1) from the same set, on which the "
-        "fair robust fixed choice is made (default: as many as --cells; 0: none)",
+        "fair robust fixed choice is made (default: as many as --cells, 4 with --cell alone; "
+        "0: none)",
     )
     c.add_argument(
         "--backoff-threshold",
@@ -170,6 +189,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--list", action="store_true", help="list valid profiles and controllers")
     return p
+
+
+#: the cell sets of ``--cell-set`` besides ``posterior:PATH``
+CELL_SET_NAMES = ("plausible", "training_v1", "paper_consistent")
+#: fair robust cells of ``--cell FILE`` without ``--cells``
+ROBUST_CELLS_FOR_FILE = 4
+
+
+def _cell_set_arg(text: str) -> str:
+    """``--cell-set``: a set's name or ``posterior:PATH`` (the file is read later)."""
+    from surftrack_env.cells import POSTERIOR_PREFIX
+
+    if text in CELL_SET_NAMES or (
+        text.startswith(POSTERIOR_PREFIX) and text[len(POSTERIOR_PREFIX) :].strip()
+    ):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"{text!r}: give one of {', '.join(CELL_SET_NAMES)} or posterior:PATH (a posterior file)"
+    )
 
 
 def build_config(args: argparse.Namespace):
@@ -314,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     clear_outputs(out)
     partial = out / "results.partial.jsonl"
-    if args.cells:
+    if args.cells or args.cell:
         return _main_cells(args, argv, cfg, partial)
     res, status = _run(lambda: run_evaluation(cfg, not args.no_progress, partial), partial)
     if res is None:
@@ -363,6 +401,7 @@ def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -
     from agents.evaluation.cells import run_cell_evaluation
     from agents.evaluation.cells_report import write_cell_outputs
     from agents.evaluation.report import build_meta
+    from surftrack_env.cell_file import CellFileError
     from surftrack_env.cells import (
         CELL_DRAW_SEED,
         PAPER_CONSISTENT,
@@ -373,15 +412,27 @@ def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -
         draw_cells,
     )
     from surftrack_env.common.config_text import parse_key_values
+    from surftrack_env.posterior_file import PosteriorFileError
     from surftrack_env.tuners import BackoffRule
 
+    given: dict = {}
+    post = None
     try:
+        if args.cells < 0:
+            raise ValueError(f"--cells must be ≥ 0, got {args.cells}")
         given = parse_key_values(args.cell_ranges, "--cell-ranges")
         simulated = args.cell_set == PAPER_CONSISTENT
-        base = PLAUSIBLE if simulated else cell_set(args.cell_set)
+        post = _posterior(args.cell_set)
+        if post is not None and given:
+            raise ValueError(
+                "--cell-ranges does not apply to --cell-set posterior:PATH (its cells are the "
+                "posterior's samples, drawn whole)"
+            )
+        base = PLAUSIBLE if simulated or post is not None else cell_set(args.cell_set)
         ranges = cell_ranges(given, base)
         seed = CELL_DRAW_SEED if args.cell_seed is None else args.cell_seed
-        n_sel = args.cells if args.robust_cells is None else args.robust_cells
+        default_sel = args.cells or (ROBUST_CELLS_FOR_FILE if args.cell else 0)
+        n_sel = default_sel if args.robust_cells is None else args.robust_cells
         if n_sel < 0:
             raise ValueError(f"--robust-cells must be ≥ 0, got {n_sel}")
         thresholds = (
@@ -389,19 +440,28 @@ def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -
             if args.backoff_threshold
             else [BackoffRule.ripple_threshold]
         )
-        if simulated:
+        file_cells = [_file_cell(args.cell)] if args.cell else []
+        if post is not None:
+            cells = post.draws(args.cells, seed)
+            sel = post.draws(n_sel, seed + 1)
+        elif simulated:
             from agents.evaluation.cells import draw_paper_consistent
 
-            cells, _ = draw_paper_consistent(args.cells, seed, ranges=ranges)
+            cells = draw_paper_consistent(args.cells, seed, ranges=ranges)[0] if args.cells else []
             sel = draw_paper_consistent(n_sel, seed + 1, ranges=ranges)[0] if n_sel else []
         else:
             cells = draw_cells(args.cells, seed, ranges)
             sel = draw_cells(n_sel, seed + 1, ranges)
+        cells = [*file_cells, *cells]
         sel = [c.tagged("select") for c in sel]
-    except (CellRangeError, ValueError) as exc:
+    except (CellRangeError, CellFileError, PosteriorFileError, ValueError) as exc:
         flag = ""  # a ValueError names its flag; a range error is --cell-ranges' or the set's
         if isinstance(exc, CellRangeError):
             flag = "--cell-ranges: " if given else "--cell-set: "
+        elif isinstance(exc, CellFileError):
+            flag = "--cell: "
+        elif isinstance(exc, PosteriorFileError):
+            flag = "--cell-set: "
         print(f"surftrack-evaluate: error: {flag}{exc}", file=sys.stderr)
         return 2
     res, status = _run(
@@ -421,10 +481,27 @@ def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -
             if simulated
             else ""
         )
+        + (
+            f" (an identified cell's posterior: {len(post.samples)} samples of "
+            f"{', '.join(post.names)}, settings {post.settings}, sha256 {post.sha256[:12]}…)"
+            if post is not None
+            else ""
+        )
     )
     meta["cell_seed"] = seed
     meta["robust_cell_seed"] = seed + 1 if sel else None
-    meta["cell_ranges"] = {k: list(v) for k, v in ranges.items()}
+    meta["robust_cells_from"] = args.cell_set if sel else None
+    if post is None:
+        meta["cell_ranges"] = {k: list(v) for k, v in ranges.items()}
+    else:
+        meta["posterior"] = {
+            **post.record(),
+            "cell_samples": post.draw_indices(args.cells, seed),
+            "robust_cell_samples": post.draw_indices(n_sel, seed + 1),
+        }
+    meta["cell_sources"] = _cell_sources(args, cells, sel, post, seed)
+    if args.cell:
+        meta["cell_file"] = {"path": str(args.cell), "label": cells[0].label}
     paths = write_cell_outputs(res, cfg, meta, cfg.out_dir)
     partial.unlink(missing_ok=True)
     print(f"{'controller':<34} {'× engineer':>10} {'p95':>7} {'× oracle':>9} {'term':>7}")
@@ -438,6 +515,64 @@ def _main_cells(args: argparse.Namespace, argv: list[str], cfg, partial: Path) -
             f"{lab:<34} {txt[0]:>10} {txt[1]:>7} {txt[2]:>9} {m['terminated']:>3}/{m['n_episodes']}"
         )
     return _done(paths, res.rows)
+
+
+def _posterior(cell_set_name: str):
+    """The posterior of ``--cell-set posterior:PATH`` (read and checked; a no-go one is
+    evaluated with a warning: the evaluation emits no setting), else None."""
+    from surftrack_env.posterior_file import posterior_path, read_posterior_file
+
+    path = posterior_path(cell_set_name)
+    if path is None:
+        return None
+    post = read_posterior_file(path)
+    if post.go is False:
+        log.warning(
+            "%s is a no-go posterior (%s): evaluating on its cells anyway; no tuner should be "
+            "made for them",
+            path,
+            post.verdict or "no verdict",
+        )
+    return post
+
+
+def _file_cell(path: str):
+    """The cell of ``--cell FILE`` (a surftrack-cell/1 file) as a given cell, label
+    ``file:<name>``."""
+    from surftrack_env.cell_file import read_cell_file
+    from surftrack_env.cells import given_cell
+    from surftrack_env.common.files import slug
+
+    cf = read_cell_file(path)
+    return given_cell(cf.options, cf.settings, f"file:{slug(Path(path).stem)}")
+
+
+def _span(labels: list[str]) -> str:
+    """A group of cell labels for the report: its one label, else its first…last."""
+    return f"`{labels[0]}`" + (f"…`{labels[-1]}`" if len(labels) > 1 else "")
+
+
+def _cell_sources(args: argparse.Namespace, cells, sel, post, seed: int) -> list[str]:
+    """One line per group of cells for the report: where each came from."""
+    out = []
+    if args.cell:
+        out.append(f"`{cells[0].label}`: the cell file {args.cell} (surftrack-cell/1)")
+    drawn = [c.label for c in cells if not c.label.startswith("file:")]
+    if drawn:
+        what = (
+            f"drawn from the posterior {post.path} ({len(post.samples)} samples; settings "
+            f"{post.settings}; go {post.go}), one whole sample each"
+            if post is not None
+            else f"drawn from the set {args.cell_set}"
+        )
+        out.append(f"{_span(drawn)}: {what}, seed {seed}")
+    if sel:
+        src = f"the posterior {post.path}" if post is not None else f"the set {args.cell_set}"
+        out.append(
+            f"{_span([c.label for c in sel])}: the fair robust choice's cells, drawn from "
+            f"{src} with the next seed (scored on the cells above, never chosen on them)"
+        )
+    return out
 
 
 if __name__ == "__main__":

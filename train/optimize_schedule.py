@@ -6,6 +6,9 @@ Examples::
     python train/optimize_schedule.py --profile exp1 --knots 12 --budget 300 --seeds 2 \\
         --jobs 2 --out runs/cma_exp1
     python train/optimize_schedule.py --profile exp1 --out runs/cma_exp1 --resume   # after Ctrl-C
+    # for an identified cell: each candidate scored on 4 cells drawn from its posterior
+    python train/optimize_schedule.py --profile exp1 --cells 4 \
+        --cell-set posterior:runs/identify/posterior.json --seeds 1 --jobs 2 --out runs/cma_exp1_cell
     # evaluate it as a controller beside the fixed ε's
     python train/evaluate.py --profiles exp1 --grid 0:0.6:0.05 \\
         --schedule runs/cma_exp1/schedule.json --seeds 3 --seed-offset 1000
@@ -34,6 +37,7 @@ from agents.searches.schedule_opt import (
     ScheduleOptError,
     optimize_schedule,
 )
+from surftrack_env.cells import CellDraw
 from surftrack_env.common.cli import command_parser
 from surftrack_env.common.config_text import ConfigValueError, parse_key_values
 from surftrack_env.env import EnvError
@@ -61,8 +65,64 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--start-eps", type=float, default=None, help="start here (skips the grid)")
     p.add_argument("--out", type=Path, default=None, help="output folder (runs/cma_<profile>)")
+    c = p.add_argument_group(
+        "across cells (surftrack_env/cells.py; a posterior: surftrack_env/posterior_file.py)"
+    )
+    c.add_argument(
+        "--cells",
+        type=int,
+        default=0,
+        metavar="N",
+        help="score each candidate on N cells drawn from --cell-set (the mean over cells × "
+        "seeds; the out-of-sample check on N more, drawn with the next seed); 0: the one cell "
+        "of --env-kwargs",
+    )
+    c.add_argument(
+        "--cell-set",
+        default="plausible",
+        metavar="SET",
+        help="where the cells are drawn from: plausible, training_v1, or posterior:PATH (an "
+        "identified cell's posterior file: each cell one whole sample; a no-go file is refused)",
+    )
+    c.add_argument("--cell-seed", type=int, default=None, help="seed of the cell draws")
     add_cma_arguments(p, default_budget=300)
     return p
+
+
+def draw_search_cells(
+    n: int, cell_set_name: str, seed: int | None
+) -> tuple[tuple[CellDraw, ...], tuple[CellDraw, ...]]:
+    """The search's ``n`` cells and the out-of-sample check's ``n`` (the next seed, tagged
+    ``test``) of ``--cell-set``: a set of the table, or ``posterior:PATH`` (its samples drawn
+    whole; a no-go posterior is refused: no schedule is made for a cell it cannot back).
+
+    Raises:
+        ScheduleOptError: a negative ``n``, an unknown set, a bad or no-go posterior file.
+    """
+    from surftrack_env.cells import CELL_DRAW_SEED, CellRangeError, cell_set, draw_cells
+    from surftrack_env.posterior_file import (
+        PosteriorFileError,
+        posterior_path,
+        read_posterior_file,
+    )
+
+    if n < 0:
+        raise ScheduleOptError(f"--cells must be ≥ 0, got {n}")
+    if not n:
+        return (), ()
+    s = CELL_DRAW_SEED if seed is None else int(seed)
+    try:
+        path = posterior_path(cell_set_name)
+        if path is not None:
+            post = read_posterior_file(path)
+            post.require_go("optimize_schedule.py --cell-set")
+            cells, test = post.draws(n, s), post.draws(n, s + 1)
+        else:
+            ranges = cell_set(cell_set_name).ranges
+            cells, test = draw_cells(n, s, ranges), draw_cells(n, s + 1, ranges)
+    except (CellRangeError, PosteriorFileError) as exc:
+        raise ScheduleOptError(f"--cell-set: {exc}") from None
+    return tuple(cells), tuple(c.tagged("test") for c in test)
 
 
 def config_from_args(args: argparse.Namespace) -> ScheduleOptConfig:
@@ -70,6 +130,7 @@ def config_from_args(args: argparse.Namespace) -> ScheduleOptConfig:
     if args.seeds < 1 or args.test_seeds < 0:
         raise ScheduleOptError("--seeds must be ≥ 1 and --test-seeds ≥ 0")
     free = tuple(g.strip() for g in args.free.split(",") if g.strip())
+    cells, test_cells = draw_search_cells(args.cells, args.cell_set, args.cell_seed)
     return ScheduleOptConfig(
         profile=args.profile,
         n_knots=args.knots,
@@ -82,6 +143,9 @@ def config_from_args(args: argparse.Namespace) -> ScheduleOptConfig:
         env_kwargs=with_plant(
             parse_key_values(args.env_kwargs, "--env-kwargs", merge_mappings=True), args.plant
         ),
+        cells=cells,
+        test_cells=test_cells,
+        cell_set=args.cell_set if cells else None,
     )
 
 

@@ -8,6 +8,9 @@ Examples::
     python train/train.py --resume runs/ppo_1             # continue after Ctrl-C
     python train/train.py --optimize --n-trials 20        # Optuna, journal runs/optuna.journal
     python train/train.py --finetune runs/ppo_1 --profile my_part.csv  # → runs/ppo_1_ft_my_part/
+    # to an identified cell (surftrack-identify's posterior): the run's parts, the cell's draws
+    python train/train.py --finetune runs/ppo_1 \
+        --env-kwargs randomization:posterior:runs/identify/posterior.json  # → runs/ppo_1_ft_cell_<sha8>/
 
 See ``docs/training.md`` (run folder, defaults, rl-zoo, several machines, fine-tuning) and
 ``docs/interfaces.md`` (the files a run writes).
@@ -128,7 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="cells drawn from the plausible set (a fixed seed) that every evaluation profile "
         "also runs on, besides the nominal cell; 0: the nominal cell only (default: the "
-        f"hyperparameter file's selection: eval_cells, else {DEFAULT_EVAL_CELLS})",
+        f"hyperparameter file's selection: eval_cells, else {DEFAULT_EVAL_CELLS}); a run on a "
+        "posterior's cells (randomization:posterior:PATH) draws them from the posterior, "
+        "without the nominal cell",
     )
     p.add_argument(
         "--save-freq",
@@ -147,14 +152,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_deprecated_alias(p, "--no-progress-bar", "--no-progress")  # the zoo-like spelling
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: rollout tables)")
     ft = p.add_argument_group(
-        "fine-tuning to a new part (docs/training.md, 'Fine-tuning to a new part')"
+        "fine-tuning to a new part or an identified cell (docs/training.md, 'Fine-tuning to a "
+        "new part', 'Tuning for an identified cell')"
     )
     ft.add_argument(
         "--finetune",
         default=None,
         metavar="RUN",
         help="specialise a trained run (its folder: best_model.zip, else the newest model; or "
-        "one of its .zip files) to --profile, into <log-folder>/<run>_ft_<part>/; the run's "
+        "one of its .zip files) to --profile, into <log-folder>/<run>_ft_<part>/, or to an "
+        "identified cell with --env-kwargs randomization:posterior:PATH (its parts kept, each "
+        "episode's cell one posterior sample; <run>_ft_cell_<sha8>/); the run's "
         "algorithm and hyperparameters with learning_rate = the run's / 3 (--hyperparams "
         f"learning_rate:X), {FINETUNE_TIMESTEPS} steps unless --timesteps",
     )
@@ -162,7 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--profile",
         default=None,
         metavar="PART",
-        help="the part of --finetune: a profile CSV, or exp1, exp2, heldout:<i>, validation:<i>",
+        help="the part of --finetune: a profile CSV, or exp1, exp2, heldout:<i>, validation:<i> "
+        "(optional with a posterior: without it the run's own parts)",
     )
     ft.add_argument(
         "--eval-part-seeds",

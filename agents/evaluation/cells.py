@@ -30,6 +30,12 @@ from the plausible set. Stages, on one executor (:class:`~agents.evaluation.pipe
    the oracle's, its terminated episodes, the pairs where it terminates and the engineer's
    choice does not, and on the nominal cell the geometric mean over ``best-eps[oracle]``.
 
+The cells may be drawn from a set of the table, from an identified cell's posterior
+(``--cell-set posterior:PATH``: each cell one whole sample, its fair robust choice's cells
+another seed's samples of the same file; :mod:`surftrack_env.posterior_file`) or given by a
+cell file (``--cell FILE``, a :class:`~surftrack_env.cells.GivenCell` labelled ``file:<name>``);
+every stage treats them alike.
+
 :func:`paper_consistent` keeps, of drawn cells, those on which the paper's five runs (exp. I at
 ε 0 and 0.12, exp. II at ε 0, 0.15 and 0.5, with its gains, no force guard: the paper had none)
 finish without a safety stop, approach included: the cells the paper could have run on

@@ -58,6 +58,7 @@ def _render(
         f"({_where(res.executor, cfg.jobs)})",
         f"- {len(cfg.profiles)} parts × seeds {', '.join(map(str, cfg.seeds))} × the nominal cell "
         f"and {len(res.cells)} drawn cells ({meta.get('cell_set', '')})",
+        *(f"- cells: {line}" for line in meta.get("cell_sources") or ()),
         "- ratio = the controller's seed-mean normal-force variance over the reference's on the "
         "same part and cell; geo-mean and 95th percentile over the drawn (part, cell) pairs; "
         "terminations are safety stops (force above 2.5 F_d or contact lost) over all episodes "
@@ -92,7 +93,16 @@ def _render(
             ]
         )
     lines += [_table(head, body), ""]
-    lines += [f"- **{k}**: {v}." for k, v in _WHAT.items() if k != ROBUST_FAIR or res.robust_cells]
+    what = dict(_WHAT)
+    src = meta.get("robust_cells_from")
+    if src and str(src).startswith("posterior:"):
+        what[ROBUST_FAIR] = (
+            "per part, the grid point with the best worst case over cells drawn with another "
+            f"seed from the posterior ({src}; fewest stops, then the lowest worst-case "
+            "variance): the fixed setting chosen for the identified cell, without its "
+            "evaluated cells"
+        )
+    lines += [f"- **{k}**: {v}." for k, v in what.items() if k != ROBUST_FAIR or res.robust_cells]
     ns = res.no_survivor
     if ns:
         lines += [
@@ -109,7 +119,7 @@ def _render(
         ]
     lines += ["", "## Per drawn cell (geo-mean over parts, × the engineer's choice)", ""]
     shown = [lab for lab in res.controllers if s.get(lab, {}).get("n_pairs")]
-    head = ["cell", "k × nominal", "cmd latency", "friction", "noise ×", *shown]
+    head = ["cell", "k × nominal", "cmd latency", "friction", "noise ×", "interp.", *shown]
     body = []
     for c in res.cells:
         body.append(
@@ -119,6 +129,7 @@ def _render(
                 str(c.cmd_latency_cycles),
                 _f(c.friction),
                 _f(c.sensor_noise_scale),
+                str(c.cmd_interpolation or "—"),
                 *(_f(s[lab]["per_cell_vs_engineer"].get(c.label), 2) for lab in shown),
             ]
         )

@@ -11,6 +11,15 @@ profile's part seed, the episode seed draws the sensor noise), and every candida
 :class:`~surftrack_env.tuners.schedule.ScheduleTuner` — the very controller ``evaluate.py --schedule`` and the
 driver load — so the optimised number and the evaluated one are the same measurement.
 
+**Across cells** (``cells``, ``optimize_schedule.py --cells N --cell-set SET``): each candidate
+runs on every cell of ``cells`` × seed, and its cost is the mean over them — a schedule for the
+cells an identification found (``--cell-set posterior:PATH``: each cell one whole sample of the
+posterior, :mod:`surftrack_env.posterior_file`) or for a set of the table. The out-of-sample
+check then runs on ``test_cells`` (drawn with the next seed from the same set) × the test seeds.
+Each cell's options are applied as the evaluation across cells applies them
+(:func:`agents.evaluation.cells.cell_jobs`: the stiffness ratio to the part's settings, over
+the ``cell`` env kwargs).
+
 The search starts from the best fixed ε (paper gains) among ``start_grid``, measured on the same
 seeds, and parametrises each free gain at each knot in [−1, 1] over its declared limit
 (:class:`~surftrack_env.tuning.TuningLimits`). Against overfitting to the optimisation seeds the
@@ -35,7 +44,9 @@ from typing import Any, Unpack
 
 import numpy as np
 
+from surftrack_env.cells import CellDraw
 from surftrack_env.controller import ControllerGains
+from surftrack_env.experiments import settings_for
 from surftrack_env.profiles import Profile, ProfileError, get_profile
 from surftrack_env.tuners.schedule import GainSchedule
 from surftrack_env.tuning import TuningLimits
@@ -273,6 +284,10 @@ class ScheduleOptConfig:
         env_kwargs: ``SurfTrack-v0`` kwargs (``realism``, ``settings``, ``cell`` …; not
             profile, action_mode, randomize, tuning_limits).
         limits: the declared limits.
+        cells: the cells each candidate is scored on (their mean; empty: the one cell of
+            ``env_kwargs``); test_cells: the cells of the out-of-sample check (empty: ``cells``).
+        cell_set: where the cells come from (``plausible``, ``posterior:PATH`` …), for the
+            record.
     """
 
     profile: str
@@ -286,6 +301,9 @@ class ScheduleOptConfig:
     settings: cs.CmaSettings = field(default_factory=lambda: cs.CmaSettings(budget=300))
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     limits: TuningLimits = field(default_factory=TuningLimits)
+    cells: tuple[CellDraw, ...] = ()
+    test_cells: tuple[CellDraw, ...] = ()
+    cell_set: str | None = None
 
     def check(self) -> Profile:
         """Validate what can be checked without simulating; return the profile."""
@@ -334,16 +352,38 @@ class ScheduleOptConfig:
             "popsize": self.settings.popsize,
             "sigma0": self.settings.sigma0,
             "cma_seed": self.settings.seed,
+            **({"cells": [c.to_dict() for c in self.cells]} if self.cells else {}),
         }
 
 
+def cell_env_kwargs(
+    env_kwargs: Mapping[str, Any], profile: Profile, cells: Sequence[CellDraw]
+) -> list[Mapping[str, Any]]:
+    """The env kwargs of each of ``cells`` on ``profile`` (the cell's options, its stiffness
+    scaled to the part's settings, over the ``cell`` env kwargs); ``[env_kwargs]`` without
+    cells."""
+    if not cells:
+        return [env_kwargs]
+    settings = settings_for(str(env_kwargs.get("settings", "auto")), profile.name)
+    user = dict(env_kwargs.get("cell") or {})
+    return [{**env_kwargs, "cell": {**user, **c.options(settings)}} for c in cells]
+
+
 def _tasks(
-    space: KnotSpace, env_kwargs: Mapping[str, Any], xs: Sequence[np.ndarray], seeds: Sequence[int]
+    space: KnotSpace,
+    env_kwargs: Mapping[str, Any],
+    xs: Sequence[np.ndarray],
+    seeds: Sequence[int],
+    cells: Sequence[CellDraw] = (),
 ) -> list[cs.EpisodeTask]:
+    """Every candidate on every cell × seed (the candidate's episodes contiguous)."""
     out = []
+    kws = cell_env_kwargs(env_kwargs, space.profile, cells)
     for x in xs:
         doc = space.schedule(x).to_dict()
-        out.extend(cs.EpisodeTask(space.profile, env_kwargs, "schedule", doc, s) for s in seeds)
+        out.extend(
+            cs.EpisodeTask(space.profile, kw, "schedule", doc, s) for kw in kws for s in seeds
+        )
     return out
 
 
@@ -373,6 +413,7 @@ def optimize_schedule(
     # the base gains, F_d and Δx do not depend on the action mode
     cell = probe_cell(prof, {**env_kwargs, "tuning_limits": cs.to_dict(cfg.limits)}, "eps_gains")
     space = KnotSpace(prof, cfg.n_knots, tuple(cfg.free), cfg.limits, cell, dict(cfg.fixed))
+    test_cells = cfg.test_cells or cfg.cells
     details = {
         "profile": {"name": prof.name, "sha256": prof.sha256, "part_seed": prof.part_seed},
         "config": {
@@ -389,6 +430,15 @@ def optimize_schedule(
             "limits": cs.to_dict(cfg.limits),
             "cell": cs.to_dict(cell),
             "dimension": space.dim,
+            **(
+                {
+                    "cell_set": cfg.cell_set,
+                    "cells": [c.to_dict() | {"label": c.label} for c in cfg.cells],
+                    "test_cells": [c.to_dict() | {"label": c.label} for c in test_cells],
+                }
+                if cfg.cells
+                else {}
+            ),
         },
     }
 
@@ -396,7 +446,8 @@ def optimize_schedule(
         result = run.result
 
         def objective(xs: list[np.ndarray]) -> list[float]:
-            return _costs(run.pool.map(_tasks(space, env_kwargs, xs, cfg.seeds)), len(xs))
+            tasks = _tasks(space, env_kwargs, xs, cfg.seeds, cfg.cells)
+            return _costs(run.pool.map(tasks), len(xs))
 
         save_schedule = cs.best_saver(
             space.schedule,
@@ -406,6 +457,11 @@ def optimize_schedule(
             OBJECTIVE,
             seeds=list(cfg.seeds),
             env_kwargs=env_kwargs,
+            **(
+                {"cell_set": cfg.cell_set, "cells": [c.label for c in cfg.cells]}
+                if cfg.cells
+                else {}
+            ),
         )
 
         if result.get("start") is None:
@@ -435,7 +491,9 @@ def optimize_schedule(
             f0=result["start"]["cost_n2"],
         )
         result["cma"] = cs.cma_record(state, len(cfg.seeds), "best_cost_n2", sigma=True)
-        result["test"] = _test(cfg, space, env_kwargs, state, result["start"]["eps"], run.pool)
+        result["test"] = _test(
+            cfg, space, env_kwargs, state, result["start"]["eps"], run.pool, test_cells
+        )
 
     return cs.run_search(
         out_dir, RESULT_FORMAT, OBJECTIVE, details, "schedule.json", search, **options
@@ -461,8 +519,10 @@ def _test(
     state: cs.CmaState,
     start_eps: float,
     pool: cs.EpisodePool,
+    cells: Sequence[CellDraw] = (),
 ) -> dict[str, Any]:
-    """The schedule (best candidate, CMA mean) and the best fixed ε on the test seeds."""
+    """The schedule (best candidate, CMA mean) and the best fixed ε on the test seeds (× the
+    test ``cells``, when there are cells)."""
     if not cfg.test_seeds or state.best_x is None:
         return {}
     cands = {
@@ -470,9 +530,11 @@ def _test(
         "schedule": state.best_x,
         "cma_mean": state.mean_x,
     }
-    scores = pool.map(_tasks(space, env_kwargs, list(cands.values()), cfg.test_seeds))
-    n = len(cfg.test_seeds)
+    scores = pool.map(_tasks(space, env_kwargs, list(cands.values()), cfg.test_seeds, cells))
+    n = len(cfg.test_seeds) * max(1, len(cells))
     out: dict[str, Any] = {"seeds": list(cfg.test_seeds)}
+    if cells:
+        out["cells"] = [c.label for c in cells]
     for i, name in enumerate(cands):
         out[name] = cs.scores_summary(scores[i * n : (i + 1) * n])
     ref = out["best_fixed_eps"]["mean_cost_n2"]

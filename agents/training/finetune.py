@@ -1,4 +1,5 @@
-"""Fine-tuning a trained tuner to one new part (``train/train.py --finetune RUN --profile PART``).
+"""Fine-tuning a trained tuner to one new part (``train/train.py --finetune RUN --profile PART``)
+or to an identified cell (``--finetune RUN --env-kwargs randomization:posterior:PATH``).
 
 What a fine-tuning run is (docs/training.md, "Fine-tuning to a new part"):
 
@@ -23,6 +24,16 @@ What a fine-tuning run is (docs/training.md, "Fine-tuning to a new part"):
   layout as a training run plus a ``finetune`` block in ``config.yml``; Ctrl-C and
   ``--resume`` work as for training.
 
+**To an identified cell** (docs/training.md, "Tuning for an identified cell"): with
+``--env-kwargs randomization:posterior:PATH`` (a ``surftrack-posterior/1`` file,
+:mod:`surftrack_env.posterior_file`) and no ``--profile``, the fine-tuning keeps the run's own
+parts (its generator) and each episode's cell is one whole sample of the posterior
+(:func:`posterior_of`; a no-go file is refused); its best model is selected on the evaluation
+profiles × cells drawn from the posterior; the folder is ``<run>_ft_cell_<sha256[:8]>`` and
+``config.yml`` records the file's path and sha256 (``posterior``), which a resume checks
+(:func:`check_posterior_unchanged`). With ``--profile`` too, one part on the cell's draws,
+selected on its held-out prints on the MAP cell.
+
 This module resolves and checks everything without creating a process: the source model, its
 spaces against the env's, the profile.
 """
@@ -37,7 +48,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .checkpoints import companions, read_run_config
+from .checkpoints import ResumeError, companions, read_run_config
 from .sb3_factory import TrainConfigError
 
 log = logging.getLogger(__name__)
@@ -53,8 +64,11 @@ __all__ = [
     "FinetuneSource",
     "check_finetune_profile",
     "check_model_spaces",
+    "check_posterior_unchanged",
     "find_finetune_source",
     "finetune_name",
+    "posterior_of",
+    "posterior_record",
     "scaled_learning_rate",
 ]
 
@@ -240,7 +254,11 @@ def check_finetune_profile(spec: Any) -> tuple[str, Any]:
     from surftrack_env.profiles import ProfileError, get_profile
 
     if spec is None:
-        raise FinetuneError("--finetune needs --profile PART (a CSV path, exp1, heldout:<i> …)")
+        raise FinetuneError(
+            "--finetune needs --profile PART (a CSV path, exp1, heldout:<i> …), or a posterior "
+            "of an identified cell (--env-kwargs randomization:posterior:PATH) to fine-tune on "
+            "the run's own parts"
+        )
     s = str(spec).strip()
     if s.partition(":")[0] == "generator":
         raise FinetuneError(
@@ -321,3 +339,65 @@ def check_part_seeds(seeds: Sequence[Any]) -> list[int]:
     if not out or len(set(out)) != len(out):
         raise FinetuneError(f"--eval-part-seeds: give one or more distinct seeds, got {out}")
     return out
+
+
+def posterior_of(env_kwargs: Mapping[str, Any], where: str, tuning: bool = True) -> Any:
+    """The posterior file a run's domain randomisation draws its cells from
+    (``randomization: posterior:PATH``, :mod:`surftrack_env.posterior_file`), read and checked,
+    with its path made absolute in ``env_kwargs`` (in place, so that the run's record and a
+    resume find it from anywhere); None when the randomisation is another.
+
+    Args:
+        where: names the option in errors (``--env-kwargs randomization``).
+        tuning: refuse a no-go posterior (:meth:`Posterior.require_go`): a tuner is never made
+            for a cell the identification could not back.
+
+    Raises:
+        FinetuneError: an unreadable or invalid posterior file, or a no-go one.
+    """
+    from surftrack_env.posterior_file import PosteriorFileError, posterior_path, read_posterior_file
+
+    spec = env_kwargs.get("randomization")
+    try:
+        path = posterior_path(spec) if isinstance(spec, str) else None
+        if path is None:
+            return None
+        post = read_posterior_file(path)
+        if tuning:
+            post.require_go(where)
+    except PosteriorFileError as exc:
+        raise FinetuneError(f"{where}: {exc}") from None
+    if isinstance(env_kwargs, dict):
+        env_kwargs["randomization"] = f"posterior:{path.resolve()}"
+    return post
+
+
+def posterior_record(post: Any) -> dict[str, Any]:
+    """What a run folder's ``config.yml`` records of the posterior it drew its cells from
+    (:meth:`~surftrack_env.posterior_file.Posterior.record`, the path absolute)."""
+    rec = post.record()
+    rec["path"] = str(Path(rec["path"]).resolve()) if rec.get("path") else None
+    return rec
+
+
+def check_posterior_unchanged(record: Mapping[str, Any], where: str) -> Any:
+    """The posterior a run recorded, read again; refused when its file changed (another sha256)
+    or is gone: a resumed run draws the cells it started with.
+
+    Raises:
+        ResumeError: the file is missing, invalid or changed.
+    """
+    from surftrack_env.posterior_file import PosteriorFileError, read_posterior_file
+
+    path = record.get("path")
+    try:
+        post = read_posterior_file(str(path))
+    except PosteriorFileError as exc:
+        raise ResumeError(f"{where}: the run's posterior file: {exc}") from None
+    want = record.get("sha256")
+    if want and post.sha256 != want:
+        raise ResumeError(
+            f"{where}: the posterior file {path} changed since the run started (sha256 "
+            f"{str(post.sha256)[:12]}… vs {str(want)[:12]}…); start a new --finetune on it"
+        )
+    return post

@@ -34,11 +34,14 @@ from .finetune import (
     check_model_spaces,
     check_overrides,
     check_part_seeds,
+    check_posterior_unchanged,
     find_finetune_source,
     finetune_name,
+    posterior_of,
+    posterior_record,
     scaled_learning_rate,
 )
-from .sb3_envs import checked_env_kwargs, reserved_set, resolve_env_kwargs
+from .sb3_envs import _settings_of, checked_env_kwargs, reserved_set, resolve_env_kwargs
 from .sb3_factory import (
     DEFAULT_EVAL_CELLS,
     DEFAULT_EVAL_PROFILES,
@@ -74,7 +77,10 @@ class TrainRequest:
         finetune: run folder or model ``.zip`` to fine-tune on ``finetune_profile``
             (:mod:`agents.training.finetune`; ``n_timesteps`` then counts the fine-tuning's own steps,
             default :data:`~agents.training.finetune.FINETUNE_TIMESTEPS`).
-        finetune_profile: the part (CSV path or profile spec) of a fine-tuning run.
+        finetune_profile: the part (CSV path or profile spec) of a fine-tuning run; None with a
+            posterior (``env_kwargs`` ``randomization: posterior:PATH``): the fine-tuning to an
+            identified cell keeps the run's parts (its generator) and draws the cells from the
+            posterior.
         eval_part_seeds: printed parts of a fine-tuning run's selection episodes (default
             :data:`~agents.training.finetune.DEFAULT_EVAL_PART_SEEDS`; on resume, the run's).
         update_normalization: a fine-tuning run keeps updating the loaded VecNormalize
@@ -150,6 +156,13 @@ class TrainPlan:
     #: the model selection's cells besides the nominal one (drawn with ``eval_cell_seed``)
     eval_cells: int = 0
     eval_cell_seed: int = EVAL_CELL_SEED
+    #: a run whose domain randomisation draws from a posterior file: its record (path,
+    #: sha256, …; ``config.yml`` ``posterior``) …
+    posterior: dict[str, Any] | None = None
+    #: … the selection's cells then (drawn from the posterior, no nominal cell) …
+    eval_cell_list: list[Any] | None = None
+    #: … and a part's selection episodes run on the posterior's MAP cell (its cell options)
+    part_eval_cell: dict[str, Any] | None = None
 
 
 def _eval_cells(value: Any, where: str) -> int:
@@ -240,6 +253,13 @@ def plan_run(req: TrainRequest) -> TrainPlan:
             cells = int(sel.get("eval_cells", DEFAULT_EVAL_CELLS))
         cell_seed = EVAL_CELL_SEED
     spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles if eval_freq > 0 else ())
+    # a run on a posterior's cells (randomization: posterior:PATH) records the file and selects
+    # its best model on the posterior's draws
+    if src is not None:
+        rec = src.config.get("posterior")
+        post = check_posterior_unchanged(rec, f"--resume {src.run_dir}") if rec else None
+    else:
+        post = posterior_of(spec.env_kwargs, "--env-kwargs randomization")
     return TrainPlan(
         algo,
         spec,
@@ -250,6 +270,8 @@ def plan_run(req: TrainRequest) -> TrainPlan:
         save_freq,
         eval_cells=cells,
         eval_cell_seed=cell_seed,
+        posterior=None if post is None else posterior_record(post),
+        eval_cell_list=None if post is None else post.draws(cells, cell_seed),
     )
 
 
@@ -277,13 +299,30 @@ def _plan_finetune(req: TrainRequest) -> TrainPlan:
             "--finetune uses the run's hyperparameters (config.yml); drop --conf-file and change "
             "single values with --hyperparams"
         )
-    if req.eval_profiles or req.eval_cells is not None:
+    check_overrides(req.hyperparams, req.env_kwargs)
+    env_req = dict(req.env_kwargs)
+    # to an identified cell: the posterior's cells (randomization: posterior:PATH) on the
+    # run's own parts when no --profile is given
+    post = posterior_of(env_req, "--env-kwargs randomization")
+    cell_only = post is not None and req.finetune_profile is None
+    if (req.eval_profiles or req.eval_cells is not None) and not cell_only:
         raise FinetuneError(
             "--finetune selects its best model on the part itself, on held-out printed parts "
-            "(--eval-part-seeds); drop --eval-profiles/--eval-cells"
+            "(--eval-part-seeds); drop --eval-profiles/--eval-cells (they belong to a "
+            "fine-tuning to an identified cell: --env-kwargs randomization:posterior:PATH "
+            "without --profile)"
         )
-    check_overrides(req.hyperparams, req.env_kwargs)
-    profile_spec, prof = check_finetune_profile(req.finetune_profile)
+    if cell_only and req.eval_part_seeds is not None:
+        raise FinetuneError(
+            "--eval-part-seeds belongs to a fine-tuning to one part (--profile); a fine-tuning "
+            "to an identified cell selects on --eval-profiles × cells drawn from the posterior "
+            "(--eval-cells)"
+        )
+    prof: Any = None
+    if cell_only:
+        profile_spec = cfg["env_kwargs"].get("profile", "exp1")
+    else:
+        profile_spec, prof = check_finetune_profile(req.finetune_profile)
     run_hp = dict(cfg["hyperparams"])
     overrides = dict(req.hyperparams)
     base_lr = _default_learning_rate(algo, run_hp)
@@ -291,17 +330,33 @@ def _plan_finetune(req: TrainRequest) -> TrainPlan:
         overrides["learning_rate"] = scaled_learning_rate(base_lr)
     if issubclass(cls, OffPolicyAlgorithm) and "learning_starts" not in overrides:
         overrides["learning_starts"] = 0  # no random warm-up of a trained policy
-    env_over = {**req.env_kwargs, "profile": profile_spec}
+    env_over = {**env_req, "profile": profile_spec}
     env_over.setdefault("randomize", True)
     block = {**run_hp, "env_kwargs": dict(cfg["env_kwargs"])}
     total = req.n_timesteps if req.n_timesteps is not None else FINETUNE_TIMESTEPS
     spec = resolve_spec(algo, block, overrides, env_over, total, req.n_envs)
-    spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
+    if post is None:  # the run's own randomisation may be a posterior's (a part on its cell)
+        post = posterior_of(spec.env_kwargs, f"{base.run_dir}/config.yml env_kwargs")
+    eval_freq, save_freq = _freqs(req, True)
+    if cell_only:
+        prev_eval = (cfg.get("eval") or {}).get("profiles")
+        profiles = list(req.eval_profiles or prev_eval or DEFAULT_EVAL_PROFILES)
+        spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles if eval_freq > 0 else ())
+        n_cells = (
+            _eval_cells(req.eval_cells, "--eval-cells")
+            if req.eval_cells is not None
+            else DEFAULT_EVAL_CELLS
+        )
+    else:
+        spec.env_kwargs = resolve_env_kwargs(spec.env_kwargs)
     check_model_spaces(base.model_path, spec.env_kwargs)
     check_statistics(
         spec.normalize, base.vecnormalize_path, f"--finetune {base.model_path}", FinetuneError
     )
-    eval_freq, save_freq = _freqs(req, True)
+    if cell_only:
+        return _plan_cell_finetune(
+            req, base, algo, spec, overrides, base_lr, post, profiles, n_cells, eval_freq, save_freq
+        )
     seeds = check_part_seeds(
         req.eval_part_seeds if req.eval_part_seeds is not None else DEFAULT_EVAL_PART_SEEDS
     )
@@ -325,7 +380,9 @@ def _plan_finetune(req: TrainRequest) -> TrainPlan:
     if spec.action_noise is not None and ({"noise_type", "noise_std"} & set(overrides)):
         load_kwargs["action_noise"] = spec.action_noise  # built in _load_for_finetune
     seed = int(req.seed if req.seed is not None else cfg["seed"])
-    name = finetune_name(base.run_dir, prof.name)
+    name = finetune_name(
+        base.run_dir, prof.name if post is None else f"{prof.name}_cell_{post.sha256[:8]}"
+    )
     record = {
         "name": name,
         "from": {
@@ -347,6 +404,7 @@ def _plan_finetune(req: TrainRequest) -> TrainPlan:
         "base_learning_rate": base_lr,
         "update_normalization": bool(req.update_normalization),
         "eval_part_seeds": seeds,
+        **({"posterior": posterior_record(post)} if post is not None else {}),
     }
     return TrainPlan(
         algo,
@@ -362,6 +420,83 @@ def _plan_finetune(req: TrainRequest) -> TrainPlan:
         vecnormalize_training=bool(req.update_normalization),
         run_name=name,
         finetune=record,
+        posterior=None if post is None else posterior_record(post),
+        part_eval_cell=None if post is None else _map_options(post, spec.env_kwargs, prof),
+    )
+
+
+def _map_options(post: Any, env_kwargs: dict[str, Any], prof: Any) -> dict[str, Any]:
+    """The cell options of the posterior's MAP cell for ``prof``'s settings (a part's
+    selection episodes on the identified cell)."""
+    return post.map_cell().options(_settings_of(env_kwargs, prof))
+
+
+def _load_kwargs(spec: TrainSpec, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The hyperparameters a fine-tuning changes from the loaded model's (for ``cls.load``)."""
+    out: dict[str, Any] = {k: spec.algo_kwargs[k] for k in overrides if k in spec.algo_kwargs}
+    if spec.action_noise is not None and ({"noise_type", "noise_std"} & set(overrides)):
+        out["action_noise"] = spec.action_noise  # built in _load_for_finetune
+    return out
+
+
+def _plan_cell_finetune(
+    req: TrainRequest,
+    base: FinetuneSource,
+    algo: str,
+    spec: TrainSpec,
+    overrides: dict[str, Any],
+    base_lr: Any,
+    post: Any,
+    profiles: list[str],
+    n_cells: int,
+    eval_freq: int,
+    save_freq: int,
+) -> TrainPlan:
+    """A fine-tuning to an identified cell: the run's parts, each episode's cell one sample of
+    the posterior, the best model selected on ``profiles`` × ``n_cells`` posterior draws (seed
+    :data:`EVAL_CELL_SEED`); folder ``<run>_ft_cell_<sha256[:8] of the posterior>``."""
+    if n_cells < 1:
+        raise FinetuneError(
+            "--eval-cells 0: a fine-tuning to an identified cell selects its best model on "
+            "cells drawn from the posterior; give --eval-cells N ≥ 1"
+        )
+    seed = int(req.seed if req.seed is not None else base.config["seed"])
+    name = finetune_name(base.run_dir, f"cell_{post.sha256[:8]}")
+    record = {
+        "name": name,
+        "from": {
+            "run": str(base.run_dir),
+            "model": str(base.model_path),
+            "model_sha256": sha256_file(base.model_path),
+            "vecnormalize": str(base.vecnormalize_path) if base.vecnormalize_path else None,
+            "num_timesteps": base.num_timesteps,
+            "algo": algo,
+        },
+        "profile": None,
+        "parts": spec.env_kwargs.get("profile"),
+        "posterior": posterior_record(post),
+        "learning_rate": spec.hyperparams.get("learning_rate"),
+        "base_learning_rate": base_lr,
+        "update_normalization": bool(req.update_normalization),
+        "eval_part_seeds": None,
+    }
+    return TrainPlan(
+        algo,
+        spec,
+        seed,
+        profiles,
+        None,
+        eval_freq,
+        save_freq,
+        init=base,
+        load_kwargs=_load_kwargs(spec, overrides),
+        vecnormalize_training=bool(req.update_normalization),
+        run_name=name,
+        finetune=record,
+        eval_cells=n_cells,
+        eval_cell_seed=EVAL_CELL_SEED,
+        posterior=posterior_record(post),
+        eval_cell_list=post.draws(n_cells, EVAL_CELL_SEED),
     )
 
 
@@ -389,6 +524,10 @@ def _plan_resume_finetune(req: TrainRequest, src: Checkpoint) -> TrainPlan:
     check_budget(src, total)
     block = {**dict(cfg["hyperparams"]), "env_kwargs": dict(cfg["env_kwargs"])}
     spec = resolve_spec(algo, block, n_timesteps=total, n_envs=req.n_envs)
+    rec = ft.get("posterior")
+    post = check_posterior_unchanged(rec, f"--resume {src.run_dir}") if rec else None
+    if post is not None and ft.get("profile") is None:  # to an identified cell, its parts
+        return _plan_resume_cell_finetune(req, src, algo, spec, ft, post)
     profile_spec, prof = check_finetune_profile(spec.env_kwargs.get("profile"))
     want = (ft.get("profile") or {}).get("sha256")
     if want and prof.sha256 != want:
@@ -419,4 +558,39 @@ def _plan_resume_finetune(req: TrainRequest, src: Checkpoint) -> TrainPlan:
         vecnormalize_training=bool(ft.get("update_normalization", False)),
         run_name=str(ft.get("name") or f"{src.run_dir.name}"),
         finetune=ft,
+        posterior=rec,
+        part_eval_cell=None if post is None else _map_options(post, spec.env_kwargs, prof),
+    )
+
+
+def _plan_resume_cell_finetune(
+    req: TrainRequest, src: Checkpoint, algo: str, spec: TrainSpec, ft: dict[str, Any], post: Any
+) -> TrainPlan:
+    """``--resume`` of a fine-tuning to an identified cell: its parts, its selection profiles
+    and its posterior draws (the file unchanged, checked by the caller)."""
+    cfg = src.config
+    if req.eval_part_seeds is not None:
+        raise ResumeError("a fine-tuning to an identified cell has no --eval-part-seeds")
+    prev = cfg.get("eval") or {}
+    profiles = list(prev.get("profiles") or DEFAULT_EVAL_PROFILES)
+    cells = _eval_cells(prev.get("n_cells", DEFAULT_EVAL_CELLS), f"{src.run_dir} eval.n_cells")
+    cell_seed = int(prev.get("cell_seed", EVAL_CELL_SEED))
+    spec.env_kwargs = checked_env_kwargs(spec.env_kwargs, profiles)
+    check_statistics(spec.normalize, src.vecnormalize_path, f"--resume {src.model_path}")
+    eval_freq, save_freq = _freqs(req, True)
+    return TrainPlan(
+        algo,
+        spec,
+        int(req.seed if req.seed is not None else cfg["seed"]),
+        profiles,
+        src,
+        eval_freq,
+        save_freq,
+        vecnormalize_training=bool(ft.get("update_normalization", False)),
+        run_name=str(ft.get("name") or f"{src.run_dir.name}"),
+        finetune=ft,
+        eval_cells=cells,
+        eval_cell_seed=cell_seed,
+        posterior=ft.get("posterior"),
+        eval_cell_list=post.draws(cells, cell_seed),
     )

@@ -243,7 +243,13 @@ def train(req: TrainRequest) -> TrainResult:
     do_eval = plan.eval_freq > 0
     part_seeds = plan.eval_part_seeds
     # the validation profiles on the nominal cell and on cells drawn from the plausible set
-    cells = eval_cell_draws(plan.eval_cells, plan.eval_cell_seed) if part_seeds is None else []
+    # (a run on a posterior's cells: drawn from the posterior, no nominal cell)
+    if part_seeds is not None:
+        cells = []
+    elif plan.eval_cell_list is not None:
+        cells = list(plan.eval_cell_list)
+    else:
+        cells = eval_cell_draws(plan.eval_cells, plan.eval_cell_seed)
     eval_names = (
         [f"part_seed_{s}" for s in part_seeds]
         if part_seeds is not None
@@ -329,6 +335,11 @@ def train(req: TrainRequest) -> TrainResult:
                         "n_cells": plan.eval_cells,
                         "cell_seed": plan.eval_cell_seed,
                         "cells": [c.to_dict() for c in cells],
+                        **(
+                            {"cell_set": f"posterior:{plan.posterior['path']}"}
+                            if plan.posterior is not None
+                            else {}
+                        ),
                     }
                     if part_seeds is None
                     else {}
@@ -344,6 +355,7 @@ def train(req: TrainRequest) -> TrainResult:
                 else None
             ),
             **({"finetune": plan.finetune} if plan.finetune is not None else {}),
+            **({"posterior": plan.posterior} if plan.posterior is not None else {}),
             "training": {"status": "running", "num_timesteps": done},
         }
         atomic_write_text(run_dir / "config.yml", dump_yaml(cfg))
@@ -364,8 +376,11 @@ def train(req: TrainRequest) -> TrainResult:
         eval_cb: LoggingEvalCallback | None = None
         if do_eval:
             if part_seeds is not None:
+                part_kw = dict(spec.env_kwargs)
+                if plan.part_eval_cell is not None:  # a part on an identified cell: its MAP
+                    part_kw["cell"] = {**dict(part_kw.get("cell") or {}), **plan.part_eval_cell}
                 eval_env = make_part_eval_env(
-                    spec.env_kwargs,
+                    part_kw,
                     spec.env_kwargs["profile"],
                     part_seeds,
                     plan.seed + 10_000 + done,
