@@ -25,6 +25,7 @@ TRAIN_ONLY = (
     "sb3_contrib",
     "rl_zoo3",
     "ray",
+    "sbi",
 )
 
 
