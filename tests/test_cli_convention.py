@@ -33,7 +33,16 @@ def _commands() -> dict[str, tuple[Callable[[], argparse.ArgumentParser], list[s
     from surftrack_env.devices import virtual_cell
     from surftrack_env.driver import cli as drive
     from surftrack_env.profiles import cli as profiles
-    from train import evaluate, export, main_job, optimize_rule, optimize_schedule, train
+    from train import (
+        evaluate,
+        export,
+        identify,
+        main_job,
+        optimize_rule,
+        optimize_schedule,
+        train,
+        tune_cell,
+    )
 
     return {
         "surftrack-drive": (drive._parser, ["--profile", "exp1"]),
@@ -44,6 +53,8 @@ def _commands() -> dict[str, tuple[Callable[[], argparse.ArgumentParser], list[s
         "optimize_rule.py": (optimize_rule.build_parser, []),
         "optimize_schedule.py": (optimize_schedule.build_parser, ["--profile", "exp1"]),
         "train.py": (train.build_parser, []),
+        "surftrack-identify": (identify.build_parser, ["pass.csv", "--out", "o"]),
+        "surftrack-tune-cell": (tune_cell.build_parser, ["--posterior", "p.json", "--out", "o"]),
         "python -m surftrack_env.profiles": (profiles.build_parser, ["--verify"]),
     }
 
@@ -51,6 +62,7 @@ def _commands() -> dict[str, tuple[Callable[[], argparse.ArgumentParser], list[s
 COMMANDS = sorted(_commands())
 #: the commands without an env to configure
 NO_ENV_KWARGS = {
+    "surftrack-identify",
     "surftrack-drive",
     "surftrack-virtual-cell",
     "main_job.py",
