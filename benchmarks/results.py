@@ -88,6 +88,7 @@ TITLES = {
     "identification": "Cell identification",
     "cluster_bench": "Cluster benchmark",
     "soak": "Soak of the virtual cell",
+    "prior_tuner_score": "The prior-trained tuner across the plausible set (issue 32's bar)",
 }
 #: The command that writes each kind, shown when a document does not record its own.
 WRITERS = {
@@ -1061,6 +1062,93 @@ def _cells_evaluation(run: Run) -> list[str]:
         keys = ["label", "stiffness_scale", "cmd_latency_cycles", "friction", "damping_n_s_mm"]
         out += ["", *_table(["cell", "k × nominal", "latency", "μ", "damping"],
                             [[c.get(k) for k in keys] for c in cells])]  # fmt: skip
+    return out
+
+
+def _score_rows(block: Mapping[str, Any]) -> list[list[Any]]:
+    return [
+        [
+            lab,
+            m.get("pairs"),
+            m.get("geo_vs_oracle"),
+            m.get("p95_vs_oracle"),
+            m.get("geo_vs_fair_robust"),
+            m.get("stops_where_oracle_survives"),
+            f"{m.get('episodes_stopped')}/{m.get('episodes')}",
+        ]
+        for lab, m in block.items()
+        if m.get("pairs")
+    ]
+
+
+_SCORE_HEAD = [
+    "controller",
+    "pairs",
+    "× oracle (geo)",
+    "p95 × oracle",
+    "× fair robust",
+    "stops where the oracle survives",
+    "episodes stopped",
+]
+
+
+@renderer("prior_tuner_score")
+def _prior_tuner_score(run: Run) -> list[str]:
+    d = run.doc
+    cells = d.get("cells") or []
+    pc = d.get("paper_consistent") or []
+    ev = (d.get("meta") or {}).get("evaluation_command")
+    out = [
+        f"The evaluation across cells scored as the issue scores (`benchmarks/prior_tuner.py`): "
+        f"{len(cells)} cells drawn from the plausible set with the seed {d.get('cell_seed')}; a "
+        "(part, cell) pair finishes when no seed stopped, ratios are geo-means over the pairs "
+        "where both finish, the oracle is the best finishing ε × K_p grid point of the pair, "
+        "stops are counted apart. Pairs with no surviving grid point: "
+        f"{len(d.get('pairs_without_survivor') or [])}.",
+        "",
+    ]
+    if ev:
+        out += ["The evaluation it reads:", "", "```bash", str(ev), "```", ""]
+    out += ["**All drawn cells**", "", *_table(_SCORE_HEAD, _score_rows(d.get("drawn") or {}))]
+    out += [
+        "",
+        f"**The paper-consistent cells** ({len(pc)}: {', '.join(pc) or 'none'})",
+        "",
+        *_table(_SCORE_HEAD, _score_rows(d.get("paper_consistent_cells") or {})),
+    ]
+    nom = d.get("nominal_vs_best_eps") or {}
+    if nom:
+        out += ["", "**The nominal cell, × the per-part best fixed ε (the paper's gains)**", ""]
+        out += _table(
+            ["controller", "parts", "× best fixed ε (geo)", "worst part", "stops"],
+            [
+                [
+                    c,
+                    m.get("parts"),
+                    m.get("geo_vs_best_eps"),
+                    "—" if not m.get("worst") else f"{m['worst'][0]} {m['worst'][1]:.2f}",
+                    m.get("stops"),
+                ]
+                for c, m in nom.items()
+            ],
+        )
+    g = d.get("guard_cost_nominal")
+    if g:
+        out += [
+            "",
+            f"The guard's cost on the nominal cell (fixed ε, guarded / unguarded variance): "
+            f"geo-mean {_num(g.get('geo'), 4)}, worst {_num(g.get('max'), 4)}.",
+        ]
+    pa = d.get("plant_agreement") or {}
+    if pa:
+        out += ["", "**PyBullet against the servo plant** (the same cells and seeds)", ""]
+        out += _table(
+            ["controller", "pairs", "PyBullet / servo (geo)", "seed spread (median)"],
+            [
+                [c, m.get("pairs"), m.get("geo_other_over_this"), m.get("seed_spread_median")]
+                for c, m in pa.items()
+            ],
+        )
     return out
 
 
