@@ -909,7 +909,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=16,
         action=checked_number(positive),
-        help="tune-cell's --predict-cells: other draws of the predicted 80 % interval",
+        help="tune-cell's --predict-cells: other draws of the predicted 80 %% interval",
     )
     g.add_argument(
         "--tune-seeds",

@@ -77,7 +77,8 @@ def add_logging_options(parser: argparse.ArgumentParser, *, verbose_flag: bool =
 class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Each option's help line with its default once: ``(default: X)`` is added unless the help
     already states a default (it contains "default") or there is none to show (None, False,
-    an empty value, or suppressed)."""
+    an empty value, suppressed, or a flag that takes no value: ``--no-drive``'s True says
+    nothing a reader needs)."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
@@ -87,6 +88,7 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
             or d is False
             or d is argparse.SUPPRESS
             or (isinstance(d, str | list | tuple | dict) and not d)
+            or action.nargs == 0
         )
         if nothing or "default" in text.lower():
             return action.help
