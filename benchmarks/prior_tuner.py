@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from datetime import UTC, datetime
@@ -46,6 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agents.evaluation.metrics import geo_mean  # noqa: E402
 from surftrack_env.cells import CellDraw  # noqa: E402
 
 Pair = tuple[str, str]  # (part, cell label)
@@ -74,11 +74,6 @@ def _value(rows: Sequence[Mapping[str, Any]]) -> float | None:
         return None
     v = [float(r["var_n2"]) for r in rows if r.get("var_n2") is not None]
     return float(np.mean(v)) if len(v) == len(rows) else None
-
-
-def _geo(x: Sequence[float]) -> float | None:
-    x = [v for v in x if v > 0 and math.isfinite(v)]
-    return float(math.exp(np.mean(np.log(x)))) if x else None
 
 
 def _p95(x: Sequence[float]) -> float | None:
@@ -135,9 +130,9 @@ def score(
                     r_fair.append(v / vf)
         out[lab] = {
             "pairs": n,
-            "geo_vs_oracle": _geo(r_orc),
+            "geo_vs_oracle": geo_mean(r_orc),
             "p95_vs_oracle": _p95(r_orc),
-            "geo_vs_fair_robust": _geo(r_fair),
+            "geo_vs_fair_robust": geo_mean(r_fair),
             "stop_pairs": stop_pairs,
             "stops_where_oracle_survives": stops_orc_survives,
             "episodes": episodes,
@@ -182,7 +177,7 @@ def nominal_vs_best_eps(nom: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
                 per_part[p[0]] = v / best[p]
         out[c] = {
             "parts": len(ratios),
-            "geo_vs_best_eps": _geo(ratios),
+            "geo_vs_best_eps": geo_mean(ratios),
             "worst": max(per_part.items(), key=lambda kv: kv[1]) if per_part else None,
             "stops": stops,
         }
@@ -201,9 +196,9 @@ def guard_cost(guarded: Mapping[str, Any], unguarded: Mapping[str, Any]) -> dict
             if va is not None and vb:
                 rs.append(va / vb)
         if rs:
-            per[c] = _geo(rs)
+            per[c] = geo_mean(rs)
             allr += rs
-    return {"per_controller": per, "geo": _geo(allr), "max": max(allr) if allr else None}
+    return {"per_controller": per, "geo": geo_mean(allr), "max": max(allr) if allr else None}
 
 
 def agreement(res: Mapping[str, Any], other: Mapping[str, Any]) -> dict[str, Any]:
@@ -232,7 +227,7 @@ def agreement(res: Mapping[str, Any], other: Mapping[str, Any]) -> dict[str, Any
         if rs:
             out[c] = {
                 "pairs": len(rs),
-                "geo_other_over_this": _geo(rs),
+                "geo_other_over_this": geo_mean(rs),
                 "min": min(rs),
                 "max": max(rs),
                 "seed_spread_median": float(np.median(spread)) if spread else None,

@@ -67,6 +67,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agents.evaluation.metrics import geo_mean  # noqa: E402
 from surftrack_env.cells import DRAW_KEYS, PLAUSIBLE, CellDraw  # noqa: E402
 from surftrack_env.common.cli import (  # noqa: E402
     checked_number,
@@ -230,10 +231,6 @@ def outcome(rows: Sequence[Mapping[str, Any]], cell: str) -> dict[str, dict[str,
     return out
 
 
-def _geo(ratios: Sequence[float]) -> float | None:
-    return float(np.exp(np.mean(np.log(ratios)))) if ratios else None
-
-
 def in_interval(value: float | None, interval: Mapping[str, float] | None) -> bool | None:
     """Whether ``value`` lies in the predicted interval ``{"lo", "hi"}`` (None: either missing)."""
     if value is None or not interval:
@@ -306,7 +303,7 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "latency_right": [sum(x["right"] for x in lat), len(lat)],
         "coverage90": cov,
         "ratios": {
-            f"{k} / oracle": {"geo_mean": _geo(v), "pairs": len(v)} for k, v in ratios.items()
+            f"{k} / oracle": {"geo_mean": geo_mean(v), "pairs": len(v)} for k, v in ratios.items()
         },
         "pairs_oracle_survives": oracle_survives,
         "stops_where_oracle_survives": stops,
